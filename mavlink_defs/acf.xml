@@ -1,0 +1,38 @@
+<?xml version="1.0"?>
+<!-- acf-bridge's MAVLink dialect: common.xml plus the estimator's diagnostics.
+     Message ids 43100-43109 are reserved for this project; none of pymavlink's dialects
+     (common, ardupilotmega, development, all, ...) use them. -->
+<mavlink>
+  <include>common.xml</include>
+  <version>3</version>
+  <dialect>0</dialect>
+  <enums>
+    <enum name="ACF_OBSERVER_STATE">
+      <description>State of the ACF's accelerometer-norm observer (Suh's test, thesis (5.2)-(5.5)).</description>
+      <entry value="0" name="ACF_OBSERVER_STATE_UNINITIALISED">
+        <description>The estimator has not yet seen a usable sample.</description>
+      </entry>
+      <entry value="1" name="ACF_OBSERVER_STATE_NOMINAL">
+        <description>The accelerometer norm matches gravity: the accelerometer corrects the attitude.</description>
+      </entry>
+      <entry value="2" name="ACF_OBSERVER_STATE_DISTURBED">
+        <description>External acceleration detected: the accelerometer correction is cut back, the gyro carries the estimate.</description>
+      </entry>
+    </enum>
+  </enums>
+  <messages>
+    <message id="43100" name="ACF_STATUS">
+      <description>Diagnostics of the attitude estimator running on the acf-bridge, sent at a low rate (1 Hz by default).</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since the bridge started).</field>
+      <field type="uint8_t" name="observer_state" enum="ACF_OBSERVER_STATE">State of the accelerometer-norm observer.</field>
+      <field type="uint8_t" name="external_acceleration_flag">1 while the observer flags external acceleration, else 0.</field>
+      <field type="float" name="external_acceleration">Observer residual: the accelerometer norm's deviation from gravity, as the estimator reports it (in g).</field>
+      <field type="int8_t" name="gimbal_branch">Branch of the roll computation: 0 ordinary (2.11), +1 / -1 the near +/-90 deg pitch formula (2.16); 0 for estimators without the switch.</field>
+      <field type="float[3]" name="gyro_bias" units="rad/s">Gyroscope bias estimate, FRD body axes x, y, z.</field>
+      <field type="uint32_t" name="samples_received">Sensor samples received since the bridge started.</field>
+      <field type="uint32_t" name="samples_missing">Sensor samples missing (per the device's packet counter) since the bridge started.</field>
+      <field type="uint16_t" name="gap_events">Number of gaps in the sample stream since the bridge started.</field>
+      <field type="uint32_t" name="rejected_unsigned">Incoming PARAM_SET / COMMAND_LONG ignored because signing is on and they were not signed with the key.</field>
+    </message>
+  </messages>
+</mavlink>
