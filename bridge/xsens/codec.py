@@ -1,0 +1,142 @@
+"""XBus framing: ``PRE BID MID LEN DATA CS`` (MT0101P, "message structure"; ../shared/docs/xbus.md).
+
+``encode`` builds one frame; ``FrameParser`` turns a byte stream fed in arbitrary chunks back into frames.
+The parser never trusts a length before the checksum has passed: a candidate whose checksum fails costs
+one byte (the preamble it started on) and the scan resumes right after it, so a frame hidden behind a lying
+length, a truncated frame or garbage is still found.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PREAMBLE = 0xFA
+BID_MASTER = 0xFF  # the bus id every MTi uses on a point-to-point link
+EXTENDED_LENGTH = 0xFF  # LEN value announcing a 2-byte length
+MAX_DATA_LENGTH = 2048  # MT0101P: extended messages carry at most 2048 data bytes
+_PREAMBLE_BYTE = b"\xfa"
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One XBus message: its message id and its data bytes (checksum verified or freshly computed)."""
+
+    mid: int
+    data: bytes = b""
+    bid: int = BID_MASTER
+
+
+def checksum(bid: int, mid: int, data: bytes) -> int:
+    """The CS byte that makes BID + MID + LEN bytes + DATA + CS sum to 0 modulo 256."""
+    n = len(data)
+    length_sum = n if n < EXTENDED_LENGTH else EXTENDED_LENGTH + (n >> 8) + (n & 0xFF)
+    return (-(bid + mid + length_sum + sum(data))) & 0xFF
+
+
+def encode(mid: int, data: bytes = b"", bid: int = BID_MASTER) -> bytes:
+    """One complete frame: preamble, bus id, message id, (extended) length, data, checksum."""
+    data = bytes(data)
+    n = len(data)
+    if n > MAX_DATA_LENGTH:
+        raise ValueError(f"XBus data of {n} bytes is too long: a message carries at most {MAX_DATA_LENGTH}")
+    if not 0 <= mid <= 0xFF or not 0 <= bid <= 0xFF:
+        raise ValueError(f"XBus bid 0x{bid:X} / mid 0x{mid:X} must each fit in one byte")
+    if n < EXTENDED_LENGTH:
+        head = bytes((PREAMBLE, bid, mid, n))
+    else:
+        head = bytes((PREAMBLE, bid, mid, EXTENDED_LENGTH, n >> 8, n & 0xFF))
+    return head + data + bytes((checksum(bid, mid, data),))
+
+
+def encode_frame(frame: Frame) -> bytes:
+    return encode(frame.mid, frame.data, frame.bid)
+
+
+class FrameParser:
+    """Incremental XBus parser: ``feed(chunk) -> list[Frame]``, any chunk size, resynchronising by itself.
+
+    Only frames whose checksum holds are returned. ``bid`` restricts accepted bus ids (default: 0xFF, what
+    an MTi sends; ``None`` accepts any), which makes a false start in garbage 256 times less likely.
+    Counters (``frames``, ``bad_checksums``, ``bytes_dropped``, ``frame_bytes``) tell how clean the stream was.
+    """
+
+    __slots__ = ("_buf", "_bid", "max_length", "frames", "bad_checksums", "frame_bytes", "bytes_fed")
+
+    def __init__(self, bid: int | None = BID_MASTER, max_length: int = MAX_DATA_LENGTH):
+        self._buf = bytearray()
+        self._bid = bid
+        self.max_length = max_length
+        self.frames = 0
+        self.bad_checksums = 0
+        self.frame_bytes = 0
+        self.bytes_fed = 0
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a candidate frame."""
+        return len(self._buf)
+
+    def reset(self) -> None:
+        """Forget pending bytes (after a reopen: they belong to a stream that no longer exists)."""
+        self.bytes_fed -= len(self._buf)
+        self._buf.clear()
+
+    def feed(self, chunk: bytes | bytearray | memoryview) -> list[Frame]:
+        self.bytes_fed += len(chunk)
+        buf = self._buf
+        buf += chunk
+        out: list[Frame] = []
+        append = out.append
+        find = buf.find
+        n = len(buf)
+        want_bid = self._bid
+        max_length = self.max_length
+        pos = 0
+        bad = 0
+        consumed = 0
+        while True:
+            i = find(_PREAMBLE_BYTE, pos)
+            if i < 0:
+                pos = n
+                break
+            if i + 4 > n:
+                pos = i
+                break
+            bid = buf[i + 1]
+            if want_bid is not None and bid != want_bid:
+                pos = i + 1
+                continue
+            length = buf[i + 3]
+            start = i + 4
+            if length == EXTENDED_LENGTH:
+                if i + 6 > n:
+                    pos = i
+                    break
+                length = (buf[i + 4] << 8) | buf[i + 5]
+                start = i + 6
+                if length > max_length:
+                    pos = i + 1
+                    continue
+            end = start + length  # index of the checksum byte
+            if end >= n:
+                pos = i  # incomplete: wait for more bytes (the checksum decides later, never the length)
+                break
+            if sum(buf[i + 1 : end + 1]) & 0xFF:
+                bad += 1
+                pos = i + 1
+                continue
+            append(Frame(buf[i + 2], bytes(buf[start:end]), bid))
+            consumed += end + 1 - i
+            pos = end + 1
+        if out:
+            self.frames += len(out)
+            self.frame_bytes += consumed
+        if bad:
+            self.bad_checksums += bad
+        if pos:
+            del buf[:pos]
+        return out
+
+    @property
+    def bytes_dropped(self) -> int:
+        """Bytes discarded as garbage so far (neither part of an accepted frame nor still pending)."""
+        return self.bytes_fed - len(self._buf) - self.frame_bytes
