@@ -1,0 +1,199 @@
+"""The chapter-3/4/6 design: the printed equations rebuilt from their parts, the compensated chain's flat
+response, and the discretised filters (as the kernel runs them) against the continuous design."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from estimators import design as D
+from estimators import filters as F
+
+W = np.logspace(-2, 1, 200)  # 0.01–10 rad/s
+
+
+def _normalised_like_print(tf: D.TF, printed: D.TF) -> D.TF:
+    """Scale num and den so that their constant terms equal the printed ones (the thesis normalises so)."""
+    k = printed.den[-1] / tf.den[-1]
+    return D.TF(tf.num * k, tf.den * k)
+
+
+def _db(x):
+    return 20.0 * np.log10(np.abs(x))
+
+
+@pytest.fixture(scope="module")
+def thesis():
+    return D.Design(models=D.SensorModels.preset("thesis-mti"))
+
+
+def test_lowpass_and_highpass_rebuild_printed_4_1_4_2_4_4():
+    d = D.Design()
+    np.testing.assert_allclose(d.g_la.den, D.PRINTED["G_LA"].den, rtol=2e-3)
+    np.testing.assert_allclose(d.g_h.den, D.PRINTED["G_H"].den, rtol=1e-12)
+    np.testing.assert_allclose(d.g_lm.den, D.PRINTED["G_LM"].den, rtol=1e-12)
+
+
+def test_p_ag_from_parts_matches_printed_4_3_bar_the_typo(thesis):
+    p = _normalised_like_print(thesis.p_ag, D.PRINTED["P_AG"])
+    printed = D.PRINTED["P_AG"]
+    np.testing.assert_allclose(p.num, printed.num, rtol=2e-3)
+    # Every denominator coefficient matches except the s² one: printed 1.859, the parts give 1.759.
+    typo = printed.den.size - 3
+    others = [i for i in range(printed.den.size) if i != typo]
+    np.testing.assert_allclose(p.den[others], printed.den[others], rtol=2e-3)
+    assert p.den[typo] == pytest.approx(D.P_AG_TYPO["computed"], abs=1e-3)
+    assert printed.den[typo] == D.P_AG_TYPO["printed"]
+    # And (4.6) is (4.3) inverted, typo included.
+    np.testing.assert_array_equal(D.PRINTED["C_AG"].num, printed.den)
+
+
+def test_p_mg_from_parts_matches_printed_4_5(thesis):
+    p = _normalised_like_print(thesis.p_mg, D.PRINTED["P_MG"])
+    np.testing.assert_allclose(p.num, D.PRINTED["P_MG"].num, rtol=2e-3)
+    np.testing.assert_allclose(p.den, D.PRINTED["P_MG"].den, rtol=2e-3)
+    np.testing.assert_allclose(_normalised_like_print(thesis.c_mg.inv(), D.PRINTED["P_MG"]).den,
+                               D.PRINTED["C_MG"].num, rtol=2e-3)
+
+
+@pytest.mark.parametrize("preset", ["ideal", "thesis-mti"])
+def test_compensated_chain_is_flat_0db_0deg(preset):
+    d = D.Design(models=D.SensorModels.preset(preset))
+    for c, p in ((d.c_ag, d.p_ag), (d.c_mg, d.p_mg)):
+        cp = c.freqresp(W) * p.freqresp(W)
+        assert np.max(np.abs(_db(cp))) <= 0.05
+        assert np.max(np.abs(np.degrees(np.angle(cp)))) <= 1.0
+    # The kernel's filters realise the same chain: F_low·G_A + F_high·G_G = D_AG (attitude), = 1 (heading).
+    m = d.models
+    att, head = d.chain_filters()
+    for cf, g_sensor, target in ((att, m.acc, m.correction), (head, m.mag, D.TF.one())):
+        chain = cf.f_low.freqresp(W) * g_sensor.freqresp(W) + cf.f_high.freqresp(W) * m.gyro.freqresp(W)
+        r = chain / target.freqresp(W)
+        assert np.max(np.abs(_db(r))) <= 0.05
+        assert np.max(np.abs(np.degrees(np.angle(r)))) <= 1.0
+
+
+def test_printed_compensator_against_computed_response_shows_the_typo(thesis):
+    """With the printed 1.859, C_AG·P_AG is visibly not flat; with 1.759 it is."""
+    cp = D.PRINTED["C_AG"].freqresp(W) * thesis.p_ag.freqresp(W)
+    assert np.max(np.abs(_db(cp))) > 0.3
+    fixed = D.TF(D.PRINTED["C_AG"].num.copy(), D.PRINTED["C_AG"].den)
+    fixed.num[-3] = D.P_AG_TYPO["computed"]
+    cp = fixed.freqresp(W) * thesis.p_ag.freqresp(W)
+    assert np.max(np.abs(_db(cp))) <= 0.05
+
+
+def test_ideal_compensator_poles_near_the_slow_pair():
+    """system.md: with ideal models C = 1/(G_L+G_H) has poles near −0.167 ± 0.166j rad/s."""
+    c = D.Design().c_ag
+    slow = sorted(c.poles(), key=abs)[0]
+    assert slow.real == pytest.approx(-0.167, abs=0.003)
+    assert abs(slow.imag) == pytest.approx(0.166, abs=0.003)
+    assert np.all(c.poles().real < 0) and np.all(c.zeros().real < 0)
+
+
+@pytest.mark.parametrize("preset", ["ideal", "thesis-mti"])
+def test_discretised_chain_at_100hz_matches_continuous(preset):
+    dt = 0.01
+    d = D.Design(models=D.SensorModels.preset(preset))
+    m = d.models
+    att, head = d.chain_filters()
+    for cf, g_sensor in ((att, m.acc), (head, m.mag)):
+        cont = cf.f_low.freqresp(W) * g_sensor.freqresp(W) + cf.f_high.freqresp(W) * m.gyro.freqresp(W)
+        disc = (D.discrete_freqresp(cf.f_low, dt, W) * g_sensor.freqresp(W)
+                + D.discrete_freqresp(cf.f_high, dt, W) * m.gyro.freqresp(W))
+        assert np.max(np.abs(_db(disc) - _db(cont))) <= 0.1
+        for tf in (cf.f_low, cf.f_high) + ((cf.h_rate,) if cf.h_rate is not None else ()):
+            err = np.abs(D.discrete_freqresp(tf, dt, W) - tf.freqresp(W))
+            assert np.max(err) <= 0.012 * max(1.0, np.max(np.abs(tf.freqresp(W))))
+
+
+def test_kernel_filter_bank_matches_scipy_lsim_and_starts_at_steady_state():
+    """The numba bank (trapezoid) reproduces scipy's bilinear discretisation sample by sample."""
+    from scipy import signal
+    att, _ = D.Design().chain_filters()
+    bank = F.FilterBank([att.f_low])
+    st = bank.new_state()
+    dt = 0.01
+    F.bank_set_dt(bank.a, bank.b, dt, st["phi"], st["gam"], st["dt_disc"])
+    t = np.arange(3000) * dt
+    u = 0.3 + 0.2 * np.sin(1.3 * t) + 0.1 * np.sign(np.sin(0.2 * t))
+    F.bank_reset(bank.xss, np.array([u[0]]), st["x"], st["u_prev"])
+    y = np.empty_like(u)
+    y[0] = bank.c[0] @ st["x"][0] + bank.d[0] * u[0]
+    out = np.zeros(1)
+    for i in range(1, u.size):
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u[i]]), out)
+        y[i] = out[0]
+    assert y[0] == pytest.approx(u[0], abs=1e-12)   # steady state: DC gain 1, no start-up transient
+    a, b, c, d = D.realise(att.f_low)
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b[:, None], c[None, :], np.array([[d]])), dt, method="bilinear")
+    x0 = np.linalg.solve(np.eye(a.shape[0]) - ad, bd[:, 0] * u[0])  # the discrete steady state
+    _, ref, _ = signal.dlsim((ad, bd, cd, dd, dt), u, x0=x0)
+    ref = ref[:, 0]
+    np.testing.assert_allclose(y, ref, atol=1e-9)
+
+
+def test_rediscretisation_follows_a_changed_dt():
+    att, _ = D.Design().chain_filters()
+    bank = F.FilterBank([att.f_low])
+    st = bank.new_state()
+    F.bank_set_dt(bank.a, bank.b, 0.01, st["phi"], st["gam"], st["dt_disc"])
+    F.bank_ensure_dt(bank.a, bank.b, 0.010005, F.DT_REL_TOL, st["phi"], st["gam"], st["dt_disc"])
+    assert st["dt_disc"][0] == 0.01
+    F.bank_ensure_dt(bank.a, bank.b, 0.02, F.DT_REL_TOL, st["phi"], st["gam"], st["dt_disc"])
+    assert st["dt_disc"][0] == 0.02
+    phi, gam = D.discretise(bank.a[0], bank.b[0], 0.02)
+    np.testing.assert_allclose(st["phi"][0], phi, atol=1e-13)
+    np.testing.assert_allclose(st["gam"][0], gam, atol=1e-13)
+
+
+def test_shift_moves_output_by_the_offset():
+    att, _ = D.Design().chain_filters()
+    bank = F.FilterBank([att.f_low])
+    st = bank.new_state()
+    F.bank_set_dt(bank.a, bank.b, 0.01, st["phi"], st["gam"], st["dt_disc"])
+    F.bank_reset(bank.xss, np.array([0.0]), st["x"], st["u_prev"])
+    out_a, out_b = np.zeros(1), np.zeros(1)
+    rng = np.random.default_rng(1)
+    for u in rng.normal(size=200):
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a)
+    shifted = {k: v.copy() for k, v in st.items()}
+    F.bank_shift(bank.xss, np.array([0.7]), shifted["x"], shifted["u_prev"])
+    for u in rng.normal(size=50):
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a)
+        F.bank_step(shifted["phi"], shifted["gam"], bank.c, bank.d, shifted["x"], shifted["u_prev"],
+                    np.array([u + 0.7]), out_b)
+        assert out_b[0] - out_a[0] == pytest.approx(0.7, abs=1e-12)
+
+
+def test_unwrap_keeps_angles_continuous():
+    assert F.unwrap_to(3.1, -3.1) == pytest.approx(2 * np.pi - 3.1)
+    assert F.unwrap_to(10 * np.pi, 0.1) == pytest.approx(10 * np.pi + 0.1)
+
+
+def test_user_sensor_models_file_round_trip(tmp_path):
+    models = D.SensorModels(acc=D.TF([0.02, 1.0], [0.01, 1.0]), mag=D.TF([20.0], [1.0, 20.0]), name="mine")
+    for suffix in (".toml", ".json"):
+        path = tmp_path / f"models{suffix}"
+        D.save_sensor_models(models, path)
+        back = D.load_sensor_models(path)
+        np.testing.assert_allclose(back.acc.num, models.acc.num)
+        np.testing.assert_allclose(back.mag.den, models.mag.den)
+        d = D.Design(models=back, lowpass_corner_rad_s=4.0, highpass_corner_rad_s=0.5)
+        att, head = d.chain_filters()
+        chain = att.f_low.freqresp(W) * back.acc.freqresp(W) + att.f_high.freqresp(W)
+        assert np.max(np.abs(_db(chain))) <= 0.05
+    preset = tmp_path / "p.json"
+    preset.write_text(json.dumps({"preset": "thesis-mti"}))
+    assert D.load_sensor_models(preset).name == "thesis-mti"
+
+
+def test_bad_models_raise_with_the_fix():
+    with pytest.raises(ValueError, match="DC gain"):
+        D.Design(models=D.SensorModels(acc=D.TF([2.0], [1.0])))
+    with pytest.raises(ValueError, match="preset"):
+        D.load_sensor_models("no-such-thing")
+    with pytest.raises(ValueError, match="rad/s"):
+        D.Design(highpass_corner_rad_s=-1.0)
