@@ -1,0 +1,195 @@
+"""Reports of the evaluation: PNG plots (matplotlib, headless) and Markdown tables.
+
+Every function takes the results the commands compute (the JSON documents, a ``Design``) and returns the
+paths it wrote, so a report is always a view of numbers that are also in the JSON.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]], digits: int = 2) -> str:
+    """A GitHub Markdown table; numbers to ``digits`` decimals, NaN/None as a dash."""
+    head = "| " + " | ".join(header) + " |"
+    rule = "|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|"
+    body = ["| " + " | ".join(_fmt(v, digits) for v in row) + " |" for row in rows]
+    return "\n".join([head, rule, *body])
+
+
+# ---------------------------------------------------------------------------------------------- BROAD
+
+def broad_markdown(doc: dict[str, Any]) -> str:
+    """Per group: mean total RMSE per estimator (bold: the lowest), then heading and inclination."""
+    groups = doc["groups"]
+    ests = list(next(iter(groups.values())).keys()) if groups else []
+    members = doc.get("meta", {}).get("group_members", {})
+    parts = []
+    for metric, title in (("total_rmse_deg", "total RMSE"), ("heading_rmse_deg", "heading RMSE"),
+                          ("inclination_rmse_deg", "inclination RMSE")):
+        rows = []
+        for group, row in groups.items():
+            values = [row[e][metric] for e in ests]
+            finite = [v for v in values if v is not None and math.isfinite(v)]
+            best = min(finite) if finite else None
+            cells = [f"**{v:.2f}**" if best is not None and v == best else _fmt(v) for v in values]
+            rows.append([f"{group} ({len(members.get(group, []))})", *cells])
+        parts.append(f"{title}, deg (mean over the group's trials)\n\n" + markdown_table(["group (trials)", *ests], rows))
+    trials = doc["trials"]
+    rows = [[name, *[row[e]["total_rmse_deg"] for e in ests]] for name, row in trials.items()]
+    parts.append("total RMSE per trial, deg\n\n" + markdown_table(["trial", *ests], rows))
+    return "\n\n".join(parts) + "\n"
+
+
+def broad_report(doc: dict[str, Any], out_dir: Path) -> list[Path]:
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    md = out_dir / "broad.md"
+    md.write_text(broad_markdown(doc))
+    written.append(md)
+
+    groups = doc["groups"]
+    ests = list(next(iter(groups.values())).keys()) if groups else []
+    names = list(groups)
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.7 * len(names) * max(len(ests), 1) / 2), 4.0))
+    width = 0.8 / max(len(ests), 1)
+    x = np.arange(len(names))
+    for i, est in enumerate(ests):
+        vals = [groups[g][est]["total_rmse_deg"] for g in names]
+        vals = [np.nan if v is None else v for v in vals]
+        ax.bar(x + (i - (len(ests) - 1) / 2) * width, vals, width, label=est)
+    ax.set_xticks(x, names, rotation=45, ha="right")
+    ax.set_ylabel("total RMSE, deg")
+    ax.set_title("BROAD: mean total RMSE per group of trials")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize="small", ncol=min(len(ests), 5))
+    fig.tight_layout()
+    path = out_dir / "broad_groups.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
+
+    for est, rows in doc.get("grid", {}).items():
+        fig, ax = plt.subplots(figsize=(6, 3.5))
+        scores = [r["mean_total_rmse_deg"] for r in rows]
+        ax.plot(range(len(scores)), scores, "o-")
+        ax.set_xticks(range(len(scores)), ["\n".join(f"{k}={v}" for k, v in r["params"].items()) for r in rows],
+                      fontsize="x-small", rotation=90)
+        ax.set_ylabel("mean total RMSE, deg")
+        ax.set_title(f"BROAD grid search: {est}")
+        fig.tight_layout()
+        path = out_dir / f"broad_grid_{est}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------------------------------------- design
+
+def _bode(ax_mag, ax_phase, w, h, label):
+    ax_mag.semilogx(w, 20 * np.log10(np.abs(h)), label=label)
+    ax_phase.semilogx(w, np.degrees(np.unwrap(np.angle(h))), label=label)
+
+
+def _bode_figure(plt, title: str, w: np.ndarray, curves: dict[str, np.ndarray], path: Path) -> Path:
+    fig, (ax_mag, ax_phase) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+    for label, h in curves.items():
+        _bode(ax_mag, ax_phase, w, h, label)
+    ax_mag.set_ylabel("gain, dB")
+    ax_phase.set_ylabel("phase, deg")
+    ax_phase.set_xlabel("frequency, rad/s")
+    ax_mag.set_title(title)
+    for ax in (ax_mag, ax_phase):
+        ax.grid(True, which="both", alpha=0.3)
+    ax_mag.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def design_plots(design, rate_hz: float, out_dir: Path) -> list[Path]:
+    """Bode plots of the design: the filters, the paths P, the compensators, and the compensated chains
+    (continuous and discretised at ``rate_hz``)."""
+    from estimators import design as d
+
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    w = np.logspace(-3, np.log10(0.45 * 2 * np.pi * rate_hz), 500)
+    m = design.models
+    written = [
+        _bode_figure(plt, "filters (4.1), (4.2), (4.4)", w,
+                     {"G_LA": design.g_la.freqresp(w), "G_H": design.g_h.freqresp(w), "G_LM": design.g_lm.freqresp(w)},
+                     out_dir / "bode_filters.png"),
+        _bode_figure(plt, f"paths P (4.3), (4.5), models {m.name}", w,
+                     {"P_AG": design.p_ag.freqresp(w), "P_MG": design.p_mg.freqresp(w)}, out_dir / "bode_paths.png"),
+        _bode_figure(plt, "compensators (4.6), (4.7), (6.1)", w,
+                     {"C_AG": design.c_ag.freqresp(w), "C_MG": design.c_mg.freqresp(w),
+                      "D_AG": design.d_ag.freqresp(w), "C'_AG": design.c_ag_final.freqresp(w)},
+                     out_dir / "bode_compensators.png"),
+    ]
+    att, head = design.chain_filters()
+    dt = 1.0 / rate_hz
+    curves = {}
+    for label, chain, g_sensor in (("attitude", att, m.acc), ("heading", head, m.mag)):
+        curves[f"{label}, continuous"] = (chain.f_low.freqresp(w) * g_sensor.freqresp(w)
+                                          + chain.f_high.freqresp(w) * m.gyro.freqresp(w))
+        curves[f"{label}, {rate_hz:g} Hz"] = (d.discrete_freqresp(chain.f_low, dt, w) * g_sensor.freqresp(w)
+                                              + d.discrete_freqresp(chain.f_high, dt, w) * m.gyro.freqresp(w))
+    written.append(_bode_figure(plt, "compensated chains C·P (target 0 dB, 0°; D_AG on attitude)", w, curves,
+                                out_dir / "bode_chain.png"))
+    return written
+
+
+def identify_plot(result: dict[str, Any], out_dir: Path) -> list[Path]:
+    """Measured frequency responses of each sensor path with the fitted models."""
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for path_name, data in result["paths"].items():
+        w = np.asarray(data["w_rad_s"])
+        h = np.asarray(data["h_re"]) + 1j * np.asarray(data["h_im"])
+        fit = np.asarray(data["fit_re"]) + 1j * np.asarray(data["fit_im"])
+        fig, (ax_mag, ax_phase) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+        ax_mag.semilogx(w, 20 * np.log10(np.abs(h)), "o", ms=3, label="measured")
+        ax_mag.semilogx(w, 20 * np.log10(np.abs(fit)), "-", label=f"fit {data['model']}")
+        ax_phase.semilogx(w, np.degrees(np.angle(h)), "o", ms=3)
+        ax_phase.semilogx(w, np.degrees(np.angle(fit)), "-")
+        ax_mag.set_ylabel("gain, dB")
+        ax_phase.set_ylabel("phase, deg")
+        ax_phase.set_xlabel("frequency, rad/s")
+        ax_mag.set_title(f"sensor path {path_name}: sensor angle / reference angle")
+        ax_mag.legend(fontsize="small")
+        for ax in (ax_mag, ax_phase):
+            ax.grid(True, which="both", alpha=0.3)
+        fig.tight_layout()
+        p = out_dir / f"identify_{path_name}.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+    return written
