@@ -1,0 +1,276 @@
+"""What arrived against what should have: alignment, the figures of the table, and the verdict.
+
+Inputs are plain arrays: the recording (its time axis, mounting and reference), the emulator's **write log**
+(for every frame written to the pseudo-terminal, the recording sample it carried and the monotonic time its
+last byte was written), and what the receiver got (ATTITUDE_QUATERNION rows stamped with their monotonic
+receipt time and the daemon's ``time_boot_ms``).
+
+Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
+    The daemon stamps each message with ``time_boot_ms``. Two clocks are possible and the data says which:
+    the **sample clock** (the device's SampleTimeFine carried through, so ``time_boot_ms`` advances with the
+    recording whatever ``--speed`` is) or the **daemon clock** (its own monotonic time since start, advancing
+    with the wall clock). The slope of ``time_boot_ms`` against the recording time of the freshest sample
+    written before each receipt tells them apart (1 for the sample clock, 1/speed for the daemon clock).
+    The offset is then fixed by causality: a message cannot reflect a sample written after it was received.
+    - sample clock: ``t_rec = time_boot_ms/1000 − a`` with ``a = max_i(time_boot_ms_i/1000 − r_i)``, ``r_i``
+      the recording time of the freshest sample written before receipt ``i``. This is the freshest alignment
+      that no message contradicts; it equals the true one as soon as one message arrived before the next
+      sample was written (latency under one sample interval), and otherwise errs by whole samples towards
+      fresher, i.e. it can only *under*-state latency.
+    - daemon clock: the daemon's send time on our clock is ``time_boot_ms/1000 + c`` with
+      ``c = min_i(t_recv_i − time_boot_ms_i/1000)`` (no message arrives before it was sent); a message
+      reflects the freshest sample written before its send time.
+    Each message is thereby tied to one sample of the recording.
+
+Latency
+    From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
+    receiver's ``recvfrom`` returned the datagram of the ATTITUDE_QUATERNION computed from that sample
+    (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the compared messages.
+
+Attitude error
+    The reference is the recording's sensor orientation; the body's is ``q_ref ⊗ q_body_from_sensor⁻¹``.
+    With ``e = q_est ⊗ q_ref⁻¹`` (BROAD's convention, in NED): heading error ``2·atan(|e_z/e_w|)`` and
+    inclination (roll/pitch) error ``2·acos(√(e_w² + e_z²))``, in degrees, RMSE and max over the messages
+    that have a reference, after ``warmup_s`` of recording time, and on the recording's ``movement`` samples
+    where it flags them. A constant heading offset (the reference's north is not the magnetometer's: optical
+    frames, EKF declination) is removed first, as the circular mean of the signed heading error, and
+    reported; a constant cannot hide a sign error or a mix-up, which vary with the motion.
+
+Lost samples
+    Samples of the compared window whose attitude (or a later one) did not reach the receiver within
+    ``2.5`` output intervals of recording time: a dropped datagram costs nothing, a stall costs every sample
+    it swallows, and a stream that ends early costs the rest.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from estimators import rotations as rot
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The pass/fail bounds. A working chain is far inside them; each breakage the tests inject is far out."""
+
+    tilt_rmse_deg: float = 3.0
+    """Roll/pitch (inclination) RMSE, degrees."""
+    tilt_max_deg: float = 10.0
+    """Roll/pitch (inclination) largest error, degrees."""
+    heading_rmse_deg: float = 10.0
+    """Heading RMSE after the constant offset is removed, degrees."""
+    heading_max_deg: float = 30.0
+    """Heading largest error after the constant offset is removed, degrees."""
+    rate_tolerance: float = 0.10
+    """Allowed relative deviation of ATTITUDE_QUATERNION's rate from the requested rate."""
+    lost_fraction: float = 0.01
+    """Allowed fraction of lost samples."""
+    max_gap_s: float = 0.5
+    """Longest wall-clock silence between two ATTITUDE_QUATERNION messages, s."""
+    latency_p99_ms: float = 50.0
+    """Latency p99, ms (a shared 2-core machine; the daemon's own benchmark holds the tight target)."""
+    min_compared: int = 20
+    """Fewer messages with a reference than this cannot pass."""
+
+
+@dataclass
+class WriteLog:
+    """For every frame the emulator wrote: the recording sample index and the monotonic time, s."""
+
+    sample_index: np.ndarray
+    t_write_s: np.ndarray
+
+    def __post_init__(self):
+        self.sample_index = np.asarray(self.sample_index, dtype=np.int64).reshape(-1)
+        self.t_write_s = np.asarray(self.t_write_s, dtype=float).reshape(-1)
+        if self.sample_index.shape != self.t_write_s.shape:
+            raise ValueError("WriteLog: sample_index and t_write_s must have the same length")
+
+
+@dataclass
+class Comparison:
+    messages: dict
+    rate_hz: float
+    latency_ms: dict
+    attitude_error_deg: dict
+    lost_samples: int
+    passed: bool
+    failures: list = field(default_factory=list)
+    details: dict = field(default_factory=dict)
+    series: dict = field(default_factory=dict)  # arrays for the plots (not in the JSON)
+
+    def to_json(self) -> dict:
+        out = asdict(self)
+        out.pop("series")
+        return _plain(out)
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def body_reference(ref_quat_sensor, q_body_from_sensor) -> np.ndarray:
+    """NED-from-body reference from the NED-from-sensor one: ``q_ref ⊗ q_body_from_sensor⁻¹``."""
+    return rot.quat_mul(ref_quat_sensor, rot.quat_conj(q_body_from_sensor))
+
+
+def attitude_errors(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, float]:
+    """(inclination error, heading error, heading offset removed), all degrees; see the module docstring."""
+    e = rot.quat_mul(rot.quat_normalize(q_est), rot.quat_conj(rot.quat_normalize(q_ref)))
+    signed_heading = 2.0 * np.arctan2(e[:, 3], e[:, 0])
+    offset = float(np.arctan2(np.mean(np.sin(signed_heading)), np.mean(np.cos(signed_heading))))
+    e = rot.quat_mul(rot.quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), -offset), e)
+    ew, ez = np.abs(e[:, 0]), np.abs(e[:, 3])
+    heading = np.degrees(2.0 * np.arctan(ez / np.maximum(ew, 1e-12)))
+    incl = np.degrees(2.0 * np.arccos(np.clip(np.sqrt(ew**2 + ez**2), 0.0, 1.0)))
+    return incl, heading, math.degrees(offset)
+
+
+def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float) -> tuple[np.ndarray, str, float]:
+    """The recording sample index each message reflects, the clock found, and the offset (s)."""
+    order = np.argsort(log.t_write_s, kind="stable")
+    t_write = log.t_write_s[order]
+    idx_written = log.sample_index[order]
+    tbm = np.asarray(time_boot_ms, dtype=float) / 1000.0
+    t_recv = np.asarray(t_recv_s, dtype=float)
+    j = np.searchsorted(t_write, t_recv, side="right") - 1
+    ok = j >= 0
+    if ok.sum() < 2:
+        return np.full(t_recv.shape, -1, dtype=np.int64), "none", math.nan
+    freshest = np.full(t_recv.shape, math.nan)
+    freshest[ok] = t_rec_s[idx_written[j[ok]]]
+    slope = np.polyfit(freshest[ok], tbm[ok], 1)[0] if np.ptp(freshest[ok]) > 0 else 1.0
+    sample_clock = abs(slope - 1.0) <= abs(slope - 1.0 / speed) or abs(speed - 1.0) < 1e-9
+    out = np.full(t_recv.shape, -1, dtype=np.int64)
+    if sample_clock:
+        a = float(np.max(tbm[ok] - freshest[ok]))
+        # the recording sample nearest to time_boot_ms − a (the daemon's ms rounding is below half a sample)
+        target = tbm - a
+        k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
+        k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
+        out[ok] = k[ok]
+        return out, "sample-clock", a
+    c = float(np.min(t_recv - tbm))
+    js = np.searchsorted(t_write, tbm + c + 1e-6, side="right") - 1
+    good = js >= 0
+    out[good] = idx_written[js[good]]
+    return out, "daemon-clock", c
+
+
+def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
+            warmup_s: float = 2.0, thresholds: Thresholds | None = None,
+            expect_heartbeat: bool = True) -> Comparison:
+    """The table's figures and the verdict for one run (see the module docstring for every definition)."""
+    th = thresholds or Thresholds()
+    failures: list[str] = []
+    t_rec = np.asarray(recording.t_s, dtype=float)
+    quat_rows = received.quat_array()
+    counts = dict(sorted(received.counts.items()))
+    n_q = quat_rows.shape[0]
+    details: dict = {"statustext": [text for _, _, text in received.statustexts],
+                     "lost_datagrams": received.lost_datagrams, "samples_written": int(log.sample_index.size)}
+
+    if n_q == 0 or log.sample_index.size == 0:
+        failures.append("no ATTITUDE_QUATERNION received" if n_q == 0 else "the emulator wrote no sample")
+        return Comparison(counts, 0.0, {"p50": None, "p99": None},
+                          {"rmse": {"roll_pitch": None, "heading": None}, "max": {"roll_pitch": None, "heading": None}},
+                          int(len(t_rec)), False, failures, details)
+
+    t_recv, tbm = quat_rows[:, 0], quat_rows[:, 1]
+    q_est = quat_rows[:, 2:6]
+    sample, clock, offset = align(t_rec, log, t_recv, tbm, speed)
+    details["alignment"] = {"clock": clock, "offset_s": offset}
+    mapped = sample >= 0
+
+    # rate, in the recording's time so that it compares with --rate at any --speed
+    if clock == "sample-clock":
+        span_s = np.ptp(tbm) / 1000.0
+    else:
+        span_s = np.ptp(t_recv) * speed
+    rate = (n_q - 1) / span_s if span_s > 0 else 0.0
+    if not (abs(rate / rate_hz - 1.0) <= th.rate_tolerance):
+        failures.append(f"ATTITUDE_QUATERNION rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
+    for kind in ("ATTITUDE", "ATTITUDE_QUATERNION"):
+        if counts.get(kind, 0) < 0.5 * n_q:
+            failures.append(f"{kind}: only {counts.get(kind, 0)} received")
+    wall_s = np.ptp(t_recv)
+    if expect_heartbeat and wall_s >= 2.5 and counts.get("HEARTBEAT", 0) < wall_s / 1.5:
+        failures.append(f"HEARTBEAT: {counts.get('HEARTBEAT', 0)} in {wall_s:.1f} s, expected 1 Hz")
+
+    gaps = np.diff(np.sort(t_recv))
+    max_gap = float(gaps.max()) if gaps.size else math.inf
+    details["max_gap_s"] = max_gap
+    if max_gap > th.max_gap_s:
+        failures.append(f"the attitude stream stalled: {max_gap:.2f} s without ATTITUDE_QUATERNION")
+
+    # latency
+    t_write_of = np.full(log.sample_index.max() + 1, math.nan)
+    t_write_of[log.sample_index] = log.t_write_s  # a sample written twice keeps its last write
+    lat_ms = np.full(n_q, math.nan)
+    lat_ms[mapped] = (t_recv[mapped] - t_write_of[sample[mapped]]) * 1000.0
+    fin = np.isfinite(lat_ms)
+    latency = {"p50": float(np.percentile(lat_ms[fin], 50)) if fin.any() else None,
+               "p99": float(np.percentile(lat_ms[fin], 99)) if fin.any() else None}
+    if latency["p99"] is None or latency["p99"] > th.latency_p99_ms:
+        failures.append(f"latency p99 {latency['p99']} ms exceeds {th.latency_p99_ms:g} ms")
+
+    # lost samples over the window the emulator was asked to play
+    first = int(log.sample_index.min())
+    window = np.arange(first, len(t_rec))
+    msg_times = np.sort(t_rec[sample[mapped]])
+    allowance = 2.5 / rate_hz
+    nxt = np.searchsorted(msg_times, t_rec[window] - 1e-9)
+    wait = np.where(nxt < msg_times.size, msg_times[np.minimum(nxt, msg_times.size - 1)] - t_rec[window], math.inf)
+    lost = int(np.sum(wait > allowance))
+    # the tail: the last sample's attitude is always "in flight"; do not count the final allowance
+    lost -= int(np.sum((wait > allowance) & (t_rec[window] > t_rec[-1] - allowance)))
+    if lost > th.lost_fraction * window.size:
+        failures.append(f"{lost} of {window.size} samples lost (more than {th.lost_fraction:.0%})")
+
+    # attitude error
+    err = {"rmse": {"roll_pitch": None, "heading": None}, "max": {"roll_pitch": None, "heading": None}}
+    series: dict = {"t_rec_s": t_rec, "msg_t_s": np.full(n_q, math.nan), "q_est": q_est}
+    if recording.ref_quat_wxyz is None:
+        failures.append("the recording has no reference attitude: nothing to compare with")
+    else:
+        use = mapped.copy()
+        s_idx = np.where(mapped, sample, 0)
+        ref_body = body_reference(recording.ref_quat_wxyz[s_idx], recording.q_body_from_sensor)
+        use &= np.all(np.isfinite(ref_body), axis=1)
+        use &= t_rec[s_idx] >= warmup_s
+        if recording.movement is not None:
+            use &= recording.movement[s_idx]
+        series.update(msg_t_s=np.where(mapped, t_rec[s_idx], math.nan), ref_body=ref_body, use=use)
+        details["compared_messages"] = int(use.sum())
+        if use.sum() < th.min_compared:
+            failures.append(f"only {int(use.sum())} messages have a reference to compare with (need {th.min_compared})")
+        else:
+            incl, head, head_offset = attitude_errors(q_est[use], ref_body[use])
+            details["heading_offset_deg"] = head_offset
+            err = {"rmse": {"roll_pitch": float(np.sqrt(np.mean(incl**2))), "heading": float(np.sqrt(np.mean(head**2)))},
+                   "max": {"roll_pitch": float(incl.max()), "heading": float(head.max())}}
+            series.update(incl_err_deg=incl, head_err_deg=head, heading_offset_deg=head_offset)
+            for what, value, bound in (
+                ("roll/pitch RMSE", err["rmse"]["roll_pitch"], th.tilt_rmse_deg),
+                ("roll/pitch max", err["max"]["roll_pitch"], th.tilt_max_deg),
+                ("heading RMSE", err["rmse"]["heading"], th.heading_rmse_deg),
+                ("heading max", err["max"]["heading"], th.heading_max_deg),
+            ):
+                if value > bound:
+                    failures.append(f"{what} {value:.2f}° exceeds {bound:g}°")
+
+    details["thresholds"] = asdict(th)
+    return Comparison(counts, float(rate), latency, err, lost, not failures, failures, details, series)

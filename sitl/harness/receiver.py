@@ -1,0 +1,165 @@
+"""The MAVLink receiver that stands for the autopilot: a UDP socket on 127.0.0.1, pymavlink's parser.
+
+The daemon sends to ``udpout:127.0.0.1:PORT``; the receiver binds that port (what ``udpin:`` does in pymavlink)
+and stamps every datagram with ``time.monotonic()`` the moment ``recvfrom`` returns, before parsing, so that the
+latency measured against the emulator's write log (the same clock, CLOCK_MONOTONIC, shared by every process of
+the machine) includes no parsing time. Messages are decoded with pymavlink's ``common`` dialect in robust mode:
+messages of the project's own dialect that ``common`` does not know are counted by id, never fatal.
+
+Only what the harness uses is kept: ATTITUDE and ATTITUDE_QUATERNION as arrays, HEARTBEAT's system status,
+STATUSTEXT's texts, a count per message type, and lost datagrams from the MAVLink sequence number.
+"""
+from __future__ import annotations
+
+import logging
+import select
+import socket
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger(__name__)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Received:
+    """Everything the receiver kept, as plain lists (``arrays()`` turns the attitude into numpy)."""
+
+    counts: Counter = field(default_factory=Counter)
+    # ATTITUDE_QUATERNION rows: t_recv_s, time_boot_ms, w, x, y, z, p, q, r
+    att_quat: list = field(default_factory=list)
+    # ATTITUDE rows: t_recv_s, time_boot_ms, roll, pitch, yaw, p, q, r
+    att_euler: list = field(default_factory=list)
+    heartbeats: list = field(default_factory=list)  # (t_recv_s, system_status, type, autopilot)
+    statustexts: list = field(default_factory=list)  # (t_recv_s, severity, text)
+    first_recv_s: float | None = None
+    last_recv_s: float | None = None
+    lost_datagrams: int = 0
+    bad_data: int = 0
+
+    def quat_array(self) -> np.ndarray:
+        return np.asarray(self.att_quat, dtype=float).reshape(-1, 9)
+
+    def euler_array(self) -> np.ndarray:
+        return np.asarray(self.att_euler, dtype=float).reshape(-1, 8)
+
+
+class Receiver:
+    """Receives on ``127.0.0.1:port`` in a thread until ``stop()``; ``latest()`` is the newest attitude."""
+
+    def __init__(self, port: int | None = None, *, flip_roll_sign: bool = False):
+        self.port = port or free_udp_port()
+        # Fault injection for the tests: a receiver that reads roll with the wrong sign, as an autopilot
+        # integrating the bridge with a sign error would. Applied to what is stored and returned.
+        self.flip_roll_sign = flip_roll_sign
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            self._sock.bind(("127.0.0.1", self.port))
+        except OSError as exc:
+            raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+        self._lock = threading.Lock()
+        self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._last_seq: dict[tuple[int, int], int] = {}
+        self._stop = threading.Event()
+        self.data = Received()
+        self._thread = threading.Thread(target=self._loop, name="mavlink-receiver", daemon=True)
+        self.new_attitude = threading.Condition(self._lock)
+
+    @property
+    def url_for_sender(self) -> str:
+        return f"udpout:127.0.0.1:{self.port}"
+
+    def start(self) -> "Receiver":
+        self._thread.start()
+        return self
+
+    def stop(self) -> Received:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._sock.close()
+        return self.data
+
+    def latest(self) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """(t_recv_s, quat_wxyz, rates_rad_s) of the newest ATTITUDE_QUATERNION, or None before the first."""
+        with self._lock:
+            return self._latest
+
+    def _loop(self) -> None:
+        sock = self._sock
+        while not self._stop.is_set():
+            ready, _, _ = select.select([sock], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                datagram = sock.recv(65535)
+            except OSError:
+                return
+            t_recv = time.monotonic()
+            try:
+                messages = self._mav.parse_buffer(datagram) or []
+            except Exception as exc:  # a broken datagram must not end the receiver
+                log.warning("MAVLink receiver: undecodable datagram (%s)", exc)
+                self.data.bad_data += 1
+                continue
+            for msg in messages:
+                self._handle(t_recv, msg)
+
+    def _handle(self, t_recv: float, msg) -> None:
+        d = self.data
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            d.bad_data += 1
+            reason = getattr(msg, "reason", "")
+            if "unknown MAVLink message ID" in str(reason):
+                d.counts["UNKNOWN"] += 1
+            return
+        d.counts[kind] += 1
+        d.first_recv_s = t_recv if d.first_recv_s is None else d.first_recv_s
+        d.last_recv_s = t_recv
+        header = msg.get_header()
+        key = (header.srcSystem, header.srcComponent)
+        seq = header.seq
+        if key in self._last_seq:
+            d.lost_datagrams += (seq - self._last_seq[key] - 1) % 256
+        self._last_seq[key] = seq
+        if kind == "ATTITUDE_QUATERNION":
+            q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
+            rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
+            if self.flip_roll_sign:
+                # roll ↦ −roll with pitch and yaw kept is q ↦ (w, −x, y, −z)·… only for small angles; do it
+                # exactly through the Euler angles of the attitude.
+                from estimators import rotations as rot
+
+                rpy = np.asarray(rot.quat_to_euler(q), dtype=float)
+                q = np.asarray(rot.euler_to_quat(rpy * np.array([-1.0, 1.0, 1.0])), dtype=float)
+                rates = rates * np.array([-1.0, 1.0, 1.0])
+            with self.new_attitude:
+                d.att_quat.append((t_recv, msg.time_boot_ms, *q, *rates))
+                self._latest = (t_recv, q, rates)
+                self.new_attitude.notify_all()
+        elif kind == "ATTITUDE":
+            sign = -1.0 if self.flip_roll_sign else 1.0
+            d.att_euler.append(
+                (t_recv, msg.time_boot_ms, sign * msg.roll, msg.pitch, msg.yaw,
+                 sign * msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            )
+        elif kind == "HEARTBEAT":
+            d.heartbeats.append((t_recv, msg.system_status, msg.type, msg.autopilot))
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+            d.statustexts.append((t_recv, msg.severity, text.rstrip("\x00")))
+            log.info("daemon STATUSTEXT (severity %d): %s", msg.severity, text.rstrip("\x00"))

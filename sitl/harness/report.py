@@ -1,0 +1,113 @@
+"""The table the CLI prints, the JSON it writes, and the PNG plots of ``--report``.
+
+Only formatting: every figure comes from ``compare.Comparison`` or ``closed_loop.ClosedLoopResult``.
+matplotlib is imported only when plots are asked for, with the non-interactive Agg backend.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from estimators import rotations as rot
+
+
+def _fmt(value, unit: str = "", digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    return f"{value:.{digits}f}{unit}"
+
+
+def replay_table(name: str, cmp, *, speed: float, rate_hz: float) -> str:
+    err = cmp.attitude_error_deg
+    lines = [
+        f"acf-bridge sitl: {name}  (speed ×{speed:g}, requested {rate_hz:g} Hz)",
+        "",
+        "  messages received",
+    ]
+    for kind, count in cmp.messages.items():
+        lines.append(f"    {kind:<24}{count:>8}")
+    lines += [
+        "",
+        f"  {'rate (ATTITUDE_QUATERNION)':<34}{_fmt(cmp.rate_hz, ' Hz', 1)}",
+        f"  {'latency p50 / p99':<34}{_fmt(cmp.latency_ms['p50'], ' ms')} / {_fmt(cmp.latency_ms['p99'], ' ms')}",
+        f"  {'roll/pitch error RMSE / max':<34}{_fmt(err['rmse']['roll_pitch'], '°')} / {_fmt(err['max']['roll_pitch'], '°')}",
+        f"  {'heading error RMSE / max':<34}{_fmt(err['rmse']['heading'], '°')} / {_fmt(err['max']['heading'], '°')}",
+        f"  {'heading offset removed':<34}{_fmt(cmp.details.get('heading_offset_deg'), '°', 1)}",
+        f"  {'lost samples':<34}{cmp.lost_samples} of {cmp.details.get('window_samples', '?')}",
+        f"  {'lost datagrams (MAVLink seq)':<34}{cmp.details.get('lost_datagrams', 0)}",
+        f"  {'longest silence':<34}{_fmt(cmp.details.get('max_gap_s'), ' s', 3)}",
+    ]
+    events = cmp.details.get("events") or []
+    if events:
+        lines.append("")
+        lines.append("  events")
+        lines += [f"    {e}" for e in events]
+    lines.append("")
+    lines.append(verdict_line(cmp.passed, cmp.failures))
+    return "\n".join(lines)
+
+
+def verdict_line(passed: bool, failures: list[str]) -> str:
+    if passed:
+        return "PASS: every figure within its threshold"
+    return "FAIL: " + "; ".join(failures)
+
+
+def write_json(path: str | Path, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:
+    """attitude.png (roll, pitch, yaw of the daemon against the reference) and error.png; returns the paths."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    s = cmp.series
+    if "ref_body" not in s:
+        return []
+    plt = _pyplot()
+    t = s["msg_t_s"]
+    est = np.degrees(rot.quat_to_euler(s["q_est"]))
+    ref = np.degrees(rot.quat_to_euler(np.where(np.isfinite(s["ref_body"]), s["ref_body"], [1.0, 0, 0, 0])))
+    ref[~np.all(np.isfinite(s["ref_body"]), axis=1)] = np.nan
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7))
+    for i, label in enumerate(("roll", "pitch", "yaw")):
+        axes[i].plot(t, ref[:, i], lw=1.0, label="reference", color="k")
+        axes[i].plot(t, est[:, i], lw=0.8, label="daemon (MAVLink)", color="tab:red")
+        axes[i].set_ylabel(f"{label} (°)")
+        axes[i].grid(alpha=0.3)
+    axes[0].legend(loc="upper right")
+    axes[0].set_title(f"{name}: ATTITUDE_QUATERNION received against the reference (body, NED)")
+    axes[-1].set_xlabel("recording time (s)")
+    paths = [out / "attitude.png"]
+    fig.tight_layout()
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    if "incl_err_deg" in s:
+        use = s["use"]
+        fig, ax = plt.subplots(figsize=(10, 4))
+        ax.plot(t[use], s["incl_err_deg"], lw=0.8, label="roll/pitch (inclination)")
+        ax.plot(t[use], s["head_err_deg"], lw=0.8, label=f"heading (offset {s['heading_offset_deg']:.1f}° removed)")
+        ax.set_xlabel("recording time (s)")
+        ax.set_ylabel("error (°)")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right")
+        ax.set_title(f"{name}: attitude error")
+        fig.tight_layout()
+        paths.append(out / "error.png")
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+    return paths

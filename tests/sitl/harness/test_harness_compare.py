@@ -1,0 +1,81 @@
+"""The comparison on synthetic streams: the alignment finds the sample each message reflects, and each kind of
+breakage moves the figure that should catch it past its threshold."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from estimators import rotations as rot
+from sitl.harness.compare import WriteLog, compare
+from sitl.harness.receiver import Received
+
+RATE_SENSOR, RATE_OUT = 200.0, 50.0
+
+
+def _recording(duration_s=10.0):
+    t = np.arange(0.0, duration_s, 1.0 / RATE_SENSOR)
+    rpy = np.stack([0.5 * np.sin(1.3 * t), 0.3 * np.sin(0.7 * t + 1), 0.8 * np.sin(0.4 * t)], axis=1)
+    q_body = rot.euler_to_quat(rpy)
+    ref_sensor = rot.quat_mul(q_body, rot.MOUNTING_Z_UP)  # NED from sensor = NED from body ⊗ body from sensor
+    return SimpleNamespace(t_s=t, ref_quat_wxyz=ref_sensor, q_body_from_sensor=rot.MOUNTING_Z_UP,
+                           movement=None, name="synthetic"), q_body
+
+
+def _chain(rec, q_body, speed=2.0, latency_s=0.0012, stall=None, corrupt=None):
+    """What the real chain would produce: writes on a clock, the daemon stamping arrival, decimating."""
+    t_write = 100.0 + rec.t_s / speed
+    if stall is not None:  # the emulator stops writing at stall[0] (recording time) for stall[1] s of wall time
+        t_write = t_write + np.where(rec.t_s >= stall[0], stall[1], 0.0)
+    log = WriteLog(np.arange(rec.t_s.size), t_write)
+    received = Received()
+    step = int(RATE_SENSOR / RATE_OUT)
+    boot = 99.0
+    for k in range(0, rec.t_s.size, step):
+        q = q_body[k] if corrupt is None else corrupt(q_body[k])
+        t_arrive = t_write[k] + 0.0002
+        received.att_quat.append((t_write[k] + latency_s, int((t_arrive - boot) * 1000), *q, 0, 0, 0))
+        received.counts["ATTITUDE_QUATERNION"] += 1
+        received.counts["ATTITUDE"] += 1
+    received.counts["HEARTBEAT"] = int(rec.t_s[-1] / speed) + 1
+    return log, received
+
+
+def test_a_faithful_stream_passes_and_its_latency_is_measured():
+    rec, q = _recording()
+    log, received = _chain(rec, q)
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
+    assert cmp.passed, cmp.failures
+    assert cmp.details["alignment"]["clock"] == "daemon-clock"
+    assert cmp.latency_ms["p50"] == pytest.approx(1.2, abs=0.05)
+    assert cmp.attitude_error_deg["rmse"]["roll_pitch"] < 1e-3
+    assert cmp.lost_samples == 0 and cmp.rate_hz == pytest.approx(RATE_OUT, rel=0.01)
+
+
+def test_a_roll_sign_error_fails_on_roll_pitch():
+    rec, q = _recording()
+    flip = lambda qq: rot.euler_to_quat(rot.quat_to_euler(qq) * np.array([-1, 1, 1]))
+    log, received = _chain(rec, q, corrupt=flip)
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
+    assert not cmp.passed and any("roll/pitch" in f for f in cmp.failures)
+
+
+def test_a_frame_mix_up_fails():
+    rec, q = _recording()
+    log, received = _chain(rec, q, corrupt=lambda qq: rot.quat_mul(qq, rot.MOUNTING_Z_UP))
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
+    assert not cmp.passed and cmp.attitude_error_deg["max"]["roll_pitch"] > 90
+
+
+def test_a_stall_fails_on_the_silence_and_the_latency():
+    rec, q = _recording()
+    log, received = _chain(rec, q, stall=(5.0, 1.5))
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
+    assert not cmp.passed and any("stalled" in f for f in cmp.failures)
+
+
+def test_a_stream_that_stops_early_loses_the_rest_of_the_samples():
+    rec, q = _recording()
+    log, received = _chain(rec, q)
+    received.att_quat = received.att_quat[: len(received.att_quat) // 2]
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
+    assert not cmp.passed and cmp.lost_samples > 0.45 * rec.t_s.size
