@@ -1,0 +1,120 @@
+"""BROAD trials (Laidig et al., "BROAD — A Benchmark for Robust Inertial Orientation Estimation", Data 2021).
+
+Three containers hold the same arrays (the dataset's own layout, kept in ``../shared/data/broad`` as .npz):
+
+| name | shape | unit |
+|---|---|---|
+| ``imu_gyr`` | (N, 3) | rad/s, sensor frame (z up at rest) |
+| ``imu_acc`` | (N, 3) | m/s², sensor frame (+9.81 on the up axis at rest) |
+| ``imu_mag`` | (N, 3) | µT, sensor frame |
+| ``opt_quat`` | (N, 4) | w, x, y, z: sensor relative to **ENU** (optical reference, NaN where lost) |
+| ``opt_pos`` | (N, 3) | m (optional) |
+| ``movement`` | (N,) or (N, 1) | bool: the samples the benchmark's errors are computed on |
+| ``sampling_rate`` | scalar | Hz (285.714) |
+| ``info`` | str | the trial's description (optional) |
+
+- ``.npz``: one array per name.
+- ``.hdf5``: one dataset per array at the file's root; ``sampling_rate`` (and ``info``) as root attributes
+  (a root dataset of that name is accepted too).
+- ``.mat``: MATLAB variables of the same names (``scipy.io.loadmat``); ``movement`` is a column.
+
+The sensor has z up, so the mounting is ``MOUNTING_Z_UP``; ``opt_quat`` is converted to NED here.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat
+from sitl.loaders import Recording, RecordingError, require_keys
+
+REQUIRED = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate")
+HINT = (
+    "a BROAD trial needs imu_gyr, imu_acc, imu_mag, opt_quat, movement and sampling_rate "
+    "(see sitl/loaders/broad.py); for other data use the CSV columns of sitl/loaders/csvfile.py"
+)
+
+
+def _read_npz(path: Path) -> dict[str, Any]:
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def _read_hdf5(path: Path) -> dict[str, Any]:
+    import h5py
+
+    out: dict[str, Any] = {}
+    with h5py.File(path, "r") as f:
+        for key, item in f.items():
+            if isinstance(item, h5py.Dataset):
+                out[key] = item[()]
+        for key, value in f.attrs.items():
+            out.setdefault(key, value)
+    return out
+
+
+def _read_mat(path: Path) -> dict[str, Any]:
+    import scipy.io
+
+    data = scipy.io.loadmat(path)
+    return {k: v for k, v in data.items() if not k.startswith("__")}
+
+
+def _text(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bytes):
+        return value.decode("utf-8", "replace")
+    arr = np.asarray(value)
+    if arr.dtype.kind in "US":
+        flat = arr.ravel()
+        return "".join(v.decode() if isinstance(v, bytes) else str(v) for v in flat)
+    if arr.dtype == object and arr.size:
+        return _text(arr.ravel()[0])
+    return str(value)
+
+
+def load_broad(path: Path) -> Recording:
+    """Load one BROAD trial from .npz, .hdf5/.h5 or .mat."""
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npz":
+            data = _read_npz(path)
+        elif suffix in (".hdf5", ".h5"):
+            data = _read_hdf5(path)
+        else:
+            data = _read_mat(path)
+    except (OSError, ValueError) as exc:
+        raise RecordingError(f"{path}: cannot read as a BROAD {suffix} file ({exc}); is the file complete?") from exc
+    require_keys(data.keys(), REQUIRED, str(path), HINT)
+
+    rate_hz = float(np.asarray(data["sampling_rate"], dtype=np.float64).reshape(-1)[0])
+    if not np.isfinite(rate_hz) or rate_hz <= 0:
+        raise RecordingError(f"{path}: sampling_rate is {rate_hz!r}; it must be a positive rate in Hz")
+    gyr = np.asarray(data["imu_gyr"], dtype=np.float64)
+    n = gyr.shape[0] if gyr.ndim == 2 else -1
+    opt_quat = np.asarray(data["opt_quat"], dtype=np.float64)
+    if opt_quat.ndim != 2 or opt_quat.shape[1] != 4:
+        raise RecordingError(f"{path}: 'opt_quat' has shape {opt_quat.shape}; expected (N, 4) w, x, y, z")
+    meta: dict[str, Any] = {"format": "broad", "container": suffix.lstrip("."), "t0_s": 0.0}
+    info = _text(data.get("info"))
+    if info:
+        meta["info"] = info
+    if "opt_pos" in data:
+        meta["opt_pos_m"] = np.asarray(data["opt_pos"], dtype=np.float64)
+    return Recording(
+        name=path.stem,
+        t_s=np.arange(max(n, 0), dtype=np.float64) / rate_hz,
+        gyr_rad_s=gyr,
+        acc_m_s2=data["imu_acc"],
+        mag=data["imu_mag"],
+        mag_unit="uT",
+        q_body_from_sensor=MOUNTING_Z_UP,
+        # BROAD's reference is ENU; the one conversion to NED happens here.
+        ref_quat_wxyz=enu_to_ned_quat(opt_quat),
+        movement=np.asarray(data["movement"]).reshape(-1).astype(bool),
+        rate_hz=rate_hz,
+        meta=meta,
+    )
