@@ -7,6 +7,12 @@
   <version>3</version>
   <dialect>0</dialect>
   <enums>
+    <enum name="MAV_CMD">
+      <entry value="43100" name="MAV_CMD_ACF_RESET_ESTIMATOR" hasLocation="false" isDestination="false">
+        <description>Reset the acf-bridge's attitude estimator: it re-initialises from the next samples. Acknowledged with COMMAND_ACK.</description>
+        <param index="1">Reserved (0).</param>
+      </entry>
+    </enum>
     <enum name="ACF_OBSERVER_STATE">
       <description>State of the ACF's accelerometer-norm observer (Suh's test, thesis (5.2)-(5.5)).</description>
       <entry value="0" name="ACF_OBSERVER_STATE_UNINITIALISED">

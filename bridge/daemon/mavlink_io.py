@@ -1,0 +1,252 @@
+"""The MAVLink endpoints: several pymavlink connection strings at once, none of them fatal.
+
+Each endpoint (``udpout:HOST:PORT``, ``udpin:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, a serial
+device ``/dev/ttyAMA0`` or ``/dev/ttyAMA0,921600``) gets its own pymavlink ``MAVLink`` object from the
+project's dialect (own sequence numbers, own signing link id), and exposes a file descriptor for the daemon's
+``select``. An endpoint that cannot be opened or written is reported (log and, through the daemon,
+STATUSTEXT on the other links), retried every few seconds, and never stops the others.
+
+UDP writes go straight to the socket: pymavlink's ``mavudp.write`` swallows every error, and a refused or
+unroutable destination is exactly what the operator needs to hear about. ``udpout`` sockets are connected so
+that the kernel reports an ICMP port-unreachable as ``ECONNREFUSED`` on the next send or receive.
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import time
+from typing import Callable, Iterable
+
+log = logging.getLogger(__name__)
+
+RETRY_INTERVAL_S = 3.0
+ERROR_REPORT_INTERVAL_S = 30.0  # repeat "still failing" at most this often
+
+
+class Endpoint:
+    """One MAVLink link. ``write`` is what pymavlink's ``MAVLink.send`` calls with packed bytes."""
+
+    def __init__(self, url: str, dialect, system_id: int, component_id: int, baud: int = 57600,
+                 link_id: int = 1, on_report: Callable[[int, str], None] | None = None):
+        self.url = url
+        self.dialect = dialect
+        self.system_id = system_id
+        self.component_id = component_id
+        self.baud = baud
+        self.link_id = link_id
+        self.on_report = on_report or (lambda severity, text: None)
+        self.conn = None  # the pymavlink mavfile (transport)
+        self.mav = dialect.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.kind = url.split(":", 1)[0] if ":" in url and not url.startswith("/") else "serial"
+        self.next_retry_s = 0.0
+        self.sent = 0
+        self.send_errors = 0
+        self.received = 0
+        self._failing = False
+        self._last_error_report_s = 0.0
+        self._errors_since_report = 0
+        self._last_error = ""
+
+    # --- life ------------------------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self.conn is not None
+
+    def open(self, now_s: float) -> bool:
+        """Try to open the transport; on failure report it and schedule a retry."""
+        from pymavlink import mavutil
+
+        self.next_retry_s = now_s + RETRY_INTERVAL_S
+        try:
+            kwargs = dict(source_system=self.system_id, source_component=self.component_id)
+            if self.kind == "serial":
+                kwargs["baud"] = self.baud
+            if self.kind == "tcp":
+                kwargs["retries"] = 0
+            conn = mavutil.mavlink_connection(self.url, **kwargs)
+        except Exception as exc:  # pymavlink raises bare Exceptions, socket.error, SerialException...
+            self._report_failure(now_s, f"cannot open: {exc}")
+            return False
+        if self.kind == "udpout":
+            try:
+                addr = (socket.gethostbyname(conn.destination_addr[0]), conn.destination_addr[1])
+                conn.port.connect(addr)
+                conn.destination_addr = addr
+            except OSError as exc:
+                conn.close()
+                self._report_failure(now_s, f"cannot reach: {exc.strerror or exc}")
+                return False
+        self.conn = conn
+        if self._failing:
+            self._failing = False
+            self.on_report(5, f"MAVLink {self.url}: open again")
+        log.info("MAVLink endpoint %s open", self.url)
+        return True
+
+    def close(self) -> None:
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            except Exception:
+                pass
+            self.conn = None
+
+    def fileno(self) -> int | None:
+        if self.conn is None:
+            return None
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    # --- errors ----------------------------------------------------------------------------------------
+    def _report_failure(self, now_s: float, text: str) -> None:
+        self._errors_since_report += 1
+        self._last_error = text
+        if not self._failing:
+            self._failing = True
+            self._last_error_report_s = now_s
+            self._errors_since_report = 0
+            log.warning("MAVLink %s: %s (retrying every %.0f s; the other links carry on)",
+                        self.url, text, RETRY_INTERVAL_S)
+            self.on_report(4, f"MAVLink {self.url}: {text}")
+        elif now_s - self._last_error_report_s >= ERROR_REPORT_INTERVAL_S:
+            log.warning("MAVLink %s: still failing (%d errors in %.0f s, last: %s)", self.url,
+                        self._errors_since_report, now_s - self._last_error_report_s, text)
+            self._last_error_report_s = now_s
+            self._errors_since_report = 0
+
+    def _write_failed(self, exc: BaseException) -> None:
+        self.send_errors += 1
+        now_s = time.monotonic()
+        reason = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+        if self.kind in ("udpout", "udpin", "udp", "udpbcast"):
+            # A datagram socket stays usable after ECONNREFUSED / ENETUNREACH: keep it, keep sending.
+            self._report_failure(now_s, f"destination unreachable ({reason})")
+        else:
+            self._report_failure(now_s, f"write failed ({reason}); reopening")
+            self.close()
+
+    def note_success(self) -> None:
+        if self._failing and self.conn is not None:
+            self._failing = False
+            log.info("MAVLink %s: sending again", self.url)
+            self.on_report(5, f"MAVLink {self.url}: reachable again")
+
+    # --- I/O -------------------------------------------------------------------------------------------
+    def write(self, buf) -> int:
+        conn = self.conn
+        if conn is None:
+            return 0
+        try:
+            if self.kind == "udpout":
+                n = conn.port.send(buf)
+            elif self.kind in ("udpin", "udp") and getattr(conn, "udp_server", False):
+                n = 0
+                for address in list(conn.clients):
+                    n = conn.port.sendto(buf, address)
+            elif self.kind == "serial":
+                n = conn.port.write(bytes(buf))
+            else:
+                n = conn.write(buf)
+                if n is not None and n < 0:
+                    raise OSError(errno.EIO, "transport write failed")
+        except (OSError, Exception) as exc:  # serial.SerialException is an OSError subclass on pyserial 3
+            self._write_failed(exc)
+            return 0
+        self.sent += 1
+        if self._failing and self.kind == "udpout":
+            # a send that did not fail is no proof for UDP (ICMP arrives later); wait for a clean period
+            if time.monotonic() - self._last_error_report_s > 2 * RETRY_INTERVAL_S and self._errors_since_report == 0:
+                self.note_success()
+        return n or 0
+
+    def send(self, msg) -> None:
+        if self.conn is not None:
+            self.mav.send(msg)
+
+    def read_messages(self) -> list:
+        """Every complete message the transport has now (non-blocking)."""
+        conn = self.conn
+        if conn is None:
+            return []
+        out = []
+        for _ in range(64):  # bounded: one busy link cannot starve the sensor
+            try:
+                if self.kind in ("udpout", "udpin", "udp"):
+                    try:
+                        data, addr = conn.port.recvfrom(65535)
+                    except BlockingIOError:
+                        break
+                    if getattr(conn, "udp_server", False):
+                        conn.clients.add(addr)
+                        conn.clients_last_alive[addr] = time.time()
+                else:
+                    data = conn.recv(4096)
+            except OSError as exc:
+                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    break
+                self._write_failed(exc)
+                break
+            if not data:
+                break
+            if isinstance(data, str):
+                data = data.encode("latin-1")
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception as exc:  # a pymavlink MAVError on a garbled buffer: drop it, keep the link
+                log.debug("MAVLink %s: unparsable input dropped: %s", self.url, exc)
+                msgs = []
+            for m in msgs:
+                if m.get_type() != "BAD_DATA":
+                    out.append(m)
+            self.received += len(data)
+            if self.kind == "serial":
+                if len(data) < 4096:
+                    break
+        return out
+
+
+class Links:
+    """All endpoints; ``send`` packs a message for each open one."""
+
+    def __init__(self, urls: Iterable[str], dialect, system_id: int, component_id: int, baud: int = 57600,
+                 signing=None, on_report: Callable[[int, str], None] | None = None):
+        self.endpoints = [
+            Endpoint(url, dialect, system_id, component_id, baud=baud, link_id=i + 1, on_report=on_report)
+            for i, url in enumerate(urls)
+        ]
+        for ep in self.endpoints:
+            if signing is not None:
+                signing.apply(ep.mav, ep.link_id)
+
+    def open_due(self, now_s: float) -> None:
+        for ep in self.endpoints:
+            if ep.conn is None and now_s >= ep.next_retry_s:
+                ep.open(now_s)
+
+    def next_retry_s(self) -> float | None:
+        due = [ep.next_retry_s for ep in self.endpoints if ep.conn is None]
+        return min(due) if due else None
+
+    def send(self, msg) -> None:
+        for ep in self.endpoints:
+            if ep.conn is not None:
+                ep.mav.send(msg)
+
+    def fds(self) -> dict[int, Endpoint]:
+        out = {}
+        for ep in self.endpoints:
+            fd = ep.fileno()
+            if fd is not None:
+                out[fd] = ep
+        return out
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()
+
+
+def describe(urls: Iterable[str]) -> str:
+    return ", ".join(urls) or "(none)"
+
