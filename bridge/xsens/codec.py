@@ -113,7 +113,7 @@ class FrameParser:
                     break
                 length = (buf[i + 4] << 8) | buf[i + 5]
                 start = i + 6
-                if length > max_length:
+                if length > max_length or length < EXTENDED_LENGTH:  # an extended length is only used above 254
                     pos = i + 1
                     continue
             end = start + length  # index of the checksum byte
@@ -121,6 +121,13 @@ class FrameParser:
                 pos = i  # incomplete: wait for more bytes (the checksum decides later, never the length)
                 break
             if sum(buf[i + 1 : end + 1]) & 0xFF:
+                bad += 1
+                pos = i + 1
+                continue
+            if end + 1 < n and buf[end + 1] != PREAMBLE and self._hides_a_frame(buf, i + 1, end + 1, n):
+                # A checksum is one byte: a truncated frame's header followed by the next frames' bytes
+                # passes it once in 256. Frames are back to back on the wire, so a "frame" that is not
+                # followed by a preamble and contains a complete valid frame is that accident: skip it.
                 bad += 1
                 pos = i + 1
                 continue
@@ -135,6 +142,35 @@ class FrameParser:
         if pos:
             del buf[:pos]
         return out
+
+    def flush(self) -> list[Frame]:
+        """At the end of the input: give up on the pending candidate (its length lied, or it was cut) and
+        return the frames hidden behind it. Only for finite inputs; a live stream just keeps feeding."""
+        out: list[Frame] = []
+        while self._buf:
+            out += self.feed(b"")
+            if self._buf:
+                del self._buf[0]  # still counted in bytes_fed, so bytes_dropped counts it
+        return out
+
+    def _hides_a_frame(self, buf: bytearray, lo: int, hi: int, n: int) -> bool:
+        """Whether a valid frame starts at a preamble in ``buf[lo:hi]``."""
+        find = buf.find
+        want_bid = self._bid
+        j = find(_PREAMBLE_BYTE, lo, hi)
+        while j >= 0:
+            if j + 4 <= n and (want_bid is None or buf[j + 1] == want_bid):
+                length = buf[j + 3]
+                start = j + 4
+                if length == EXTENDED_LENGTH and j + 6 <= n:
+                    length = (buf[j + 4] << 8) | buf[j + 5]
+                    start = j + 6
+                end = start + length
+                if (length <= self.max_length and (start == j + 4 or length >= EXTENDED_LENGTH) and end < n
+                        and not sum(buf[j + 1 : end + 1]) & 0xFF):
+                    return True
+            j = find(_PREAMBLE_BYTE, j + 1, hi)
+        return False
 
     @property
     def bytes_dropped(self) -> int:
