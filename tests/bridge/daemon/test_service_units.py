@@ -1,0 +1,85 @@
+"""The pieces of the daemon that need no sensor: the unit, sd_notify, signing keys, the dialect."""
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+
+import pytest
+
+import mavlink_defs
+from bridge.daemon import service, signing
+from bridge.daemon.sdnotify import Notifier
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
+def test_systemd_analyze_verify_accepts_the_installed_unit(tmp_path):
+    unit = tmp_path / "acf-bridge.service"
+    cfg = tmp_path / "config.toml"
+    cfg.write_text('[device]\nport = "/dev/ttyUSB0"\n')
+    rc = subprocess.run([sys.executable, "-m", "bridge.cli", "install-service", "--output", str(unit),
+                         "--config", str(cfg)], capture_output=True, text=True, timeout=60)
+    assert rc.returncode == 0, rc.stderr
+    text = unit.read_text()
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "DynamicUser=yes",
+                 "SupplementaryGroups=dialout", "ProtectSystem=strict", "NoNewPrivileges=yes"):
+        assert line in text
+    assert f"{sys.executable} -m bridge.cli run --config {cfg}" in text
+    done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
+    # verify exits 0 even for unknown keys; any line about our file is a complaint
+    complaints = [l for l in (done.stdout + done.stderr).splitlines() if str(unit) in l or "acf-bridge" in l]
+    assert done.returncode == 0 and not complaints, done.stdout + done.stderr
+
+
+def test_sd_notify_datagrams_reach_the_socket(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.settimeout(2)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "3000000"})
+        assert n.watchdog_interval_s == 3.0
+        n.ready("up")
+        n.watchdog()
+        n.stopping()
+        got = [server.recv(4096).decode() for _ in range(3)]
+        assert got == ["READY=1\nSTATUS=up", "WATCHDOG=1", "STOPPING=1"]
+        n.close()
+    finally:
+        server.close()
+
+
+def test_sd_notify_is_silent_outside_systemd():
+    n = Notifier({})
+    assert not n.enabled and n.watchdog_interval_s is None
+    assert n.ready() is False
+
+
+def test_signing_key_file_hex_and_raw(tmp_path):
+    key = bytes(range(32))
+    (tmp_path / "hex.key").write_text(key.hex() + "\n")
+    (tmp_path / "raw.key").write_bytes(key)
+    (tmp_path / "short.key").write_text("abcd")
+    assert signing.load_key(tmp_path / "hex.key") == key
+    assert signing.load_key(tmp_path / "raw.key") == key
+    with pytest.raises(signing.SigningKeyError, match="64 hexadecimal digits"):
+        signing.load_key(tmp_path / "short.key")
+    with pytest.raises(signing.SigningKeyError, match="create it with"):
+        signing.load_key(tmp_path / "missing.key")
+
+
+def test_dialect_generated_with_acf_status_clear_of_common():
+    d = mavlink_defs.load()
+    from pymavlink.dialects.v20 import all as every_dialect
+
+    assert d.MAVLINK_MSG_ID_ACF_STATUS == mavlink_defs.ACF_STATUS_ID
+    assert mavlink_defs.ACF_STATUS_ID not in every_dialect.mavlink_map
+    assert d.MAVLINK_MSG_ID_ATTITUDE_QUATERNION == 31  # common.xml is included
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=200)
+    msg = d.MAVLink_acf_status_message(1234, 2, 1, 0.4, -1, [0.01, -0.02, 0.03], 100, 3, 1, 2)
+    back = mav.decode(bytearray(msg.pack(mav)))
+    assert back.get_type() == "ACF_STATUS" and back.observer_state == 2 and back.gimbal_branch == -1
+    assert back.gyro_bias == pytest.approx([0.01, -0.02, 0.03], abs=1e-7)
+    # never written into the package: generated into a cache directory
+    assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
