@@ -15,6 +15,9 @@ from sitl.evaluation.progress import Progress
 
 log = logging.getLogger(__name__)
 
+#: How long to wait for a Dask scheduler before giving up, s.
+CONNECT_TIMEOUT_S = 10.0
+
 
 def default_jobs() -> int:
     """The cores this process may use."""
@@ -65,7 +68,7 @@ def _run_dask(fn: Callable[[Any], Any], tasks: list[Any], address: str, label: s
         ) from exc
     log.info("running %d %s on the Dask scheduler at %s", len(tasks), label, address)
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
     except OSError as exc:
         raise RuntimeError(
             f"Dask scheduler {address}: cannot connect ({exc}) — start one with 'dask scheduler' and "
