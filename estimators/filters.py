@@ -29,9 +29,9 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import numba as nb
 import numpy as np
 
+from ._kernels import kernel
 from .design import TF, realise
 
 DT_REL_TOL = 1e-3  # relative change of dt that triggers a rediscretisation
@@ -65,10 +65,22 @@ class FilterBank:
         """Fresh (uninitialised) state arrays: x, previous input, Φ, Γ and the dt they were built for."""
         k, n = self.n_filters, self.n_states
         return {"x": np.zeros((k, n)), "u_prev": np.zeros(k), "phi": np.zeros((k, n, n)),
-                "gam": np.zeros((k, n)), "dt_disc": np.zeros(1)}
+                "gam": np.zeros((k, n)), "dt_disc": np.zeros(1), "tmp": np.zeros(n)}
+
+    # Flat packing into an estimator's coefficient and state arrays (estimators.base: one float64 array each).
+    def coeff_block(self) -> np.ndarray:
+        """``[K, N, A, B, C, D, −A⁻¹B]`` flattened: read back in a kernel with :func:`bank_coeff_views`."""
+        return np.concatenate([[self.n_filters, self.n_states], self.a.ravel(), self.b.ravel(), self.c.ravel(),
+                               self.d, self.xss.ravel()])
+
+    def state_size(self) -> int:
+        """Floats of state :func:`bank_state_views` expects: dt in use, Φ, Γ, x, previous input, scratch,
+        and the input and output vectors of a step."""
+        k, n = self.n_filters, self.n_states
+        return 1 + k * n * n + 2 * k * n + k + n + 2 * k
 
 
-@nb.njit(cache=True)
+@kernel
 def _solve_inplace(m: np.ndarray, r: np.ndarray) -> None:
     """Solve ``m·X = r`` for X (r overwritten, m destroyed) by Gauss-Jordan with partial pivoting."""
     n = m.shape[0]
@@ -100,7 +112,7 @@ def _solve_inplace(m: np.ndarray, r: np.ndarray) -> None:
                         r[i, j] -= f * r[col, j]
 
 
-@nb.njit(cache=True)
+@kernel
 def bank_set_dt(a: np.ndarray, b: np.ndarray, dt: float, phi: np.ndarray, gam: np.ndarray,
                 dt_disc: np.ndarray) -> None:
     """Trapezoidal Φ = (I − ½TA)⁻¹(I + ½TA), Γ = (I − ½TA)⁻¹·½TB for every filter, for interval ``dt``."""
@@ -123,7 +135,7 @@ def bank_set_dt(a: np.ndarray, b: np.ndarray, dt: float, phi: np.ndarray, gam: n
     dt_disc[0] = dt
 
 
-@nb.njit(cache=True)
+@kernel
 def bank_ensure_dt(a: np.ndarray, b: np.ndarray, dt: float, rel_tol: float, phi: np.ndarray, gam: np.ndarray,
                    dt_disc: np.ndarray) -> None:
     """Rediscretise when ``dt`` differs from the interval in use by more than ``rel_tol`` (relative)."""
@@ -131,7 +143,7 @@ def bank_ensure_dt(a: np.ndarray, b: np.ndarray, dt: float, rel_tol: float, phi:
         bank_set_dt(a, b, dt, phi, gam, dt_disc)
 
 
-@nb.njit(cache=True)
+@kernel
 def bank_reset(xss: np.ndarray, u0: np.ndarray, x: np.ndarray, u_prev: np.ndarray) -> None:
     """Start every filter at the steady state of the constant input ``u0`` (one value per filter)."""
     k, n = xss.shape[0], xss.shape[1]
@@ -141,7 +153,7 @@ def bank_reset(xss: np.ndarray, u0: np.ndarray, x: np.ndarray, u_prev: np.ndarra
         u_prev[f] = u0[f]
 
 
-@nb.njit(cache=True)
+@kernel
 def bank_shift(xss: np.ndarray, du: np.ndarray, x: np.ndarray, u_prev: np.ndarray) -> None:
     """Add the constant ``du`` to each filter's entire input history: output shifts by DC-gain·du."""
     k, n = xss.shape[0], xss.shape[1]
@@ -151,12 +163,11 @@ def bank_shift(xss: np.ndarray, du: np.ndarray, x: np.ndarray, u_prev: np.ndarra
         u_prev[f] += du[f]
 
 
-@nb.njit(cache=True)
+@kernel
 def bank_step(phi: np.ndarray, gam: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray,
-              u_prev: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
-    """One trapezoidal step of every filter with inputs ``u`` (K,): outputs into ``y`` (K,)."""
+              u_prev: np.ndarray, u: np.ndarray, y: np.ndarray, tmp: np.ndarray) -> None:
+    """One trapezoidal step of every filter with inputs ``u`` (K,): outputs into ``y`` (K,); ``tmp`` (N,) scratch."""
     k, n = c.shape[0], c.shape[1]
-    tmp = np.empty(n)
     for f in range(k):
         us = u_prev[f] + u[f]
         for i in range(n):
@@ -172,13 +183,52 @@ def bank_step(phi: np.ndarray, gam: np.ndarray, c: np.ndarray, d: np.ndarray, x:
         u_prev[f] = u[f]
 
 
-@nb.njit(cache=True)
+@kernel
+def bank_coeff_views(coeffs: np.ndarray, co: int):
+    """``(A, B, C, D, −A⁻¹B)`` views of a :meth:`FilterBank.coeff_block` stored at ``coeffs[co:]``."""
+    k = int(coeffs[co])
+    n = int(coeffs[co + 1])
+    p = co + 2
+    a = coeffs[p:p + k * n * n].reshape((k, n, n))
+    p += k * n * n
+    b = coeffs[p:p + k * n].reshape((k, n))
+    p += k * n
+    c = coeffs[p:p + k * n].reshape((k, n))
+    p += k * n
+    d = coeffs[p:p + k]
+    p += k
+    xss = coeffs[p:p + k * n].reshape((k, n))
+    return a, b, c, d, xss
+
+
+@kernel
+def bank_state_views(state: np.ndarray, so: int, k: int, n: int):
+    """``(dt_disc (1,), Φ, Γ, x, u_prev, tmp, u, y)`` views of a bank's state stored at ``state[so:]``."""
+    dt_disc = state[so:so + 1]
+    p = so + 1
+    phi = state[p:p + k * n * n].reshape((k, n, n))
+    p += k * n * n
+    gam = state[p:p + k * n].reshape((k, n))
+    p += k * n
+    x = state[p:p + k * n].reshape((k, n))
+    p += k * n
+    u_prev = state[p:p + k]
+    p += k
+    tmp = state[p:p + n]
+    p += n
+    u = state[p:p + k]
+    p += k
+    y = state[p:p + k]
+    return dt_disc, phi, gam, x, u_prev, tmp, u, y
+
+
+@kernel
 def wrap_pi(a: float) -> float:
     """An angle in [−π, π)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@nb.njit(cache=True)
+@kernel
 def unwrap_to(reference: float, angle: float) -> float:
     """``angle`` shifted by a multiple of 2π to lie within π of ``reference`` (continuous angles for filtering)."""
     return reference + wrap_pi(angle - reference)

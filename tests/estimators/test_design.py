@@ -124,7 +124,7 @@ def test_kernel_filter_bank_matches_scipy_lsim_and_starts_at_steady_state():
     y[0] = bank.c[0] @ st["x"][0] + bank.d[0] * u[0]
     out = np.zeros(1)
     for i in range(1, u.size):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u[i]]), out)
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u[i]]), out, st["tmp"])
         y[i] = out[0]
     assert y[0] == pytest.approx(u[0], abs=1e-12)   # steady state: DC gain 1, no start-up transient
     a, b, c, d = D.realise(att.f_low)
@@ -158,13 +158,13 @@ def test_shift_moves_output_by_the_offset():
     out_a, out_b = np.zeros(1), np.zeros(1)
     rng = np.random.default_rng(1)
     for u in rng.normal(size=200):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a)
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a, st["tmp"])
     shifted = {k: v.copy() for k, v in st.items()}
     F.bank_shift(bank.xss, np.array([0.7]), shifted["x"], shifted["u_prev"])
     for u in rng.normal(size=50):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a)
+        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a, st["tmp"])
         F.bank_step(shifted["phi"], shifted["gam"], bank.c, bank.d, shifted["x"], shifted["u_prev"],
-                    np.array([u + 0.7]), out_b)
+                    np.array([u + 0.7]), out_b, shifted["tmp"])
         assert out_b[0] - out_a[0] == pytest.approx(0.7, abs=1e-12)
 
 

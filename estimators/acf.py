@@ -1,0 +1,248 @@
+"""``acf``: the thesis's adaptive complementary filter (section 5.3), in error form on the rotation group.
+
+How the blocks are wired (Fig. 5.7 is not in the text; this is the reading of 5.3 and system.md), per sample:
+
+1. **Observer** (Suh's test, (5.3)–(5.5)). ``f = |‖a‖²/g² − 1|`` (5.3); while ``f > δ`` the sample is flagged
+   as externally accelerated. A dimensionless "measurement-noise ratio" ``r ≥ 1`` (the TSEKF's accelerometer
+   covariance over its nominal value) grows with the accelerometer residual while flagged,
+   ``r ← max(α₁ r + α₂ Δt ε, 1)`` (5.4), where ``ε = ‖a + R̂ᵀ g e_z‖ / g`` is the specific force not explained
+   by gravity at the PCF's attitude, in g; unflagged it decays to nominal, ``r ← 1 + α₁ (r − 1)`` (5.5; the
+   printed ``α₁ r + r_nom`` would settle at ``r_nom/(1 − α₁)``, not at the nominal the text describes).
+   ``α₁ = exp(−Δt/τ)`` so that the behaviour does not depend on the sample rate. Why: it is the thesis's own
+   observer, made rate-independent, and it measures *how much* the accelerometer is disturbed, not only
+   whether.
+2. **Adaptive state estimator**: Mahony's PCF (5.1) with the bias integrator (``estimators.pcf.pcf_core``,
+   reused, not copied) with the accelerometer's share of the correction weighted by ``1/r``: while the
+   observer flags external acceleration the accelerometer correction (and the bias integrator fed by it) is
+   cut back and the gyro carries the estimate; the heading keeps its correction from the magnetometer. Its
+   attitude ``q_P`` is the low-frequency attitude A, free of the external acceleration's high-frequency
+   content, at every orientation.
+3. **Compensated complementary filter** (chapter 4 with C', (4.1)–(4.7), (6.1)) in error form: ``q_G`` is
+   propagated with the PCF's bias-corrected gyro ``ω − b̂`` (a sound choice for G, system.md: the bias the
+   PCF learnt is removed before integrating); the small rotation between the low-frequency attitude and it,
+   ``e = Log(q_P ⊗ q_G⁻¹)`` (earth frame), is filtered per axis: north/east (tilt) with
+   ``F_AG = C'_AG·G_LA``, down (heading) with ``F_MG = C_MG·G_LM``; the output is ``Exp(F e + H ω_e) ⊗ q_G``.
+   For one axis this is exactly ``O' = C'(G_L A + G_H G) = G + F (A − G) + H Ġ`` (estimators.design), the
+   thesis's transfer functions; with ideal models ``H = 0`` and this is system.md's ``G + F (A − G)``.
+   **Non-ideal sensor models** (``sensor_models="thesis-mti"`` or a file) are honoured through ``H =
+   (C'(G_L + G_H) − 1)/s``, applied to the earth-frame rate ``ω_e = R(q_G) (ω − b̂)`` — the one term of the
+   per-angle chain that acts on G itself rather than on ``A − G``; it is exact for small errors about one
+   axis and an approximation (rates in the earth frame instead of Euler rates) when several axes move.
+   Note that the models describe the sensor-derived angles; A here is the PCF's attitude, which is already a
+   blend, so the models' correction is applied as the thesis did, on its assumption that A behaves like G_A.
+4. **Re-anchoring** every sample: ``q_G`` is moved onto the output and the F filters' input history is shifted
+   by the same rotation vector (``filters.bank_shift``). For one axis this leaves the output exactly unchanged
+   (superposition), and it keeps ``e`` at the size of one step's difference, so the per-axis linear filtering
+   is always in its small-error regime, ``Log`` never nears its ±π cut, and a body-frame gyro drift never turns
+   into a rotating earth-frame error. Hence no singularity and no seam: it stays bounded through any
+   orientation sequence (flips included).
+5. **The ±90° switch** (Fig. 4.4) belongs to the Euler chain (``acf-euler``); nothing here is singular there.
+   ``gimbal_branch`` reports ±1 while |pitch| is beyond ``switch_pitch_rad`` (where the Euler chain switches to
+   (2.16)), 0 otherwise.
+
+Bad input: dt ≤ 0 or not finite skips the sample; a non-finite or zero accelerometer or magnetometer sample
+skips that correction inside the PCF (and the observer holds); a non-finite gyro sample skips propagation.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .base import param
+from .cf import CFParams, DesignedEstimator
+from .design import design_from_params
+from .filters import (DT_REL_TOL, FilterBank, bank_coeff_views, bank_ensure_dt, bank_reset, bank_shift,
+                      bank_state_views, bank_step)
+from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
+
+kernel = K.kernel
+
+__all__ = ["ACF", "ACFParams", "observer_step"]
+
+
+@dataclass(frozen=True)
+class ACFParams(CFParams, PCF.Params):
+    """The PCF's parameters (same names and defaults as ``pcf``), the design's (as ``cf``), and the observer's."""
+
+    acc_norm_threshold: float = param(0.1, "δ of Suh's test (5.3): external acceleration is flagged while "
+                                           "|‖a‖²/g² − 1| > δ (dimensionless).", lo=0.0, hi=10.0)
+    observer_growth_1_s: float = param(100.0, "α₂ of (5.4): growth rate of the accelerometer noise ratio r per "
+                                              "second per g of unexplained specific force, while flagged.",
+                                       lo=0.0, hi=1e6)
+    observer_decay_s: float = param(0.5, "Time constant of the decay of r towards nominal (α₁ = exp(−Δt/τ) in "
+                                         "(5.4), (5.5)), s.", lo_open=True, lo=0.0, hi=1e3)
+    gravity_m_s2: float = param(9.81, "Magnitude of gravity used by the observer (5.3), m/s².", lo=1.0, hi=20.0)
+
+
+# --- coefficient layout ---------------------------------------------------------------------------------
+C_KP, C_KI, C_BMAX, C_WINDUP, C_DECL, C_DELTA, C_GROW, C_DECAY, C_G, C_SWITCH, C_DTTOL, C_BANK = range(12)
+
+# --- state layout after the header ----------------------------------------------------------------------
+S_REINIT = K.S_HEADER          # restart the filters at the next step (a design parameter changed)
+S_R = K.S_HEADER + 1           # observer: accelerometer noise ratio r ≥ 1 ((5.4), (5.5))
+S_DIST = K.S_HEADER + 2        # observer: 1.0 while (5.3) flags external acceleration
+S_EXT = K.S_HEADER + 3         # observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²
+S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
+S_QG = K.S_HEADER + 5          # 4: gyro-propagated reference attitude q_G
+S_PCF = K.S_HEADER + 9         # the PCF's own state (PCF_STATE_SIZE entries)
+S_BANK = S_PCF + PCF_STATE_SIZE
+
+
+def error_form_bank(design) -> FilterBank:
+    """[F_AG north, F_AG east, F_MG down, H_AG north, H_AG east, H_MG down] (None: H ≡ 0, ideal models)."""
+    att, head = design.chain_filters()
+    return FilterBank([att.f_low, att.f_low, head.f_low, att.h_rate, att.h_rate, head.h_rate])
+
+
+@kernel
+def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext):
+    """Suh's test (5.3) and the adapted noise ratio (5.4), (5.5); returns the accelerometer weight 1/r.
+
+    ``pcf`` is the PCF's state (its attitude before this sample's update gives the predicted gravity)."""
+    an = K.vec3_ok(acc)
+    if an == 0.0 or pcf[K.S_INIT] == 0.0:
+        state[s_dist] = 0.0
+        return 1.0 / state[s_r]
+    g = coeffs[C_G]
+    f = abs(an * an / (g * g) - 1.0)                                     # (5.3)
+    up = K.quat_rotate_inv(K.state_quat(pcf), (0.0, 0.0, g))             # R̂ᵀ g e_z: −(expected specific force)
+    ext = K.norm3((acc[0] + up[0], acc[1] + up[1], acc[2] + up[2]))
+    a1 = math.exp(-dt / coeffs[C_DECAY])
+    r = state[s_r]
+    if f > coeffs[C_DELTA]:
+        r = max(a1 * r + coeffs[C_GROW] * dt * ext / g, 1.0)            # (5.4)
+        state[s_dist] = 1.0
+    else:
+        r = 1.0 + a1 * (r - 1.0)                                         # (5.5), decaying to nominal
+        state[s_dist] = 0.0
+    state[s_r] = r
+    state[s_ext] = ext
+    return 1.0 / r
+
+
+@kernel
+def error_form_reset(state, coeffs, s_qg, so, co, q):
+    """q_G = q and every filter at rest (e = 0, ω_e = 0): the output starts at q with no transient."""
+    for i in range(4):
+        state[s_qg + i] = q[i]
+    a, b, c, d, xss = bank_coeff_views(coeffs, co)
+    k, n = d.shape[0], xss.shape[1]
+    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so, k, n)
+    for i in range(k):
+        u[i] = 0.0
+    bank_reset(xss, u, x, u_prev)
+    dt_disc[0] = 0.0
+
+
+@kernel
+def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_tol):
+    """One sample of the compensated filter in error form (module docstring, 3 and 4); returns the output."""
+    a, b, c, d, xss = bank_coeff_views(coeffs, co)
+    k, n = d.shape[0], xss.shape[1]
+    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so, k, n)
+    bank_ensure_dt(a, b, dt, dt_rel_tol, phi, gam, dt_disc)
+    qg = (state[s_qg], state[s_qg + 1], state[s_qg + 2], state[s_qg + 3])
+    if gyr_ok:
+        qg = K.quat_integrate(qg, w, dt)                                 # G: the bias-corrected gyro
+    we = K.quat_rotate(qg, w) if gyr_ok else (0.0, 0.0, 0.0)             # ω_e, earth frame
+    e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))                   # e = Log(q_A ⊗ q_G⁻¹)
+    u[0], u[1], u[2] = e[0], e[1], e[2]
+    u[3], u[4], u[5] = we[0], we[1], we[2]
+    bank_step(phi, gam, c, d, x, u_prev, u, y, tmp)
+    v = (y[0] + y[3], y[1] + y[4], y[2] + y[5])                          # F e + H ω_e
+    q_out = K.quat_normalize(K.quat_mul(K.quat_exp(v), qg))
+    # Re-anchor: q_G ← output, F's input history shifted by −v (its output drops by v, DC gain 1).
+    for i in range(3):
+        u[i] = -v[i]
+        u[i + 3] = 0.0
+    bank_shift(xss, u, x, u_prev)
+    for i in range(4):
+        state[s_qg + i] = q_out[i]
+    return q_out
+
+
+@kernel
+def _step(state, coeffs, gyr, acc, mag, dt, out):
+    if not (dt > 0.0 and math.isfinite(dt)):
+        K.write_output(state, out)
+        return
+    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
+    was_init = pcf[K.S_INIT] != 0.0
+    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT)
+    pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
+             gyr, acc, mag, dt)
+    if pcf[K.S_INIT] == 0.0:
+        K.write_output(state, out)
+        return
+    q_low = K.state_quat(pcf)
+    for i in range(3):
+        state[K.S_BIAS + i] = pcf[K.S_BIAS + i]
+    if not was_init or state[K.S_INIT] == 0.0:
+        error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, q_low)
+        state[K.S_INIT] = 1.0
+        K.set_state_quat(state, q_low)
+    else:
+        if state[S_REINIT] != 0.0:
+            error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, K.state_quat(state))
+        ok = K.gyro_ok(gyr, dt)
+        w = K.corrected_rates(state, gyr) if ok else (0.0, 0.0, 0.0)   # ω − b̂ with the PCF's b̂
+        q = error_form_step(state, coeffs, S_QG, S_BANK, C_BANK, q_low, w, ok, dt, coeffs[C_DTTOL])
+        K.set_state_quat(state, q)
+    state[S_REINIT] = 0.0
+    K.write_output(state, out)
+    p = out[K.O_EUL + 1]
+    state[S_BRANCH] = (1.0 if p > 0.0 else -1.0) if abs(p) >= coeffs[C_SWITCH] else 0.0
+
+
+@kernel
+def _batch(state, coeffs, gyr, acc, mag, dt, out):
+    for i in range(gyr.shape[0]):
+        _step(state, coeffs, gyr[i], acc[i], mag[i], dt[i], out[i])
+
+
+class ACF(DesignedEstimator):
+    """The adaptive complementary filter (5.3): observer-steered PCF feeding the compensated filters, in
+    error form on the rotation group (no singularity; the default estimator)."""
+
+    name = "acf"
+    Params = ACFParams
+    step_kernel = staticmethod(_step)
+    batch_kernel = staticmethod(_batch)
+
+    def _coefficients(self, p) -> np.ndarray:
+        self._bank_cache = error_form_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
+                                                              p.lowpass_corner_mag_rad_s, p.highpass_corner_rad_s))
+        head = [p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad,
+                p.acc_norm_threshold,
+                p.observer_growth_1_s, p.observer_decay_s, p.gravity_m_s2, p.switch_pitch_rad, DT_REL_TOL]
+        return np.concatenate([head, self._bank_cache.coeff_block()])
+
+    def pcf_params(self) -> PCF.Params:
+        """The parameters of this ACF's own PCF (for comparing with ``pcf`` alone)."""
+        import dataclasses
+        return PCF.Params(**{f.name: getattr(self.params, f.name) for f in dataclasses.fields(PCF.Params)})
+
+    def _state_size(self) -> int:
+        return S_BANK + self._bank_cache.state_size()
+
+    def _initial_state(self) -> np.ndarray:
+        s = super()._initial_state()
+        s[S_PCF + K.S_Q] = 1.0
+        s[S_R] = 1.0
+        s[S_QG] = 1.0
+        return s
+
+    def _on_set_attitude(self, state) -> None:
+        q = (state[0], state[1], state[2], state[3])
+        state[S_PCF:S_PCF + 4] = q
+        state[S_PCF + K.S_INIT] = 1.0
+        state[S_PCF + P_HEAD] = 1.0  # a forced attitude includes its heading
+        error_form_reset(state, self._coeffs, S_QG, S_BANK, C_BANK, q)
+
+    def _diagnostics(self, state) -> dict:
+        return {"observer_disturbed": bool(state[S_DIST]), "external_acceleration": float(state[S_EXT]),
+                "accelerometer_weight": float(1.0 / state[S_R]), "gimbal_branch": int(state[S_BRANCH]),
+                "pcf_quat_wxyz": tuple(float(v) for v in state[S_PCF:S_PCF + 4])}

@@ -1,0 +1,237 @@
+"""``cf``: the compensated complementary filter of chapter 4 alone, as an Euler-angle chain (Figs. 4.1, 4.4, 4.5).
+
+Per angle (roll and pitch on the attitude path, yaw on the heading path)::
+
+    A  = the low-frequency angle: (2.10), (2.11) from gravity, (2.5) from the field, and near ±90° pitch
+         (|θ| ≥ switch) the roll of (2.16) from gravity and field (Fig. 4.4's switch), on the branch nearest
+         the filter's previous roll; unwrapped (roll and yaw) so that a linear filter never sees the ±180° seam
+    G  = the gyro-integrated angle: (2.17) corrected, integrated by (2.18), unwrapped; the Euler-rate
+         Jacobian is evaluated at the filter's previous *output* roll and pitch (the best attitude at hand; G's
+         own drifting angles would mis-rotate the rates) and |cos θ| is floored (bounded tan θ and 1/cos θ)
+    O' = C'·(G_L·A + G_H·G) = F_low·A + F_high·G        (4.1)–(4.7), (6.1); filters from estimators.design
+
+``F_low = C'·G_L`` and ``F_high = C'·G_H`` are run as two state-space filters (Tustin, estimators.filters),
+started at the first sample's steady state (output = A at start, no transient) and rediscretised when dt
+changes. There is no bias estimator here: G_H's double zero at s = 0 rejects the ramp a constant gyro bias
+puts into G. Without a valid field (6D), or for an invalid accelerometer sample, the missing A is replaced
+by the previous output: with ideal models ``F_low + F_high = 1`` so O' then follows the gyro alone.
+
+The chain (``chain_reset``, ``chain_step``) is shared with ``acf-euler``, which feeds it the adaptive
+observer's attitude as A instead of the raw sensor angles.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .base import Estimator, param
+from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S, Design, design_from_params
+from .filters import (DT_REL_TOL, FilterBank, bank_coeff_views, bank_ensure_dt, bank_reset, bank_state_views,
+                      bank_step, unwrap_to)
+
+log = logging.getLogger(__name__)
+kernel = K.kernel
+
+# --- the Euler chain's state block (relative to its offset ``so``) ---------------------------------------
+CH_G = 0        # 3: integrated Euler angles G (2.18), unwrapped
+CH_A = 3        # 3: last low-frequency angles A, unwrapped
+CH_O = 6        # 3: last output O', unwrapped
+CH_BANK = 9     # the filter bank: [F_low roll, F_low pitch, F_low yaw, F_high roll, F_high pitch, F_high yaw]
+
+
+def euler_chain_bank(design: Design) -> FilterBank:
+    att, head = design.chain_filters()
+    return FilterBank([att.f_low, att.f_low, head.f_low, att.f_high, att.f_high, head.f_high])
+
+
+@kernel
+def chain_reset(state, coeffs, so, co, a0, a1, a2):
+    """Start the chain at the steady state of the angles ``a`` (unwrapped; output O' = a)."""
+    state[so + CH_G] = a0
+    state[so + CH_G + 1] = a1
+    state[so + CH_G + 2] = a2
+    state[so + CH_A] = a0
+    state[so + CH_A + 1] = a1
+    state[so + CH_A + 2] = a2
+    state[so + CH_O] = a0
+    state[so + CH_O + 1] = a1
+    state[so + CH_O + 2] = a2
+    chain_reinit(state, coeffs, so, co)
+
+
+@kernel
+def chain_reinit(state, coeffs, so, co):
+    """Restart the filters (after a change of design) so that the output stays at its last value:
+    F_low at the steady state of A ≡ O' and F_high at that of the current G (its DC gain is 0)."""
+    a, b, c, d, xss = bank_coeff_views(coeffs, co)
+    k, n = d.shape[0], xss.shape[1]
+    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so + CH_BANK, k, n)
+    for i in range(3):
+        state[so + CH_A + i] = state[so + CH_O + i]
+        u[i] = state[so + CH_O + i]
+        u[i + 3] = state[so + CH_G + i]
+    bank_reset(xss, u, x, u_prev)
+    dt_disc[0] = 0.0  # rediscretise at the next step
+
+
+@kernel
+def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, dt_rel_tol):
+    """One sample of the chain: A = ``a`` (wrapped angles; ignored where not ok), body rates ``w`` (None-free
+    3-tuple, already bias-corrected or raw), interval ``dt`` > 0. Returns the unwrapped output (roll, pitch, yaw)."""
+    ar, bb, c, d, xss = bank_coeff_views(coeffs, co)
+    k, n = d.shape[0], xss.shape[1]
+    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so + CH_BANK, k, n)
+    bank_ensure_dt(ar, bb, dt, dt_rel_tol, phi, gam, dt_disc)
+    o_roll, o_pitch = state[so + CH_O], state[so + CH_O + 1]
+    # (2.17), (2.18): G integrated with the Jacobian at the previous output, |cos θ| floored.
+    g = K.euler_step(state[so + CH_G], state[so + CH_G + 1], state[so + CH_G + 2], w[0], w[1], w[2], dt,
+                     cos_pitch_min)
+    # A unwrapped against its previous value; a missing A is replaced by the previous output.
+    if ok_att:
+        a_roll = unwrap_to(state[so + CH_A], a[0])
+        a_pitch = a[1]
+    else:
+        a_roll, a_pitch = o_roll, o_pitch
+    if ok_head:
+        a_yaw = unwrap_to(state[so + CH_A + 2], a[2])
+    else:
+        a_yaw = state[so + CH_O + 2]
+    state[so + CH_A] = a_roll
+    state[so + CH_A + 1] = a_pitch
+    state[so + CH_A + 2] = a_yaw
+    u[0] = a_roll
+    u[1] = a_pitch
+    u[2] = a_yaw
+    for i in range(3):
+        state[so + CH_G + i] = g[i]
+        u[3 + i] = g[i]
+    bank_step(phi, gam, c, d, x, u_prev, u, y, tmp)  # O' = F_low·A + F_high·G
+    for i in range(3):
+        state[so + CH_O + i] = y[i] + y[3 + i]
+    return state[so + CH_O], state[so + CH_O + 1], state[so + CH_O + 2]
+
+
+class DesignedEstimator(Estimator):
+    """Shared plumbing of the estimators that carry a filter bank from estimators.design (cf, acf, acf-euler):
+    the state size follows the design's filter order, and a parameter change that alters the design
+    restarts the filters without a jump in the output (the kernel sees ``S_REINIT``)."""
+
+    S_REINIT: int = K.S_HEADER       # state flag: restart the filters at the next step
+    FIXED_STATE: int = 1              # entries of the subclass's own state before the bank block(s)
+
+    def _state_size(self) -> int:
+        raise NotImplementedError
+
+    def _initial_state(self) -> np.ndarray:
+        s = np.zeros(self._state_size())
+        s[K.S_Q] = 1.0
+        return s
+
+    def set_param(self, name, value) -> None:
+        size = self._state_size()
+        super().set_param(name, value)
+        if self._state_size() != size:
+            log.info("%s: %s changed the filter order; restarting (re-aligns at the next sample)",
+                     type(self).__name__, name)
+            self.reset()
+        else:
+            self._state[self.S_REINIT] = 1.0
+
+
+@dataclass(frozen=True)
+class CFParams:
+    sensor_models: str = param("ideal", "Sensor models of chapter 3: 'ideal', 'thesis-mti', or the path of a "
+                               "sensor-models file (.toml/.json, see estimators.design).")
+    lowpass_corner_rad_s: float = param(THESIS_LOWPASS_CORNER_RAD_S, "Corner of the attitude low-pass G_LA "
+                                        "(4.1), rad/s.", lo=0.01, hi=100.0)
+    lowpass_corner_mag_rad_s: float = param(THESIS_LOWPASS_CORNER_RAD_S, "Corner of the heading low-pass G_LM "
+                                            "(4.4), rad/s.", lo=0.01, hi=100.0)
+    highpass_corner_rad_s: float = param(THESIS_HIGHPASS_CORNER_RAD_S, "Corner of the high-pass G_H (4.2), "
+                                         "rad/s.", lo=0.001, hi=100.0)
+    declination_rad: float = param(0.0, "Magnetic declination added to the magnetometer heading (2.5), rad, "
+                                   "east positive.", lo=-math.pi, hi=math.pi)
+    switch_pitch_rad: float = param(math.radians(80.0), "|pitch| above which roll comes from gravity and field "
+                                    "(2.16) instead of gravity alone (2.11) (Fig. 4.4), rad.", lo=0.1,
+                                    hi=math.pi / 2)
+    cos_pitch_min: float = param(0.02, "Floor of |cos θ| in the Euler-rate kinematics (2.17): bounds tan θ and "
+                                 "1/cos θ near ±90° pitch.", lo=1e-4, hi=0.5)
+
+
+# coefficient layout
+C_DECL, C_SWITCH, C_COSMIN, C_DTTOL, C_BANK = 0, 1, 2, 3, 4
+# state layout after the header: reinit flag, gimbal branch, then the chain block
+S_REINIT = K.S_HEADER
+S_BRANCH = K.S_HEADER + 1
+S_CHAIN = K.S_HEADER + 2
+
+
+@kernel
+def _step(state, coeffs, gyr, acc, mag, dt, out):
+    if not (dt > 0.0 and math.isfinite(dt)):
+        K.write_output(state, out)  # no interval: nothing can be propagated or filtered
+        return
+    so, co = S_CHAIN, C_BANK
+    if state[K.S_INIT] != 0.0:
+        roll_ref = K.wrap_pi(state[so + CH_O])
+    else:
+        roll_ref = 0.0
+    roll, pitch, yaw, branch, ok_acc, ok_mag = K.accmag_euler(acc, mag, coeffs[C_DECL], coeffs[C_SWITCH],
+                                                              roll_ref, state[K.S_INIT] != 0.0)
+    if state[K.S_INIT] == 0.0:
+        if not ok_acc:
+            K.write_output(state, out)
+            return
+        chain_reset(state, coeffs, so, co, roll, pitch, yaw)
+        state[K.S_INIT] = 1.0
+    elif state[S_REINIT] != 0.0:
+        chain_reinit(state, coeffs, so, co)
+    state[S_REINIT] = 0.0
+    if K.gyro_ok(gyr, dt):
+        w = K.corrected_rates(state, gyr)  # no bias estimate in cf: the raw rates (b̂ = 0)
+    else:
+        w = (0.0, 0.0, 0.0)  # a bad gyro sample: no propagation (rates held for the output)
+    o = chain_step(state, coeffs, so, co, (roll, pitch, yaw), ok_acc, ok_mag, w, dt, coeffs[C_COSMIN],
+                   coeffs[C_DTTOL])
+    state[S_BRANCH] = (1.0 if pitch > 0.0 else -1.0) if (branch != 0 and ok_acc) else 0.0
+    K.set_state_quat(state, K.euler_to_quat(o[0], o[1], o[2]))
+    K.write_output(state, out)
+
+
+@kernel
+def _batch(state, coeffs, gyr, acc, mag, dt, out):
+    for i in range(gyr.shape[0]):
+        _step(state, coeffs, gyr[i], acc[i], mag[i], dt[i], out[i])
+
+
+class CF(DesignedEstimator):
+    """The compensated complementary filter alone (chapter 4), as the Euler chain of Figs. 4.1, 4.4, 4.5."""
+
+    name = "cf"
+    Params = CFParams
+    step_kernel = staticmethod(_step)
+    batch_kernel = staticmethod(_batch)
+
+    def _bank(self, p) -> FilterBank:
+        return euler_chain_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
+                                                   p.lowpass_corner_mag_rad_s, p.highpass_corner_rad_s))
+
+    def _coefficients(self, p) -> np.ndarray:
+        self._bank_cache = self._bank(p)
+        return np.concatenate([[p.declination_rad, p.switch_pitch_rad, p.cos_pitch_min, DT_REL_TOL],
+                               self._bank_cache.coeff_block()])
+
+    def _state_size(self) -> int:
+        return S_CHAIN + CH_BANK + self._bank_cache.state_size()
+
+    def _on_set_attitude(self, state) -> None:
+        e = K.quat_to_euler((state[0], state[1], state[2], state[3]))
+        chain_reset(state, self._coeffs, S_CHAIN, C_BANK, e[0], e[1], e[2])
+
+    def _diagnostics(self, state) -> dict:
+        return {"gimbal_branch": int(state[S_BRANCH]), "observer_disturbed": False,
+                "external_acceleration": 0.0}
