@@ -1,0 +1,69 @@
+"""``acf-bridge identify``: fit chapter 3's sensor models from a sine-sweep recording with a reference.
+
+    acf-bridge identify INPUT [--reference recording|ENCODER.csv] [--axis roll|pitch|yaw]
+                        [--out sensor-models.toml] [--base FILE] [--plot DIR] [--json OUT]
+
+INPUT is any recording ``sitl.loaders.load`` reads (.bin, .csv, .npz, ``scenario:...``). The reference is the
+recording's own reference orientation (``recording``, the default) or a rotary-table encoder log
+``t_s,angle_deg`` on the recording's clock. The written file is the sensor-models format of
+``estimators.design``: pass it to ``acf-bridge design --sensor-models FILE`` and to the daemon.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT", help="the sweep recording (a path or scenario:NAME?k=v)")
+    parser.add_argument("--reference", default="recording", metavar="recording|CSV",
+                        help="the true angle: the recording's reference orientation (default) or an encoder log "
+                        "CSV with columns t_s,angle_deg")
+    parser.add_argument("--axis", choices=("roll", "pitch", "yaw"),
+                        help="the swept axis (default: the reference's most moving axis)")
+    parser.add_argument("--out", type=Path, default=Path("sensor-models.toml"), metavar="FILE",
+                        help="the sensor-models file to write (.toml or .json; default sensor-models.toml)")
+    parser.add_argument("--base", metavar="FILE",
+                        help="start from these sensor models (a file or preset) and replace only the identified paths")
+    parser.add_argument("--segment-s", type=float, default=20.0,
+                        help="Welch segment length, s (longer resolves lower frequencies; default 20)")
+    parser.add_argument("--min-coherence", type=float, default=0.9,
+                        help="use only frequencies with at least this coherence (default 0.9)")
+    parser.add_argument("--plot", type=Path, metavar="DIR", help="write measured-vs-fit Bode plots here")
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the measured responses and fits as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from estimators import design
+    from sitl.evaluation import identify
+    from sitl.loaders import load
+
+    recording = load(args.input)
+    reference = None
+    if args.reference != "recording":
+        if args.axis is None:
+            raise ValueError("--reference CSV gives one angle: say which with --axis roll|pitch|yaw")
+        reference = identify.read_reference_csv(Path(args.reference), recording.t_s)
+    results = identify.identify(recording, axis=args.axis, reference_rad=reference,
+                                segment_s=args.segment_s, min_coherence=args.min_coherence)
+    base = design.load_sensor_models(args.base) if args.base else None
+    models = identify.sensor_models(results, base=base, name=Path(args.out).stem)
+    design.Design(models=models)  # the design must accept what we write (DC gains, stable compensators)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    design.save_sensor_models(models, args.out)
+    print(identify.format_results(results))
+    print(f"wrote {args.out}: use it with 'acf-bridge design --sensor-models {args.out}'")
+    doc = identify.as_json(results)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    if args.plot:
+        from sitl.evaluation import report
+
+        for path in report.identify_plot(doc, args.plot):
+            log.info("wrote %s", path)
+    return 0
