@@ -271,6 +271,10 @@ def roll_from_gravity_and_field(g, m, roll_ref):
         return roll_ref, False
     c_xy, c_xz = x[1], x[2]
     c_yy, c_yz = y[1], y[2]
+    # |(2.15) left sides| are 1 − sinθ and 1 + sinθ: at exactly ±90° one of A, B is 0/0, the gimbal lock,
+    # where roll and yaw are not separable; keep the reference roll then ((2.5) supplies the yaw).
+    if math.hypot(c_yz + c_xy, c_xz - c_yy) < 1e-9 or math.hypot(c_yz - c_xy, c_xz + c_yy) < 1e-9:
+        return roll_ref, True
     a = math.atan2(-(c_yz + c_xy), -(c_xz - c_yy))
     b = math.atan2(c_yz - c_xy, c_xz + c_yy)
     roll = 0.5 * (a - b)
@@ -336,6 +340,21 @@ def accmag_quat(acc, mag, declination_rad):
     if declination_rad != 0.0:
         q = quat_mul((math.cos(0.5 * declination_rad), 0.0, 0.0, math.sin(0.5 * declination_rad)), q)
     return q, True, True
+
+
+@kernel
+def heading_error(q, m_unit, declination_rad):
+    """Heading error ``δψ`` (rad) of the attitude ``q`` against the unit field ``m_unit`` (body).
+
+    The field seen in the estimated earth frame, ``R(q) m``, points at azimuth ``az``; the true field points
+    at the declination, so rotating the estimate by ``δψ = declination − az`` about the earth vertical
+    (body vector ``R(q)ᵀ e_z``) aligns them. Tilt errors do not enter. Returns ``(δψ, ok)``; ``ok`` False
+    when the field is too close to vertical to carry a heading.
+    """
+    me = quat_rotate(q, m_unit)
+    if me[0] * me[0] + me[1] * me[1] < 0.05 * 0.05:
+        return 0.0, False
+    return wrap_pi(declination_rad - math.atan2(me[1], me[0])), True
 
 
 # --- (2.17), (2.18): Euler-rate kinematics -----------------------------------------------------------

@@ -1,0 +1,337 @@
+"""Suh's two-step extended Kalman filter (thesis (5.2)–(5.7)) with the adaptive accelerometer covariance.
+
+Structure per sample, as the thesis orders it (Fig. 5.4):
+
+1. (5.2) first measurement update, with the gyroscope: ``z₂ = ω + b + v₂`` (``C₂ = [0 I I]``, ``R₂ = σ_g² I``);
+2. (5.3) the observer ``f = |a_x² + a_y² + a_z² − 1| > δ`` (accelerometer in g) flags external acceleration;
+3. (5.4) while flagged, ``r_k = max(α₁ r_{k−1} + α₂ e², r_nom)`` per axis, with ``e = z₁ − C₁ x̂_{k,g}`` the
+   accelerometer residual after step 1 (squared, so that it has the units of a variance);
+   (5.5) otherwise ``r_k = α₁ r_{k−1} + (1 − α₁) r_nom``: a decay towards the nominal. The printed
+   ``α₁ r_{k−1} + r_nom`` would settle at ``r_nom/(1 − α₁)``, not at the nominal the text describes;
+4. (5.6) second measurement update, with the accelerometer: ``z₁ = f/g₀ = −R(q)ᵀ e_z + v₁`` with covariance
+   ``R₁ = diag(r_k)``, Joseph-form covariance update as printed;
+5. (5.7) time update ``x̂⁻_{k+1} = Φ_k x̂_k``, ``P⁻ = Φ P Φᵀ + Q``.
+
+Our kernel receives each sample with the interval since the previous one, so it runs the time update (5.7)
+for that interval first and then steps 1–4 with the new measurements: the same sequence, shifted by one.
+
+Realisation. The state is the attitude quaternion ``q``, the body rate ``ω`` and the gyro bias ``b``; the
+filter runs on the 9-dimensional error ``δx = (δθ, δω, δb)`` with ``q_true = q ⊗ Exp(δθ)`` (a
+multiplicative EKF, so the quaternion stays unit and every orientation is covered). Linearisations:
+``∂(−R(q ⊗ Exp δθ)ᵀ e_z)/∂δθ = −[ĝ]×`` with ``ĝ = R(q)ᵀ e_z``; ``Φ = [[Exp(ωΔt)ᵀ, Δt I, 0], [0, I, 0],
+[0, 0, I]]``; ``Q = diag(0, σ_α² Δt I, σ_b² Δt I)`` (a random-walk body rate of angular-acceleration
+density σ_α, a random-walk bias). Measurements with diagonal covariance are processed one axis at a time
+(equal to the joint update for a fixed linearisation point) and injected at once.
+
+The thesis's filter has no magnetometer; heading here gets a third, scalar update from the field,
+``δψ = ĝᵀ δθ`` with the measured ``δψ`` of ``_kernels.heading_error`` (tilt-independent: a disturbed field
+moves only the heading). Without a field the filter runs in 6D.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from ._kernels import kernel
+from .base import Estimator, param
+
+__all__ = ["TSEKF"]
+
+NX = 9
+T_P = K.S_HEADER                # state[T_P : T_P + 81]: error covariance P (row-major)
+T_W = T_P + NX * NX             # estimated body rate ω̂, rad/s (3)
+T_R = T_W + 3                   # adaptive accelerometer variances r_k, g² (3)
+T_DIST = T_R + 3                # 1.0 while the observer (5.3) flags external acceleration
+T_F = T_DIST + 1                # f of (5.3), g²
+T_HEAD = T_F + 1                # 1.0 once the heading is aligned from the field
+T_SCR = T_HEAD + 1              # scratch: P·hᵀ, (I − k h) P hᵀ, k, h (4 × 9), overwritten at each update
+T_H = T_SCR + 3 * NX            # the measurement row h of the scalar update in progress
+TSEKF_STATE_SIZE = T_SCR + 4 * NX
+
+# coefficient layout
+C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL = range(13)
+
+
+@kernel
+def _reset_covariance(state, coeffs):
+    for i in range(NX * NX):
+        state[T_P + i] = 0.0
+    for i in range(3):
+        state[T_P + i * (NX + 1)] = coeffs[C_P0T] ** 2
+        state[T_P + (3 + i) * (NX + 1)] = coeffs[C_SG] ** 2
+        state[T_P + (6 + i) * (NX + 1)] = coeffs[C_P0B] ** 2
+
+
+@kernel
+def _inject(state, dx0, dx1, dx2, dx3, dx4, dx5, dx6, dx7, dx8, bias_max):
+    """Fold an error estimate into the nominal state (q ⊗ Exp(δθ), ω + δω, b + δb)."""
+    q = K.quat_normalize(K.quat_mul(K.state_quat(state), K.quat_exp((dx0, dx1, dx2))))
+    K.set_state_quat(state, q)
+    state[T_W] += dx3
+    state[T_W + 1] += dx4
+    state[T_W + 2] += dx5
+    state[K.S_BIAS] = min(max(state[K.S_BIAS] + dx6, -bias_max), bias_max)
+    state[K.S_BIAS + 1] = min(max(state[K.S_BIAS + 1] + dx7, -bias_max), bias_max)
+    state[K.S_BIAS + 2] = min(max(state[K.S_BIAS + 2] + dx8, -bias_max), bias_max)
+
+
+@kernel
+def _set_h(state, i0, v0, i1, v1, i2, v2):
+    """The measurement row h (at T_H): zero but for up to three entries (index −1: unused)."""
+    for j in range(NX):
+        state[T_H + j] = 0.0
+    if i0 >= 0:
+        state[T_H + i0] = v0
+    if i1 >= 0:
+        state[T_H + i1] = v1
+    if i2 >= 0:
+        state[T_H + i2] = v2
+
+
+@kernel
+def _scalar_update(state, r, innov, bias_max):
+    """One scalar measurement ``innov = z − h x`` (h at T_H) of variance ``r``: gain, Joseph-form P
+    (5.2)/(5.6), inject."""
+    h = state[T_H:T_H + NX]
+    ph = T_SCR
+    ah = T_SCR + NX
+    kk = T_SCR + 2 * NX
+    for i in range(NX):
+        s = 0.0
+        for j in range(NX):
+            s += state[T_P + i * NX + j] * h[j]
+        state[ph + i] = s
+    s = r
+    for i in range(NX):
+        s += h[i] * state[ph + i]
+    if not (s > 0.0) or not math.isfinite(s) or not math.isfinite(innov):
+        return
+    for i in range(NX):
+        state[kk + i] = state[ph + i] / s
+    # Joseph form: P ← (I − k h) P (I − k h)ᵀ + r k kᵀ, as A = P − k (hP), then A − (A hᵀ) kᵀ + r k kᵀ.
+    for i in range(NX):
+        for j in range(NX):
+            state[T_P + i * NX + j] -= state[kk + i] * state[ph + j]
+    for i in range(NX):
+        s2 = 0.0
+        for j in range(NX):
+            s2 += state[T_P + i * NX + j] * h[j]
+        state[ah + i] = s2
+    for i in range(NX):
+        for j in range(NX):
+            state[T_P + i * NX + j] += -state[ah + i] * state[kk + j] + r * state[kk + i] * state[kk + j]
+    _inject(state, state[kk] * innov, state[kk + 1] * innov, state[kk + 2] * innov, state[kk + 3] * innov,
+            state[kk + 4] * innov, state[kk + 5] * innov, state[kk + 6] * innov, state[kk + 7] * innov,
+            state[kk + 8] * innov, bias_max)
+
+
+@kernel
+def _covariance_ok(state):
+    for i in range(NX):
+        d = state[T_P + i * (NX + 1)]
+        if not (d >= 0.0) or not math.isfinite(d):
+            return False
+    for i in range(NX * NX):
+        if not math.isfinite(state[T_P + i]):
+            return False
+    return True
+
+
+@kernel
+def _time_update(state, coeffs, dt):
+    """(5.7): q ← q ⊗ Exp(ω̂ Δt); P ← Φ P Φᵀ + Q with the block Φ of the module docstring."""
+    w = (state[T_W], state[T_W + 1], state[T_W + 2])
+    dq = K.quat_exp(K.scale3(w, dt))
+    K.set_state_quat(state, K.quat_normalize(K.quat_mul(K.state_quat(state), dq)))
+    # E = Exp(ωΔt)ᵀ, by rows: row i of R(dq)ᵀ is column i of R(dq), R(dq) e_i.
+    e0 = K.quat_rotate(dq, (1.0, 0.0, 0.0))  # columns of R(dq) = rows of R(dq)ᵀ
+    e1 = K.quat_rotate(dq, (0.0, 1.0, 0.0))
+    e2 = K.quat_rotate(dq, (0.0, 0.0, 1.0))
+    # M = Φ P (rows 0..2 mix, rows 3..8 unchanged), then P = M Φᵀ (columns likewise) + Q.
+    for j in range(NX):
+        p0 = state[T_P + 0 * NX + j]
+        p1 = state[T_P + 1 * NX + j]
+        p2 = state[T_P + 2 * NX + j]
+        a0 = e0[0] * p0 + e0[1] * p1 + e0[2] * p2 + dt * state[T_P + 3 * NX + j]
+        a1 = e1[0] * p0 + e1[1] * p1 + e1[2] * p2 + dt * state[T_P + 4 * NX + j]
+        a2 = e2[0] * p0 + e2[1] * p1 + e2[2] * p2 + dt * state[T_P + 5 * NX + j]
+        state[T_P + 0 * NX + j] = a0
+        state[T_P + 1 * NX + j] = a1
+        state[T_P + 2 * NX + j] = a2
+    for i in range(NX):
+        p0 = state[T_P + i * NX + 0]
+        p1 = state[T_P + i * NX + 1]
+        p2 = state[T_P + i * NX + 2]
+        state[T_P + i * NX + 0] = e0[0] * p0 + e0[1] * p1 + e0[2] * p2 + dt * state[T_P + i * NX + 3]
+        state[T_P + i * NX + 1] = e1[0] * p0 + e1[1] * p1 + e1[2] * p2 + dt * state[T_P + i * NX + 4]
+        state[T_P + i * NX + 2] = e2[0] * p0 + e2[1] * p1 + e2[2] * p2 + dt * state[T_P + i * NX + 5]
+    qa = coeffs[C_SA] ** 2 * dt
+    qb = coeffs[C_SB] ** 2 * dt
+    for i in range(3):
+        state[T_P + (3 + i) * (NX + 1)] += qa
+        state[T_P + (6 + i) * (NX + 1)] += qb
+    # keep P exactly symmetric
+    for i in range(NX):
+        for j in range(i + 1, NX):
+            m = 0.5 * (state[T_P + i * NX + j] + state[T_P + j * NX + i])
+            state[T_P + i * NX + j] = m
+            state[T_P + j * NX + i] = m
+
+
+@kernel
+def _step(state, coeffs, gyr, acc, mag, dt, out):
+    bmax = coeffs[C_BMAX]
+    an = K.vec3_ok(acc)
+    mn = K.vec3_ok(mag)
+    gyr_ok = K.gyro_ok(gyr, 1.0)
+    if state[K.S_INIT] == 0.0:
+        if K.align(state, acc, mag, coeffs[C_DECL]):
+            state[T_HEAD] = 1.0 if mn > 0.0 else 0.0
+            _reset_covariance(state, coeffs)
+            for i in range(3):
+                state[T_W + i] = gyr[i] if gyr_ok else 0.0
+                state[T_R + i] = coeffs[C_RNOM]
+        if gyr_ok:
+            K.corrected_rates(state, gyr)
+        K.write_output(state, out)
+        return
+    if dt > 0.0 and math.isfinite(dt):
+        _time_update(state, coeffs, dt)  # (5.7) for the interval before this sample
+    # (5.2) gyroscope update, one axis at a time: z₂ᵢ = ωᵢ + bᵢ.
+    if gyr_ok:
+        for i in range(3):
+            _set_h(state, 3 + i, 1.0, 6 + i, 1.0, -1, 0.0)
+            innov = gyr[i] - (state[T_W + i] + state[K.S_BIAS + i])
+            _scalar_update(state, coeffs[C_SG] ** 2, innov, bmax)
+    if an > 0.0:
+        g0 = coeffs[C_G0]
+        z = (acc[0] / g0, acc[1] / g0, acc[2] / g0)
+        # (5.3) the accelerometer-norm observer, in g.
+        f = abs(z[0] * z[0] + z[1] * z[1] + z[2] * z[2] - 1.0)
+        state[T_F] = f
+        disturbed = f > coeffs[C_DELTA]
+        state[T_DIST] = 1.0 if disturbed else 0.0
+        q = K.state_quat(state)
+        gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))  # ĝ: earth down in body components
+        e = (z[0] + gb[0], z[1] + gb[1], z[2] + gb[2])  # z₁ − C₁ x̂_{k,g}, with C₁ x̂ = −ĝ
+        rnom = coeffs[C_RNOM]
+        a1 = coeffs[C_A1]
+        for i in range(3):
+            if disturbed:
+                state[T_R + i] = max(a1 * state[T_R + i] + coeffs[C_A2] * e[i] * e[i], rnom)  # (5.4)
+            else:
+                state[T_R + i] = a1 * state[T_R + i] + (1.0 - a1) * rnom  # (5.5), decaying to nominal
+        # (5.6) accelerometer update, one axis at a time; H row i of −[ĝ]× over δθ.
+        for i in range(3):
+            q = K.state_quat(state)
+            gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))
+            if i == 0:
+                _set_h(state, 1, gb[2], 2, -gb[1], -1, 0.0)
+            elif i == 1:
+                _set_h(state, 0, -gb[2], 2, gb[0], -1, 0.0)
+            else:
+                _set_h(state, 0, gb[1], 1, -gb[0], -1, 0.0)
+            _scalar_update(state, state[T_R + i], z[i] + gb[i], bmax)
+    if mn > 0.0:
+        q = K.state_quat(state)
+        dpsi, ok = K.heading_error(q, K.scale3(mag, 1.0 / mn), coeffs[C_DECL])
+        if ok:
+            if state[T_HEAD] == 0.0:
+                # First field after a 6D alignment: take its heading at once.
+                K.set_state_quat(state, K.quat_mul((math.cos(0.5 * dpsi), 0.0, 0.0, math.sin(0.5 * dpsi)), q))
+                state[T_HEAD] = 1.0
+            else:
+                gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))
+                _set_h(state, 0, gb[0], 1, gb[1], 2, gb[2])
+                _scalar_update(state, coeffs[C_RPSI] ** 2, dpsi, bmax)
+    if not _covariance_ok(state):
+        _reset_covariance(state, coeffs)  # never let a numerical failure poison later samples
+    for i in range(3):
+        if not math.isfinite(state[T_W + i]):
+            state[T_W + i] = 0.0
+        state[K.S_RATES + i] = state[T_W + i]
+    K.write_output(state, out)
+
+
+@kernel
+def _batch(state, coeffs, gyr, acc, mag, dt, out):
+    for i in range(gyr.shape[0]):
+        _step(state, coeffs, gyr[i], acc[i], mag[i], dt[i], out[i])
+
+
+class TSEKF(Estimator):
+    """Suh's two-step EKF (5.2)–(5.7), multiplicative, with a heading update from the magnetometer."""
+
+    name = "tsekf"
+    STATE_SIZE = TSEKF_STATE_SIZE
+    step_kernel = staticmethod(_step)
+    batch_kernel = staticmethod(_batch)
+
+    @dataclass(frozen=True)
+    class Params:
+        gravity_m_s2: float = param(9.81, "Gravity in m/s², the unit g of the observer (5.3).", lo=1.0, hi=100.0,
+                                    lo_open=True)
+        gyro_noise_rad_s: float = param(0.01, "Standard deviation of the gyro measurement (R₂ of (5.2)) in rad/s.",
+                                        lo=0.0, hi=10.0, lo_open=True)
+        angular_accel_noise_rad_s2: float = param(20.0, "Random-walk density of the body rate in the motion "
+                                                        "model, rad/s² per √Hz (Q of (5.7)).", lo=0.0, hi=1e4,
+                                                  lo_open=True)
+        bias_noise_rad_s: float = param(1e-4, "Random-walk density of the gyro bias in rad/s per √s.",
+                                        lo=0.0, hi=1.0)
+        acc_noise_g: float = param(0.05, "Nominal standard deviation of the accelerometer (r_nom = σ² of "
+                                         "(5.4), (5.5)) in g.", lo=0.0, hi=10.0, lo_open=True)
+        heading_noise_rad: float = param(0.1, "Standard deviation of the magnetometer heading in rad.",
+                                         lo=0.0, hi=10.0, lo_open=True)
+        observer_threshold_g2: float = param(0.1, "δ of (5.3): |a²/g² − 1| above it flags external "
+                                                  "acceleration (dimensionless, in g²).", lo=0.0, hi=100.0)
+        alpha1: float = param(0.98, "α₁ of (5.4), (5.5): per-sample memory of the adaptive accelerometer "
+                                    "variance (dimensionless).", lo=0.0, hi=1.0)
+        alpha2: float = param(5.0, "α₂ of (5.4): weight of the squared residual added to the variance while "
+                                   "disturbed (dimensionless).", lo=0.0, hi=1e6)
+        init_attitude_std_rad: float = param(0.1, "Initial attitude uncertainty after alignment or "
+                                                  "set_attitude, in rad.", lo=0.0, hi=10.0, lo_open=True)
+        init_bias_std_rad_s: float = param(0.02, "Initial gyro-bias uncertainty in rad/s.", lo=0.0, hi=10.0)
+        gyro_bias_max_rad_s: float = param(0.2, "Bound on each axis of the gyro-bias estimate in rad/s.",
+                                           lo=0.0, hi=10.0)
+        declination_rad: float = param(0.0, "Magnetic declination in rad (east positive), added to the "
+                                            "magnetic heading.", lo=-math.pi, hi=math.pi)
+
+    def _coefficients(self, p) -> np.ndarray:
+        c = np.zeros(13)
+        c[C_G0] = p.gravity_m_s2
+        c[C_SG] = p.gyro_noise_rad_s
+        c[C_SA] = p.angular_accel_noise_rad_s2
+        c[C_SB] = p.bias_noise_rad_s
+        c[C_RNOM] = p.acc_noise_g ** 2
+        c[C_RPSI] = p.heading_noise_rad
+        c[C_DELTA] = p.observer_threshold_g2
+        c[C_A1] = p.alpha1
+        c[C_A2] = p.alpha2
+        c[C_P0T] = p.init_attitude_std_rad
+        c[C_P0B] = p.init_bias_std_rad_s
+        c[C_BMAX] = p.gyro_bias_max_rad_s
+        c[C_DECL] = p.declination_rad
+        return c
+
+    def _on_set_attitude(self, state: np.ndarray) -> None:
+        # A forced attitude has the initial uncertainty again, and includes its heading.
+        P = np.zeros((NX, NX))
+        P[0:3, 0:3] = np.eye(3) * self._params.init_attitude_std_rad ** 2
+        P[3:6, 3:6] = np.eye(3) * self._params.gyro_noise_rad_s ** 2
+        P[6:9, 6:9] = np.eye(3) * self._params.init_bias_std_rad_s ** 2
+        state[T_P:T_P + NX * NX] = P.reshape(-1)
+        state[T_R:T_R + 3] = self._params.acc_noise_g ** 2
+        state[T_HEAD] = 1.0
+
+    def _diagnostics(self, state: np.ndarray) -> dict:
+        P = state[T_P:T_P + NX * NX].reshape(NX, NX)
+        return {
+            "observer_disturbed": bool(state[T_DIST]),
+            "external_acceleration": float(state[T_F]),
+            "acc_variance_g2": tuple(float(x) for x in state[T_R:T_R + 3]),
+            "attitude_std_rad": tuple(float(np.sqrt(max(P[i, i], 0.0))) for i in range(3)),
+            "heading_aligned": bool(state[T_HEAD]),
+        }
