@@ -1,0 +1,505 @@
+"""The MTi over a serial port (pyserial): wake-up, config mode, identification, output configuration,
+measurement, and a stream of samples that survives the device vanishing (MT0101P, "communication flow").
+
+Two ways to use it:
+- ``connect()`` then ``poll()`` (or iterate ``stream()``): ``poll(timeout_s)`` waits at most that long and
+  returns a list of ``ImuSample`` and ``Event`` items. It never raises for a lost or absent device: it
+  reports ``Event("lost", …)``, closes the port and reconnects with exponential backoff, reporting
+  ``connected`` when the device is back. A daemon calls it from its main loop (``fileno()`` is there for
+  ``select``); ``raw_sink(bytes)`` receives every byte read, for recording.
+- the config-mode steps one by one (``go_to_config``, ``identify``, ``configure_outputs``,
+  ``go_to_measurement``, ``request``), which raise ``XsensError`` subclasses whose message says what to fix.
+
+Events are plain data (kind, severity, message, data) the daemon turns into STATUSTEXT: ``connected``,
+``lost``, ``error`` (a device Error message, with its meaning, or a failed reconnection), ``gap`` (samples
+missing per the packet counter), ``restarted`` (WakeUp during measurement), ``baudrate`` (the device
+answered at another baud rate than configured), ``corrupt`` (bytes dropped by the parser), ``stalled`` and
+``resumed`` (no sample for ``stall_timeout_s``).
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import select
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+from . import codec, legacy, messages as xm, mtdata2
+from .samples import ImuSample, SampleBuilder
+
+log = logging.getLogger(__name__)
+
+
+class XsensError(Exception):
+    """A problem with the MTi or its port; the message says what to do about it."""
+
+
+class PortError(XsensError):
+    """The serial port cannot be opened or used."""
+
+
+class NoResponse(XsensError):
+    """The device did not answer in time."""
+
+
+class DeviceErrorReply(XsensError):
+    """The device answered a request with an Error message."""
+
+    def __init__(self, code: int, request_mid: int):
+        self.code = code
+        self.request_mid = request_mid
+        super().__init__(f"{xm.mid_name(request_mid)} refused: {xm.error_text(code)}")
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    device_id: int
+    product_code: str
+    firmware: str
+    legacy: bool
+    baudrate: int
+
+    def text(self) -> str:
+        gen = "legacy MTData" if self.legacy else "MTData2"
+        return (f"{self.product_code} id {self.device_id:08X} firmware {self.firmware} ({gen}, "
+                f"{self.baudrate} baud)")
+
+
+@dataclass(frozen=True)
+class Event:
+    kind: str  # connected, lost, error, gap, restarted, baudrate, corrupt, stalled, resumed
+    severity: str  # info, warning, error
+    message: str
+    data: dict = field(default_factory=dict)
+
+
+def imu_outputs(rate_hz: float, magnetometer: bool = True, fmt: int = mtdata2.FLOAT32) -> list[tuple[int, int]]:
+    """The SetOutputConfiguration entries the estimators need, at ``rate_hz``."""
+    rate = int(round(rate_hz))
+    if not 1 <= rate <= 0xFFFE:
+        raise ValueError(f"output rate {rate_hz} Hz: give a rate between 1 Hz and the device's maximum")
+    out = [(0x1020, 0xFFFF), (0x1060, 0xFFFF), (0xE020, 0xFFFF),
+           (0x4020 | fmt, rate), (0x8020 | fmt, rate)]
+    if magnetometer:
+        out.append((0xC020 | fmt, rate))
+    return out
+
+
+def _port_error(port: str, exc: BaseException) -> PortError:
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if code == errno.ENOENT or "No such file" in text:
+        return PortError(f"serial port {port}: does not exist — check that the MTi is plugged in and the path "
+                         "(ls -l /dev/serial/by-id/ shows the names of USB serial devices)")
+    if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text:
+        return PortError(f"serial port {port}: permission denied — add the service user to the dialout group "
+                         "(sudo usermod -aG dialout USER, then log in again)")
+    if code == errno.EBUSY or "busy" in text.lower() or "lock" in text.lower():
+        return PortError(f"serial port {port}: in use by another process — stop it (fuser -v {port} names it)")
+    return PortError(f"serial port {port}: {text} — check the device and the port name")
+
+
+class MtiSession:
+    """One MTi on one serial port. See the module docstring for the two ways to drive it."""
+
+    def __init__(
+        self,
+        port: str,
+        baudrate: int = 115200,
+        rate_hz: float = 100.0,
+        q_body_from_sensor=None,
+        *,
+        configure: bool = True,
+        magnetometer: bool = True,
+        timeout_s: float = 0.5,
+        retries: int = 3,
+        baud_search: bool = True,
+        target_baudrate: int | None = None,
+        backoff_s: tuple[float, float] = (0.25, 5.0),
+        stall_timeout_s: float = 1.0,
+        raw_sink: Callable[[bytes], None] | None = None,
+        serial_factory: Callable[[], Any] | None = None,
+    ):
+        self.port = port
+        self.baudrate = baudrate  # configured; the one found is in self.info.baudrate
+        self.rate_hz = float(rate_hz)
+        self.configure = configure
+        self.magnetometer = magnetometer
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self.baud_search = baud_search
+        self.target_baudrate = target_baudrate
+        self.backoff_s = backoff_s
+        self.stall_timeout_s = stall_timeout_s
+        self.raw_sink = raw_sink
+        self._serial_factory = serial_factory
+        self.builder = SampleBuilder(q_body_from_sensor=q_body_from_sensor, rate_hz=rate_hz)
+        self.parser = codec.FrameParser()
+        self.info: DeviceInfo | None = None
+        self._ser = None
+        self._fd: int | None = None
+        self._legacy_format: legacy.LegacyFormat | None = None
+        self._pending: list[codec.Frame] = []  # frames read while waiting for an answer
+        self._failures = 0
+        self._next_attempt_s = 0.0
+        self._last_failure_text = ""
+        self._stopped = False
+        self._last_sample_s: float | None = None
+        self._stalled = False
+        self._reported_dropped = 0
+        self.connects = 0
+
+    # ------------------------------------------------------------------------------------------ the port
+    @property
+    def is_open(self) -> bool:
+        return self._ser is not None
+
+    def fileno(self) -> int | None:
+        return self._fd
+
+    def _open(self, baudrate: int) -> None:
+        import serial
+
+        ser = self._serial_factory() if self._serial_factory else serial.Serial()
+        ser.port = self.port
+        ser.baudrate = baudrate
+        ser.timeout = 0
+        ser.write_timeout = 1.0
+        try:
+            ser.exclusive = True
+        except (AttributeError, ValueError):
+            pass
+        try:
+            ser.open()
+        except (serial.SerialException, OSError) as exc:
+            raise _port_error(self.port, exc) from exc
+        self._ser = ser
+        self._fd = ser.fileno()
+        os.set_blocking(self._fd, False)
+        self._flush_input()
+
+    def _flush_input(self) -> None:
+        try:
+            self._ser.reset_input_buffer()
+        except Exception:  # a pty may refuse TCFLSH on some kernels; the parser copes with stale bytes
+            pass
+        self.parser.reset()
+        self._pending.clear()
+
+    def _set_port_baud(self, baudrate: int) -> None:
+        self._ser.baudrate = baudrate
+        self._flush_input()
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except Exception:
+                pass
+        self._ser = None
+        self._fd = None
+
+    def _read_chunk(self, timeout_s: float) -> bytes:
+        """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone."""
+        if self._fd is None:
+            raise PortError(f"serial port {self.port}: not open")
+        try:
+            ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError) as exc:
+            raise PortError(f"serial port {self.port}: {exc}") from exc
+        if not ready:
+            return b""
+        try:
+            chunk = os.read(self._fd, 65536)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            raise PortError(f"serial port {self.port}: {exc.strerror or exc} — the device was unplugged or "
+                            "lost power") from exc
+        if not chunk:
+            raise PortError(f"serial port {self.port}: end of file — the device was unplugged")
+        if self.raw_sink is not None:
+            self.raw_sink(chunk)
+        return chunk
+
+    def _write(self, data: bytes) -> None:
+        if self._fd is None:
+            raise PortError(f"serial port {self.port}: not open")
+        view = memoryview(data)
+        deadline = time.monotonic() + 1.0
+        while view:
+            try:
+                view = view[os.write(self._fd, view):]
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise PortError(f"serial port {self.port}: write timed out — is the device "
+                                    "powered and the cable connected?") from None
+                select.select([], [self._fd], [], 0.05)
+            except OSError as exc:
+                raise PortError(f"serial port {self.port}: {exc.strerror or exc}") from exc
+
+    def send(self, mid: int, data: bytes = b"") -> None:
+        self._write(codec.encode(mid, data))
+
+    # ------------------------------------------------------------------------------------ config mode
+    def request(self, mid: int, data: bytes = b"", timeout_s: float | None = None,
+                expect: int | None = None) -> codec.Frame:
+        """Send a message and wait for its answer (MID + 1 unless ``expect``); raise on Error or timeout."""
+        want = mid + 1 if expect is None else expect
+        self.send(mid, data)
+        deadline = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
+        while True:
+            for i, frame in enumerate(self._pending):
+                if frame.mid == want:
+                    del self._pending[: i + 1]
+                    return frame
+                if frame.mid == xm.ERROR:
+                    del self._pending[: i + 1]
+                    raise DeviceErrorReply(frame.data[0] if frame.data else 0, mid)
+                if frame.mid == xm.WAKEUP:
+                    self.send(xm.WAKEUP_ACK)  # the device just powered up: keep it in config mode
+            self._pending = [f for f in self._pending if f.mid in (want, xm.ERROR)]
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise NoResponse(f"{self.port}: no answer to {xm.mid_name(mid)} within "
+                                 f"{self.timeout_s if timeout_s is None else timeout_s:.2f} s")
+            self._pending += self.parser.feed(self._read_chunk(min(left, 0.05)))
+
+    def go_to_config(self, tries: int | None = None, timeout_s: float | None = None) -> None:
+        tries = self.retries if tries is None else tries
+        last: Exception | None = None
+        for _ in range(max(1, tries)):
+            try:
+                self.request(xm.GO_TO_CONFIG, timeout_s=timeout_s)
+                return
+            except NoResponse as exc:
+                last = exc
+        raise NoResponse(f"{self.port}: the MTi did not enter config mode after {tries} GoToConfig "
+                         f"({last})")
+
+    def find_baudrate(self) -> int:
+        """Enter config mode at the configured baud rate, or search the others; returns the one that works."""
+        try:
+            self.go_to_config()
+            return self.baudrate
+        except NoResponse:
+            if not self.baud_search:
+                raise NoResponse(f"{self.port}: no answer from an MTi at {self.baudrate} baud — check the "
+                                 "cable, the power and the baud rate (or enable the baud-rate search)") from None
+        tried = [self.baudrate]
+        for baud in xm.BAUD_SEARCH_ORDER:
+            if baud == self.baudrate:
+                continue
+            tried.append(baud)
+            self._set_port_baud(baud)
+            try:
+                self.go_to_config(tries=2, timeout_s=min(self.timeout_s, 0.3))
+            except NoResponse:
+                continue
+            log.warning("%s: the MTi answers at %d baud, not the configured %d", self.port, baud, self.baudrate)
+            return baud
+        self._set_port_baud(self.baudrate)
+        raise NoResponse(f"{self.port}: no answer from an MTi at any of {tried} baud — check the cable, the power "
+                         "and that this port is the MTi's")
+
+    def identify(self, baudrate: int) -> DeviceInfo:
+        did = xm.decode_device_id(self.request(xm.REQ_DID).data)
+        product = xm.decode_product_code(self.request(xm.REQ_PRODUCT_CODE).data)
+        firmware = xm.decode_firmware(self.request(xm.REQ_FW_REV).data)
+        return DeviceInfo(did, product, firmware, xm.is_legacy_product(product), baudrate)
+
+    def configure_outputs(self, info: DeviceInfo) -> DeviceInfo:
+        """Ask for the estimators' outputs at ``rate_hz`` (MTData2 devices) or their legacy equivalents."""
+        if not info.legacy:
+            try:
+                self.request(xm.SET_OUTPUT_CONFIGURATION,
+                             xm.encode_output_configuration(imu_outputs(self.rate_hz, self.magnetometer)))
+                self._legacy_format = None
+                return info
+            except DeviceErrorReply as exc:
+                if exc.code != 0x04:
+                    raise
+                log.info("%s: SetOutputConfiguration not supported: configuring as a legacy MTi", self.port)
+                info = DeviceInfo(info.device_id, info.product_code, info.firmware, True, info.baudrate)
+        mode = legacy.IMU_OUTPUT_MODE
+        settings = legacy.IMU_OUTPUT_SETTINGS | (0 if self.magnetometer else legacy.SETTINGS_NO_MAG)
+        self.request(xm.SET_OUTPUT_MODE, mode.to_bytes(2, "big"))
+        self.request(xm.SET_OUTPUT_SETTINGS, settings.to_bytes(4, "big"))
+        self.request(xm.SET_PERIOD, legacy.period_ticks(self.rate_hz).to_bytes(2, "big"))
+        self.request(xm.SET_OUTPUT_SKIP_FACTOR, (0).to_bytes(2, "big"))
+        self._legacy_format = legacy.LegacyFormat(mode, settings)
+        return info
+
+    def read_legacy_format(self) -> legacy.LegacyFormat:
+        """The layout a legacy device is in (ReqConfiguration), when the session does not configure it."""
+        cfg = legacy.decode_configuration(self.request(xm.CONFIGURATION_REQ).data)
+        fmt = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
+        self.builder.rate_hz = legacy.TICKS_PER_S / cfg["period_ticks"] / (cfg["skip_factor"] + 1)
+        return fmt
+
+    def output_configuration(self) -> list[tuple[int, int]]:
+        """What an MTData2 device outputs now (an empty SetOutputConfiguration reads it back)."""
+        return xm.decode_output_configuration(self.request(xm.SET_OUTPUT_CONFIGURATION).data)
+
+    def set_baudrate(self, baudrate: int) -> None:
+        """Change the device's baud rate: SetBaudrate, then Reset (it applies it on restart), then follow it."""
+        code = xm.baud_code(baudrate)
+        self.request(xm.SET_BAUDRATE, bytes((code,)))
+        self.request(xm.RESET)
+        self._set_port_baud(baudrate)
+        time.sleep(0.05)
+        self.go_to_config()
+
+    def go_to_measurement(self) -> None:
+        self.request(xm.GO_TO_MEASUREMENT)
+
+    def connect(self) -> DeviceInfo:
+        """Open the port and run the whole flow up to measurement. Raises ``XsensError`` with the fix."""
+        self.close()
+        self._open(self.baudrate)
+        try:
+            baud = self.find_baudrate()
+            info = self.identify(baud)
+            if self.target_baudrate and self.target_baudrate != baud:
+                self.set_baudrate(self.target_baudrate)
+                info = DeviceInfo(info.device_id, info.product_code, info.firmware, info.legacy,
+                                  self.target_baudrate)
+            if self.configure:
+                info = self.configure_outputs(info)
+            elif info.legacy:
+                self._legacy_format = self.read_legacy_format()
+            self.go_to_measurement()
+        except BaseException:
+            self.close()
+            raise
+        self.info = info
+        self.connects += 1
+        self._last_sample_s = time.monotonic()
+        self._stalled = False
+        log.info("%s: %s, measuring at %g Hz", self.port, info.text(), self.rate_hz)
+        return info
+
+    # ----------------------------------------------------------------------------------------- streaming
+    def stop(self) -> None:
+        """Make ``stream()`` end and close the port."""
+        self._stopped = True
+
+    def stream(self, timeout_s: float = 0.05) -> Iterator[ImuSample | Event]:
+        self._stopped = False
+        try:
+            while not self._stopped:
+                yield from self.poll(timeout_s)
+        finally:
+            self.close()
+
+    def _schedule_retry(self, now: float) -> float:
+        lo, hi = self.backoff_s
+        delay = min(hi, lo * (2 ** min(self._failures, 16)))
+        self._failures += 1
+        self._next_attempt_s = now + delay
+        return delay
+
+    def poll(self, timeout_s: float = 0.05) -> list[ImuSample | Event]:
+        """What arrived within ``timeout_s``: samples and events. Reconnects by itself; never raises for
+        the device (a programming error still raises)."""
+        now = time.monotonic()
+        out: list[ImuSample | Event] = []
+        if self._ser is None:
+            if now < self._next_attempt_s:
+                time.sleep(min(timeout_s, self._next_attempt_s - now))
+                return out
+            try:
+                info = self.connect()
+            except XsensError as exc:
+                delay = self._schedule_retry(now)
+                text = str(exc)
+                if text != self._last_failure_text:  # say it once, not at every retry
+                    out.append(Event("error", "error", f"MTi: {text}; retrying every ≤{self.backoff_s[1]:g} s",
+                                     {"retry_in_s": delay}))
+                    self._last_failure_text = text
+                log.debug("%s: connect failed (%s); next try in %.2f s", self.port, exc, delay)
+                return out
+            self._failures = 0
+            self._last_failure_text = ""
+            out.append(Event("connected", "info", f"MTi connected: {info.text()}", {"info": info}))
+            if info.baudrate != self.baudrate:
+                out.append(Event("baudrate", "warning",
+                                 f"MTi answers at {info.baudrate} baud, not the configured {self.baudrate}: "
+                                 f"set the device baud rate to {info.baudrate} in the configuration",
+                                 {"found": info.baudrate, "configured": self.baudrate}))
+            return out
+        try:
+            chunk = self._read_chunk(timeout_s)
+        except PortError as exc:
+            self.close()
+            delay = self._schedule_retry(now)
+            out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
+            return out
+        if chunk:
+            frames = self._pending + self.parser.feed(chunk)
+            self._pending = []
+            for frame in frames:
+                self._on_frame(frame, out)
+        self._check_stream(now, out)
+        return out
+
+    def _on_frame(self, frame: codec.Frame, out: list) -> None:
+        mid = frame.mid
+        if mid == xm.MTDATA2:
+            packets = mtdata2.decode(frame.data)
+        elif mid == xm.MTDATA and self._legacy_format is not None:
+            try:
+                packets = self._legacy_format.decode(frame.data)
+            except ValueError as exc:
+                out.append(Event("error", "warning", f"MTi: {exc}"))
+                return
+        elif mid == xm.ERROR:
+            code = frame.data[0] if frame.data else 0
+            out.append(Event("error", "error", f"MTi {xm.error_text(code)}", {"code": code}))
+            return
+        elif mid == xm.WAKEUP:
+            self.builder.forget_continuity()
+            out.append(Event("restarted", "warning", "MTi restarted (WakeUp): configuring it again"))
+            self._reconfigure_after_wakeup(out)
+            return
+        else:
+            return
+        sample = self.builder.build(packets)
+        if sample is None:
+            return
+        if sample.gap:
+            out.append(Event("gap", "warning", f"MTi: {sample.gap} sample(s) lost before counter "
+                                               f"{sample.packet_counter}", {"missing": sample.gap}))
+        self._last_sample_s = time.monotonic()
+        if self._stalled:
+            self._stalled = False
+            out.append(Event("resumed", "info", "MTi stream resumed"))
+        out.append(sample)
+
+    def _reconfigure_after_wakeup(self, out: list) -> None:
+        try:
+            self.send(xm.WAKEUP_ACK)
+            self.go_to_config()
+            info = self.info
+            if self.configure and info is not None:
+                self.configure_outputs(info)
+            self.go_to_measurement()
+        except XsensError as exc:
+            self.close()
+            delay = self._schedule_retry(time.monotonic())
+            out.append(Event("lost", "error", f"MTi restarted and could not be configured: {exc}; reconnecting",
+                             {"retry_in_s": delay}))
+
+    def _check_stream(self, now: float, out: list) -> None:
+        dropped = self.parser.bytes_dropped
+        if dropped > self._reported_dropped:
+            out.append(Event("corrupt", "warning", f"MTi stream: {dropped - self._reported_dropped} byte(s) "
+                                                   f"outside valid frames ({self.parser.bad_checksums} bad "
+                                                   "checksums so far)", {"bytes": dropped - self._reported_dropped}))
+            self._reported_dropped = dropped
+        if (not self._stalled and self._last_sample_s is not None
+                and now - self._last_sample_s > self.stall_timeout_s):
+            self._stalled = True
+            out.append(Event("stalled", "warning", f"MTi: no sample for {now - self._last_sample_s:.1f} s"))

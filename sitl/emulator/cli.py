@@ -1,0 +1,92 @@
+"""``acf-bridge emulate INPUT --link PATH [--rate HZ] [--speed X] [--loop]``: an MTi on a pseudo-terminal.
+
+INPUT is anything ``sitl.loaders.load`` reads (a recording, a raw Xsens ``.bin`` replayed as recorded, or
+``scenario:NAME``). The emulator runs until the recording ends (forever with ``--loop``) or until
+interrupted; ``--write-log FILE`` saves, at exit, the recording sample and CLOCK_MONOTONIC time of every
+frame written (``.npz`` with ``sample_index`` and ``t_write_s``) for the harness.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import threading
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+def _at_duration(text: str) -> tuple[float, float]:
+    try:
+        at, _, duration = text.partition(":")
+        return float(at), float(duration or 1.0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, e.g. 2.5:1.0") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", metavar="INPUT", help="recording path, raw Xsens .bin, or scenario:NAME[?k=v]")
+    parser.add_argument("--link", required=True, metavar="PATH", help="symlink to create to the pty slave")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="output rate before the driver configures one (default: the recording's)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+                        help="playback speed, × real time (0: as fast as the reader takes it)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end of the recording")
+    parser.add_argument("--baud", type=int, default=115200, help="the emulated device's baud rate")
+    parser.add_argument("--legacy", action="store_true", help="emulate a legacy MTi (MTData 0x32)")
+    parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each frame with probability P")
+    parser.add_argument("--corrupt", type=float, default=0.0, metavar="P",
+                        help="flip bytes in each frame with probability P")
+    parser.add_argument("--stall", type=_at_duration, default=None, metavar="AT:SECONDS",
+                        help="stop streaming at AT s (recording time) for SECONDS")
+    parser.add_argument("--vanish", type=_at_duration, default=None, metavar="AT:SECONDS",
+                        help="remove the port at AT s for SECONDS, then power up again")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random faults")
+    parser.add_argument("--write-log", default=None, metavar="FILE.npz", help="save the write log at exit")
+    parser.add_argument("--events", default=None, metavar="FILE.jsonl", help="save the emulator events at exit")
+    parser.add_argument("--linger", type=float, default=1.0, metavar="S",
+                        help="keep the port open this long after the recording ends")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.loaders import load
+
+    from .core import DeviceProfile, Emulator, Faults
+
+    recording = load(args.input)
+    faults = Faults(drop_prob=args.drop, corrupt_prob=args.corrupt, seed=args.seed)
+    if args.stall:
+        faults.stall_at_s, faults.stall_s = args.stall
+    if args.vanish:
+        faults.vanish_at_s, faults.vanish_s = args.vanish
+    device = DeviceProfile.legacy_mti() if args.legacy else DeviceProfile()
+    emulator = Emulator(recording, args.link, rate_hz=args.rate, speed=args.speed, loop=args.loop,
+                        faults=faults, baudrate=args.baud, device=device)
+    done = threading.Event()
+
+    def _on_signal(signum, _frame):
+        done.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    emulator.start()
+    log.info("emulating %s (%d samples at %.1f Hz) on %s", recording.name, len(recording.t_s),
+             recording.rate_hz, args.link)
+    try:
+        while not done.is_set():
+            if emulator.finished.wait(0.2):
+                done.wait(args.linger)
+                break
+    finally:
+        emulator.stop()
+        if args.write_log:
+            wl = emulator.write_log()
+            np.savez(args.write_log, sample_index=wl.sample_index, t_write_s=wl.t_write_s)
+        if args.events:
+            with open(args.events, "w") as fh:
+                for ev in emulator.events():
+                    fh.write(json.dumps(ev, default=str) + "\n")
+    log.info("emulator done: %d frames written", emulator.frames_written)
+    return 0

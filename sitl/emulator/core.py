@@ -1,0 +1,736 @@
+"""An Xsens MTi on a pseudo-terminal: the driver's mirror, for tests, the SITL harness and ``acf-bridge emulate``.
+
+``Emulator(recording, link_path, ...)`` opens a pty (``os.openpty``), links ``link_path`` to its slave and
+behaves like an MTi there, in a thread:
+
+- power-up: sends WakeUp; a WakeUpAck within ``wakeup_window_s`` keeps it in config mode, otherwise it
+  starts measuring with its stored configuration (what a real MTi does);
+- config mode: answers GoToConfig, ReqDID, ReqProductCode, ReqFWRev, SetOutputConfiguration (MTData2
+  devices) or SetOutputMode / SetOutputSettings / SetPeriod / SetOutputSkipFactor / ReqConfiguration
+  (legacy devices), SetBaudrate (applied at the next Reset, as on the device), GoToMeasurement, Reset, and an
+  Error (0x04 message invalid, 0x21 parameter invalid, 0x20 baud rate) for what a device would refuse;
+- measurement: streams MTData2 (or legacy MTData) frames built from the recording's sensor-frame samples at
+  the configured rate, paced at ``speed`` × real time (``speed <= 0``: as fast as the reader takes them);
+  a recording with ``raw_bytes`` (an Xsens ``.bin``) is replayed as recorded instead, paced by its
+  SampleTimeFine. The recording waits while nobody has the port open (``pause_without_reader``). Without a recording, ``feed()`` writes samples as they come (the closed loop).
+- baud rate: a pty has none, but the termios speed the driver set on the slave is readable from the master;
+  while it differs from the emulated device's baud rate, what the device sends is line noise and what it
+  receives is ignored, as on a real wire, so baud discovery is testable.
+- faults (``Faults``, or ``drop()``/``corrupt()``/``stall()``/``vanish()`` at run time): dropped frames,
+  corrupted bytes, a stall, a port that vanishes (symlink removed, pty closed) and comes back.
+
+Every frame written is logged (``write_log()``: the recording sample it carried and the CLOCK_MONOTONIC time
+its last byte was written) for the harness's latency figures; ``events()`` lists what happened.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import random
+import select
+import struct
+import termios
+import threading
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from bridge.xsens import codec, legacy, messages as xm, mtdata2
+
+log = logging.getLogger(__name__)
+
+_SPEED_TO_BAUD = {
+    getattr(termios, f"B{b}"): b
+    for b in (4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+    if hasattr(termios, f"B{b}")
+}
+STF_MODULUS = 1 << 32
+TICKS_PER_S = 10_000.0
+
+
+@dataclass
+class DeviceProfile:
+    """What the emulated device says it is."""
+
+    device_id: int = 0x03782A5B
+    product_code: str = "MTi-G-710-2A8G4"
+    firmware: tuple = (1, 8, 2, 47, 53476)  # major, minor, revision, build, svn
+    legacy: bool = False  # an MTi / MTi-G of the thesis's generation: MTData 0x32, OutputMode/Settings
+    max_rate_hz: float = 400.0
+
+    @classmethod
+    def legacy_mti(cls) -> "DeviceProfile":
+        return cls(device_id=0x00500B3C, product_code="MTi-28A53G35", firmware=(2, 5, 1), legacy=True,
+                   max_rate_hz=512.0)
+
+
+@dataclass
+class Faults:
+    """Faults to inject while measuring. Probabilities are per frame; times are seconds of streaming."""
+
+    drop_prob: float = 0.0  # frames not written (the counter still advances: the driver sees a gap)
+    corrupt_prob: float = 0.0  # frames with a few bytes flipped
+    stall_at_s: float | None = None  # the stream stops for stall_s (frames lost, counter advances)
+    stall_s: float = 0.0
+    vanish_at_s: float | None = None  # the port disappears for vanish_s, then the device powers up again
+    vanish_s: float = 0.0
+    seed: int = 0
+
+
+class WriteLog(NamedTuple):
+    sample_index: np.ndarray  # (N,) recording sample carried by each frame written
+    t_write_s: np.ndarray  # (N,) CLOCK_MONOTONIC time its last byte was written
+
+
+# what a device outputs before the driver configures it (PacketCounter, SampleTimeFine: every sample)
+DEFAULT_OUTPUTS = (
+    (0x1020, 0xFFFF), (0x1060, 0xFFFF), (0xE020, 0xFFFF),
+    (0x4020, 100), (0x8020, 100), (0xC020, 100),
+)
+_KNOWN_GROUPS = set(mtdata2.PACKETS)
+
+
+class Emulator:
+    """An MTi on a pseudo-terminal, run in a thread (``start()``/``stop()``, or as a context manager)."""
+
+    def __init__(
+        self,
+        recording=None,
+        link_path: str | os.PathLike = "/tmp/ttyMTi",
+        rate_hz: float | None = None,
+        speed: float = 1.0,
+        loop: bool = False,
+        faults: Faults | None = None,
+        baudrate: int = 115200,
+        device: DeviceProfile | None = None,
+        wakeup_window_s: float = 0.5,
+        stf_start_ticks: int = 10_000_000,
+        check_baud: bool = True,
+        pause_without_reader: bool = True,
+    ):
+        self.recording = recording
+        self.link_path = os.fspath(link_path)
+        self.speed = float(speed)
+        self.loop = loop
+        self.faults = faults or Faults()
+        self.device = device or DeviceProfile()
+        self.baudrate = baudrate
+        self._pending_baudrate: int | None = None
+        self.wakeup_window_s = wakeup_window_s
+        self.check_baud = check_baud
+        self.pause_without_reader = pause_without_reader
+        self._rng = random.Random(self.faults.seed)
+        rate = rate_hz or (getattr(recording, "rate_hz", None) if recording is not None else None) or 100.0
+        if not math.isfinite(rate) or rate <= 0:
+            rate = 100.0
+        self.rate_hz = float(min(rate, self.device.max_rate_hz))
+        self.outputs: list[tuple[int, int]] = [
+            (did, 0xFFFF if r == 0xFFFF else int(round(self.rate_hz))) for did, r in DEFAULT_OUTPUTS
+        ]
+        # legacy configuration
+        self.output_mode = legacy.IMU_OUTPUT_MODE
+        self.output_settings = legacy.IMU_OUTPUT_SETTINGS
+        self.period_ticks = legacy.period_ticks(min(self.rate_hz, 512.0)) if self.device.legacy else 1152
+        self.skip_factor = 0
+        # state
+        self.mode = "off"  # off, wakeup, config, measurement, vanished
+        self._stf0 = int(stf_start_ticks)
+        self._counter = 0
+        self._stream_t_s = 0.0  # time of the next frame, recording clock
+        self._stream_index = 0  # next recording sample (or raw frame)
+        self._stream_started_wall: float | None = None
+        self._stream_elapsed_s = 0.0  # streaming time so far (for scheduled faults), recording clock
+        self._stall_until_s: float | None = None  # set while stalled
+        self._stall_until_wall = 0.0
+        self._loop_offset = 0.0  # recording time added per completed loop
+        self._last_raw_t = 0.0
+        self._stall_done = False
+        self._vanish_done = False
+        self._manual: deque = deque()  # run-time fault requests
+        self._fed: deque = deque()
+        self._fed_count = 0
+        self._master: int | None = None
+        self._poll = None
+        self._parser = codec.FrameParser(bid=None)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._log_index: list[int] = []
+        self._log_t: list[float] = []
+        self._events: list[dict] = []
+        self.received: list[codec.Frame] = []  # every frame the driver sent (for tests)
+        self.finished = threading.Event()  # the recording has been played to its end (no loop)
+        self.measuring = threading.Event()
+        self._raw_frames = self._prepare_raw() if recording is not None and getattr(recording, "raw_bytes", None) else None
+        self._wake_deadline = 0.0
+        self._error_on: dict[int, int] = {}  # mid -> error code to answer instead (tests)
+
+    # ------------------------------------------------------------------------------------------ public API
+    def start(self) -> "Emulator":
+        self._open_pty()
+        self._power_up()
+        self._thread = threading.Thread(target=self._run, name="mti-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        self._close_pty(unlink=True)
+        self.mode = "off"
+
+    def __enter__(self) -> "Emulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def feed(self, t_s: float, gyr_rad_s, acc_m_s2, mag=None) -> None:
+        """Closed loop: one sensor-frame sample to write now (if measuring); its index is the feed count."""
+        self._fed.append((float(t_s), tuple(map(float, gyr_rad_s)), tuple(map(float, acc_m_s2)),
+                          None if mag is None else tuple(map(float, mag))))
+
+    def drop(self, n: int = 1) -> None:
+        """Do not write the next n frames (the packet counter still advances)."""
+        self._manual.append(("drop", n))
+
+    def corrupt(self, n: int = 1) -> None:
+        """Flip bytes in the next n frames."""
+        self._manual.append(("corrupt", n))
+
+    def stall(self, seconds: float) -> None:
+        """Stop the stream for this long (frames lost, the counter advances), then carry on."""
+        self._manual.append(("stall", seconds))
+
+    def vanish(self, seconds: float) -> None:
+        """Remove the port (symlink and pty) for this long, then power up again on a new pty."""
+        self._manual.append(("vanish", seconds))
+
+    def answer_error(self, mid: int, code: int) -> None:
+        """Answer the next request with this MID with an Error of this code (tests of error reporting)."""
+        self._error_on[mid] = code
+
+    def write_log(self) -> WriteLog:
+        with self._lock:
+            return WriteLog(np.asarray(self._log_index, dtype=np.int64), np.asarray(self._log_t, dtype=float))
+
+    def events(self) -> list[dict]:
+        with self._lock:
+            return list(self._events)
+
+    def wait_measuring(self, timeout_s: float) -> bool:
+        return self.measuring.wait(timeout_s)
+
+    @property
+    def frames_written(self) -> int:
+        return len(self._log_t)
+
+    # ------------------------------------------------------------------------------------------- the pty
+    def _event(self, kind: str, **data: Any) -> None:
+        with self._lock:
+            self._events.append({"kind": kind, "t_s": time.monotonic(), **data})
+        log.debug("emulator event %s %s", kind, data)
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no CR/LF translation before the driver sets its own mode
+        attrs = termios.tcgetattr(slave)
+        attrs[4] = attrs[5] = termios.B115200
+        termios.tcsetattr(slave, termios.TCSANOW, attrs)
+        os.set_blocking(master, False)
+        name = os.ttyname(slave)
+        # The slave is closed here: the master then polls POLLHUP until a reader opens the port, which tells
+        # the emulator when someone listens (the termios settings stay with the pty).
+        os.close(slave)
+        self._master = master
+        self._poll = select.poll()
+        self._poll.register(master, select.POLLIN)
+        tmp = f"{self.link_path}.{os.getpid()}.tmp"
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        os.symlink(name, tmp)
+        os.replace(tmp, self.link_path)
+        self._parser.reset()
+        log.info("MTi emulator on %s -> %s", self.link_path, name)
+
+    def _close_pty(self, unlink: bool) -> None:
+        if unlink:
+            try:
+                if os.path.islink(self.link_path):
+                    os.unlink(self.link_path)
+            except OSError:
+                pass
+        if self._master is not None:
+            try:
+                os.close(self._master)
+            except OSError:
+                pass
+        self._master = None
+
+    def reader_present(self) -> bool:
+        """Whether a process has the port open (the pty's slave side)."""
+        if self._master is None:
+            return False
+        events = self._poll.poll(0)
+        return not any(ev & select.POLLHUP for _, ev in events)
+
+    def _line_baud(self) -> int | None:
+        """The speed the driver set on the slave (None: unknown)."""
+        if self._master is None:
+            return None
+        try:
+            return _SPEED_TO_BAUD.get(termios.tcgetattr(self._master)[5])
+        except termios.error:
+            return None
+
+    def _baud_matches(self) -> bool:
+        return not self.check_baud or self._line_baud() == self.baudrate
+
+    def _write(self, data: bytes) -> bool:
+        """Write one message to the line; False if it could not be written (reader too slow or gone)."""
+        if self._master is None:
+            return False
+        if not self._baud_matches():
+            # at the wrong speed the reader sees framing errors: bytes, but never a frame
+            data = bytes(self._rng.choice(_NOISE) for _ in range(len(data)))
+        view = memoryview(data)
+        deadline = time.monotonic() + 0.2
+        while view:
+            try:
+                n = os.write(self._master, view)
+                view = view[n:]
+            except BlockingIOError:
+                if time.monotonic() > deadline or self._stop.is_set():
+                    return False
+                select.select([], [self._master], [], 0.02)
+            except OSError:
+                return False
+        return True
+
+    def _send(self, mid: int, data: bytes = b"") -> None:
+        self._write(codec.encode(mid, data))
+
+    # ----------------------------------------------------------------------------------------- the device
+    def _power_up(self) -> None:
+        if self._pending_baudrate is not None:
+            self.baudrate, self._pending_baudrate = self._pending_baudrate, None
+        self.mode = "wakeup"
+        self.measuring.clear()
+        self._wake_deadline = time.monotonic() + self.wakeup_window_s
+        self._counter = 0
+        self._send(xm.WAKEUP)
+        self._event("power_up", baudrate=self.baudrate)
+
+    def _enter_measurement(self) -> None:
+        self.mode = "measurement"
+        self._stream_started_wall = None
+        self.measuring.set()
+        self._event("measurement")
+
+    def _handle(self, frame: codec.Frame) -> None:
+        self.received.append(frame)
+        mid, data = frame.mid, frame.data
+        if mid in self._error_on:
+            self._send(xm.ERROR, bytes((self._error_on.pop(mid),)))
+            self._event("error_sent", mid=mid)
+            return
+        if mid == xm.WAKEUP_ACK:
+            if self.mode == "wakeup":
+                self.mode = "config"
+                self._event("config")
+            return
+        if mid == xm.GO_TO_CONFIG:
+            self.mode = "config"
+            self.measuring.clear()
+            self._send(xm.GO_TO_CONFIG_ACK)
+            self._event("config")
+            return
+        if mid == xm.RESET:
+            self._send(xm.RESET_ACK)
+            self._event("reset")
+            self._power_up()
+            return
+        if self.mode != "config":
+            if self.mode == "wakeup":  # any message other than WakeUpAck ends the wake-up window
+                self._enter_measurement()
+            self._send(xm.ERROR, bytes((0x04,)))  # not valid in measurement mode
+            return
+        dev = self.device
+        if mid == xm.GO_TO_MEASUREMENT:
+            self._send(xm.GO_TO_MEASUREMENT_ACK)
+            self._enter_measurement()
+        elif mid == xm.REQ_DID:
+            self._send(xm.DEVICE_ID, struct.pack(">I", dev.device_id))
+        elif mid == xm.REQ_PRODUCT_CODE:
+            self._send(xm.PRODUCT_CODE, dev.product_code.encode("ascii"))
+        elif mid == xm.REQ_FW_REV:
+            fw = dev.firmware
+            payload = bytes(fw[:3]) + (struct.pack(">II", *fw[3:5]) if len(fw) >= 5 else b"")
+            self._send(xm.FIRMWARE_REV, payload)
+        elif mid == xm.SET_BAUDRATE:
+            if not data:
+                self._send(xm.SET_BAUDRATE_ACK, bytes((xm.BAUD_TO_CODE[self.baudrate],)))
+            elif len(data) == 1 and data[0] in xm.BAUD_CODES:
+                self._pending_baudrate = xm.BAUD_CODES[data[0]]
+                self._send(xm.SET_BAUDRATE_ACK)
+                self._event("baudrate_set", baudrate=self._pending_baudrate)
+            else:
+                self._send(xm.ERROR, bytes((0x20,)))
+        elif mid == xm.SET_OUTPUT_CONFIGURATION and not dev.legacy:
+            self._set_output_configuration(data)
+        elif dev.legacy and mid in (xm.SET_OUTPUT_MODE, xm.SET_OUTPUT_SETTINGS, xm.SET_PERIOD,
+                                    xm.SET_OUTPUT_SKIP_FACTOR, xm.CONFIGURATION_REQ):
+            self._legacy_config(mid, data)
+        else:
+            self._send(xm.ERROR, bytes((0x04,)))
+
+    def _set_output_configuration(self, data: bytes) -> None:
+        if not data:
+            self._send(xm.SET_OUTPUT_CONFIGURATION_ACK, xm.encode_output_configuration(self.outputs))
+            return
+        if len(data) % 4:
+            self._send(xm.ERROR, bytes((0x04,)))
+            return
+        entries = xm.decode_output_configuration(data)
+        for did, rate in entries:
+            if did & 0xFFF0 not in _KNOWN_GROUPS or not (rate == 0xFFFF or 0 < rate <= self.device.max_rate_hz):
+                self._send(xm.ERROR, bytes((0x21,)))
+                self._event("config_refused", data_id=did, rate=rate)
+                return
+        self.outputs = entries
+        rates = [r for did, r in entries if r != 0xFFFF]
+        if rates:
+            self.rate_hz = float(max(rates))
+        self._send(xm.SET_OUTPUT_CONFIGURATION_ACK, data)
+        self._event("configured", outputs=entries, rate_hz=self.rate_hz)
+
+    def _legacy_config(self, mid: int, data: bytes) -> None:
+        if mid == xm.CONFIGURATION_REQ:
+            fmt = legacy.LegacyFormat(self.output_mode, self.output_settings)
+            self._send(xm.CONFIGURATION, legacy.encode_configuration(
+                self.device.device_id, self.period_ticks, self.output_mode, self.output_settings,
+                fmt.data_length, self.skip_factor))
+            return
+        sizes = {xm.SET_OUTPUT_MODE: 2, xm.SET_OUTPUT_SETTINGS: 4, xm.SET_PERIOD: 2, xm.SET_OUTPUT_SKIP_FACTOR: 2}
+        current = {xm.SET_OUTPUT_MODE: self.output_mode, xm.SET_OUTPUT_SETTINGS: self.output_settings,
+                   xm.SET_PERIOD: self.period_ticks, xm.SET_OUTPUT_SKIP_FACTOR: self.skip_factor}
+        n = sizes[mid]
+        if not data:
+            self._send(mid + 1, current[mid].to_bytes(n, "big"))
+            return
+        if len(data) != n:
+            self._send(xm.ERROR, bytes((0x04,)))
+            return
+        value = int.from_bytes(data, "big")
+        if mid == xm.SET_OUTPUT_MODE:
+            self.output_mode = value
+        elif mid == xm.SET_OUTPUT_SETTINGS:
+            try:
+                legacy.LegacyFormat(self.output_mode, value)
+            except ValueError:
+                self._send(xm.ERROR, bytes((0x21,)))
+                return
+            self.output_settings = value
+        elif mid == xm.SET_PERIOD:
+            if not 225 <= value <= 0xFFFF:
+                self._send(xm.ERROR, bytes((0x03,)))
+                return
+            self.period_ticks = value
+            self.rate_hz = legacy.TICKS_PER_S / value
+        else:
+            self.skip_factor = value
+        self._send(mid + 1)
+
+    # ------------------------------------------------------------------------------------------ streaming
+    def _prepare_raw(self) -> list[tuple[bytes, float | None, int | None]]:
+        """Raw replay: (frame bytes, recording time of the frame, sample index or None) per recorded frame."""
+        frames = codec.FrameParser(bid=None).feed(self.recording.raw_bytes)
+        out = []
+        index = 0
+        last_ticks = None
+        t_rel = 0.0
+        for f in frames:
+            t_s = None
+            sample = None
+            if f.mid == xm.MTDATA2:
+                values = mtdata2.decode(f.data)
+                ticks = values.get("SampleTimeFine")
+                if "Acceleration" in values and "RateOfTurn" in values and ticks is not None:
+                    if last_ticks is not None:
+                        step = (ticks - last_ticks) % STF_MODULUS
+                        if step == 0:
+                            out.append((codec.encode_frame(f), None, None))
+                            continue
+                        t_rel += step / TICKS_PER_S
+                    last_ticks = ticks
+                    t_s, sample = t_rel, index
+                    index += 1
+            out.append((codec.encode_frame(f), t_s, sample))
+        if not any(s is not None for _, _, s in out):
+            raise ValueError("the recording's raw bytes hold no MTData2 frame with inertial data to replay")
+        return out
+
+    def _next_due(self) -> tuple[float | None, Any]:
+        """(recording time of the next frame, what to send) or (None, None) when the recording is over."""
+        rec = self.recording
+        if self._raw_frames is not None:
+            if self._stream_index >= len(self._raw_frames):
+                if not self.loop:
+                    return None, None
+                self._loop_offset = self._loop_offset + self._raw_span() + 1.0 / self.rate_hz
+                self._stream_index = 0
+            frame, t_s, sample = self._raw_frames[self._stream_index]
+            if t_s is None:
+                t_s = self._last_raw_t
+            else:
+                t_s += self._loop_offset
+            return t_s, ("raw", frame, sample)
+        t_s = self._stream_t_s
+        t_rec = rec.t_s - rec.t_s[0]
+        span = float(t_rec[-1]) + 1.0 / max(rec.rate_hz, 1e-9) if math.isfinite(rec.rate_hz) else float(t_rec[-1])
+        k = self._stream_index
+        if k >= len(t_rec) or (self._stream_t_s - self._loop_offset) > t_rec[-1] + 1e-9:
+            if not self.loop:
+                return None, None
+            self._loop_offset = self._loop_offset + span
+            self._stream_index = 0
+        t_local = t_s - self._loop_offset
+        # the latest recording sample at or before this output time
+        idx = int(np.searchsorted(t_rec, t_local + 1e-9, side="right") - 1)
+        idx = max(idx, 0)
+        return t_s, ("sample", idx)
+
+    def _raw_span(self) -> float:
+        ts = [t for _, t, _ in self._raw_frames if t is not None]
+        return ts[-1] if ts else 0.0
+
+    def _advance(self, what) -> None:
+        if what[0] == "raw":
+            _, t_s, _ = self._raw_frames[self._stream_index]
+            if t_s is not None:
+                self._last_raw_t = t_s + self._loop_offset
+            self._stream_index += 1
+        else:
+            self._stream_index = what[1] + 1
+            self._stream_t_s += 1.0 / self.rate_hz
+
+    def _sample_packets(self, t_s: float, gyr, acc, mag, quat_ned=None) -> list[tuple[int, Any]]:
+        ticks = (self._stf0 + int(round(t_s * TICKS_PER_S))) % STF_MODULUS
+        out = []
+        for did, _rate in self.outputs:
+            group = did & 0xFFF0
+            if group == 0x1020:
+                out.append((did, self._counter & 0xFFFF))
+            elif group == 0x1060:
+                out.append((did, ticks))
+            elif group == 0x1070:
+                out.append((did, ticks // 10_000))
+            elif group == 0xE020:
+                out.append((did, 0x3))  # self test passed, filter valid
+            elif group == 0xE010:
+                out.append((did, 0x3))
+            elif group in (0x4020, 0x4040):
+                out.append((did, acc))
+            elif group in (0x8020, 0x8040):
+                out.append((did, gyr))
+            elif group == 0xC020 and mag is not None and all(math.isfinite(v) for v in mag):
+                out.append((did, mag))
+            elif group == 0x0810:
+                out.append((did, 25.0))
+            elif group == 0x2010 and quat_ned is not None and all(math.isfinite(v) for v in quat_ned):
+                out.append((did, _quat_in(did, quat_ned)))
+        return out
+
+    def _legacy_values(self, gyr, acc, mag) -> dict[str, Any]:
+        nan_mag = mag is None or not all(math.isfinite(v) for v in mag)
+        return {
+            "RawInertial": {"acc": (0, 0, 0), "gyr": (0, 0, 0), "mag": (0, 0, 0), "temp": 0},
+            "RawGps": bytes(legacy.RAW_GPS_SIZE), "Temperature": 25.0, "Acceleration": acc, "RateOfTurn": gyr,
+            "MagneticField": (0.0, 0.0, 0.0) if nan_mag else mag, "Quaternion": (1.0, 0.0, 0.0, 0.0),
+            "EulerAngles": (0.0, 0.0, 0.0), "RotationMatrix": (1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0),
+            "Auxiliary": (0, 0), "LatLon": {"lat": 0.0, "lon": 0.0}, "AltitudeEllipsoid": 0.0,
+            "VelocityXYZ": (0.0, 0.0, 0.0), "StatusByte": 0x3, "PacketCounter": self._counter & 0xFFFF,
+            "UtcTime": {"ns": 0, "year": 2026, "month": 1, "day": 1, "hour": 0, "minute": 0, "second": 0,
+                        "flags": 0},
+        }
+
+    def _encode_sample(self, t_s, gyr, acc, mag, quat=None) -> bytes:
+        if self.device.legacy:
+            fmt = legacy.LegacyFormat(self.output_mode, self.output_settings)
+            values = self._legacy_values(gyr, acc, mag)
+            if fmt.fields and any(f[0] == "Auxiliary" for f in fmt.fields):
+                n = next(f[2] for f in fmt.fields if f[0] == "Auxiliary")
+                values["Auxiliary"] = (0,) * n
+            return fmt.encode_frame(values)
+        return mtdata2.encode_frame(self._sample_packets(t_s, gyr, acc, mag, quat))
+
+    def _frame_for(self, what, t_s: float) -> tuple[bytes, int | None]:
+        if what[0] == "raw":
+            return what[1], what[2]
+        idx = what[1]
+        rec = self.recording
+        quat = rec.ref_quat_wxyz[idx] if getattr(rec, "ref_quat_wxyz", None) is not None else None
+        return self._encode_sample(t_s, tuple(rec.gyr_rad_s[idx]), tuple(rec.acc_m_s2[idx]),
+                                   tuple(rec.mag[idx]), quat), idx
+
+    def _emit(self, frame: bytes, sample: int | None) -> None:
+        """Apply the faults to one frame and write it; log it when it went out intact or not."""
+        self._counter += 1
+        if self._stall_until_s is not None:
+            return
+        if self._take_manual("drop") or (self.faults.drop_prob and self._rng.random() < self.faults.drop_prob):
+            self._event("dropped", sample=sample)
+            return
+        if self._take_manual("corrupt") or (self.faults.corrupt_prob and self._rng.random() < self.faults.corrupt_prob):
+            f = bytearray(frame)
+            for _ in range(self._rng.randint(1, 3)):
+                f[self._rng.randrange(len(f))] ^= self._rng.randint(1, 255)
+            frame = bytes(f)
+            self._event("corrupted", sample=sample)
+        if self._write(frame) and sample is not None:
+            with self._lock:
+                self._log_index.append(sample)
+                self._log_t.append(time.monotonic())
+
+    def _take_manual(self, kind: str) -> bool:
+        for i, (k, v) in enumerate(self._manual):
+            if k == kind:
+                if v <= 1:
+                    del self._manual[i]
+                else:
+                    self._manual[i] = (k, v - 1)
+                return True
+        return False
+
+    # --------------------------------------------------------------------------------------------- thread
+    def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception:  # the emulator must never die silently: say why, and stop
+            log.exception("MTi emulator failed")
+            self._event("crashed")
+        finally:
+            if self.recording is not None:
+                self.finished.set()
+
+    def _vanish_now(self, seconds: float) -> None:
+        self._event("vanished", seconds=seconds)
+        self.mode = "vanished"
+        self.measuring.clear()
+        self._close_pty(unlink=True)
+        if self._stop.wait(seconds):
+            return
+        self._open_pty()
+        self._event("reappeared")
+        self._power_up()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            # run-time stalls and vanishing ports
+            for kind in ("stall", "vanish"):
+                for i, (k, v) in enumerate(list(self._manual)):
+                    if k == kind:
+                        del self._manual[i]
+                        if kind == "stall":
+                            self._stall_until_wall = now + v
+                            self._stall_until_s = v
+                            self._event("stall", seconds=v)
+                        else:
+                            self._vanish_now(v)
+                        break
+            if self._stall_until_s is not None and now >= self._stall_until_wall:
+                self._stall_until_s = None
+                self._event("stall_end")
+            if self._master is None:
+                self._stop.wait(0.05)
+                continue
+            if self.mode == "wakeup" and now >= self._wake_deadline:
+                self._enter_measurement()
+            if self.pause_without_reader and not self.reader_present():
+                # nobody listens: the recording waits (a real device would stream into the void)
+                self._stream_started_wall = None
+                self._stop.wait(0.01)
+                continue
+            timeout = 0.05
+            due_wall = None
+            what = None
+            t_s = None
+            if self.mode == "measurement":
+                if self.recording is None:
+                    timeout = 0.005
+                else:
+                    t_s, what = self._next_due()
+                    if what is None:
+                        if not self.finished.is_set():
+                            self.finished.set()
+                            self._event("finished")
+                    else:
+                        if self._stream_started_wall is None:
+                            self._stream_started_wall = now - (t_s / self.speed if self.speed > 0 else 0.0)
+                        due_wall = self._stream_started_wall + (t_s / self.speed if self.speed > 0 else 0.0)
+                        timeout = max(0.0, min(timeout, due_wall - now))
+            try:
+                readable, _, _ = select.select([self._master], [], [], timeout)
+            except (OSError, ValueError):
+                readable = []
+            if readable:
+                try:
+                    chunk = os.read(self._master, 4096)
+                except BlockingIOError:
+                    chunk = b""
+                except OSError:
+                    chunk = b""  # EIO: nobody has the slave open (we hold one, so rare)
+                if chunk and self._baud_matches():
+                    for frame in self._parser.feed(chunk):
+                        self._handle(frame)
+                # at the wrong baud rate the device receives noise: ignored
+            if self.mode != "measurement":
+                continue
+            if self.recording is None:
+                while self._fed:
+                    t, gyr, acc, mag = self._fed.popleft()
+                    self._emit(self._encode_sample(t, gyr, acc, mag), self._fed_count)
+                    self._fed_count += 1
+                continue
+            if what is None or time.monotonic() < due_wall:
+                continue
+            self._check_scheduled_faults(t_s)
+            if self.mode != "measurement":
+                continue
+            frame, sample = self._frame_for(what, t_s)
+            self._advance(what)
+            self._emit(frame, sample)
+
+    def _check_scheduled_faults(self, t_s: float) -> None:
+        f = self.faults
+        if f.stall_at_s is not None and not self._stall_done and t_s >= f.stall_at_s:
+            self._stall_done = True
+            self._manual.append(("stall", f.stall_s))
+        if f.vanish_at_s is not None and not self._vanish_done and t_s >= f.vanish_at_s:
+            self._vanish_done = True
+            self._vanish_now(f.vanish_s)
+
+
+def _quat_in(did: int, q_ned) -> tuple:
+    """The reference (NED from sensor) in the coordinate system the data id asks for."""
+    from estimators.rotations import ned_to_enu_quat, quat_mul
+
+    q = np.asarray(q_ned, dtype=float)
+    coord = mtdata2.coordinate_system(did)
+    if coord == mtdata2.ENU:
+        q = ned_to_enu_quat(q)
+    elif coord == mtdata2.NWU:
+        q = quat_mul(np.array([0.0, 1.0, 0.0, 0.0]), q)  # 180° about north: NED -> NWU
+    return tuple(float(v) for v in q)
+
+
+_NOISE = bytes(b for b in range(256) if b != codec.PREAMBLE)
