@@ -212,12 +212,18 @@ class ACF(DesignedEstimator):
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
+    @staticmethod
+    def _head_coefficients(p) -> list:
+        """The coefficients before the filter bank (layout C_KP … C_DTTOL, shared with acf-euler)."""
+        return [p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad,
+                p.acc_norm_threshold, p.observer_growth_1_s, p.observer_decay_s, p.gravity_m_s2,
+                p.switch_pitch_rad, DT_REL_TOL]
+
     def _coefficients(self, p) -> np.ndarray:
         self._bank_cache = error_form_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
                                                               p.lowpass_corner_mag_rad_s, p.highpass_corner_rad_s))
-        head = [p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad,
-                p.acc_norm_threshold,
-                p.observer_growth_1_s, p.observer_decay_s, p.gravity_m_s2, p.switch_pitch_rad, DT_REL_TOL]
+        head = self._head_coefficients(p)
+        assert len(head) == C_BANK
         return np.concatenate([head, self._bank_cache.coeff_block()])
 
     def pcf_params(self) -> PCF.Params:
