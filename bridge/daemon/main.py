@@ -171,6 +171,7 @@ class Daemon:
         self.params = ParamServer(self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
                                   self.component_id, notify=self.report)
         self.params.restore()
+        self._warm_up()
         self.device = DeviceInput(cfg.device_port, cfg.device_baud, parse_mounting(cfg.mounting))
         self.notifier = Notifier()
         self.recorder = None
@@ -199,6 +200,13 @@ class Daemon:
         self.next_heartbeat_s = 0.0
         self.next_status_s = 0.0
         self.next_watchdog_s = 0.0
+
+    def _warm_up(self) -> None:
+        """Compile the estimator's kernel now (numba), not on the first sample: then reset it."""
+        t = time.monotonic()
+        self.estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
+        self.estimator.reset()
+        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, time.monotonic() - t)
 
     # --- time & reports ---
     def time_boot_ms(self, now_s: float) -> int:
@@ -274,14 +282,17 @@ class Daemon:
             self._say(severity, text)
 
     def _sample_dt(self, t_s: float) -> float:
+        """The interval to integrate over: the device clock's step; 0 when unknown (first sample after a
+        (re)connect, a device restart, an outage of a second or more) — the estimator then integrates
+        nothing, rather than across time it did not see."""
         prev, self.prev_t_s = self.prev_t_s, t_s
         if prev is None or not math.isfinite(t_s):
-            return self.dt_nominal_s
+            return 0.0
         dt = t_s - prev
         if not (0.0 < dt < 1.0):
-            return self.dt_nominal_s  # a restart or a long outage: do not integrate across it
-        # a slow average of the interval: the sensor rate for the fallback and the rate check
-        self.dt_nominal_s += 0.01 * (dt - self.dt_nominal_s) if self.samples_received > 2 else dt - self.dt_nominal_s
+            return 0.0
+        # a slow average of the interval: the sensor rate, for the output-rate check
+        self.dt_nominal_s += 0.02 * (dt - self.dt_nominal_s)
         return dt
 
     def _on_sample(self, s, now_s: float) -> None:
@@ -342,10 +353,10 @@ class Daemon:
     # --- timers ---
     def _timers(self, now_s: float) -> None:
         if now_s >= self.next_heartbeat_s:
-            self.next_heartbeat_s = max(self.next_heartbeat_s + HEARTBEAT_INTERVAL_S, now_s)
+            self.next_heartbeat_s = _next_tick(self.next_heartbeat_s, HEARTBEAT_INTERVAL_S, now_s)
             self.links.send(M.heartbeat(self.dialect, self.system_status(now_s), self.cfg.standalone))
         if self.cfg.status_rate_hz > 0 and now_s >= self.next_status_s:
-            self.next_status_s = max(self.next_status_s + 1.0 / self.cfg.status_rate_hz, now_s)
+            self.next_status_s = _next_tick(self.next_status_s, 1.0 / self.cfg.status_rate_hz, now_s)
             b = self.device.builder
             self.links.send(M.acf_status(self.dialect, self.time_boot_ms(now_s), self.estimator.diagnostics(),
                                          self.samples_received, b.missing, b.gap_events, self.signing.rejected))
@@ -464,6 +475,12 @@ class Daemon:
             wake_w.close()
             self.notifier.close()
         return 0
+
+
+def _next_tick(due_s: float, interval_s: float, now_s: float) -> float:
+    """The next deadline of a periodic timer: on its grid, unless it fell behind (then from now)."""
+    nxt = due_s + interval_s
+    return nxt if nxt > now_s else now_s + interval_s
 
 
 def run(args) -> int:

@@ -1,0 +1,159 @@
+"""The real daemon process against an MTi on a pseudo-terminal: what a ground station receives.
+
+Received by pymavlink (the project's dialect) and by MAVSDK's independent C++ implementation.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+import mavlink_defs
+from daemon_support import Bench, Receiver, free_udp_port, offline_estimates
+from estimators import rotations as rot
+
+
+@pytest.fixture
+def bench_factory(tmp_path):
+    made = []
+
+    def make(**kw):
+        b = Bench(tmp_path, **kw)
+        made.append(b)
+        return b
+
+    yield make
+    for b in made:
+        b.close()
+
+
+def _rate_hz(times: list[float], skip_s: float = 0.5) -> float:
+    t = np.array(times)
+    t = t[t >= t[0] + skip_s]
+    return (len(t) - 1) / (t[-1] - t[0])
+
+
+def _quat_angle(a, b) -> np.ndarray:
+    """The rotation angle between attitudes, well conditioned near zero (atan2 of the relative quaternion)."""
+    r = rot.quat_mul(rot.quat_conj(np.asarray(a, dtype=float)), np.asarray(b, dtype=float))
+    return 2 * np.arctan2(np.linalg.norm(r[..., 1:], axis=-1), np.abs(r[..., 0]))
+
+
+def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimator(bench_factory, tmp_path):
+    b = bench_factory(rate_hz=200.0, seconds=6.0)
+    rec = tmp_path / "rec"
+    b.start_daemon("--rate", "50", "--record", str(rec))
+    t_start = time.monotonic()
+    b.stream()
+    quats = b.rx.of_type("ATTITUDE_QUATERNION", since=t_start)
+    atts = b.rx.of_type("ATTITUDE", since=t_start)
+    beats = b.rx.of_type("HEARTBEAT")
+
+    # every 4th of the 1200 samples, none lost, at 50 Hz ± 5 %
+    assert len(quats) == len(atts) == 300
+    assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
+    assert _rate_hz([t for t, _ in atts]) == pytest.approx(50.0, rel=0.05)
+
+    # ATTITUDE and ATTITUDE_QUATERNION of the same sample carry the same time and the same attitude
+    q_rx = np.array([[m.q1, m.q2, m.q3, m.q4] for _, m in quats])
+    for (_, mq), (_, ma), q in zip(quats, atts, q_rx):
+        assert ma.time_boot_ms == mq.time_boot_ms
+        rpy = rot.quat_to_euler(q)
+        d = (np.array([ma.roll, ma.pitch, ma.yaw]) - rpy + np.pi) % (2 * np.pi) - np.pi
+        assert np.abs(d).max() < 1e-4
+        assert [ma.rollspeed, ma.pitchspeed, ma.yawspeed] == [mq.rollspeed, mq.pitchspeed, mq.yawspeed]
+    assert np.all(np.diff([m.time_boot_ms for _, m in quats]) >= 0)
+
+    # ... and the estimator run offline on the same byte stream gives the same attitudes (float32 on the wire)
+    t, off = offline_estimates(b.frames)
+    q_off = off.quat_wxyz[::4]
+    assert len(q_off) == len(q_rx)
+    assert _quat_angle(q_rx, q_off).max() < 1e-5
+    rates_rx = np.array([[m.rollspeed, m.pitchspeed, m.yawspeed] for _, m in quats])
+    np.testing.assert_allclose(rates_rx, off.rates_rad_s[::4], atol=1e-5)
+    # the motion is not trivial: the attitude swings by tens of degrees
+    assert np.degrees(_quat_angle(q_rx[:1], q_rx)).max() > 20
+
+    # HEARTBEAT at 1 Hz, an onboard component, healthy while samples flow
+    tb = [t for t, _ in beats]
+    assert np.mean(np.diff(tb)) == pytest.approx(1.0, rel=0.05)
+    m = beats[-1][1]
+    assert (m.type, m.autopilot, m.get_srcSystem(), m.get_srcComponent()) == (18, 8, 1, 200)
+    assert [x.system_status for t, x in beats if t_start + 1 < t < t_start + 5] and all(
+        x.system_status == 4 for t, x in beats if t_start + 1 < t < t_start + 5)
+
+    # the recording: the raw bytes exactly as written, one estimate line per sample
+    raw = b"".join(p.read_bytes() for p in sorted(rec.glob("*.bin")))
+    assert raw == b"".join(b.frames)
+    lines = next(rec.glob("*.csv")).read_text().splitlines()
+    assert len(lines) == 1 + len(b.frames)
+
+
+def test_mavsdk_telemetry_receives_the_standalone_attitude(bench_factory):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.telemetry import Telemetry
+
+    b = bench_factory(rate_hz=200.0, seconds=5.0)
+    port = free_udp_port()
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        b.start_daemon("--standalone", "--rate", "100", "--mavlink", f"udpout:127.0.0.1:{port}")
+        system = sdk.first_autopilot(20.0)
+        assert system is not None and system.has_autopilot()
+        tel = Telemetry(system)
+        got = []
+        tel.subscribe_attitude_quaternion(lambda q, _ud: got.append((time.monotonic(), (q.w, q.x, q.y, q.z))))
+        t_start = time.monotonic()
+        b.stream()
+        sdk_q = [q for t, q in got if t >= t_start]
+        py = b.rx.of_type("ATTITUDE_QUATERNION", since=t_start)
+        assert len(py) == 500
+        assert len(sdk_q) == pytest.approx(500, abs=2)  # MAVSDK may start a callback late
+        assert _rate_hz([t for t, _ in got if t >= t_start]) == pytest.approx(100.0, rel=0.05)
+        # MAVSDK decodes the same quaternions pymavlink does
+        py_q = np.array([[m.q1, m.q2, m.q3, m.q4] for _, m in py])
+        tail = np.array(sdk_q[-400:])
+        assert _quat_angle(tail, py_q[-400:]).max() < 1e-6
+        beat = b.rx.of_type("HEARTBEAT")[-1][1]
+        assert (beat.autopilot, beat.get_srcComponent()) == (0, 1)  # a generic autopilot
+    finally:
+        sdk.destroy()
+
+
+def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+    b = bench_factory(rate_hz=200.0, seconds=4.0)
+    port = free_udp_port()
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        b.start_daemon("--rate", "50", "--status-rate", "2", "--mavlink", f"udpout:127.0.0.1:{port}")
+        deadline = time.monotonic() + 20
+        while not sdk.get_systems() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        system = sdk.get_systems()[0]
+        md = MavlinkDirect(system)
+        md.load_custom_xml(mavlink_defs.xml_text())
+        quats, status = [], []
+        md.subscribe_message("ATTITUDE_QUATERNION", lambda m, _ud: quats.append((time.monotonic(), json.loads(m.fields_json))))
+        md.subscribe_message("ACF_STATUS", lambda m, _ud: status.append(json.loads(m.fields_json)))
+        t_start = time.monotonic()
+        b.stream()
+        assert _rate_hz([t for t, _ in quats if t >= t_start]) == pytest.approx(50.0, rel=0.05)
+        last = quats[-1][1]
+        py = b.rx.of_type("ATTITUDE_QUATERNION")[-1][1]
+        assert [last["q1"], last["q2"], last["q3"], last["q4"]] == pytest.approx([py.q1, py.q2, py.q3, py.q4], abs=1e-6)
+        assert len(status) >= 6
+        s = status[-1]
+        assert s["samples_received"] >= 700 and s["samples_missing"] == 0
+        assert s["observer_state"] in (1, 2) and len(s["gyro_bias"]) == 3
+        # every sample counted (the next status after the stream ended)
+        assert b.rx.wait_for("ACF_STATUS", 3.0, cond=lambda m: m.samples_received == 800) is not None
+    finally:
+        sdk.destroy()
