@@ -98,7 +98,8 @@ def load_broad(path: Path) -> Recording:
     opt_quat = np.asarray(data["opt_quat"], dtype=np.float64)
     if opt_quat.ndim != 2 or opt_quat.shape[1] != 4:
         raise RecordingError(f"{path}: 'opt_quat' has shape {opt_quat.shape}; expected (N, 4) w, x, y, z")
-    meta: dict[str, Any] = {"format": "broad", "container": suffix.lstrip("."), "t0_s": 0.0}
+    meta: dict[str, Any] = {"format": "broad", "container": suffix.lstrip("."), "t0_s": 0.0,
+                            "reference": "optical motion capture (BROAD)"}
     info = _text(data.get("info"))
     if info:
         meta["info"] = info

@@ -1,0 +1,179 @@
+"""``acf-bridge replay``: run an estimator over a recording, in batch, and write the attitude.
+
+    acf-bridge replay INPUT --estimator NAME [--param KEY=VALUE ...] [--mounting SPEC] --output OUT.npz
+
+INPUT is anything ``sitl.loaders.load`` accepts (a BROAD .npz/.hdf5/.mat trial, a PX4 .ulg, a raw Xsens
+.bin, a .csv, ``scenario:NAME?k=v``, or ``default``). The sensor-frame samples are rotated into the FRD body
+frame once, here, by the mounting (default: the one the loader declares), the estimator
+(``estimators.make(NAME, **params)``) runs over them with its batch kernel, and OUT.npz receives
+
+- ``t_s`` (N,): the recording's time;
+- ``quat_wxyz`` (N, 4): the **sensor** frame's orientation relative to NED,
+  ``q_ned_from_body ⊗ q_body_from_sensor``, comparable with the recording's reference;
+- ``euler_rpy_rad`` (N, 3): roll, pitch, yaw (ZYX) of the **body** frame;
+- ``rates_rad_s`` (N, 3): the bias-corrected body rates; ``q_body_from_sensor`` (4,): the mounting used;
+- when the recording has a reference: ``error_total_deg``, ``error_heading_deg``, ``error_inclination_deg``
+  per sample, and the BROAD-style RMSE (over ``movement`` where the recording marks it) is printed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sitl.loaders import Recording, RecordingError, load
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ReplayResult:
+    t_s: np.ndarray
+    quat_wxyz: np.ndarray  # sensor frame relative to NED
+    euler_rpy_rad: np.ndarray  # body frame
+    rates_rad_s: np.ndarray
+    q_body_from_sensor: np.ndarray
+    errors_rad: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # total, heading, inclination
+    rmse_deg: dict | None = None
+    seconds: float = 0.0
+    info: dict = field(default_factory=dict)
+
+
+def parse_params(items: list[str] | None) -> dict[str, str]:
+    """``["k=v", ...]`` → ``{"k": "v"}`` (values stay text; the estimator's parameters validate them)."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--param {item!r}: write KEY=VALUE, e.g. --param k_p=1.0")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def make_estimator(name: str, params: dict):
+    """``estimators.make`` with errors that list the valid estimator names and parameters."""
+    import estimators
+
+    names = list(getattr(estimators, "NAMES", ()))
+    if names and name not in names:
+        raise ValueError(f"unknown estimator {name!r}; valid: {', '.join(names)}")
+    try:
+        return estimators.make(name, **params)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"estimator {name}: {exc}") from exc
+
+
+def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
+           mounting: np.ndarray | None = None) -> ReplayResult:
+    """Run one estimator over a recording (batch) and compare with its reference when it has one."""
+    from estimators.metrics import broad_errors_rad, broad_rmse_deg
+    from estimators.rotations import body_to_sensor_quat, sensor_to_body
+
+    est = make_estimator(estimator, dict(params or {}))
+    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
+    # the one frame change of the replay: sensor → body
+    gyr = sensor_to_body(recording.gyr_rad_s, q_bs)
+    acc = sensor_to_body(recording.acc_m_s2, q_bs)
+    mag = sensor_to_body(recording.mag, q_bs)
+    start = time.perf_counter()
+    series = est.batch(gyr, acc, mag, recording.dt_s())
+    seconds = time.perf_counter() - start
+    q_sensor = body_to_sensor_quat(series.quat_wxyz, q_bs)
+    result = ReplayResult(
+        t_s=recording.t_s, quat_wxyz=q_sensor, euler_rpy_rad=np.asarray(series.euler_rpy_rad),
+        rates_rad_s=np.asarray(series.rates_rad_s), q_body_from_sensor=q_bs, seconds=seconds,
+        info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
+              "samples": len(recording)},
+    )
+    if recording.ref_quat_wxyz is not None:
+        result.errors_rad = broad_errors_rad(q_sensor, recording.ref_quat_wxyz)
+        result.rmse_deg = broad_rmse_deg(q_sensor, recording.ref_quat_wxyz, mask=recording.movement)
+    log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), seconds)
+    return result
+
+
+def write_npz(result: ReplayResult, path: Path) -> None:
+    arrays = {
+        "t_s": result.t_s, "quat_wxyz": result.quat_wxyz, "euler_rpy_rad": result.euler_rpy_rad,
+        "rates_rad_s": result.rates_rad_s, "q_body_from_sensor": result.q_body_from_sensor,
+        "info": np.array(json.dumps({**result.info, "rmse_deg": result.rmse_deg})),
+    }
+    if result.errors_rad is not None:
+        total, heading, incl = result.errors_rad
+        arrays.update(error_total_deg=np.degrees(total), error_heading_deg=np.degrees(heading),
+                      error_inclination_deg=np.degrees(incl))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, **arrays)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = (
+        "INPUT: a BROAD trial (.npz/.hdf5/.mat), a PX4 log (.ulg), raw Xsens bytes (.bin), a CSV (columns in\n"
+        "sitl/loaders/csvfile.py), 'scenario:NAME?k=v&...' (--list-scenarios) or 'default' (the bundled demo)."
+    )
+    parser.add_argument("input", nargs="?", help="the recording or scenario to replay")
+    parser.add_argument("--estimator", default="acf", metavar="NAME",
+                        help="acf (default), acf-euler, pcf, tsekf, cf, accmag or gyro")
+    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                        help="an estimator parameter (repeatable); --list-params shows them")
+    parser.add_argument("--mounting", metavar="SPEC",
+                        help="sensor-to-body rotation: z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z' "
+                             "(default: what the input's loader declares)")
+    parser.add_argument("--output", "-o", type=Path, metavar="OUT.npz", help="where to write the attitude")
+    parser.add_argument("--start-s", type=float, default=0.0, help="replay from this time (s)")
+    parser.add_argument("--stop-s", type=float, default=float("inf"), help="replay up to this time (s)")
+    parser.add_argument("--list-scenarios", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--list-params", action="store_true", help="list the estimator's parameters and exit")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list_scenarios:
+        from sitl.scenarios import list_scenarios
+
+        for name, text in list_scenarios():
+            print(f"{name:<20} {text}")
+        return 0
+    try:
+        params = parse_params(args.param)
+        if args.list_params:
+            est = make_estimator(args.estimator, params)
+            for p in est.param_items():
+                rng = "" if p.lo is None and p.hi is None else f" [{p.lo}, {p.hi}]"
+                print(f"{p.name:<28} {p.value!r:<12} {p.doc}{rng}")
+            return 0
+        if not args.input:
+            raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
+        if args.output is None:
+            raise ValueError("give --output OUT.npz: where to write the attitude")
+        mounting = None
+        if args.mounting:
+            from estimators.rotations import parse_mounting
+
+            mounting = parse_mounting(args.mounting)
+        recording = load(args.input)
+        if args.start_s > 0 or np.isfinite(args.stop_s):
+            recording = recording.slice(args.start_s, args.stop_s)
+        result = replay(recording, args.estimator, params, mounting)
+        write_npz(result, args.output)
+    except (RecordingError, ValueError, OSError) as exc:
+        print(f"acf-bridge replay: {exc}", file=sys.stderr)
+        return 2
+    rate = len(recording) / result.seconds if result.seconds > 0 else float("inf")
+    print(f"{recording.name}: {len(recording)} samples, {recording.duration_s:.1f} s, estimator {args.estimator} "
+          f"({rate:,.0f} samples/s) -> {args.output}")
+    if result.rmse_deg is not None:
+        r = result.rmse_deg
+        where = "movement" if recording.movement is not None else "all samples"
+        ref = recording.meta.get("reference") or "reference"
+        print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total {r['total_rmse_deg']:.2f}°, "
+              f"heading {r['heading_rmse_deg']:.2f}°, inclination {r['inclination_rmse_deg']:.2f}°")
+    else:
+        print("no reference in this recording: no error computed")
+    return 0
