@@ -3,8 +3,9 @@
 ``Emulator(recording, link_path, ...)`` opens a pty (``os.openpty``), links ``link_path`` to its slave and
 behaves like an MTi there, in a thread:
 
-- power-up: sends WakeUp; a WakeUpAck within ``wakeup_window_s`` keeps it in config mode, otherwise it
-  starts measuring with its stored configuration (what a real MTi does);
+- power-up: sends WakeUp (once a reader has the port open, so that it is not lost); a WakeUpAck within
+  ``wakeup_window_s`` keeps it in config mode, otherwise it starts measuring with its stored configuration
+  (what a real MTi does);
 - config mode: answers GoToConfig, ReqDID, ReqProductCode, ReqFWRev, SetOutputConfiguration (MTData2
   devices) or SetOutputMode / SetOutputSettings / SetPeriod / SetOutputSkipFactor / ReqConfiguration
   (legacy devices), SetBaudrate (applied at the next Reset, as on the device), GoToMeasurement, Reset, and an
@@ -50,6 +51,7 @@ _SPEED_TO_BAUD = {
     if hasattr(termios, f"B{b}")
 }
 STF_MODULUS = 1 << 32
+WAKEUP_DELAY_S = 0.05  # between a reader opening the port and the WakeUp
 TICKS_PER_S = 10_000.0
 
 
@@ -167,7 +169,8 @@ class Emulator:
         self.finished = threading.Event()  # the recording has been played to its end (no loop)
         self.measuring = threading.Event()
         self._raw_frames = self._prepare_raw() if recording is not None and getattr(recording, "raw_bytes", None) else None
-        self._wake_deadline = 0.0
+        self._wake_deadline: float | None = None
+        self._reader_since: float | None = None
         self._error_on: dict[int, int] = {}  # mid -> error code to answer instead (tests)
 
     # ------------------------------------------------------------------------------------------ public API
@@ -324,10 +327,25 @@ class Emulator:
             self.baudrate, self._pending_baudrate = self._pending_baudrate, None
         self.mode = "wakeup"
         self.measuring.clear()
-        self._wake_deadline = time.monotonic() + self.wakeup_window_s
+        self._wake_deadline = None  # set when the WakeUp goes out
+        self._reader_since = None
         self._counter = 0
-        self._send(xm.WAKEUP)
         self._event("power_up", baudrate=self.baudrate)
+
+    def _wakeup_step(self, now: float) -> None:
+        """WakeUp goes out once a reader has had the port open for a moment (so that opening, which
+        flushes the input, does not swallow it); no WakeUpAck within the window: measurement."""
+        if self._wake_deadline is None:
+            if not self.reader_present():
+                self._reader_since = None
+                return
+            if self._reader_since is None:
+                self._reader_since = now
+            if now - self._reader_since >= WAKEUP_DELAY_S:
+                self._send(xm.WAKEUP)
+                self._wake_deadline = now + self.wakeup_window_s
+        elif now >= self._wake_deadline:
+            self._enter_measurement()
 
     def _enter_measurement(self) -> None:
         self.mode = "measurement"
@@ -464,6 +482,10 @@ class Emulator:
                 values = mtdata2.decode(f.data)
                 ticks = values.get("SampleTimeFine")
                 if "Acceleration" in values and "RateOfTurn" in values and ticks is not None:
+                    if index == 0:  # what the recorded device was configured to output
+                        rate = int(round(self.rate_hz))
+                        self.outputs = [(p.data_id, 0xFFFF if p.data_id & 0xFFF0 in (0x1020, 0x1060, 0x1070)
+                                         else rate) for p in mtdata2.parse(f.data)]
                     if last_ticks is not None:
                         step = (ticks - last_ticks) % STF_MODULUS
                         if step == 0:
@@ -653,8 +675,8 @@ class Emulator:
             if self._master is None:
                 self._stop.wait(0.05)
                 continue
-            if self.mode == "wakeup" and now >= self._wake_deadline:
-                self._enter_measurement()
+            if self.mode == "wakeup":
+                self._wakeup_step(now)
             if self.pause_without_reader and not self.reader_present():
                 # nobody listens: the recording waits (a real device would stream into the void)
                 self._stream_started_wall = None

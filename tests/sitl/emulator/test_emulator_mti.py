@@ -1,0 +1,243 @@
+"""The emulated MTi on a pseudo-terminal, seen from a plain serial client (not the driver under test)."""
+from __future__ import annotations
+
+import os
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+from bridge.xsens import codec, legacy, messages as xm, mtdata2
+from estimators.rotations import MOUNTING_Z_UP
+from sitl.emulator import DeviceProfile, Emulator, Faults
+from sitl.loaders import Recording
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[3]
+RECORDING_1 = ROOT / "tests" / "fixtures" / "xsens" / "1" / "output.bin"
+
+
+def _recording(n=400, rate_hz=100.0) -> Recording:
+    t = np.arange(n) / rate_hz
+    gyr = np.column_stack([np.arange(n) * 1e-3, np.full(n, -0.2), np.full(n, 0.3)])
+    acc = np.tile([0.5, -0.25, 9.81], (n, 1))
+    mag = np.tile([0.4, 0.1, -0.9], (n, 1))
+    return Recording(name="synthetic", t_s=t, gyr_rad_s=gyr, acc_m_s2=acc, mag=mag, mag_unit="a.u.",
+                     q_body_from_sensor=MOUNTING_Z_UP, rate_hz=rate_hz)
+
+
+class Client:
+    """A bare XBus client over pyserial."""
+
+    def __init__(self, path, baud=115200):
+        self.port = serial.Serial(path, baud, timeout=0)
+        self.parser = codec.FrameParser()
+        self.frames: list[codec.Frame] = []
+        self.raw = bytearray()
+
+    def read(self, seconds, until=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            chunk = self.port.read(65536)
+            if chunk:
+                self.raw += chunk
+                self.frames += self.parser.feed(chunk)
+                if until is not None and until(self.frames):
+                    return True
+            else:
+                time.sleep(0.005)
+        return False
+
+    def ask(self, mid, data=b"", seconds=1.0):
+        self.frames.clear()
+        self.port.write(codec.encode(mid, data))
+        self.read(seconds, until=lambda fs: any(f.mid in (mid + 1, xm.ERROR) for f in fs))
+        return next(f for f in self.frames if f.mid in (mid + 1, xm.ERROR))
+
+    def close(self):
+        self.port.close()
+
+
+@pytest.fixture
+def link(tmp_path):
+    return str(tmp_path / "ttyMTi")
+
+
+def test_raw_recording_is_replayed_byte_for_byte(link):
+    from sitl.loaders import load
+
+    rec = load(str(RECORDING_1))
+    with Emulator(rec, link, speed=4.0) as emu:
+        client = Client(link)
+        assert emu.finished.wait(10)
+        client.read(0.3)
+        client.close()
+        log = emu.write_log()
+    recorded = codec.FrameParser().feed(RECORDING_1.read_bytes())
+    got = [f for f in client.frames if f.mid == xm.MTDATA2]
+    assert got == recorded
+    # one write-log row per recording sample, in order, on an increasing clock
+    np.testing.assert_array_equal(log.sample_index, np.arange(len(rec.t_s)))
+    assert np.all(np.diff(log.t_write_s) >= 0)
+
+
+def test_config_mode_answers_and_refuses_like_a_device(link):
+    with Emulator(_recording(), link, device=DeviceProfile(device_id=0x0123ABCD)):
+        c = Client(link)
+        assert c.ask(xm.GO_TO_CONFIG).mid == xm.GO_TO_CONFIG_ACK
+        assert struct.unpack(">I", c.ask(xm.REQ_DID).data)[0] == 0x0123ABCD
+        assert xm.decode_product_code(c.ask(xm.REQ_PRODUCT_CODE).data) == "MTi-G-710-2A8G4"
+        assert xm.decode_firmware(c.ask(xm.REQ_FW_REV).data).startswith("1.8.2")
+        # errors a device gives: unknown message, unknown data id, invalid baud code
+        assert c.ask(0x77).data == b"\x04"
+        bad_id = xm.encode_output_configuration([(0x9990, 100)])
+        assert c.ask(xm.SET_OUTPUT_CONFIGURATION, bad_id).data == b"\x21"
+        assert c.ask(xm.SET_BAUDRATE, b"\x55").data == b"\x20"
+        # an empty request reads back the current setting
+        good = xm.encode_output_configuration([(0x1020, 0xFFFF), (0x4020, 50), (0x8020, 50)])
+        assert c.ask(xm.SET_OUTPUT_CONFIGURATION, good).data == good
+        assert c.ask(xm.SET_OUTPUT_CONFIGURATION).data == good
+        assert c.ask(xm.SET_BAUDRATE).data == bytes((xm.BAUD_TO_CODE[115200],))
+        assert c.ask(xm.GO_TO_MEASUREMENT).mid == xm.GO_TO_MEASUREMENT_ACK
+        assert c.ask(xm.REQ_DID).data == b"\x04"  # not in measurement mode
+        c.close()
+
+
+def test_stream_follows_the_configured_outputs_rate_and_formats(link):
+    rec = _recording()
+    outputs = [(0x1020, 0xFFFF), (0x1060, 0xFFFF), (0x4022, 50), (0x8021, 50), (0xC023, 50)]
+    with Emulator(rec, link, speed=2.0) as emu:
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
+        c.ask(xm.GO_TO_MEASUREMENT)
+        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 20)
+        c.close()
+        log = emu.write_log()
+    data = [f for f in c.frames if f.mid == xm.MTDATA2][:20]
+    parsed = [mtdata2.parse(f.data) for f in data]
+    assert [p.data_id for p in parsed[0]] == [d for d, _ in outputs]
+    counters = [p[0].value for p in parsed]
+    assert np.all(np.diff(counters) == 1)
+    ticks = np.array([p[1].value for p in parsed])
+    assert np.all(np.diff(ticks) == 200)  # 50 Hz on the 10 kHz clock
+    assert np.all(np.diff(log.sample_index[-10:]) == 2)  # every other sample of the 100 Hz recording
+    i = log.sample_index[len(log.sample_index) - len([f for f in c.frames if f.mid == xm.MTDATA2])]
+    values = {p.name: p.value for p in parsed[0]}
+    np.testing.assert_allclose(values["Acceleration"], rec.acc_m_s2[i], atol=2**-31)  # 16.32 fixed point
+    np.testing.assert_allclose(values["RateOfTurn"], rec.gyr_rad_s[i], atol=2**-20)  # 12.20 fixed point
+    np.testing.assert_array_equal(values["MagneticField"], rec.mag[i])  # float64
+
+
+def test_wrong_line_speed_gives_noise_and_no_answer(link):
+    with Emulator(_recording(), link, baudrate=460800):
+        c = Client(link, baud=115200)
+        c.port.write(codec.encode(xm.GO_TO_CONFIG))
+        c.read(1.0)
+        assert len(c.raw) > 0 and c.frames == []  # bytes arrive, but never a frame
+        c.port.baudrate = 460800
+        assert c.ask(xm.GO_TO_CONFIG).mid == xm.GO_TO_CONFIG_ACK
+        c.close()
+
+
+def test_faults_drop_corrupt_and_stall_frames(link):
+    faults = Faults(stall_at_s=1.0, stall_s=0.5)
+    with Emulator(_recording(), link, speed=2.0, faults=faults) as emu:
+        c = Client(link)
+        c.read(0.6)
+        emu.drop(3)
+        emu.corrupt(2)
+        c.read(2.0)
+        c.close()
+        events = [e["kind"] for e in emu.events()]
+    counters = [mtdata2.decode(f.data)["PacketCounter"] for f in c.frames if f.mid == xm.MTDATA2]
+    jumps = np.diff(counters) - 1
+    assert events.count("dropped") == 3 and events.count("corrupted") == 2
+    assert "stall" in events and "stall_end" in events
+    # 3 dropped + 2 corrupted (rejected by their checksum) + ~0.5 s × 100 Hz stalled
+    assert jumps.sum() >= 5 + 40 and jumps.max() >= 40
+    assert c.parser.bad_checksums >= 1
+
+
+def test_vanished_port_comes_back_with_a_wakeup(link):
+    with Emulator(_recording(), link) as emu:
+        first_target = os.readlink(link)
+        emu.vanish(0.4)
+        deadline = time.monotonic() + 2
+        while os.path.exists(link) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not os.path.exists(link)
+        while not os.path.exists(link) and time.monotonic() < deadline + 2:
+            time.sleep(0.01)
+        assert os.path.islink(link)
+        c = Client(link)
+        c.read(1.0, until=lambda fs: any(f.mid == xm.WAKEUP for f in fs))
+        c.close()
+        assert any(f.mid == xm.WAKEUP for f in c.frames)
+        kinds = [e["kind"] for e in emu.events()]
+        assert kinds.index("vanished") < kinds.index("reappeared")
+        assert first_target  # a pty name, possibly reused by the new one
+
+
+def test_closed_loop_feed_writes_each_sample_at_once(link):
+    with Emulator(None, link) as emu:
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        c.ask(xm.GO_TO_MEASUREMENT)
+        for k in range(5):
+            emu.feed(0.01 * k, (0.1 * k, 0.0, 0.0), (0.0, 0.0, 9.81), (1.0, 0.0, 0.0))
+        c.read(2.0, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 5)
+        c.close()
+        log = emu.write_log()
+    data = [mtdata2.decode(f.data) for f in c.frames if f.mid == xm.MTDATA2]
+    assert [round(d["RateOfTurn"][0], 6) for d in data] == [0.0, 0.1, 0.2, 0.3, 0.4]
+    assert list(log.sample_index) == [0, 1, 2, 3, 4]
+
+
+def test_legacy_device_streams_mtdata_in_the_configured_layout(link):
+    with Emulator(_recording(), link, device=DeviceProfile.legacy_mti()):
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        assert c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration([(0x4020, 100)])).data == b"\x04"
+        mode = legacy.MODE_CALIBRATED | legacy.MODE_ORIENTATION | legacy.MODE_STATUS
+        settings = legacy.SETTINGS_SAMPLE_COUNTER | (1 << legacy.SETTINGS_ORIENTATION_SHIFT)
+        assert c.ask(xm.SET_OUTPUT_MODE, mode.to_bytes(2, "big")).mid == xm.SET_OUTPUT_MODE_ACK
+        assert c.ask(xm.SET_OUTPUT_SETTINGS, settings.to_bytes(4, "big")).mid == xm.SET_OUTPUT_SETTINGS_ACK
+        assert c.ask(xm.SET_PERIOD, (100).to_bytes(2, "big")).data == b"\x03"  # 1152 Hz: out of range
+        cfg = legacy.decode_configuration(c.ask(xm.CONFIGURATION_REQ).data)
+        assert (cfg["output_mode"], cfg["output_settings"]) == (mode, settings)
+        c.ask(xm.GO_TO_MEASUREMENT)
+        c.read(3, until=lambda fs: sum(f.mid == xm.MTDATA for f in fs) >= 3)
+        c.close()
+    fmt = legacy.LegacyFormat(mode, settings)
+    assert cfg["data_length"] == fmt.data_length
+    values = [fmt.decode(f.data) for f in c.frames if f.mid == xm.MTDATA]
+    assert len(values) >= 3 and set(values[0]) == {"Acceleration", "RateOfTurn", "MagneticField", "EulerAngles",
+                                                   "StatusByte", "PacketCounter"}
+    np.testing.assert_allclose(values[0]["Acceleration"], (0.5, -0.25, 9.81), rtol=1e-6)
+
+
+def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
+    link = str(tmp_path / "ttyCLI")
+    wl = tmp_path / "wl.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
+                             "--speed", "4", "--write-log", str(wl), "--linger", "0.1"], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 20
+        while not os.path.exists(link) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        c = Client(link)
+        c.read(6, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 100)
+        c.close()
+        assert proc.wait(timeout=20) == 0, proc.stderr.read().decode()
+    finally:
+        proc.kill()
+    assert sum(f.mid == xm.MTDATA2 for f in c.frames) == 100
+    saved = np.load(wl)
+    assert len(saved["sample_index"]) == 96 and not os.path.exists(link)
