@@ -59,6 +59,17 @@ def _to_float(text: str) -> float:
     return float(t)
 
 
+def _parse_rows(rows: list[str], width: int) -> np.ndarray:
+    """The numbers of the data rows: numpy's fast parser, or cell by cell when some cells are empty or words."""
+    try:
+        table = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", dtype=np.float64, ndmin=2)
+        if table.shape[1] == width:
+            return table
+    except ValueError:
+        pass
+    return np.array([[_to_float(v) for v in row.split(",")] for row in rows], dtype=np.float64)
+
+
 def load_csv(path: Path) -> Recording:
     """Load a CSV recording with the columns in the module docstring."""
     text = path.read_text(encoding="utf-8-sig")
@@ -96,7 +107,7 @@ def load_csv(path: Path) -> Recording:
             f"{len(rows[bad].split(','))} values; make every row as wide as the header"
         )
     try:
-        table = np.array([[_to_float(v) for v in row.split(",")] for row in rows], dtype=np.float64)
+        table = _parse_rows(rows, len(columns))
     except ValueError as exc:
         raise RecordingError(
             f"{path}: a value is not a number ({exc}); write numbers, or leave a cell empty for NaN"

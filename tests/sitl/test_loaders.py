@@ -6,6 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 from estimators.rotations import (
     MOUNTING_Z_UP,
@@ -309,3 +312,47 @@ def test_xsens_bin_without_imu_packets_names_the_fix(tmp_path):
     (tmp_path / "q.bin").write_bytes(mtdata2.encode_frame([(mtdata2.data_id("PacketCounter"), 1)]))
     with pytest.raises(RecordingError, match="configure the MTi to output"):
         load(str(tmp_path / "q.bin"))
+
+
+# ------------------------------------------------------------------------------------------------ properties
+@settings(max_examples=25, deadline=None)
+@given(
+    dt=hnp.arrays(np.float64, st.integers(2, 40), elements=st.floats(1e-4, 1.0)),
+    seed=st.integers(0, 2**31 - 1),
+    with_mag=st.booleans(),
+    with_ref=st.booleans(),
+)
+def test_csv_round_trip_is_exact_for_any_recording(tmp_path_factory, dt, seed, with_mag, with_ref):
+    rng = np.random.default_rng(seed)
+    n = dt.shape[0]
+    t = np.concatenate(([0.0], np.cumsum(dt[1:])))
+    mag = rng.normal(size=(n, 3)) if with_mag else np.full((n, 3), np.nan)
+    if with_mag:
+        mag[rng.random(n) < 0.2] = np.nan  # a slower magnetometer: missing on some rows
+    ref = rng.normal(size=(n, 4)) if with_ref else None
+    if ref is not None:
+        ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    rec = Recording(name="p", t_s=t, gyr_rad_s=rng.normal(size=(n, 3)), acc_m_s2=rng.normal(size=(n, 3)) * 1e3,
+                    mag=mag, mag_unit="uT" if with_mag else "", q_body_from_sensor=MOUNTING_Z_UP,
+                    ref_quat_wxyz=ref, movement=rng.random(n) < 0.5)
+    path = tmp_path_factory.mktemp("csv") / "p.csv"
+    write_csv(rec, path)
+    back = load(str(path))
+    for name in ("t_s", "gyr_rad_s", "acc_m_s2", "movement"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(rec, name), err_msg=name)
+    if with_mag and rec.has_mag:
+        np.testing.assert_array_equal(back.mag, rec.mag)
+    if with_ref:
+        np.testing.assert_array_equal(back.ref_quat_wxyz, rec.ref_quat_wxyz)
+    np.testing.assert_allclose(back.q_body_from_sensor, MOUNTING_Z_UP, atol=1e-15)
+
+
+def test_slice_restarts_time_and_keeps_streams_aligned(fixtures_dir):
+    rec = load(str(fixtures_dir / BROAD_NPZ))
+    part = rec.slice(1.0, 2.0)
+    i0 = int(np.searchsorted(rec.t_s, 1.0))
+    assert part.t_s[0] == 0.0 and part.meta["t0_s"] == pytest.approx(rec.t_s[i0])
+    np.testing.assert_array_equal(part.gyr_rad_s, rec.gyr_rad_s[i0:i0 + len(part)])
+    np.testing.assert_array_equal(part.movement, rec.movement[i0:i0 + len(part)])
+    with pytest.raises(RecordingError, match="fewer than 2 samples"):
+        rec.slice(100.0, 200.0)

@@ -213,3 +213,16 @@ def test_brief_example_spec_with_html_escaped_ampersands():
     assert rec.meta["params"]["axis"] == "x" and rec.meta["params"]["seed"] == 1 and len(rec) == 2000
     roll = np.degrees(quat_to_euler(rec.meta["truth"]["q_ned_from_body"])[:, 0])
     assert np.abs(roll).max() == pytest.approx(10.0, abs=0.01)
+
+
+def test_gyro_dynamics_add_the_integral_term_of_the_thesis_model():
+    # (3.3) G_G = (s + c)/s on the rate: ω_measured = ω + c·∫ω, so on a turntable the z rate gains c·ψ
+    from estimators.design import load_sensor_models
+
+    gyro = load_sensor_models("thesis-mti").gyro
+    c = float(gyro.num[-1] / gyro.num[0])
+    spec = "scenario:turntable-r10-v60?imu=ideal&mounting=identity&duration_s=10"
+    ideal, dyn = load(spec), load(spec + "&sensor_models=thesis-mti")
+    psi = np.concatenate(([0.0], np.cumsum(0.5 * (ideal.gyr_rad_s[1:, 2] + ideal.gyr_rad_s[:-1, 2]) / ideal.rate_hz)))
+    np.testing.assert_allclose(dyn.gyr_rad_s[:, 2] - ideal.gyr_rad_s[:, 2], c * psi, atol=2e-4)
+    assert c * psi[-1] > 0.05  # the term is large enough for the check to mean something
