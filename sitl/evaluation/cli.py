@@ -45,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     thesis = sub.add_parser("thesis", help="the chapter-6 experiments (tables 6.3-6.16) through each estimator")
     thesis.add_argument("--rows", metavar="LIST", help="comma-separated subset of rows (default: all); see --list")
     thesis.add_argument("--list", action="store_true", help="list the rows and exit")
+    thesis.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                        help="sample rate of the simulated MTi (default 100; the thesis's ran at 30)")
+    thesis.add_argument("--imu", default="mti", choices=("mti", "ideal"), help="IMU errors (default mti: noise, bias)")
+    thesis.add_argument("--sensor-models", default="ideal", metavar="FILE",
+                        help="sensor dynamics of the simulated IMU (ideal, thesis-mti or a file); estimators with "
+                        "a sensor_models parameter are designed for the same models")
     _common(thesis, "acf")
 
 
@@ -95,12 +101,14 @@ def _run_thesis(args: argparse.Namespace) -> int:
     from sitl.evaluation import broad, thesis
 
     if args.list:
-        for row in thesis.list_rows():
+        for row in thesis.list_rows(args.rate, args.imu, args.sensor_models):
             print(f"{row.key:<28} {row.table:<10} {row.title}")
+            print(f"{'':<28} {row.spec}")
         return 0
     estimators = broad.parse_estimators(args.estimators)
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
-    doc = thesis.evaluate(estimators, rows=rows, jobs=args.jobs, scheduler=args.scheduler)
+    doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
+                          jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))
     if args.json:
         write_json(doc, args.json)
