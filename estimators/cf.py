@@ -89,8 +89,8 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     bank_ensure_dt(ar, bb, dt, dt_rel_tol, phi, gam, dt_disc)
     o_roll, o_pitch = state[so + CH_O], state[so + CH_O + 1]
     # (2.17), (2.18): G integrated with the Jacobian at the previous output, |cos θ| floored.
-    g = K.euler_step(state[so + CH_G], state[so + CH_G + 1], state[so + CH_G + 2], w[0], w[1], w[2], dt,
-                     cos_pitch_min)
+    r1 = K.euler_rates(w[0], w[1], w[2], o_roll, o_pitch, cos_pitch_min)
+    g = (state[so + CH_G] + r1[0] * dt, state[so + CH_G + 1] + r1[1] * dt, state[so + CH_G + 2] + r1[2] * dt)
     # A unwrapped against its previous value; a missing A is replaced by the previous output.
     if ok_att:
         a_roll = unwrap_to(state[so + CH_A], a[0])
