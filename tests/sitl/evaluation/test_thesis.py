@@ -80,12 +80,13 @@ def test_amplitude_response_measures_a_known_gain_and_lag():
 def test_step_response_finds_settling_and_steady_state():
     t = np.arange(0.0, 10.0, 0.01)
     ref = np.where(t >= 2.0, 10.0, 0.0)
-    # a first-order response with time constant 0.2 s reaches 5 % of the step after 3τ = 0.6 s, 0.1° low
+    # a first-order response (τ = 0.2 s) towards 9.9°: within 0.5° (5 %) of the 10° target once
+    # 9.9·(1 − e^(−t/τ)) ≥ 9.5, i.e. after τ·ln(9.9/0.4) = 0.642 s; it stays 0.1° low
     est = np.where(t >= 2.0, 9.9 * (1 - np.exp(-(t - 2.0) / 0.2)), 0.0)
     steps = thesis.step_response(t, est, ref, {"rest_s": 2.0, "hold_s": 7.0})
     assert len(steps) == 1
     assert steps[0]["step_deg"] == pytest.approx(10.0)
-    assert steps[0]["settling_s"] == pytest.approx(0.2 * math.log(9.9 / 0.5), abs=0.011)
+    assert steps[0]["settling_s"] == pytest.approx(0.2 * math.log(9.9 / 0.4), abs=0.011)
     assert steps[0]["steady_state_deg"] == pytest.approx(-0.1, abs=1e-3)
 
 
