@@ -8,8 +8,8 @@
   ``x, y, z`` as a last resort). A separate topic is resampled onto the IMU times by holding the latest
   sample (what an estimator running on the IMU clock sees); before the first one, and when the relative
   timestamp says invalid, the field is NaN.
-- Reference: ``vehicle_attitude.q[0..3]`` (EKF2's NED-from-FRD quaternion), interpolated onto the IMU times
-  by slerp; NaN outside the attitude topic's time span.
+- Reference: ``vehicle_attitude.q[0..3]`` (EKF2's NED-from-FRD quaternion) at ``timestamp_sample`` where
+  the log has it (else ``timestamp``), interpolated onto the IMU times by slerp; NaN outside its time span.
 """
 from __future__ import annotations
 
@@ -131,7 +131,9 @@ def load_ulog(path: Path) -> Recording:
         va = topics["vehicle_attitude"].data
         q = np.column_stack([np.asarray(va[f"q[{k}]"], dtype=np.float64) for k in range(4)])
         q /= np.linalg.norm(q, axis=1, keepdims=True)
-        t_att = np.asarray(va["timestamp"], dtype=np.int64) * 1e-6
+        # newer logs stamp the attitude with the IMU sample it was computed from: the better time base
+        stamp = va["timestamp_sample"] if "timestamp_sample" in va else va["timestamp"]
+        t_att = np.asarray(stamp, dtype=np.int64) * 1e-6
         ok = np.concatenate(([True], np.diff(t_att) > 0))
         # vehicle_attitude is NED from FRD body and the IMU is FRD, so it is the sensor's reference as is.
         ref = slerp_onto(t_att[ok], q[ok], t_abs_s)

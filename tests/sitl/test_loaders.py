@@ -356,3 +356,32 @@ def test_slice_restarts_time_and_keeps_streams_aligned(fixtures_dir):
     np.testing.assert_array_equal(part.movement, rec.movement[i0:i0 + len(part)])
     with pytest.raises(RecordingError, match="fewer than 2 samples"):
         rec.slice(100.0, 200.0)
+
+
+def _ulog_without(src: Path, dst: Path, topic: str) -> None:
+    from pyulog import ULog
+
+    ulog = ULog(str(src))
+    ulog._data_list = [d for d in ulog.data_list if d.name != topic]
+    ulog.write_ulog(str(dst))
+
+
+def test_ulog_without_attitude_has_no_reference(fixtures_dir, tmp_path):
+    _ulog_without(fixtures_dir / "ulog/sample_excerpt.ulg", tmp_path / "noatt.ulg", "vehicle_attitude")
+    rec = load(str(tmp_path / "noatt.ulg"))
+    assert rec.ref_quat_wxyz is None and len(rec) == 1491
+
+
+def test_ulog_without_imu_topic_names_the_fix(fixtures_dir, tmp_path):
+    _ulog_without(fixtures_dir / "ulog/sample_excerpt.ulg", tmp_path / "noimu.ulg", "sensor_combined")
+    with pytest.raises(RecordingError, match="no sensor_combined topic.*vehicle_attitude"):
+        load(str(tmp_path / "noimu.ulg"))
+
+
+def test_truncated_or_foreign_file_is_reported(tmp_path):
+    (tmp_path / "x.ulg").write_bytes(b"not a ulog at all")
+    with pytest.raises(RecordingError, match=r"x\.ulg"):
+        load(str(tmp_path / "x.ulg"))
+    (tmp_path / "x.hdf5").write_bytes(b"garbage")
+    with pytest.raises(RecordingError, match="cannot read as a BROAD .hdf5"):
+        load(str(tmp_path / "x.hdf5"))
