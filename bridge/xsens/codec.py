@@ -7,18 +7,21 @@ length, a truncated frame or garbage is still found.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
 
 PREAMBLE = 0xFA
 BID_MASTER = 0xFF  # the bus id every MTi uses on a point-to-point link
 EXTENDED_LENGTH = 0xFF  # LEN value announcing a 2-byte length
 MAX_DATA_LENGTH = 2048  # MT0101P: extended messages carry at most 2048 data bytes
 _PREAMBLE_BYTE = b"\xfa"
+_SUM_MAX = 48  # frames shorter than this are summed directly; longer ones use a running sum of the buffer
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One XBus message: its message id and its data bytes (checksum verified or freshly computed)."""
+class Frame(NamedTuple):
+    """One XBus message: its message id and its data bytes (checksum verified or freshly computed).
+    A tuple: cheap to make, which matters at 100,000 frames/s."""
 
     mid: int
     data: bytes = b""
@@ -93,6 +96,7 @@ class FrameParser:
         pos = 0
         bad = 0
         consumed = 0
+        cs = None
         while True:
             i = find(_PREAMBLE_BYTE, pos)
             if i < 0:
@@ -120,7 +124,15 @@ class FrameParser:
             if end >= n:
                 pos = i  # incomplete: wait for more bytes (the checksum decides later, never the length)
                 break
-            if sum(buf[i + 1 : end + 1]) & 0xFF:
+            if end - i < _SUM_MAX:
+                bad_sum = sum(buf[i + 1 : end + 1]) & 0xFF
+            else:
+                if cs is None:
+                    # running sum modulo 256 of the whole buffer, once per feed: any frame's checksum is
+                    # then a comparison of two bytes (numpy wraps uint8 for us)
+                    cs = np.cumsum(np.frombuffer(buf, dtype=np.uint8), dtype=np.uint8).tobytes()
+                bad_sum = cs[end] != cs[i]
+            if bad_sum:
                 bad += 1
                 pos = i + 1
                 continue

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from estimators.rotations import MOUNTING_Z_UP, sensor_to_body
+from estimators.rotations import MOUNTING_Z_UP, quat_to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +57,8 @@ class SampleBuilder:
         self.q_body_from_sensor = np.asarray(
             MOUNTING_Z_UP if q_body_from_sensor is None else q_body_from_sensor, dtype=float
         )
+        # sensor_to_body(v, q) is R(q)·v: the matrix once, then one small product per sample
+        self._r_body_from_sensor_t = np.ascontiguousarray(quat_to_matrix(self.q_body_from_sensor).T)
         self.rate_hz = rate_hz
         self.samples = 0
         self.gap_events = 0
@@ -139,8 +141,7 @@ class SampleBuilder:
             return None
         t_s = self._sample_time(packets.get("SampleTimeFine"), counter)
         mag = packets.get("MagneticField", _NAN3)
-        sensor = np.array((gyr, acc, mag), dtype=float)
-        body = sensor_to_body(sensor, self.q_body_from_sensor)
+        body = np.array((gyr, acc, mag), dtype=float) @ self._r_body_from_sensor_t
         status = packets.get("StatusWord")
         if status is None:
             status = packets.get("StatusByte", 0)

@@ -7,7 +7,7 @@ import numpy as np
 
 from bridge.xsens import codec, legacy, mtdata2
 from bridge.xsens.samples import SampleBuilder
-from estimators.rotations import IDENTITY
+from estimators.rotations import IDENTITY, euler_to_quat, sensor_to_body
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "xsens"
 ACC, GYR, MAG = mtdata2.data_id("Acceleration"), mtdata2.data_id("RateOfTurn"), mtdata2.data_id("MagneticField")
@@ -107,3 +107,11 @@ def test_legacy_samples_take_time_from_the_sample_counter():
     assert [s.gap for s in out] == [0, 0, 0, 1]
     np.testing.assert_allclose([s.t_s for s in out], [0.0, 0.02, 0.04, 0.08])
     assert out[0].status_word == 1 and not out[0].clipping
+
+
+def test_any_mounting_rotates_like_sensor_to_body():
+    q = euler_to_quat(np.deg2rad([30.0, -50.0, 120.0]))
+    builder = SampleBuilder(q_body_from_sensor=q)
+    s = builder.build(_msg(1, 100, acc=(1.0, 2.0, 3.0), gyr=(-0.5, 0.25, 4.0), mag=(0.3, -0.6, 0.9)))
+    for got, sensor in ((s.acc_m_s2, (1.0, 2.0, 3.0)), (s.gyr_rad_s, (-0.5, 0.25, 4.0)), (s.mag, (0.3, -0.6, 0.9))):
+        np.testing.assert_allclose(got, sensor_to_body(np.float32(sensor).astype(float), q), rtol=0, atol=1e-12)

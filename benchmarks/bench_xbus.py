@@ -1,0 +1,113 @@
+"""Throughput of the XBus parser and the MTData2 decoder on the recorded MTi-G-710 streams.
+
+Prints frames/s for: the parser fed the whole stream at once, in 4 KiB chunks (a serial read) and
+byte by byte; MTData2 decoding; the full path to ImuSample; and, as a peer measured in the same run, a
+plain scan that only finds preambles and checks checksums with nothing else. Target: > 100,000 frames/s
+(fifty times a 2 kHz MTi) for the parser.
+
+    .venv/bin/python benchmarks/bench_xbus.py [--repeat N]
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bridge.xsens import codec, mtdata2  # noqa: E402
+from bridge.xsens.samples import SampleBuilder  # noqa: E402
+
+FIXTURES = ROOT / "tests" / "fixtures" / "xsens"
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _peer_scan(stream: bytes) -> int:
+    """The least a parser must do: find each preamble and sum each frame (no resync logic, no objects)."""
+    n, i, count = len(stream), 0, 0
+    while i + 4 <= n:
+        length = stream[i + 3]
+        end = i + 4 + length
+        if sum(stream[i + 1 : end + 1]) & 0xFF == 0:
+            count += 1
+        i = stream.find(b"\xfa", end + 1)
+        if i < 0:
+            break
+    return count
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--copies", type=int, default=50, help="the recordings are concatenated this many times")
+    args = ap.parse_args()
+    logging.disable(logging.WARNING)  # the concatenated copies make the counter jump back: expected here
+    one = b"".join((d / "output.bin").read_bytes() for d in sorted(FIXTURES.iterdir()) if (d / "output.bin").is_file())
+    stream = one * args.copies
+    frames = codec.FrameParser().feed(stream)
+    n = len(frames)
+    print(f"{n} frames, {len(stream) / 1e6:.2f} MB ({len(stream) / n:.0f} bytes per frame)")
+
+    def whole():
+        assert len(codec.FrameParser().feed(stream)) == n
+
+    def chunked(size):
+        def run():
+            p = codec.FrameParser()
+            got = 0
+            for i in range(0, len(stream), size):
+                got += len(p.feed(stream[i : i + size]))
+            assert got == n
+        return run
+
+    small = one * 2
+    n_small = len(codec.FrameParser().feed(small))
+
+    def bytewise():
+        p = codec.FrameParser()
+        got = 0
+        for i in range(len(small)):
+            got += len(p.feed(small[i : i + 1]))
+        assert got == n_small
+
+    def decode():
+        for f in frames:
+            mtdata2.decode(f.data)
+
+    def samples():
+        b = SampleBuilder(rate_hz=100)
+        for f in codec.FrameParser().feed(stream):
+            b.build(mtdata2.decode(f.data))
+
+    rows = [
+        ("parser, whole stream", _best(whole, args.repeat), n),
+        ("parser, 4 KiB chunks", _best(chunked(4096), args.repeat), n),
+        ("parser, 64-byte chunks", _best(chunked(64), args.repeat), n),
+        ("parser, byte by byte", _best(bytewise, max(1, args.repeat // 2)), n_small),
+        ("MTData2 decode", _best(decode, args.repeat), n),
+        ("bytes -> ImuSample", _best(samples, max(1, args.repeat // 2)), n),
+        ("peer: bare preamble+checksum scan", _best(lambda: _peer_scan(stream), args.repeat), n),
+    ]
+    peer = rows[-1][2] / rows[-1][1]
+    print(f"{'path':<36}{'frames/s':>14}{'vs peer':>10}")
+    for name, seconds, count in rows:
+        rate = count / seconds
+        print(f"{name:<36}{rate:>14,.0f}{rate / peer:>10.2f}")
+    parser_rate = rows[1][2] / rows[1][1]
+    print(f"target > 100,000 frames/s (4 KiB chunks): {'met' if parser_rate > 100_000 else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
