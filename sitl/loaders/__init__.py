@@ -109,7 +109,12 @@ class Recording:
         return dt
 
     def slice(self, start_s: float = 0.0, stop_s: float = math.inf) -> "Recording":
-        """The samples with start_s <= t_s < stop_s, time restarting at 0 (raw_bytes are dropped)."""
+        """The samples with start_s <= t_s < stop_s, time restarting at 0.
+
+        ``raw_bytes`` keep the frames of the window (from the first sample's frame to the last one's, with
+        whatever frames lay between) when the loader recorded their byte spans (``meta["frame_spans"]``);
+        otherwise they are dropped.
+        """
         keep = (self.t_s >= start_s) & (self.t_s < stop_s)
         if keep.sum() < 2:
             raise RecordingError(
@@ -119,6 +124,29 @@ class Recording:
         idx = np.flatnonzero(keep)
         meta = dict(self.meta)
         meta["t0_s"] = float(self.meta.get("t0_s", 0.0)) + float(self.t_s[idx[0]])
+        raw = None
+        spans = self.meta.get("frame_spans")
+        if self.raw_bytes is not None and spans is not None and len(spans):
+            first = np.flatnonzero(spans[:, 2] == idx[0])
+            last = np.flatnonzero(spans[:, 2] == idx[-1])
+            if first.size and last.size:
+                window = spans[first[0]:last[0] + 1]
+                raw = b"".join(self.raw_bytes[a:b] for a, b, _ in window)
+                meta["frame_spans"] = np.column_stack([
+                    np.cumsum(window[:, 1] - window[:, 0]) - (window[:, 1] - window[:, 0]),
+                    np.cumsum(window[:, 1] - window[:, 0]),
+                    np.where(window[:, 2] >= 0, window[:, 2] - idx[0], -1),
+                ])
+        def per_sample(value):
+            return isinstance(value, np.ndarray) and value.shape[:1] == (len(self),)
+
+        for key, value in self.meta.items():  # per-sample arrays in meta (one level deep) follow the slice
+            if key == "frame_spans":
+                continue
+            if per_sample(value):
+                meta[key] = value[idx]
+            elif isinstance(value, dict):
+                meta[key] = {k: v[idx] if per_sample(v) else v for k, v in value.items()}
         return Recording(
             name=self.name,
             t_s=self.t_s[idx] - self.t_s[idx[0]],
@@ -130,7 +158,7 @@ class Recording:
             ref_quat_wxyz=None if self.ref_quat_wxyz is None else self.ref_quat_wxyz[idx],
             movement=None if self.movement is None else self.movement[idx],
             rate_hz=self.rate_hz,
-            raw_bytes=None,
+            raw_bytes=raw,
             meta=meta,
         )
 

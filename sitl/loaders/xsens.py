@@ -51,9 +51,18 @@ def load_xsens(path: Path) -> Recording:
     status: list[int] = []
     ref_kind = None
     skipped = legacy = 0
+    # byte span of every frame in the stream, and the sample it became (−1: none), so that a slice of the
+    # recording can keep the bytes of its window (Recording.slice)
+    spans: list[tuple[int, int, int]] = []
+    pos = 0
     nan3 = (np.nan,) * 3
     nan4 = (np.nan,) * 4
     for frame in frames:
+        wire = codec.encode_frame(frame)
+        start = raw.find(wire, pos)
+        if start >= 0:
+            pos = start + len(wire)
+            spans.append((start, pos, -1))
         if frame.mid == MTDATA:
             legacy += 1
             continue
@@ -64,6 +73,8 @@ def load_xsens(path: Path) -> Recording:
         if "Acceleration" not in values or "RateOfTurn" not in values or "SampleTimeFine" not in values:
             skipped += 1
             continue
+        if start >= 0:
+            spans[-1] = (spans[-1][0], spans[-1][1], len(t_ticks))
         t_ticks.append(int(values["SampleTimeFine"]))
         acc.append(tuple(values["Acceleration"]))
         gyr.append(tuple(values["RateOfTurn"]))
@@ -105,6 +116,10 @@ def load_xsens(path: Path) -> Recording:
         gaps = int(((np.diff(cnt) % (1 << 16)) - 1).clip(min=0).sum())
     rate_hz = float(np.round(1.0 / (np.median(dticks[dticks > 0]) * TICK_S), 3)) if (dticks > 0).any() else float("nan")
     ref_arr = np.asarray(ref, dtype=np.float64)[keep]
+    # renumber the spans' samples after dropping repeated times
+    new_index = np.cumsum(keep) - 1
+    frame_spans = np.array([(a, b, new_index[i] if i >= 0 and keep[i] else -1) for a, b, i in spans],
+                           dtype=np.int64).reshape(-1, 3)
     has_mag = any(np.isfinite(m[0]) for m in mag)
     return Recording(
         name=f"{path.parent.name}_{path.stem}" if path.parent.name else path.stem,
@@ -129,5 +144,6 @@ def load_xsens(path: Path) -> Recording:
             "packet_counter_gaps": gaps,
             "packet_counter": cnt[keep],
             "status_word": np.asarray(status, dtype=np.int64)[keep],
+            "frame_spans": frame_spans,  # (frames, 3): start byte, end byte, sample index or −1
         },
     )

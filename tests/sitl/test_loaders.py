@@ -385,3 +385,28 @@ def test_truncated_or_foreign_file_is_reported(tmp_path):
     (tmp_path / "x.hdf5").write_bytes(b"garbage")
     with pytest.raises(RecordingError, match="cannot read as a BROAD .hdf5"):
         load(str(tmp_path / "x.hdf5"))
+
+
+def test_slice_of_an_xsens_stream_keeps_the_bytes_of_its_window(tmp_path):
+    from bridge.xsens import mtdata2
+
+    frames = []
+    for k in range(20):
+        frames.append(mtdata2.encode_frame([
+            (mtdata2.data_id("PacketCounter"), k),
+            (mtdata2.data_id("SampleTimeFine"), 1000 + 100 * k),
+            (mtdata2.data_id("Acceleration"), (0.0, 0.0, G)),
+            (mtdata2.data_id("RateOfTurn"), (0.001 * k, 0.0, 0.0)),
+        ]))
+        if k % 5 == 0:  # a frame without IMU data in between (as GNSS frames are)
+            frames.append(mtdata2.encode_frame([(mtdata2.data_id("PacketCounter"), 999)]))
+    (tmp_path / "s.bin").write_bytes(b"".join(frames))
+    rec = load(str(tmp_path / "s.bin"))
+    part = rec.slice(0.05, 0.10)  # samples 5..9
+    assert len(part) == 5
+    again_path = tmp_path / "part.bin"
+    again_path.write_bytes(part.raw_bytes)
+    again = load(str(again_path))
+    np.testing.assert_array_equal(again.gyr_rad_s, part.gyr_rad_s)
+    np.testing.assert_array_equal(again.meta["packet_counter"], np.arange(5, 10))
+    np.testing.assert_array_equal(part.meta["packet_counter"], np.arange(5, 10))
