@@ -2,7 +2,8 @@
 
 Each sample's attitude is (2.10) pitch, (2.11) roll — or, while |pitch| ≥ ``gimbal_switch_deg``, the (2.16)
 roll from gravity and field, on the branch nearest the previous roll — and the (2.5) tilt-compensated
-heading plus the declination. This is the "A" input of the complementary filters (Fig. 4.1) and the
+heading plus the declination. (2.16) takes the field's inclination from a running estimate learnt while
+|pitch| is below the switch (``inclination_tau_s``). This is the "A" input of the complementary filters (Fig. 4.1) and the
 accelerometer-only baseline of the tests. Without a usable field (6D) the yaw is held (0 until a field
 arrives); without a usable accelerometer the whole attitude is held. Rates are the raw gyro (no bias
 estimate), held over a bad gyro sample.
@@ -24,14 +25,26 @@ A_EUL = K.S_HEADER         # last roll, pitch, yaw (3)
 A_BRANCH = A_EUL + 3       # 1 when the last roll came from (2.16), 0 for (2.11)
 A_ACC = A_BRANCH + 1       # 1 if the last accelerometer sample was usable
 A_MAG = A_ACC + 1          # 1 if the last magnetometer sample was usable
-ACCMAG_STATE_SIZE = A_MAG + 1
+A_SINC = A_MAG + 1         # running estimate of sin(field inclination), for (2.16)
+A_SINC_OK = A_SINC + 1     # 1 once A_SINC holds an estimate
+ACCMAG_STATE_SIZE = A_SINC_OK + 1
 
 
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
-    decl, switch = coeffs[0], coeffs[1]
+    decl, switch, tau = coeffs[0], coeffs[1], coeffs[2]
+    sin_incl = state[A_SINC] if state[A_SINC_OK] != 0.0 else math.nan
     roll, pitch, yaw, branch, ok_a, ok_m = K.accmag_euler(acc, mag, decl, switch, state[A_EUL],
-                                                          state[K.S_INIT] != 0.0)
+                                                          state[K.S_INIT] != 0.0, sin_incl)
+    if ok_a and ok_m and (abs(pitch) < switch or state[A_SINC_OK] == 0.0):
+        # The field's inclination for (2.16), learnt where (2.11) is well conditioned: m̂·ĝ, low-passed.
+        an = K.vec3_ok(acc)
+        s_meas = K.dot3(K.gravity_dir(acc, an), mag) / K.vec3_ok(mag)
+        if state[A_SINC_OK] == 0.0:
+            state[A_SINC] = s_meas
+            state[A_SINC_OK] = 1.0
+        elif dt > 0.0 and math.isfinite(dt):
+            state[A_SINC] += min(dt / tau, 1.0) * (s_meas - state[A_SINC])
     state[A_ACC] = 1.0 if ok_a else 0.0
     state[A_MAG] = 1.0 if ok_m else 0.0
     if ok_a:
@@ -68,9 +81,11 @@ class AccMag(Estimator):
                                             "magnetic heading (2.5).", lo=-math.pi, hi=math.pi)
         gimbal_switch_deg: float = param(80.0, "|pitch| in degrees from which the roll comes from gravity and "
                                                "field (2.16) instead of gravity alone (2.11).", lo=0.0, hi=90.0)
+        inclination_tau_s: float = param(10.0, "Time constant in s of the running estimate of the field's "
+                                               "inclination that (2.16) uses.", lo=0.0, hi=1e6, lo_open=True)
 
     def _coefficients(self, p) -> np.ndarray:
-        return np.array([p.declination_rad, math.radians(p.gimbal_switch_deg)])
+        return np.array([p.declination_rad, math.radians(p.gimbal_switch_deg), p.inclination_tau_s])
 
     def _on_set_attitude(self, state: np.ndarray) -> None:
         from .rotations import quat_to_euler
@@ -78,4 +93,5 @@ class AccMag(Estimator):
 
     def _diagnostics(self, state: np.ndarray) -> dict:
         return {"gimbal_branch": int(state[A_BRANCH]), "acc_valid": bool(state[A_ACC]),
-                "mag_valid": bool(state[A_MAG])}
+                "mag_valid": bool(state[A_MAG]),
+                "field_inclination_rad": float(math.asin(min(max(state[A_SINC], -1.0), 1.0)))}

@@ -7,8 +7,10 @@ attitude measured by accelerometer and magnetometer.
 In quaternions: with ``q̃ = q̂* ⊗ q_y`` (the rotation from the estimate to the measurement, body frame),
 ``vex(π_a(R(q̃))) = sin(α) n = 2 q̃_w q̃_v`` (the same for ``q̃`` and ``−q̃``), so per sample
 
-    ω_mes = 2 q̃_w q̃_v,
-    q̂ ← q̂ ⊗ Exp((ω_y − b̂) Δt + k_P Δt ω_mes),    b̂ ← b̂ − k_I Δt ω_mes.
+    q̂⁻ = q̂ ⊗ Exp((ω_y − b̂) Δt),   ω_mes = 2 q̃_w q̃_v with q̃ = q̂⁻* ⊗ q_y,
+    q̂ ← q̂⁻ ⊗ Exp(k_P Δt ω_mes),    b̂ ← b̂ − k_I Δt ω_mes
+
+(propagate, then compare with the measurement of the same instant: Lie splitting of (5.1)).
 
 ``q_y`` is built from gravity and the horizontal field (``_kernels.accmag_quat``): the same rotation as
 (2.10), (2.11), (2.5), without their singularity at ±90° pitch. Without a usable field (6D) ``R_y`` keeps
@@ -64,6 +66,11 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
             K.corrected_rates(state, gyr)
         return
     q = K.state_quat(state)
+    if gyr_ok:
+        # Propagate over the interval this gyro sample covers, then correct against this sample's
+        # measurement (correcting the previous attitude against it would lag by one sample).
+        w = K.corrected_rates(state, gyr)  # Ω = ω_y − b̂
+        q = K.quat_integrate(q, w, dt)
     m_unit = K.scale3(mag, 1.0 / mn) if mn > 0.0 else (0.0, 0.0, 0.0)
     if mn > 0.0 and state[P_HEAD] == 0.0:
         # The first usable field after a 6D alignment sets the heading at once instead of slewing to it.
@@ -96,17 +103,13 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
             k = (1.0 - w_acc) * math.sin(dpsi)
             corr = (corr[0] + k * up[0], corr[1] + k * up[1], corr[2] + k * up[2])
             mag_used = True
-    gain = min(kp * dt, 1.0)
+    # (5.1) correction k_P Δt ω_mes (capped at the whole error), and the bias integrator.
+    q = K.quat_normalize(K.quat_mul(q, K.quat_exp(K.scale3(corr, min(kp * dt, 1.0)))))
     if gyr_ok:
-        w = K.corrected_rates(state, gyr)  # Ω = ω_y − b̂ (bias before this sample's integrator step)
-        q = K.quat_integrate(q, (w[0] + gain / dt * corr[0], w[1] + gain / dt * corr[1],
-                                 w[2] + gain / dt * corr[2]), dt)
         kb = ki * dt if K.norm3(corr) < windup_rad else 0.0  # anti-windup: see the module docstring
         for i in range(3):
             b = state[K.S_BIAS + i] - kb * corr[i]  # db̂/dt = −k_I vex(π_a(R̃))
             state[K.S_BIAS + i] = min(max(b, -bias_max), bias_max)
-    else:
-        q = K.quat_normalize(K.quat_mul(q, K.quat_exp(K.scale3(corr, gain))))
     K.set_state_quat(state, q)
     state[P_CORR] = K.norm3(corr)
     state[P_ACC] = 1.0 if acc_used else 0.0

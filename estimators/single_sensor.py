@@ -6,6 +6,9 @@
   cancels, the declination (east positive) is added afterwards.
 - (2.12)–(2.16): near ±90° pitch, where ĝy and ĝz vanish and (2.11) is ill-conditioned, the roll from
   gravity and field; used while |θ| ≥ ``gimbal_switch_deg`` (the switch of Fig. 4.4).
+  (2.16) needs the field's inclination; by default it is estimated from the samples given
+  (``field_inclination``). ``estimators._kernels`` explains why near ±90° no formula makes the roll angle
+  well conditioned.
 
 The math lives once, in the scalar kernels of ``estimators._kernels`` (their docstrings derive (2.16));
 these functions loop over the samples in compiled code. Invalid samples (NaN, zero norm) give NaN here —
@@ -20,7 +23,8 @@ import numpy as np
 from . import _kernels as K
 from ._kernels import kernel
 
-__all__ = ["roll_pitch_from_acc", "heading_from_mag", "roll_from_acc_and_mag", "accmag_euler", "accmag_quat"]
+__all__ = ["roll_pitch_from_acc", "heading_from_mag", "field_inclination", "roll_from_acc_and_mag", "accmag_euler",
+           "accmag_quat"]
 
 
 def _vec3(a, what: str) -> np.ndarray:
@@ -52,7 +56,16 @@ def _heading(mag, roll, pitch, decl, out):
 
 
 @kernel
-def _roll16(acc, mag, roll_ref, out):
+def _sin_incl(acc, mag, out):
+    """m̂·ĝ per sample (the sine of the field's inclination), NaN where either is unusable."""
+    for i in range(acc.shape[0]):
+        an = K.vec3_ok(acc[i])
+        mn = K.vec3_ok(mag[i])
+        out[i] = np.nan if an == 0.0 or mn == 0.0 else K.dot3(K.gravity_dir(acc[i], an), mag[i]) / mn
+
+
+@kernel
+def _roll16(acc, mag, roll_ref, sin_incl, out):
     for i in range(acc.shape[0]):
         an = K.vec3_ok(acc[i])
         mn = K.vec3_ok(mag[i])
@@ -60,15 +73,15 @@ def _roll16(acc, mag, roll_ref, out):
         if an == 0.0 or mn == 0.0:
             continue
         r, ok = K.roll_from_gravity_and_field(K.gravity_dir(acc[i], an), K.scale3(K.row3(mag[i]), 1.0 / mn),
-                                              roll_ref[i])
+                                              roll_ref[i], sin_incl)
         if ok:
             out[i] = r
 
 
 @kernel
-def _accmag(acc, mag, decl, switch, out, branch):
+def _accmag(acc, mag, decl, switch, sin_incl, out, branch):
     for i in range(acc.shape[0]):
-        r, p, y, b, ok_a, ok_m = K.accmag_euler(acc[i], mag[i], decl, switch, 0.0, False)
+        r, p, y, b, ok_a, ok_m = K.accmag_euler(acc[i], mag[i], decl, switch, 0.0, False, sin_incl)
         out[i, 0] = r if ok_a else np.nan
         out[i, 1] = p if ok_a else np.nan
         out[i, 2] = y if ok_m else np.nan
@@ -102,9 +115,31 @@ def heading_from_mag(mag, roll_rad, pitch_rad, declination_rad: float = 0.0) -> 
     return out.reshape(np.shape(mag)[:-1])
 
 
-def roll_from_acc_and_mag(acc_m_s2, mag, roll_ref_rad=None) -> np.ndarray:
+def field_inclination(acc_m_s2, mag) -> float:
+    """The field's inclination in rad (down positive): the median over the samples of ``asin(m̂·ĝ)``."""
+    a = _vec3(acc_m_s2, "field_inclination acc")
+    m = _vec3(mag, "field_inclination mag")
+    s = np.empty(a.shape[0])
+    _sin_incl(a, m, s)
+    s = s[np.isfinite(s)]
+    if s.size == 0:
+        raise ValueError("field_inclination: no sample has both a usable accelerometer and magnetometer")
+    return float(np.arcsin(np.clip(np.median(s), -1.0, 1.0)))
+
+
+def _sin_incl_or_estimate(a, m, inclination_rad) -> float:
+    if inclination_rad is None:
+        try:
+            return math.sin(field_inclination(a, m))
+        except ValueError:
+            return math.nan
+    return math.sin(float(inclination_rad))
+
+
+def roll_from_acc_and_mag(acc_m_s2, mag, roll_ref_rad=None, inclination_rad=None) -> np.ndarray:
     """(2.16): roll in rad from gravity and field, on the branch nearest ``roll_ref_rad`` (default: the
-    gravity roll (2.11)). NaN where the field is parallel to gravity."""
+    gravity roll (2.11)). ``inclination_rad``: the field's inclination, by default ``field_inclination`` of
+    these samples. NaN where the field is parallel to gravity."""
     a = _vec3(acc_m_s2, "roll_from_acc_and_mag acc")
     m = _vec3(mag, "roll_from_acc_and_mag mag")
     if roll_ref_rad is None:
@@ -112,20 +147,23 @@ def roll_from_acc_and_mag(acc_m_s2, mag, roll_ref_rad=None) -> np.ndarray:
     else:
         ref = np.broadcast_to(np.asarray(roll_ref_rad, np.float64).reshape(-1), (a.shape[0],))
     out = np.empty(a.shape[0])
-    _roll16(a, m, np.ascontiguousarray(ref), out)
+    _roll16(a, m, np.ascontiguousarray(ref), _sin_incl_or_estimate(a, m, inclination_rad), out)
     return out.reshape(np.shape(acc_m_s2)[:-1])
 
 
-def accmag_euler(acc_m_s2, mag, declination_rad: float = 0.0, gimbal_switch_deg: float = 80.0):
+def accmag_euler(acc_m_s2, mag, declination_rad: float = 0.0, gimbal_switch_deg: float = 80.0,
+                 inclination_rad=None):
     """Roll, pitch, yaw in rad (..., 3) from accelerometer and magnetometer, and the roll formula used
-    per sample (..., int: 1 = (2.16), 0 = (2.11)). Yaw NaN where the field is unusable."""
+    per sample (..., int: 1 = (2.16), 0 = (2.11)). Yaw NaN where the field is unusable.
+    ``inclination_rad`` as in ``roll_from_acc_and_mag``."""
     a = _vec3(acc_m_s2, "accmag_euler acc")
     m = _vec3(mag, "accmag_euler mag")
     if m.shape != a.shape:
         raise ValueError(f"accmag_euler: acc and mag must have the same shape, got {a.shape} and {m.shape}")
     out = np.empty((a.shape[0], 3))
     branch = np.empty(a.shape[0], dtype=np.int64)
-    _accmag(a, m, float(declination_rad), math.radians(gimbal_switch_deg), out, branch)
+    _accmag(a, m, float(declination_rad), math.radians(gimbal_switch_deg),
+            _sin_incl_or_estimate(a, m, inclination_rad), out, branch)
     lead = np.shape(acc_m_s2)[:-1]
     return out.reshape(lead + (3,)), branch.reshape(lead)
 

@@ -12,8 +12,11 @@ Structure per sample, as the thesis orders it (Fig. 5.4):
    ``R₁ = diag(r_k)``, Joseph-form covariance update as printed;
 5. (5.7) time update ``x̂⁻_{k+1} = Φ_k x̂_k``, ``P⁻ = Φ P Φᵀ + Q``.
 
-Our kernel receives each sample with the interval since the previous one, so it runs the time update (5.7)
-for that interval first and then steps 1–4 with the new measurements: the same sequence, shifted by one.
+Our kernel receives each sample with the interval since the previous one, and a gyro sample is the rate
+over that interval (as every estimator here integrates it). So per sample it adds the process noise of the
+interval, runs step 1 with the new gyro sample, propagates the attitude over the interval with the updated
+rate (5.7), then steps 2–4 with the new accelerometer: the thesis's cycle, with the prediction moved to
+where the rate it uses was measured.
 
 Realisation. The state is the attitude quaternion ``q``, the body rate ``ω`` and the gyro bias ``b``; the
 filter runs on the 9-dimensional error ``δx = (δθ, δω, δb)`` with ``q_true = q ⊗ Exp(δθ)`` (a
@@ -141,8 +144,18 @@ def _covariance_ok(state):
 
 
 @kernel
+def _process_noise(state, coeffs, dt):
+    """The Q of (5.7) for an interval Δt: random walks of the body rate and the bias."""
+    qa = coeffs[C_SA] ** 2 * dt
+    qb = coeffs[C_SB] ** 2 * dt
+    for i in range(3):
+        state[T_P + (3 + i) * (NX + 1)] += qa
+        state[T_P + (6 + i) * (NX + 1)] += qb
+
+
+@kernel
 def _time_update(state, coeffs, dt):
-    """(5.7): q ← q ⊗ Exp(ω̂ Δt); P ← Φ P Φᵀ + Q with the block Φ of the module docstring."""
+    """(5.7): q ← q ⊗ Exp(ω̂ Δt); P ← Φ P Φᵀ with the block Φ of the module docstring."""
     w = (state[T_W], state[T_W + 1], state[T_W + 2])
     dq = K.quat_exp(K.scale3(w, dt))
     K.set_state_quat(state, K.quat_normalize(K.quat_mul(K.state_quat(state), dq)))
@@ -168,11 +181,6 @@ def _time_update(state, coeffs, dt):
         state[T_P + i * NX + 0] = e0[0] * p0 + e0[1] * p1 + e0[2] * p2 + dt * state[T_P + i * NX + 3]
         state[T_P + i * NX + 1] = e1[0] * p0 + e1[1] * p1 + e1[2] * p2 + dt * state[T_P + i * NX + 4]
         state[T_P + i * NX + 2] = e2[0] * p0 + e2[1] * p1 + e2[2] * p2 + dt * state[T_P + i * NX + 5]
-    qa = coeffs[C_SA] ** 2 * dt
-    qb = coeffs[C_SB] ** 2 * dt
-    for i in range(3):
-        state[T_P + (3 + i) * (NX + 1)] += qa
-        state[T_P + (6 + i) * (NX + 1)] += qb
     # keep P exactly symmetric
     for i in range(NX):
         for j in range(i + 1, NX):
@@ -198,14 +206,17 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             K.corrected_rates(state, gyr)
         K.write_output(state, out)
         return
-    if dt > 0.0 and math.isfinite(dt):
-        _time_update(state, coeffs, dt)  # (5.7) for the interval before this sample
+    dt_ok = dt > 0.0 and math.isfinite(dt)
+    if dt_ok:
+        _process_noise(state, coeffs, dt)  # Q of (5.7): the rate may have changed over the interval
     # (5.2) gyroscope update, one axis at a time: z₂ᵢ = ωᵢ + bᵢ.
     if gyr_ok:
         for i in range(3):
             _set_h(state, 3 + i, 1.0, 6 + i, 1.0, -1, 0.0)
             innov = gyr[i] - (state[T_W + i] + state[K.S_BIAS + i])
             _scalar_update(state, coeffs[C_SG] ** 2, innov, bmax)
+    if dt_ok:
+        _time_update(state, coeffs, dt)  # (5.7) over the interval this gyro sample covers
     if an > 0.0:
         g0 = coeffs[C_G0]
         z = (acc[0] / g0, acc[1] / g0, acc[2] / g0)

@@ -1,0 +1,75 @@
+"""Mahony's passive complementary filter (5.1): convergence, bias, 6D, and robustness to translation."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _estim_sim import imu_from_quats, static_imu, tilt_error_rad, wavy_motion
+from estimators import rotations as R
+from estimators.pcf import PCF
+
+Q_TRUE = R.euler_to_quat([0.3, -0.4, 2.0])
+
+
+@pytest.mark.parametrize("axis", [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]])
+def test_converges_from_a_90_deg_initial_error(axis):
+    n = 1500  # 15 s at 100 Hz
+    gyr, acc, mag = static_imu(Q_TRUE, n, seed=1, gyr_noise=0.005, acc_noise=0.05, mag_noise=0.5)
+    est = PCF()
+    est.set_attitude(R.quat_mul(Q_TRUE, R.quat_from_axis_angle(axis, np.pi / 2)))
+    err = np.degrees(R.quat_angle(est.batch(gyr, acc, mag, 0.01).quat_wxyz, Q_TRUE))
+    assert err[0] > 85.0
+    t_settle = np.argmax(err < 2.0) * 0.01
+    assert 0 < t_settle < 6.0  # k_P = 1/s: a few time constants
+    assert np.max(err[-300:]) < 1.0
+
+
+def test_estimates_a_constant_gyro_bias():
+    bias = np.array([0.02, -0.015, 0.01])
+    gyr, acc, mag = static_imu(Q_TRUE, 12000, seed=2, gyr_bias=bias, gyr_noise=0.003)
+    est = PCF(ki_1_s2=0.05)
+    out = est.batch(gyr, acc, mag, 0.01)
+    assert np.allclose(est.diagnostics()["gyro_bias_rad_s"], bias, atol=2e-3)
+    assert np.allclose(out.rates_rad_s[-1], 0.0, atol=0.015)
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.5
+
+
+def test_follows_a_rotating_motion():
+    q = wavy_motion(3000, 0.01, seed=3)
+    gyr, acc, mag = imu_from_quats(q, 0.01)
+    out = PCF().batch(gyr, acc, mag, 0.01)
+    assert np.max(np.degrees(R.quat_angle(out.quat_wxyz, q))) < 1e-6
+
+
+def test_6d_corrects_tilt_and_leaves_heading_to_the_gyro():
+    gyr, acc, _ = static_imu(Q_TRUE, 1500, seed=4, acc_noise=0.05)
+    est = PCF()
+    wrong = R.quat_mul(R.quat_from_axis_angle([1, 0, 0], 0.5), Q_TRUE)  # tilt error 0.5 rad (earth x)
+    est.set_attitude(wrong)
+    out = est.batch(gyr, acc, None, 0.01)
+    assert np.degrees(tilt_error_rad(out.quat_wxyz[-1], Q_TRUE)) < 1.0
+    assert est.diagnostics()["mag_used"] is False
+
+
+def test_first_field_after_a_6d_alignment_sets_the_heading():
+    gyr, acc, mag = static_imu(Q_TRUE, 20)
+    est = PCF()
+    mag6 = mag.copy()
+    mag6[:10] = np.nan
+    out = est.batch(gyr, acc, mag6, 0.01)
+    assert np.degrees(R.quat_angle(out.quat_wxyz[5], Q_TRUE)) > 10.0  # heading 0 while 6D
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 1e-6
+
+
+def test_translation_moves_the_pcf_less_than_the_raw_accelerometer():
+    """The thesis's finding: the PCF is good under translation (a 2.5 Hz, ±2 m/s² rail shake here)."""
+    n = 2000
+    t = np.arange(n) * 0.01
+    q = np.tile(Q_TRUE, (n, 1))
+    a = np.zeros((n, 3))
+    a[:, 0] = 2.0 * np.sin(2 * np.pi * 2.5 * t)
+    gyr, acc, mag = imu_from_quats(q, 0.01, acc_ned=a)
+    out = PCF().batch(gyr, acc, mag, 0.01)
+    from estimators.accmag import AccMag
+    raw = AccMag().batch(gyr, acc, mag, 0.01)
+    assert np.mean(tilt_error_rad(out.quat_wxyz, q)) < 0.2 * np.mean(tilt_error_rad(raw.quat_wxyz, q))

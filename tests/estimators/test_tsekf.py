@@ -1,0 +1,71 @@
+"""Suh's two-step EKF (5.2)–(5.7): convergence, the observer (5.3) and the adaptive covariance (5.4)/(5.5)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from _estim_sim import imu_from_quats, static_imu, tilt_error_rad, wavy_motion
+from estimators import rotations as R
+from estimators.accmag import AccMag
+from estimators.tsekf import TSEKF
+
+Q_TRUE = R.euler_to_quat([0.3, -0.4, 2.0])
+
+
+@pytest.mark.parametrize("axis", [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]])
+def test_converges_from_a_90_deg_initial_error(axis):
+    n = 2000
+    gyr, acc, mag = static_imu(Q_TRUE, n, seed=1, gyr_noise=0.005, acc_noise=0.05, mag_noise=0.5)
+    est = TSEKF()
+    est.set_attitude(R.quat_mul(Q_TRUE, R.quat_from_axis_angle(axis, np.pi / 2)))
+    assert np.degrees(R.quat_angle(est.state[0:4], Q_TRUE)) == pytest.approx(90.0)
+    err = np.degrees(R.quat_angle(est.batch(gyr, acc, mag, 0.01).quat_wxyz, Q_TRUE))
+    t_settle = np.argmax(err < 2.0) * 0.01
+    assert 0 < t_settle < 10.0
+    assert np.max(err[-300:]) < 1.0
+
+
+def test_follows_a_rotating_motion():
+    q = wavy_motion(3000, 0.01, seed=3)
+    gyr, acc, mag = imu_from_quats(q, 0.01)
+    out = TSEKF().batch(gyr, acc, mag, 0.01)
+    assert np.max(np.degrees(R.quat_angle(out.quat_wxyz, q))) < 0.5
+
+
+def test_estimates_a_constant_gyro_bias():
+    bias = np.array([0.02, -0.015, 0.01])
+    gyr, acc, mag = static_imu(Q_TRUE, 6000, seed=2, gyr_bias=bias, gyr_noise=0.003, acc_noise=0.02)
+    est = TSEKF()
+    out = est.batch(gyr, acc, mag, 0.01)
+    assert np.allclose(est.diagnostics()["gyro_bias_rad_s"], bias, atol=2e-3)
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.5
+
+
+def test_observer_flags_external_acceleration_and_the_covariance_adapts():
+    n = 1400
+    q = np.tile(Q_TRUE, (n, 1))
+    a = np.zeros((n, 3))
+    a[200:400, 0] = 3.0  # 3 m/s² for 2 s: |f|²/g² − 1 ≈ 0.09 … well above δ = 0.05 here
+    gyr, acc, mag = imu_from_quats(q, 0.01, acc_ned=a)
+    est = TSEKF(observer_threshold_g2=0.05)
+    nominal = est.params.acc_noise_g ** 2
+    est.batch(gyr[:300], acc[:300], mag[:300], 0.01)
+    d = est.diagnostics()
+    assert d["observer_disturbed"] is True
+    assert min(d["acc_variance_g2"]) >= nominal and max(d["acc_variance_g2"]) > 5 * nominal  # (5.4)
+    est.batch(gyr[300:], acc[300:], mag[300:], 0.01)
+    d = est.diagnostics()
+    assert d["observer_disturbed"] is False
+    assert np.allclose(d["acc_variance_g2"], nominal, rtol=0.05)  # (5.5): back to nominal
+
+
+def test_sustained_acceleration_moves_the_tilt_less_than_the_raw_accelerometer():
+    n = 600
+    q = np.tile(Q_TRUE, (n, 1))
+    a = np.zeros((n, 3))
+    a[100:, 0] = 3.0
+    gyr, acc, mag = imu_from_quats(q, 0.01, acc_ned=a)
+    out = TSEKF(observer_threshold_g2=0.05).batch(gyr, acc, mag, 0.01)
+    raw = AccMag().batch(gyr, acc, mag, 0.01)
+    assert np.max(tilt_error_rad(out.quat_wxyz[100:300], q[100:300])) < 0.3 * np.max(
+        tilt_error_rad(raw.quat_wxyz[100:300], q[100:300]))
