@@ -16,7 +16,8 @@ Three containers hold the same arrays (the dataset's own layout, kept in ``../sh
 - ``.npz``: one array per name.
 - ``.hdf5``: one dataset per array at the file's root; ``sampling_rate`` (and ``info``) as root attributes
   (a root dataset of that name is accepted too).
-- ``.mat``: MATLAB variables of the same names (``scipy.io.loadmat``); ``movement`` is a column.
+- ``.mat``: MATLAB variables of the same names (``scipy.io.loadmat``); ``movement`` is a column. MATLAB
+  v7.3 files (HDF5 inside) are read with h5py, transposing MATLAB's column-major arrays.
 
 The sensor has z up, so the mounting is ``MOUNTING_Z_UP``; ``opt_quat`` is converted to NED here.
 """
@@ -58,8 +59,27 @@ def _read_hdf5(path: Path) -> dict[str, Any]:
 def _read_mat(path: Path) -> dict[str, Any]:
     import scipy.io
 
-    data = scipy.io.loadmat(path)
+    try:
+        data = scipy.io.loadmat(path)
+    except NotImplementedError:  # MATLAB v7.3: an HDF5 file, arrays stored transposed (column-major)
+        return _read_mat73(path)
     return {k: v for k, v in data.items() if not k.startswith("__")}
+
+
+def _read_mat73(path: Path) -> dict[str, Any]:
+    import h5py
+
+    out: dict[str, Any] = {}
+    with h5py.File(path, "r") as f:
+        for key, item in f.items():
+            if not isinstance(item, h5py.Dataset) or key.startswith("#"):
+                continue
+            value = item[()]
+            if item.attrs.get("MATLAB_class", b"") in (b"char", "char"):
+                out[key] = "".join(map(chr, np.asarray(value).ravel(order="F")))
+            else:
+                out[key] = np.asarray(value).T  # MATLAB's (N, 3) arrives as (3, N)
+    return out
 
 
 def _text(value: Any) -> str:

@@ -410,3 +410,23 @@ def test_slice_of_an_xsens_stream_keeps_the_bytes_of_its_window(tmp_path):
     np.testing.assert_array_equal(again.gyr_rad_s, part.gyr_rad_s)
     np.testing.assert_array_equal(again.meta["packet_counter"], np.arange(5, 10))
     np.testing.assert_array_equal(part.meta["packet_counter"], np.arange(5, 10))
+
+
+def test_broad_mat_v73_is_read_through_hdf5(fixtures_dir, tmp_path):
+    import h5py
+
+    a = load(str(fixtures_dir / BROAD_NPZ))
+    path = tmp_path / "v73.mat"
+    with np.load(fixtures_dir / BROAD_NPZ) as d, h5py.File(path, "w", userblock_size=512) as f:
+        for k in ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement"):
+            f.create_dataset(k, data=np.asarray(d[k], dtype=np.float64).reshape(len(a), -1).T)  # column-major
+        f.create_dataset("sampling_rate", data=np.array([[float(d["sampling_rate"])]]))
+        info = f.create_dataset("info", data=np.frombuffer(b"BROAD v7.3", dtype=np.uint8).astype(np.uint16)[:, None])
+        info.attrs["MATLAB_class"] = np.bytes_(b"char")
+    with open(path, "r+b") as fh:  # MATLAB's 128-byte text header in the user block
+        fh.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Mon Dec 14 2026 HDF5 schema 1.00 .".ljust(116)
+                 + b"\x00" * 8 + b"\x00\x02IM")
+    b = load(str(path))
+    for name in ("gyr_rad_s", "acc_m_s2", "mag", "ref_quat_wxyz", "movement"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert b.meta["info"] == "BROAD v7.3"
