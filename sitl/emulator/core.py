@@ -150,6 +150,8 @@ class Emulator:
         self._stall_until_s: float | None = None  # set while stalled
         self._stall_until_wall = 0.0
         self._loop_offset = 0.0  # recording time added per completed loop
+        self._loops = 0
+        self._raw_spans = (0, 0)  # raw replay: packet counts and SampleTimeFine ticks per loop
         self._last_raw_t = 0.0
         self._stall_done = False
         self._vanish_done = False
@@ -214,6 +216,10 @@ class Emulator:
     def vanish(self, seconds: float) -> None:
         """Remove the port (symlink and pty) for this long, then power up again on a new pty."""
         self._manual.append(("vanish", seconds))
+
+    def restart(self) -> None:
+        """Power-cycle the device in place (same port): it sends WakeUp and starts again, counter at 0."""
+        self._manual.append(("restart", 1))
 
     def answer_error(self, mid: int, code: int) -> None:
         """Answer the next request with this MID with an Error of this code (tests of error reporting)."""
@@ -475,17 +481,16 @@ class Emulator:
         index = 0
         last_ticks = None
         t_rel = 0.0
+        seen_ids: dict[int, None] = {}
         for f in frames:
             t_s = None
             sample = None
             if f.mid == xm.MTDATA2:
                 values = mtdata2.decode(f.data)
+                for p in mtdata2.parse(f.data):
+                    seen_ids.setdefault(p.data_id, None)
                 ticks = values.get("SampleTimeFine")
                 if "Acceleration" in values and "RateOfTurn" in values and ticks is not None:
-                    if index == 0:  # what the recorded device was configured to output
-                        rate = int(round(self.rate_hz))
-                        self.outputs = [(p.data_id, 0xFFFF if p.data_id & 0xFFF0 in (0x1020, 0x1060, 0x1070)
-                                         else rate) for p in mtdata2.parse(f.data)]
                     if last_ticks is not None:
                         step = (ticks - last_ticks) % STF_MODULUS
                         if step == 0:
@@ -498,6 +503,16 @@ class Emulator:
             out.append((codec.encode_frame(f), t_s, sample))
         if not any(s is not None for _, _, s in out):
             raise ValueError("the recording's raw bytes hold no MTData2 frame with inertial data to replay")
+        counters = [mtdata2.decode(codec.FrameParser(bid=None).feed(b)[0].data).get("PacketCounter")
+                    for b, _, _ in out if b[2] == xm.MTDATA2]
+        counters = [c for c in counters if c is not None]
+        counter_span = ((counters[-1] - counters[0]) % (1 << 16)) + 1 if counters else 0
+        ticks_span = int(round((t_rel + 1.0 / self.rate_hz) * TICKS_PER_S))
+        self._raw_spans = (counter_span, ticks_span)
+        # what the recorded device was configured to output (reported by an empty SetOutputConfiguration)
+        rate = int(round(self.rate_hz))
+        self.outputs = [(did, 0xFFFF if did & 0xFFF0 in (0x1010, 0x1020, 0x1060, 0x1070, 0xE010, 0xE020) else rate)
+                        for did in seen_ids if did & 0xFFF0 in _KNOWN_GROUPS]
         return out
 
     def _next_due(self) -> tuple[float | None, Any]:
@@ -508,6 +523,7 @@ class Emulator:
                 if not self.loop:
                     return None, None
                 self._loop_offset = self._loop_offset + self._raw_span() + 1.0 / self.rate_hz
+                self._loops += 1
                 self._stream_index = 0
             frame, t_s, sample = self._raw_frames[self._stream_index]
             if t_s is None:
@@ -596,12 +612,29 @@ class Emulator:
 
     def _frame_for(self, what, t_s: float) -> tuple[bytes, int | None]:
         if what[0] == "raw":
+            if self._loops and what[1][2] == xm.MTDATA2:
+                return self._continue_raw(what[1]), what[2]
             return what[1], what[2]
         idx = what[1]
         rec = self.recording
         quat = rec.ref_quat_wxyz[idx] if getattr(rec, "ref_quat_wxyz", None) is not None else None
         return self._encode_sample(t_s, tuple(rec.gyr_rad_s[idx]), tuple(rec.acc_m_s2[idx]),
                                    tuple(rec.mag[idx]), quat), idx
+
+    def _continue_raw(self, frame: bytes) -> bytes:
+        """A recorded frame on a later loop: counter and SampleTimeFine moved on, so the stream stays
+        continuous (a loop is not a device restart)."""
+        counter_span, ticks_span = self._raw_spans
+        f = codec.FrameParser(bid=None).feed(frame)[0]
+        packets = []
+        for p in mtdata2.parse(f.data):
+            group = p.data_id & 0xFFF0
+            if group == 0x1020:
+                p = p._replace(value=(p.value + self._loops * counter_span) % (1 << 16))
+            elif group == 0x1060:
+                p = p._replace(value=(p.value + self._loops * ticks_span) % STF_MODULUS)
+            packets.append(p)
+        return mtdata2.encode_frame(packets)
 
     def _emit(self, frame: bytes, sample: int | None) -> None:
         """Apply the faults to one frame and write it; log it when it went out intact or not."""
@@ -658,6 +691,9 @@ class Emulator:
         while not self._stop.is_set():
             now = time.monotonic()
             # run-time stalls and vanishing ports
+            if self._take_manual("restart"):
+                self._event("restart")
+                self._power_up()
             for kind in ("stall", "vanish"):
                 for i, (k, v) in enumerate(list(self._manual)):
                     if k == kind:

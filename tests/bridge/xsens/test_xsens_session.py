@@ -204,3 +204,19 @@ def test_poll_reports_an_absent_device_once_and_keeps_trying(tmp_path):
     assert [e.kind for e in events] == ["error"]
     assert isinstance(events[0], Event) and "does not exist" in events[0].message
     assert session._failures > 3
+
+
+def test_device_restart_mid_stream_is_reported_and_configured_again(link):
+    with Emulator(_recording(), link) as emu:
+        session = MtiSession(link, rate_hz=50)
+        session.connect()
+        before, _ = _collect(session, 2.0, until=lambda s, e: len(s) >= 10)
+        emu.restart()
+        after, events = _collect(session, 4.0, until=lambda s, e: len(s) >= 10)
+        session.close()
+        configured = [e for e in emu.events() if e["kind"] == "configured"]
+    kinds = [e.kind for e in events]
+    assert "restarted" in kinds and "lost" not in kinds
+    assert len(configured) == 2 and configured[-1]["rate_hz"] == 50  # configured again after the WakeUp
+    assert len(after) >= 10 and after[0].t_s > before[-1].t_s
+    assert not [e for e in events if e.kind == "gap"]  # a restart is not a gap

@@ -241,3 +241,17 @@ def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
     assert sum(f.mid == xm.MTDATA2 for f in c.frames) == 100
     saved = np.load(wl)
     assert len(saved["sample_index"]) == 96 and not os.path.exists(link)
+
+
+def test_looped_raw_replay_keeps_counter_and_time_continuous(link):
+    from sitl.loaders import load
+
+    with Emulator(load(str(RECORDING_1)), link, speed=8.0, loop=True):
+        c = Client(link)
+        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 250)
+        c.close()
+    data = [mtdata2.decode(f.data) for f in c.frames if f.mid == xm.MTDATA2][:250]
+    assert np.all(np.diff([d["PacketCounter"] for d in data]) == 1)
+    imu_ticks = [d["SampleTimeFine"] for d in data if "Acceleration" in d]
+    assert np.all(np.diff(imu_ticks) > 0)
+    assert set(np.diff(imu_ticks)) <= {100, 200}  # 10 ms, 20 ms across a GNSS-only message
