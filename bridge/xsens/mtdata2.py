@@ -37,8 +37,13 @@ PACKETS: dict[int, tuple[str, str, int]] = {
     0x0810: ("Temperature", "num", 1),
     0x1010: ("UtcTime", "utc", 0),
     0x1020: ("PacketCounter", "u16", 0),
+    0x1030: ("Itow", "u32", 0),  # GNSS time of week, ms
+    0x1040: ("GnssAge", "u8", 0),
+    0x1050: ("PressureAge", "u8", 0),
     0x1060: ("SampleTimeFine", "u32", 0),
     0x1070: ("SampleTimeCoarse", "u32", 0),
+    0x1090: ("PacketCounter8", "u8", 0),
+    0x10A0: ("SampleTime64", "u64", 0),
     0x2010: ("Quaternion", "num", 4),
     0x2020: ("RotationMatrix", "num", 9),
     0x2030: ("EulerAngles", "num", 3),
@@ -47,6 +52,7 @@ PACKETS: dict[int, tuple[str, str, int]] = {
     0x4020: ("Acceleration", "num", 3),
     0x4030: ("FreeAcceleration", "num", 3),
     0x4040: ("AccelerationHR", "num", 3),
+    0x5010: ("AltitudeMsl", "num", 1),
     0x5020: ("AltitudeEllipsoid", "num", 1),
     0x5030: ("PositionEcef", "num", 3),
     0x5040: ("LatLon", "latlon", 2),
@@ -55,10 +61,17 @@ PACKETS: dict[int, tuple[str, str, int]] = {
     0x8020: ("RateOfTurn", "num", 3),
     0x8030: ("DeltaQ", "num", 4),
     0x8040: ("RateOfTurnHR", "num", 3),
+    0xA010: ("RawAccGyrMagTemp", "raw10", 0),  # id bit 0: signed values
+    0xA020: ("RawGyroTemp", "u16x3", 0),
+    0xB010: ("AnalogIn1", "u16", 0),
+    0xB020: ("AnalogIn2", "u16", 0),
     0xC020: ("MagneticField", "num", 3),
+    0xC030: ("MagneticFieldCorrected", "num", 3),
     0xD010: ("VelocityXYZ", "num", 3),
     0xE010: ("StatusByte", "u8", 0),
     0xE020: ("StatusWord", "u32", 0),
+    0xE080: ("DeviceId", "u32", 0),
+    0xE090: ("LocationId", "u16", 0),
 }
 GROUP_BY_NAME: dict[str, int] = {name: gid for gid, (name, _, _) in PACKETS.items()}
 
@@ -77,7 +90,9 @@ _SAT_HEAD = struct.Struct(">IBBBB")  # itow, numSvs, res1, res2, res3
 _SAT = struct.Struct(">BBBB")  # gnssId, svId, cno, flags
 _UTC = struct.Struct(">IHBBBBBB")
 _UTC_NAMES = ("ns", "year", "month", "day", "hour", "minute", "second", "flags")
-_U8, _U16, _U32 = struct.Struct(">B"), struct.Struct(">H"), struct.Struct(">I")
+_U8, _U16, _U32, _U64 = struct.Struct(">B"), struct.Struct(">H"), struct.Struct(">I"), struct.Struct(">Q")
+_RAW10 = {0: struct.Struct(">10H"), 1: struct.Struct(">10h")}
+_U16X3 = struct.Struct(">3H")
 _HEADER = struct.Struct(">HB")
 
 
@@ -147,6 +162,10 @@ def _number_decoder(fmt: int, count: int, size: int):
     return fp1632
 
 
+def _raw10_dict(v):
+    return {"acc": v[0:3], "gyr": v[3:6], "mag": v[6:9], "temp": v[9]}
+
+
 def _decode_utc(buf, off):
     return dict(zip(_UTC_NAMES, _UTC.unpack_from(buf, off)))
 
@@ -190,6 +209,13 @@ def _make_decoder(did: int, size: int):
         fn = lambda buf, off: _U16.unpack_from(buf, off)[0]  # noqa: E731
     elif kind == "u32" and size == 4:
         fn = lambda buf, off: _U32.unpack_from(buf, off)[0]  # noqa: E731
+    elif kind == "u64" and size == 8:
+        fn = lambda buf, off: _U64.unpack_from(buf, off)[0]  # noqa: E731
+    elif kind == "raw10" and size == 20:
+        unpack10 = _RAW10[did & 1].unpack_from
+        fn = lambda buf, off: _raw10_dict(unpack10(buf, off))  # noqa: E731
+    elif kind == "u16x3" and size == 6:
+        fn = _U16X3.unpack_from
     elif kind == "utc" and size == _UTC.size:
         fn = _decode_utc
     elif kind == "pvt" and size == _PVT.size:
@@ -307,6 +333,12 @@ def encode_value(did: int, value: Any) -> bytes:
         return _U16.pack(value)
     if kind == "u32":
         return _U32.pack(value)
+    if kind == "u64":
+        return _U64.pack(value)
+    if kind == "raw10":
+        return _RAW10[did & 1].pack(*value["acc"], *value["gyr"], *value["mag"], value["temp"])
+    if kind == "u16x3":
+        return _U16X3.pack(*value)
     if kind == "utc":
         return _UTC.pack(*(value[k] for k in _UTC_NAMES))
     if kind == "pvt":

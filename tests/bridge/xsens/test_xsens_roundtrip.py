@@ -42,6 +42,15 @@ def packets(draw):
         return (group, draw(st.integers(0, 0xFFFF)))
     if kind == "u32":
         return (group, draw(st.integers(0, 0xFFFFFFFF)))
+    if kind == "u64":
+        return (group, draw(st.integers(0, (1 << 64) - 1)))
+    if kind == "u16x3":
+        return (group, tuple(draw(st.lists(st.integers(0, 0xFFFF), min_size=3, max_size=3))))
+    if kind == "raw10":
+        signed = draw(st.integers(0, 1))
+        lo, hi = (-(1 << 15), (1 << 15) - 1) if signed else (0, 0xFFFF)
+        v = draw(st.lists(st.integers(lo, hi), min_size=10, max_size=10))
+        return (group | signed, {"acc": tuple(v[0:3]), "gyr": tuple(v[3:6]), "mag": tuple(v[6:9]), "temp": v[9]})
     raw = draw(st.binary(min_size=8, max_size=8 + 4 * 20).filter(lambda b: len(b) % 4 == 0)) if kind == "satinfo" \
         else draw(st.binary(min_size={"utc": 12, "pvt": 94}[kind], max_size={"utc": 12, "pvt": 94}[kind]))
     return (group, mtdata2.decode(mtdata2.encode_packets([(group, raw)]))[name])
