@@ -5,7 +5,9 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
 
     [device]
     port = "/dev/ttyUSB0"        # the MTi's serial port
-    baud = 115200                # its baud rate (the MTi factory default)
+    baud = 115200                # its baud rate (the MTi factory default; 921600 for 400 Hz)
+    rate_hz = 100.0              # the sensor rate the MTi is configured to output
+    configure = true             # configure the MTi's outputs at start (false: use its stored configuration)
     mounting = "z-up"            # sensor -> FRD body: "z-up", "identity", "roll,pitch,yaw deg" or "w,x,y,z"
 
     [estimator]
@@ -18,7 +20,7 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
     serial_baud = 57600          # baud for serial outputs given without ",BAUD"
     system_id = 1                # the vehicle's system id: a companion component shares it
     component_id = 200           # MAV_COMP_ID_IMU (1 in standalone mode: MAV_COMP_ID_AUTOPILOT1)
-    rate_hz = 50.0               # ATTITUDE / ATTITUDE_QUATERNION rate, decimated from the sensor rate
+    rate_hz = 50.0               # ATTITUDE / ATTITUDE_QUATERNION rate, decimated from device.rate_hz (≤ it)
     status_rate_hz = 1.0         # ACF_STATUS rate
     standalone = false           # announce a generic autopilot (a ground station on a bench)
     signing_key_file = ""        # 64 hex digits or 32 bytes: sign outgoing, require signed PARAM_SET/COMMAND_LONG
@@ -62,6 +64,8 @@ class ConfigError(ValueError):
 class Config:
     device_port: str = "/dev/ttyUSB0"
     device_baud: int = 115200
+    device_rate_hz: float = 100.0
+    device_configure: bool = True
     mounting: str = "z-up"
     estimator: str = "acf"
     estimator_params: dict[str, Any] = field(default_factory=dict)
@@ -98,7 +102,8 @@ class Config:
 
 # TOML key -> (Config attribute, expected types)
 _KEYS: dict[str, dict[str, tuple[str, tuple[type, ...]]]] = {
-    "device": {"port": ("device_port", (str,)), "baud": ("device_baud", (int,)), "mounting": ("mounting", (str,))},
+    "device": {"port": ("device_port", (str,)), "baud": ("device_baud", (int,)), "mounting": ("mounting", (str,)),
+               "rate_hz": ("device_rate_hz", (int, float)), "configure": ("device_configure", (bool,))},
     "estimator": {"name": ("estimator", (str,)), "params": ("estimator_params", (dict,))},
     "mavlink": {
         "outputs": ("outputs", (list,)), "serial_baud": ("serial_baud", (int,)),
@@ -149,6 +154,8 @@ def _apply_flags(cfg: Config, args) -> None:
         cfg.device_port = args.device
     if get("baud") is not None:
         cfg.device_baud = args.baud
+    if get("sensor_rate") is not None:
+        cfg.device_rate_hz = args.sensor_rate
     if get("mounting"):
         cfg.mounting = args.mounting
     if get("estimator"):
@@ -219,8 +226,15 @@ def validate(cfg: Config) -> None:
             raise ConfigError(f"{key} = {value} is out of range — MAVLink ids are 1..255")
     if not 1200 <= cfg.serial_baud <= 4_000_000:
         raise ConfigError(f"mavlink.serial_baud = {cfg.serial_baud} is out of range — e.g. 57600 or 921600")
-    if not (math.isfinite(cfg.rate_hz) and 0.1 <= cfg.rate_hz <= 2000):
-        raise ConfigError(f"mavlink.rate_hz = {cfg.rate_hz} is out of range — use 0.1..2000 Hz (at most the sensor rate)")
+    if not (math.isfinite(cfg.device_rate_hz) and 1 <= cfg.device_rate_hz <= 2000):
+        raise ConfigError(f"device.rate_hz = {cfg.device_rate_hz} is out of range — use the MTi's output rate, "
+                          "1..2000 Hz (e.g. 100 or 400)")
+    if not (math.isfinite(cfg.rate_hz) and 0.1 <= cfg.rate_hz):
+        raise ConfigError(f"mavlink.rate_hz = {cfg.rate_hz} is out of range — use 0.1 Hz up to device.rate_hz")
+    if cfg.rate_hz > cfg.device_rate_hz * (1 + 1e-9):
+        raise ConfigError(f"mavlink.rate_hz = {cfg.rate_hz:g} exceeds the sensor rate device.rate_hz = "
+                          f"{cfg.device_rate_hz:g} — lower the output rate (--rate) or raise the sensor rate "
+                          "(--sensor-rate)")
     if not (math.isfinite(cfg.status_rate_hz) and 0 <= cfg.status_rate_hz <= 10):
         raise ConfigError(f"mavlink.status_rate_hz = {cfg.status_rate_hz} is out of range — use 0 (off) .. 10 Hz")
     if cfg.signing_key_file:
@@ -295,6 +309,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--config", metavar="FILE", help="TOML configuration file (flags override it)")
     parser.add_argument("--device", metavar="PORT", help="the MTi's serial port (device.port)")
     parser.add_argument("--baud", type=int, metavar="N", help="the MTi's baud rate (device.baud)")
+    parser.add_argument("--sensor-rate", type=float, metavar="HZ",
+                        help="the MTi's output rate, Hz (device.rate_hz)")
     parser.add_argument("--mounting", metavar="ROT", help="sensor to FRD body rotation (device.mounting)")
     parser.add_argument("--mavlink", action="append", metavar="URL",
                         help="MAVLink output as a pymavlink connection string; repeat for several (mavlink.outputs)")

@@ -7,12 +7,11 @@ device's own clock, out as ATTITUDE + ATTITUDE_QUATERNION on every link before t
 else: a sample's latency is its parse, one estimator step and two packs and sends.
 
 Device life: the port vanishing (unplugged, EIO, HUP) is reported (log + STATUSTEXT), the port is retried
-every ``RECONNECT_INTERVAL_S`` and the stream resumes with the estimator's state kept. The process ends
+by ``bridge.xsens.session.MtiSession`` with its backoff, and the stream resumes with the estimator's state kept. The process ends
 only on SIGTERM / SIGINT (exit 0) or a configuration error at start (exit 2).
 """
 from __future__ import annotations
 
-import errno
 import logging
 import math
 import os
@@ -29,7 +28,6 @@ from . import messages as M
 
 log = logging.getLogger("bridge.daemon")
 
-RECONNECT_INTERVAL_S = 1.0
 STALE_AFTER_S = 1.0  # no sample for this long: the sensor is unhealthy (HEARTBEAT CRITICAL)
 STREAM_REPORT_INTERVAL_S = 5.0  # garbage / NaN / gap reports at most this often
 HEARTBEAT_INTERVAL_S = 1.0
@@ -57,95 +55,10 @@ def _setup_journal_logging() -> None:
         handler.setFormatter(_JournalFormatter("%(message)s"))
 
 
-# --- the MTi ----------------------------------------------------------------------------------------------
-class DeviceInput:
-    """The MTi's serial port as a non-blocking byte source, with its parser and sample builder.
-
-    Uses ``bridge.xsens``: ``FrameParser`` (resynchronising), ``mtdata2.decode`` and ``SampleBuilder``
-    (time, gaps, mounting). ``read()`` returns (raw bytes, samples, events) where events are
-    ``(severity, text)`` pairs for STATUSTEXT.
-    """
-
-    def __init__(self, port: str, baud: int, q_body_from_sensor, rate_hint_hz: float | None = None):
-        from bridge.xsens import codec
-        from bridge.xsens.samples import SampleBuilder
-
-        self.port_name = port
-        self.baud = baud
-        self.parser = codec.FrameParser()
-        self.builder = SampleBuilder(q_body_from_sensor=q_body_from_sensor, rate_hz=rate_hint_hz)
-        self.serial = None
-        self.fd: int | None = None
-        self.connects = 0
-
-    def open(self) -> None:
-        """Open the port (raises OSError / serial.SerialException with the reason)."""
-        import serial
-
-        ser = serial.Serial()
-        ser.port = self.port_name
-        ser.baudrate = self.baud
-        ser.timeout = 0
-        ser.exclusive = True
-        ser.open()
-        self.serial = ser
-        self.fd = ser.fileno()
-        os.set_blocking(self.fd, False)
-        self.parser.reset()
-        self.connects += 1
-
-    def close(self) -> None:
-        if self.serial is not None:
-            try:
-                self.serial.close()
-            except Exception:
-                pass
-        self.serial = None
-        self.fd = None
-
-    @property
-    def is_open(self) -> bool:
-        return self.fd is not None
-
-    def read(self) -> tuple[bytes, list, list]:
-        """Everything available now. Raises ``ConnectionError`` when the device is gone."""
-        from bridge.xsens import messages as xm
-        from bridge.xsens import mtdata2
-
-        chunks = []
-        while True:
-            try:
-                chunk = os.read(self.fd, 65536)
-            except BlockingIOError:
-                break
-            except OSError as exc:
-                raise ConnectionError(exc.strerror or str(exc)) from exc
-            if not chunk:
-                if chunks:
-                    break
-                raise ConnectionError("end of file (device closed)")
-            chunks.append(chunk)
-            if len(chunk) < 65536:
-                break
-        raw = b"".join(chunks)
-        samples, events = [], []
-        for frame in self.parser.feed(raw):
-            if frame.mid == xm.MTDATA2:
-                try:
-                    packets = mtdata2.decode(frame.data)
-                except Exception as exc:  # a malformed MTData2 passed the checksum: skip it, say so
-                    events.append((M.MAV_SEVERITY_WARNING, f"MTi: undecodable MTData2 skipped ({exc})"))
-                    continue
-                s = self.builder.build(packets)
-                if s is not None:
-                    samples.append(s)
-            elif frame.mid == xm.ERROR:
-                code = frame.data[0] if frame.data else 0
-                events.append((M.MAV_SEVERITY_ERROR, f"MTi {xm.error_text(code)}"))
-            elif frame.mid == xm.WAKEUP:
-                self.builder.forget_continuity()
-                events.append((M.MAV_SEVERITY_WARNING, "MTi restarted (WakeUp)"))
-        return raw, samples, events
+# --- the MTi: bridge.xsens.session.MtiSession (wake-up, configuration, reconnects, events) --------------------
+_EVENT_SEVERITY = {"info": M.MAV_SEVERITY_NOTICE, "warning": M.MAV_SEVERITY_WARNING, "error": M.MAV_SEVERITY_ERROR}
+_AGGREGATED_EVENTS = ("gap", "corrupt")  # frequent under a bad line: summarised, not one STATUSTEXT each
+DEVICE_POLL_INTERVAL_S = 0.2  # poll the session this often even without bytes (reconnects, stall checks)
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -153,6 +66,7 @@ class Daemon:
     def __init__(self, cfg: config_mod.Config):
         import estimators
         import mavlink_defs
+        from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
 
         from .mavlink_io import Links
@@ -172,34 +86,33 @@ class Daemon:
                                   self.component_id, notify=self.report)
         self.params.restore()
         self._warm_up()
-        self.device = DeviceInput(cfg.device_port, cfg.device_baud, parse_mounting(cfg.mounting))
-        self.notifier = Notifier()
         self.recorder = None
         if cfg.record_dir:
             from .record import Recorder
 
             self.recorder = Recorder(cfg.record_dir, int(cfg.record_max_file_mb * (1 << 20)), cfg.record_max_files)
+        self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
+                                  q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
+                                  raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
+        self.notifier = Notifier()
         self._stop_signal: int | None = None
         self._text_id = 0
-        # device and stream state
-        self.device_next_try_s = 0.0
-        self.device_failures = 0
-        self.device_ever_connected = False
+        # stream state
+        self.ever_connected = False
         self.last_sample_s: float | None = None
         self.prev_t_s: float | None = None
-        self.dt_nominal_s = 0.01
+        self.dt_nominal_s = 1.0 / cfg.device_rate_hz
         self.phase = 1.0  # >= 1: the first sample goes out
         self.samples_received = 0
         self.samples_sent = 0
         self.bad_samples = 0
         self.nonfinite_outputs = 0
-        self._reported = {"garbage": (0, 0), "bad": 0, "gap": (0, 0)}
-        self._last_stream_report_s = 0.0
-        self._rate_warned = False
-        self._sensor_rate_hz: float | None = None
+        self._pending_summary: dict[str, list] = {k: [0, 0, ""] for k in (*_AGGREGATED_EVENTS, "bad")}
+        self._last_summary_s: dict[str, float] = {}
         self.next_heartbeat_s = 0.0
         self.next_status_s = 0.0
         self.next_watchdog_s = 0.0
+        self.next_device_poll_s = 0.0
 
     def _warm_up(self) -> None:
         """Compile the estimator's kernel now (numba), not on the first sample: then reset it."""
@@ -213,7 +126,7 @@ class Daemon:
         return int((now_s - self.t0) * 1000.0)
 
     def report(self, severity: int, text: str) -> None:
-        """STATUSTEXT on every link (and the log line is the caller's)."""
+        """STATUSTEXT on every link (the log line is the caller's)."""
         self._text_id = self._text_id % 65535 + 1
         for msg in M.statustexts(self.dialect, severity, text, self._text_id):
             self.links.send(msg)
@@ -229,57 +142,65 @@ class Daemon:
         return self.last_sample_s is not None and now_s - self.last_sample_s < STALE_AFTER_S
 
     def system_status(self, now_s: float) -> int:
-        if self.last_sample_s is None:
-            return M.MAV_STATE_CRITICAL if self.device_failures and not self.device.is_open else M.MAV_STATE_BOOT
-        if not self.device.is_open or not self.samples_flowing(now_s):
+        """HEARTBEAT system_status from the sensor's health."""
+        if not self.session.is_open or not self.samples_flowing(now_s):
+            # never seen a sample and still trying: booting; had one, or the port failed: critical
+            if self.last_sample_s is None and not (self.ever_connected and not self.session.is_open):
+                return M.MAV_STATE_BOOT if now_s - self.t0 < 10.0 else M.MAV_STATE_CRITICAL
             return M.MAV_STATE_CRITICAL
         if not self.estimator.diagnostics().get("initialised", True):
             return M.MAV_STATE_STANDBY
         return M.MAV_STATE_ACTIVE
 
-    # --- device ---
-    def _try_open_device(self, now_s: float) -> None:
-        self.device_next_try_s = now_s + RECONNECT_INTERVAL_S
-        try:
-            self.device.open()
-        except Exception as exc:  # serial.SerialException, OSError: the port is absent or busy
-            self.device_failures += 1
-            reason = getattr(exc, "strerror", None) or str(exc)
-            if self.device_failures == 1:
-                fix = ""
-                if isinstance(exc, PermissionError) or "ermission" in reason:
-                    fix = " — add the service user to the dialout group"
-                self._say(M.MAV_SEVERITY_ERROR, f"MTi {self.cfg.device_port}: {reason}{fix}; retrying every "
-                                                f"{RECONNECT_INTERVAL_S:.0f} s")
-                self.notifier.status(f"waiting for the MTi on {self.cfg.device_port}")
-            elif self.device_failures % 30 == 0:
-                log.warning("MTi %s still unavailable (%s)", self.cfg.device_port, reason)
-            return
-        self.device_failures = 0
-        self.device_ever_connected = True
-        self.prev_t_s = None
-        self._say(M.MAV_SEVERITY_NOTICE, f"MTi connected on {self.cfg.device_port}")
-        self.notifier.status(f"streaming from {self.cfg.device_port}")
+    # --- the device ---
+    def _poll_device(self, now_s: float) -> None:
+        from bridge.xsens.samples import ImuSample
 
-    def _device_lost(self, now_s: float, reason: str) -> None:
-        self.device.close()
-        self.device_failures = 1
-        self.device_next_try_s = now_s + RECONNECT_INTERVAL_S
-        self._say(M.MAV_SEVERITY_ERROR, f"MTi lost on {self.cfg.device_port}: {reason}; reconnecting")
-        self.notifier.status(f"MTi lost ({reason}), reconnecting")
+        self.next_device_poll_s = now_s + DEVICE_POLL_INTERVAL_S
+        items = self.session.poll(0.0)
+        for item in items:
+            if isinstance(item, ImuSample):
+                self._on_sample(item, now_s)
+            else:
+                self._on_event(item, now_s)
 
-    def _on_device_readable(self, now_s: float) -> None:
-        try:
-            raw, samples, events = self.device.read()
-        except ConnectionError as exc:
-            self._device_lost(now_s, str(exc))
+    def _on_event(self, ev, now_s: float) -> None:
+        severity = _EVENT_SEVERITY.get(ev.severity, M.MAV_SEVERITY_INFO)
+        if ev.kind in _AGGREGATED_EVENTS:
+            self._aggregate(ev.kind, severity, ev.message, int(ev.data.get("missing", ev.data.get("bytes", 1))))
             return
-        if self.recorder is not None and raw:
-            self.recorder.raw_bytes(raw)
-        for sample in samples:
-            self._on_sample(sample, now_s)
-        for severity, text in events:
-            self._say(severity, text)
+        if ev.kind == "connected":
+            self.ever_connected = True
+            self.prev_t_s = None  # do not integrate across the outage
+            self.notifier.status(f"streaming from {self.cfg.device_port}")
+        elif ev.kind == "lost":
+            self.notifier.status(f"MTi lost, reconnecting")
+        self._say(severity, ev.message)
+
+    def _aggregate(self, kind: str, severity: int, message: str, amount: int, now_s: float | None = None) -> None:
+        """Say the first of a kind at once, then at most one summary per STREAM_REPORT_INTERVAL_S."""
+        now_s = time.monotonic() if now_s is None else now_s
+        pending = self._pending_summary[kind]
+        pending[0] += 1
+        pending[1] += amount
+        pending[2] = message
+        if now_s - self._last_summary_s.get(kind, -1e9) >= STREAM_REPORT_INTERVAL_S:
+            self._flush_summary(kind, severity, now_s)
+
+    def _flush_summary(self, kind: str, severity: int, now_s: float) -> None:
+        count, amount, message = self._pending_summary[kind]
+        if not count:
+            return
+        self._last_summary_s[kind] = now_s
+        self._pending_summary[kind] = [0, 0, ""]
+        if count == 1:
+            self._say(severity, message)
+        elif kind == "gap":
+            self._say(severity, f"MTi: {amount} samples lost in {count} gaps")
+        elif kind == "corrupt":
+            self._say(severity, f"MTi stream: {amount} bytes of garbage dropped ({count} times)")
+        else:
+            self._say(severity, f"MTi: {count} samples with NaN/inf gyro or accelerometer values")
 
     def _sample_dt(self, t_s: float) -> float:
         """The interval to integrate over: the device clock's step; 0 when unknown (first sample after a
@@ -291,7 +212,6 @@ class Daemon:
         dt = t_s - prev
         if not (0.0 < dt < 1.0):
             return 0.0
-        # a slow average of the interval: the sensor rate, for the output-rate check
         self.dt_nominal_s += 0.02 * (dt - self.dt_nominal_s)
         return dt
 
@@ -300,12 +220,18 @@ class Daemon:
         self.last_sample_s = now_s
         dt = self._sample_dt(s.t_s)
         if not (np.isfinite(s.gyr_rad_s).all() and np.isfinite(s.acc_m_s2).all()):
+            # the estimator skips what it cannot use (its contract); the operator hears about it
             self.bad_samples += 1
+            self._aggregate("bad", M.MAV_SEVERITY_WARNING,
+                            f"MTi: a sample with NaN/inf gyro or accelerometer values (counter "
+                            f"{s.packet_counter}): the estimator skipped it", 1, now_s)
         att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
         tb = self.time_boot_ms(now_s)
         if self.recorder is not None:
             self.recorder.estimate(s.t_s, tb, s.packet_counter, s.gap, att)
-        self.phase += self.cfg.rate_hz * dt
+        # decimation by the device clock: out when a whole output interval has accumulated
+        # (a device without a clock: count samples at the nominal rate instead)
+        self.phase += self.cfg.rate_hz * (dt if math.isfinite(s.t_s) else self.dt_nominal_s)
         if self.phase < 1.0 - 1e-6:
             return
         self.phase = self.phase - 1.0 if self.phase < 2.0 else 0.0
@@ -315,35 +241,6 @@ class Daemon:
         self.links.send(M.attitude_quaternion(self.dialect, tb, att))
         self.links.send(M.attitude(self.dialect, tb, att))
         self.samples_sent += 1
-
-    def _stream_report(self, now_s: float) -> None:
-        """Garbage, bad samples and gaps since the last report, at most every STREAM_REPORT_INTERVAL_S."""
-        if now_s - self._last_stream_report_s < STREAM_REPORT_INTERVAL_S:
-            return
-        self._last_stream_report_s = now_s
-        p, b = self.device.parser, self.device.builder
-        garbage = (p.bytes_dropped, p.bad_checksums)
-        g0 = self._reported["garbage"]
-        if garbage != g0:
-            self._say(M.MAV_SEVERITY_WARNING, f"MTi stream: {garbage[0] - g0[0]} bytes of garbage dropped, "
-                                              f"{garbage[1] - g0[1]} bad checksums")
-            self._reported["garbage"] = garbage
-        if self.bad_samples != self._reported["bad"]:
-            self._say(M.MAV_SEVERITY_WARNING, f"MTi: {self.bad_samples - self._reported['bad']} samples with "
-                                              "NaN/inf gyr or acc (estimator skipped them)")
-            self._reported["bad"] = self.bad_samples
-        gaps = (b.gap_events, b.missing)
-        g1 = self._reported["gap"]
-        if gaps != g1:
-            self._say(M.MAV_SEVERITY_WARNING, f"MTi: {gaps[1] - g1[1]} samples missing in {gaps[0] - g1[0]} gaps")
-            self._reported["gap"] = gaps
-        if not self._rate_warned and self.samples_received > 100:
-            sensor_rate = 1.0 / self.dt_nominal_s
-            self._sensor_rate_hz = sensor_rate
-            if self.cfg.rate_hz > sensor_rate * 1.01:
-                self._rate_warned = True
-                self._say(M.MAV_SEVERITY_WARNING, f"output rate {self.cfg.rate_hz:g} Hz exceeds the sensor rate "
-                                                  f"{sensor_rate:.0f} Hz: sending every sample")
 
     # --- MAVLink input ---
     def _on_link_readable(self, ep) -> None:
@@ -357,30 +254,29 @@ class Daemon:
             self.links.send(M.heartbeat(self.dialect, self.system_status(now_s), self.cfg.standalone))
         if self.cfg.status_rate_hz > 0 and now_s >= self.next_status_s:
             self.next_status_s = _next_tick(self.next_status_s, 1.0 / self.cfg.status_rate_hz, now_s)
-            b = self.device.builder
+            b = self.session.builder
             self.links.send(M.acf_status(self.dialect, self.time_boot_ms(now_s), self.estimator.diagnostics(),
                                          self.samples_received, b.missing, b.gap_events, self.signing.rejected))
-        if not self.device.is_open and now_s >= self.device_next_try_s:
-            self._try_open_device(now_s)
+        if now_s >= self.next_device_poll_s:
+            self._poll_device(now_s)
+        for kind in self._pending_summary:
+            if now_s - self._last_summary_s.get(kind, -1e9) >= STREAM_REPORT_INTERVAL_S:
+                self._flush_summary(kind, M.MAV_SEVERITY_WARNING, now_s)
         self.links.open_due(now_s)
         if self.recorder is not None:
             self.recorder.tick(now_s)
-        if self.device.is_open:
-            self._stream_report(now_s)
         wd = self.notifier.watchdog_interval_s
         if wd and now_s >= self.next_watchdog_s:
             # Ping only while samples flow, or while the loop knowingly waits for an absent device
             # (a restart would not bring it back): a wedged loop or a silent open port gets restarted.
-            if self.samples_flowing(now_s) or not self.device.is_open:
+            if self.samples_flowing(now_s) or not self.session.is_open:
                 self.notifier.watchdog()
             self.next_watchdog_s = now_s + wd / 3.0
 
     def _next_deadline(self) -> float:
-        due = [self.next_heartbeat_s, self.t0 + 1e9]
+        due = [self.next_heartbeat_s, self.next_device_poll_s]
         if self.cfg.status_rate_hz > 0:
             due.append(self.next_status_s)
-        if not self.device.is_open:
-            due.append(self.device_next_try_s)
         retry = self.links.next_retry_s()
         if retry is not None:
             due.append(retry)
@@ -400,13 +296,12 @@ class Daemon:
         wake_w.setblocking(False)
         old_wakeup = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
         old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-        signal.signal(signal.SIGHUP, signal.SIG_IGN)
         now = time.monotonic()
         self.links.open_due(now)
-        self._try_open_device(now)
-        log.info("acf-bridge running: %s on %s at %d baud, estimator %s, output %g Hz to %s as %d/%d%s%s",
-                 self.cfg.source, self.cfg.device_port, self.cfg.device_baud, self.cfg.estimator, self.cfg.rate_hz,
-                 ", ".join(self.cfg.outputs), self.cfg.system_id, self.component_id,
+        log.info("acf-bridge running: config %s, MTi %s at %d baud / %g Hz, estimator %s, output %g Hz to %s "
+                 "as %d/%d%s%s", self.cfg.source, self.cfg.device_port, self.cfg.device_baud,
+                 self.cfg.device_rate_hz, self.cfg.estimator, self.cfg.rate_hz, ", ".join(self.cfg.outputs),
+                 self.cfg.system_id, self.component_id,
                  " (standalone: generic autopilot)" if self.cfg.standalone else "",
                  ", signing on" if self.signing.enabled else "")
         self.notifier.ready(f"running; MTi on {self.cfg.device_port}")
@@ -416,15 +311,15 @@ class Daemon:
         try:
             while self._stop_signal is None:
                 wanted: dict[int, object] = {wake_r.fileno(): "wake"}
-                if self.device.fd is not None:
-                    wanted[self.device.fd] = "device"
+                fd = self.session.fileno()
+                if fd is not None:
+                    wanted[fd] = "device"
                 wanted.update(self.links.fds())
                 if wanted.keys() != registered.keys() or any(wanted[k] is not registered[k] for k in wanted):
-                    for fd in registered:
-                        if fd not in wanted:
-                            poller.unregister(fd)
-                    for fd in wanted:
-                        poller.register(fd, IN)
+                    for old in registered:
+                        poller.unregister(old)
+                    for new in wanted:
+                        poller.register(new, IN)
                     registered = wanted
                 now = time.monotonic()
                 timeout_ms = max(0, int(math.ceil((self._next_deadline() - now) * 1000.0)))
@@ -433,15 +328,9 @@ class Daemon:
                 except InterruptedError:
                     ready = []
                 now = time.monotonic()
-                # the sensor first: its latency is the product
-                for fd, ev in ready:
-                    if registered.get(fd) == "device":
-                        if ev & (select.POLLIN | select.POLLPRI):
-                            self._on_device_readable(now)
-                        elif ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL):
-                            self._device_lost(now, "hang-up" if ev & select.POLLHUP else "port error")
-                        if self.device.is_open and ev & (select.POLLHUP | select.POLLERR) and not ev & select.POLLIN:
-                            self._device_lost(now, "hang-up")
+                # the sensor first: its latency is the product (HUP/ERR too: the session finds out why)
+                if any(registered.get(fd) == "device" for fd, _ in ready):
+                    self._poll_device(now)
                 for fd, ev in ready:
                     kind = registered.get(fd)
                     if kind == "wake":
@@ -449,28 +338,27 @@ class Daemon:
                             wake_r.recv(64)
                         except BlockingIOError:
                             pass
-                    elif kind != "device" and kind is not None:
-                        if ev & (select.POLLIN | select.POLLPRI | select.POLLERR | select.POLLHUP):
-                            self._on_link_readable(kind)
+                    elif kind not in ("device", None):
+                        self._on_link_readable(kind)
                 self._timers(now)
         finally:
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
-            log.info("stopping (%s): %d samples received, %d sent, %d bad, %d gaps (%d missing), "
+            b = self.session.builder
+            log.info("stopping (%s): %d samples received, %d sent, %d with NaN, %d gaps (%d missing), "
                      "%d unsigned commands ignored", signame, self.samples_received, self.samples_sent,
-                     self.bad_samples, self.device.builder.gap_events, self.device.builder.missing,
-                     self.signing.rejected)
+                     self.bad_samples, b.gap_events, b.missing, self.signing.rejected)
             self.notifier.stopping()
             try:
                 self.links.send(M.heartbeat(self.dialect, M.MAV_STATE_POWEROFF, self.cfg.standalone))
             except Exception:
                 pass
-            self.device.close()
+            self.session.close()
             self.links.close()
             if self.recorder is not None:
                 self.recorder.close()
             signal.set_wakeup_fd(old_wakeup)
-            for s, h in old_handlers.items():
-                signal.signal(s, h)
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
             wake_r.close()
             wake_w.close()
             self.notifier.close()

@@ -18,6 +18,8 @@ from pathlib import Path
 import mavlink_defs
 
 ROOT = Path(__file__).resolve().parents[3]
+# The estimator under test: the daemon's default. Another one can be named while the default is being worked on.
+ESTIMATOR = os.environ.get("ACF_BRIDGE_TEST_ESTIMATOR", "acf")
 
 
 def free_udp_socket() -> socket.socket:
@@ -152,12 +154,13 @@ class DaemonProcess:
         self._log.close()
 
 
-# --- a minimal MTi on a pseudo-terminal (until sitl.emulator lands) ----------------------------------------
-def synthetic_motion(n: int, rate_hz: float, seed: int = 1):
-    """Sensor-frame (z up) gyro, specific force and field of a body swinging about all three axes."""
+# --- the emulated MTi (sitl.emulator) and the bench around the daemon ----------------------------------------
+def synthetic_recording(n: int, rate_hz: float, seed: int = 1):
+    """A sensor-frame (z up) recording of a body swinging about all three axes, for the emulator."""
     import numpy as np
 
     from estimators import rotations as rot
+    from sitl.loaders import Recording
 
     t = np.arange(n) / rate_hz
     gyr = np.stack([0.6 * np.sin(2 * np.pi * 0.4 * t), 0.4 * np.cos(2 * np.pi * 0.25 * t),
@@ -165,7 +168,7 @@ def synthetic_motion(n: int, rate_hz: float, seed: int = 1):
     q = np.array([1.0, 0.0, 0.0, 0.0])
     acc = np.empty((n, 3))
     mag = np.empty((n, 3))
-    f_up = np.array([0.0, 0.0, 9.81])  # specific force in the sensor's z-up earth frame (ENU-like)
+    f_up = np.array([0.0, 0.0, 9.81])  # specific force at rest in the sensor's z-up earth frame
     m_earth = np.array([0.0, 0.2, -0.45])
     rng = np.random.default_rng(seed)
     for i in range(n):
@@ -175,127 +178,33 @@ def synthetic_motion(n: int, rate_hz: float, seed: int = 1):
         q = rot.quat_normalize(rot.quat_mul(q, rot.quat_exp(gyr[i] / rate_hz)))
     gyr = gyr + rng.normal(0, 0.002, gyr.shape)
     acc = acc + rng.normal(0, 0.02, acc.shape)
-    return t, gyr, acc, mag
-
-
-def mtdata2_frames(t, gyr, acc, mag, first_counter: int = 0) -> list[bytes]:
-    from bridge.xsens import mtdata2 as m2
-
-    ids = [m2.data_id("PacketCounter"), m2.data_id("SampleTimeFine"), m2.data_id("Acceleration"),
-           m2.data_id("RateOfTurn"), m2.data_id("MagneticField"), m2.data_id("StatusWord")]
-    out = []
-    for i in range(len(t)):
-        vals = [(first_counter + i) & 0xFFFF, int(round(t[i] * 10_000)) & 0xFFFFFFFF, tuple(acc[i]),
-                tuple(gyr[i]), tuple(mag[i]), 0x3]
-        out.append(m2.encode_frame(list(zip(ids, vals))))
-    return out
-
-
-class PtyMti:
-    """Writes MTData2 frames to a pseudo-terminal at a steady rate; ``path`` is a stable symlink.
-
-    ``unplug()`` closes the master (the daemon's reads fail with EIO) and removes the link; ``plug()``
-    makes a new pseudo-terminal behind the same link. ``inject(bytes)`` writes extra bytes between frames.
-    ``written`` logs (index, CLOCK_MONOTONIC time the frame's last byte was written).
-    """
-
-    def __init__(self, tmp: Path, frames: list[bytes], rate_hz: float, loop: bool = False):
-        self.path = tmp / "ttyMTi"
-        self.frames = frames
-        self.rate_hz = rate_hz
-        self.loop = loop
-        self.written: list[tuple[int, float]] = []
-        self.master: int | None = None
-        self.slave: int | None = None
-        self._lock = threading.Lock()
-        self._inject: list[bytes] = []
-        self._replace: dict[int, bytes] = {}
-        self._stop = False
-        self._thread: threading.Thread | None = None
-        self.plug()
-
-    def plug(self) -> None:
-        import tty
-
-        with self._lock:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            if self.path.is_symlink() or self.path.exists():
-                self.path.unlink()
-            self.path.symlink_to(os.ttyname(slave))
-            self.master, self.slave = master, slave
-
-    def unplug(self) -> None:
-        with self._lock:
-            if self.path.is_symlink():
-                self.path.unlink()
-            for fd in (self.master, self.slave):
-                if fd is not None:
-                    os.close(fd)
-            self.master = self.slave = None
-
-    def inject(self, data: bytes) -> None:
-        with self._lock:
-            self._inject.append(data)
-
-    def replace(self, index: int, frame: bytes) -> None:
-        self._replace[index] = frame
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        period = 1.0 / self.rate_hz
-        t0 = time.monotonic()
-        i = 0
-        n = len(self.frames)
-        while not self._stop and (self.loop or i < n):
-            due = t0 + i * period
-            delay = due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            frame = self._replace.get(i, self.frames[i % n])
-            with self._lock:
-                extra = b"".join(self._inject)
-                self._inject.clear()
-                if self.master is not None:
-                    try:
-                        os.write(self.master, extra + frame)
-                        self.written.append((i, time.monotonic()))
-                    except OSError:
-                        pass
-            i += 1
-
-    def done(self) -> bool:
-        return self._thread is not None and not self._thread.is_alive()
-
-    def close(self) -> None:
-        self._stop = True
-        if self._thread is not None:
-            self._thread.join(timeout=5)
-        self.unplug()
+    return Recording(name="swing", t_s=t, gyr_rad_s=gyr, acc_m_s2=acc, mag=mag, mag_unit="a.u.",
+                     q_body_from_sensor=rot.MOUNTING_Z_UP, rate_hz=rate_hz)
 
 
 class Bench:
-    """An emulated MTi, a ground-station receiver and the daemon between them."""
+    """An emulated MTi (sitl.emulator) on a pty, a ground-station receiver, and the daemon between them."""
 
     def __init__(self, tmp: Path, rate_hz: float = 200.0, seconds: float = 5.0, loop: bool = False,
-                 key: bytes | None = None):
+                 key: bytes | None = None, baud: int = 921600, recording=None, faults=None):
+        from sitl.emulator import Emulator
+
         self.tmp = tmp
         self.rate_hz = rate_hz
-        n = int(round(rate_hz * seconds))
-        self.t, self.gyr, self.acc, self.mag = synthetic_motion(n, rate_hz)
-        self.frames = mtdata2_frames(self.t, self.gyr, self.acc, self.mag)
-        self.mti = PtyMti(tmp, self.frames, rate_hz, loop=loop)
+        self.baud = baud
+        self.recording = recording or synthetic_recording(int(round(rate_hz * seconds)), rate_hz)
+        self.link = tmp / "ttyMTi"
+        self.emu = Emulator(self.recording, link_path=self.link, rate_hz=rate_hz, loop=loop, baudrate=baud,
+                            faults=faults)
+        self.emu.start()
         self.rx = Receiver(key=key)
         self.daemons: list[DaemonProcess] = []
         self.state_file = tmp / "params.json"
         self.extra_receivers: list[Receiver] = []
 
     def base_args(self) -> list[str]:
-        return ["--device", str(self.mti.path), "--baud", "921600", "--mavlink", self.rx.url,
-                "--state-file", str(self.state_file)]
+        return ["--estimator", ESTIMATOR, "--device", str(self.link), "--baud", str(self.baud), "--sensor-rate", f"{self.rate_hz:g}",
+                "--mavlink", self.rx.url, "--state-file", str(self.state_file)]
 
     def start_daemon(self, *args: str, base: bool = True, wait_connected: bool = True) -> DaemonProcess:
         since = time.monotonic()
@@ -306,39 +215,36 @@ class Bench:
             assert m is not None, "the daemon never reported the MTi connected:\n" + d.log()
         return d
 
-    def stream(self, wait: bool = True, timeout: float = 120.0) -> None:
-        self.mti.start()
-        if wait:
-            deadline = time.monotonic() + timeout
-            while not self.mti.done() and time.monotonic() < deadline:
-                time.sleep(0.05)
-            time.sleep(0.3)
+    def wait_finished(self, timeout: float = 120.0) -> None:
+        assert self.emu.finished.wait(timeout), "the emulator did not finish its recording"
+        time.sleep(0.3)
 
     def close(self) -> None:
         for d in self.daemons:
             d.close()
-        self.mti.close()
+        self.emu.stop()
         self.rx.close()
         for r in self.extra_receivers:
             r.close()
 
 
-def offline_estimates(frames: list[bytes], estimator: str = "acf", mounting: str = "z-up", **params):
-    """The estimator run offline on the same byte stream, with the daemon's interval rule."""
+def offline_estimates(raw: bytes, estimator: str = ESTIMATOR, mounting: str = "z-up", **params):
+    """The estimator run offline on a byte stream, with the daemon's interval rule (first dt 0)."""
     import numpy as np
 
     import estimators
     from bridge.xsens import codec, mtdata2
+    from bridge.xsens.messages import MTDATA2
     from bridge.xsens.samples import SampleBuilder
     from estimators.rotations import parse_mounting
 
     parser = codec.FrameParser()
     builder = SampleBuilder(q_body_from_sensor=parse_mounting(mounting))
-    samples = [builder.build(mtdata2.decode(f.data)) for f in parser.feed(b"".join(frames))]
+    samples = [builder.build(mtdata2.decode(f.data)) for f in parser.feed(raw) if f.mid == MTDATA2]
     samples = [s for s in samples if s is not None]
     t = np.array([s.t_s for s in samples])
     dt = np.concatenate([[0.0], np.diff(t)])
     est = estimators.make(estimator, **params)
     out = est.batch(np.array([s.gyr_rad_s for s in samples]), np.array([s.acc_m_s2 for s in samples]),
                     np.array([s.mag for s in samples]), dt)
-    return t, out
+    return samples, out

@@ -57,7 +57,6 @@ def _pick_float_param(values: dict) -> tuple[str, float]:
 
 def test_list_read_set_and_persistence_across_restart(bench):
     d = bench.start_daemon()
-    bench.stream(wait=False)
     values = _request_list(bench.rx)
     assert values, "no parameters listed"
     first = next(iter(values.values()))
@@ -92,7 +91,6 @@ def test_list_read_set_and_persistence_across_restart(bench):
 
 def test_reset_command_is_acknowledged(bench):
     bench.start_daemon()
-    bench.stream(wait=False)
     d = bench.rx.dialect
     since = time.monotonic()
     bench.rx.send(d.MAVLink_command_long_message(SYS, COMP, d.MAV_CMD_ACF_RESET_ESTIMATOR, 0, 0, 0, 0, 0, 0, 0, 0))
@@ -112,7 +110,6 @@ def test_signing_on_signs_everything_and_ignores_unsigned_param_set(bench, tmp_p
     signed_rx = Receiver(key=key)
     bench.extra_receivers.append(signed_rx)
     bench.start_daemon("--signing-key", str(key_file), "--mavlink", signed_rx.url, "--status-rate", "4")
-    bench.stream(wait=False)
     assert bench.rx.wait_for("ATTITUDE_QUATERNION", 5) is not None
     assert all(_signed_on_wire(m) for _, m in bench.rx.messages[-50:])
     assert signed_rx.wait_for("ATTITUDE_QUATERNION", 5) is not None
@@ -132,7 +129,6 @@ def test_signing_on_signs_everything_and_ignores_unsigned_param_set(bench, tmp_p
 
 def test_signing_off_sends_unsigned_and_accepts_unsigned_param_set(bench):
     bench.start_daemon()
-    bench.stream(wait=False)
     assert bench.rx.wait_for("ATTITUDE_QUATERNION", 5) is not None
     assert not any(_signed_on_wire(m) for _, m in bench.rx.messages[-50:])
     values = _request_list(bench.rx)

@@ -45,14 +45,16 @@ def _quat_angle(a, b) -> np.ndarray:
 def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimator(bench_factory, tmp_path):
     b = bench_factory(rate_hz=200.0, seconds=6.0)
     rec = tmp_path / "rec"
-    b.start_daemon("--rate", "50", "--record", str(rec))
     t_start = time.monotonic()
-    b.stream()
+    b.start_daemon("--rate", "50", "--record", str(rec))
+    b.wait_finished()
     quats = b.rx.of_type("ATTITUDE_QUATERNION", since=t_start)
     atts = b.rx.of_type("ATTITUDE", since=t_start)
     beats = b.rx.of_type("HEARTBEAT")
 
     # every 4th of the 1200 samples, none lost, at 50 Hz ± 5 %
+    log = b.emu.write_log()
+    assert len(log.sample_index) == 1200 and np.all(np.diff(log.sample_index) == 1)
     assert len(quats) == len(atts) == 300
     assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
     assert _rate_hz([t for t, _ in atts]) == pytest.approx(50.0, rel=0.05)
@@ -67,8 +69,16 @@ def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimat
         assert [ma.rollspeed, ma.pitchspeed, ma.yawspeed] == [mq.rollspeed, mq.pitchspeed, mq.yawspeed]
     assert np.all(np.diff([m.time_boot_ms for _, m in quats]) >= 0)
 
-    # ... and the estimator run offline on the same byte stream gives the same attitudes (float32 on the wire)
-    t, off = offline_estimates(b.frames)
+    # the recording holds the byte stream as the MTi sent it: every sample, carrying the recording's values
+    raw = b"".join(p.read_bytes() for p in sorted(rec.glob("*.bin")))
+    samples, off = offline_estimates(raw)
+    assert len(samples) == 1200
+    gyr_body = rot.sensor_to_body(b.recording.gyr_rad_s, rot.MOUNTING_Z_UP)
+    np.testing.assert_allclose([s.gyr_rad_s for s in samples], gyr_body, atol=1e-6)  # float32 on the wire
+    lines = next(rec.glob("*.csv")).read_text().splitlines()
+    assert len(lines) == 1 + 1200
+
+    # ... and the estimator run offline on that stream gives the attitudes the daemon sent
     q_off = off.quat_wxyz[::4]
     assert len(q_off) == len(q_rx)
     assert _quat_angle(q_rx, q_off).max() < 1e-5
@@ -82,14 +92,9 @@ def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimat
     assert np.mean(np.diff(tb)) == pytest.approx(1.0, rel=0.05)
     m = beats[-1][1]
     assert (m.type, m.autopilot, m.get_srcSystem(), m.get_srcComponent()) == (18, 8, 1, 200)
-    assert [x.system_status for t, x in beats if t_start + 1 < t < t_start + 5] and all(
-        x.system_status == 4 for t, x in beats if t_start + 1 < t < t_start + 5)
-
-    # the recording: the raw bytes exactly as written, one estimate line per sample
-    raw = b"".join(p.read_bytes() for p in sorted(rec.glob("*.bin")))
-    assert raw == b"".join(b.frames)
-    lines = next(rec.glob("*.csv")).read_text().splitlines()
-    assert len(lines) == 1 + len(b.frames)
+    t_first = quats[0][0]
+    streaming = [x.system_status for t, x in beats if t_first + 0.5 < t < t_first + 5.5]
+    assert len(streaming) >= 4 and all(st == 4 for st in streaming)  # MAV_STATE_ACTIVE
 
 
 def test_mavsdk_telemetry_receives_the_standalone_attitude(bench_factory):
@@ -101,19 +106,19 @@ def test_mavsdk_telemetry_receives_the_standalone_attitude(bench_factory):
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        got = []
+        t_start = time.monotonic()
         b.start_daemon("--standalone", "--rate", "100", "--mavlink", f"udpout:127.0.0.1:{port}")
         system = sdk.first_autopilot(20.0)
         assert system is not None and system.has_autopilot()
         tel = Telemetry(system)
-        got = []
         tel.subscribe_attitude_quaternion(lambda q, _ud: got.append((time.monotonic(), (q.w, q.x, q.y, q.z))))
-        t_start = time.monotonic()
-        b.stream()
+        b.wait_finished()
         sdk_q = [q for t, q in got if t >= t_start]
         py = b.rx.of_type("ATTITUDE_QUATERNION", since=t_start)
         assert len(py) == 500
-        assert len(sdk_q) == pytest.approx(500, abs=2)  # MAVSDK may start a callback late
-        assert _rate_hz([t for t, _ in got if t >= t_start]) == pytest.approx(100.0, rel=0.05)
+        assert len(sdk_q) >= 450  # MAVSDK subscribes while the stream has begun
+        assert _rate_hz([t for t, _ in got]) == pytest.approx(100.0, rel=0.05)
         # MAVSDK decodes the same quaternions pymavlink does
         py_q = np.array([[m.q1, m.q2, m.q3, m.q4] for _, m in py])
         tail = np.array(sdk_q[-400:])
@@ -133,6 +138,7 @@ def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        t_start = time.monotonic()
         b.start_daemon("--rate", "50", "--status-rate", "2", "--mavlink", f"udpout:127.0.0.1:{port}")
         deadline = time.monotonic() + 20
         while not sdk.get_systems() and time.monotonic() < deadline:
@@ -143,9 +149,8 @@ def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
         quats, status = [], []
         md.subscribe_message("ATTITUDE_QUATERNION", lambda m, _ud: quats.append((time.monotonic(), json.loads(m.fields_json))))
         md.subscribe_message("ACF_STATUS", lambda m, _ud: status.append(json.loads(m.fields_json)))
-        t_start = time.monotonic()
-        b.stream()
-        assert _rate_hz([t for t, _ in quats if t >= t_start]) == pytest.approx(50.0, rel=0.05)
+        b.wait_finished()
+        assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
         last = quats[-1][1]
         py = b.rx.of_type("ATTITUDE_QUATERNION")[-1][1]
         assert [last["q1"], last["q2"], last["q3"], last["q4"]] == pytest.approx([py.q1, py.q2, py.q3, py.q4], abs=1e-6)
