@@ -20,6 +20,13 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
     - daemon clock: the daemon's send time on our clock is ``time_boot_ms/1000 + c`` with
       ``c = min_i(t_recv_i − time_boot_ms_i/1000)`` (no message arrives before it was sent); a message
       reflects the freshest sample written before its send time.
+    The daemon-clock stamp is the time the daemon *read* the bytes, and it reads what has accumulated: on a
+    busy machine several samples share one stamp. The message's body rates then settle which of them it is:
+    ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so among the samples written in the
+    ``REFINE_WINDOW_S`` before the stamp the one whose body-frame gyro, less the run's median bias, is
+    nearest to the message's rates is taken (the freshest of those within ``RATE_MATCH_RAD_S`` of the best).
+    While nothing turns the candidates' rates differ by noise alone,
+    and so does the attitude, so a wrong pick costs nothing there; in fast motion the pick is unambiguous.
     Each message is thereby tied to one sample of the recording.
 
 Latency
@@ -49,6 +56,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from estimators import rotations as rot
+from estimators.metrics import broad_errors_rad
 
 
 @dataclass(frozen=True)
@@ -132,14 +140,18 @@ def attitude_errors(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, float]:
     e = rot.quat_mul(rot.quat_normalize(q_est), rot.quat_conj(rot.quat_normalize(q_ref)))
     signed_heading = 2.0 * np.arctan2(e[:, 3], e[:, 0])
     offset = float(np.arctan2(np.mean(np.sin(signed_heading)), np.mean(np.cos(signed_heading))))
-    e = rot.quat_mul(rot.quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), -offset), e)
-    ew, ez = np.abs(e[:, 0]), np.abs(e[:, 3])
-    heading = np.degrees(2.0 * np.arctan(ez / np.maximum(ew, 1e-12)))
-    incl = np.degrees(2.0 * np.arccos(np.clip(np.sqrt(ew**2 + ez**2), 0.0, 1.0)))
-    return incl, heading, math.degrees(offset)
+    # q' = Rz(−offset) ⊗ q removes a constant heading offset of the estimate's earth frame
+    q_aligned = rot.quat_mul(rot.quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), -offset), q_est)
+    _, heading, inclination = broad_errors_rad(q_aligned, q_ref)
+    return np.degrees(inclination), np.degrees(heading), math.degrees(offset)
 
 
-def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float) -> tuple[np.ndarray, str, float]:
+REFINE_WINDOW_S = 0.25
+RATE_MATCH_RAD_S = 0.01  # rates closer than this do not tell two samples apart (noise, bias error)
+
+
+def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_msg=None,
+          gyr_body=None) -> tuple[np.ndarray, str, float]:
     """The recording sample index each message reflects, the clock found, and the offset (s)."""
     order = np.argsort(log.t_write_s, kind="stable")
     t_write = log.t_write_s[order]
@@ -155,7 +167,7 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float) -> tuple
     slope = np.polyfit(freshest[ok], tbm[ok], 1)[0] if np.ptp(freshest[ok]) > 0 else 1.0
     sample_clock = abs(slope - 1.0) <= abs(slope - 1.0 / speed) or abs(speed - 1.0) < 1e-9
     out = np.full(t_recv.shape, -1, dtype=np.int64)
-    if sample_clock:
+    if sample_clock and abs(speed - 1.0) > 1e-9:
         a = float(np.max(tbm[ok] - freshest[ok]))
         # the recording sample nearest to time_boot_ms − a (the daemon's ms rounding is below half a sample)
         target = tbm - a
@@ -163,10 +175,25 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float) -> tuple
         k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
         out[ok] = k[ok]
         return out, "sample-clock", a
+    # daemon clock (at speed 1 the two are indistinguishable; the daemon-clock treatment is right for both
+    # as long as the daemon reads promptly, which is what the latency figure checks)
     c = float(np.min(t_recv - tbm))
-    js = np.searchsorted(t_write, tbm + c + 1e-6, side="right") - 1
+    stamp = tbm + c + 1e-3  # the millisecond stamp is truncated
+    js = np.searchsorted(t_write, stamp, side="right") - 1
     good = js >= 0
     out[good] = idx_written[js[good]]
+    if rates_msg is not None and gyr_body is not None and good.sum() > 10:
+        rates_msg = np.asarray(rates_msg, dtype=float)
+        bias = np.nanmedian(gyr_body[out[good]] - rates_msg[good], axis=0)
+        lo = np.searchsorted(t_write, stamp - REFINE_WINDOW_S, side="left")
+        for i in np.flatnonzero(good):
+            cand = idx_written[lo[i]:js[i] + 1]
+            if cand.size > 1:
+                resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
+                if np.isfinite(resid).any():
+                    # the freshest candidate that matches as well as the best one (within RATE_MATCH_RAD_S)
+                    fits = np.flatnonzero(resid <= np.nanmin(resid) + RATE_MATCH_RAD_S)
+                    out[i] = cand[int(fits[-1])]
     return out, "daemon-clock", c
 
 
@@ -191,16 +218,17 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
 
     t_recv, tbm = quat_rows[:, 0], quat_rows[:, 1]
     q_est = quat_rows[:, 2:6]
-    sample, clock, offset = align(t_rec, log, t_recv, tbm, speed)
+    gyr_body = None
+    if getattr(recording, "gyr_rad_s", None) is not None:
+        gyr_body = rot.sensor_to_body(recording.gyr_rad_s, recording.q_body_from_sensor)
+    sample, clock, offset = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body)
     details["alignment"] = {"clock": clock, "offset_s": offset}
     mapped = sample >= 0
 
     # rate, in the recording's time so that it compares with --rate at any --speed
-    if clock == "sample-clock":
-        span_s = np.ptp(tbm) / 1000.0
-    else:
-        span_s = np.ptp(t_recv) * speed
-    rate = (n_q - 1) / span_s if span_s > 0 else 0.0
+    # (the daemon decimates on the samples' own time, so this is the figure --rate sets at any --speed)
+    span_s = float(np.ptp(t_rec[sample[mapped]])) if mapped.sum() > 1 else 0.0
+    rate = (int(mapped.sum()) - 1) / span_s if span_s > 0 else 0.0
     if not (abs(rate / rate_hz - 1.0) <= th.rate_tolerance):
         failures.append(f"ATTITUDE_QUATERNION rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
     for kind in ("ATTITUDE", "ATTITUDE_QUATERNION"):
@@ -237,6 +265,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     lost = int(np.sum(wait > allowance))
     # the tail: the last sample's attitude is always "in flight"; do not count the final allowance
     lost -= int(np.sum((wait > allowance) & (t_rec[window] > t_rec[-1] - allowance)))
+    details["window_samples"] = int(window.size)
     if lost > th.lost_fraction * window.size:
         failures.append(f"{lost} of {window.size} samples lost (more than {th.lost_fraction:.0%})")
 

@@ -3,8 +3,9 @@
 The daemon sends to ``udpout:127.0.0.1:PORT``; the receiver binds that port (what ``udpin:`` does in pymavlink)
 and stamps every datagram with ``time.monotonic()`` the moment ``recvfrom`` returns, before parsing, so that the
 latency measured against the emulator's write log (the same clock, CLOCK_MONOTONIC, shared by every process of
-the machine) includes no parsing time. Messages are decoded with pymavlink's ``common`` dialect in robust mode:
-messages of the project's own dialect that ``common`` does not know are counted by id, never fatal.
+the machine) includes no parsing time. Messages are decoded in robust mode with
+the project's dialect (``mavlink_defs.load()``, so ACF_STATUS decodes), falling back to ``common`` when the
+dialect cannot be generated; anything unknown is counted by id, never fatal.
 
 Only what the harness uses is kept: ATTITUDE and ATTITUDE_QUATERNION as arrays, HEARTBEAT's system status,
 STATUSTEXT's texts, a count per message type, and lost datagrams from the MAVLink sequence number.
@@ -20,9 +21,21 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
+from estimators import rotations as rot
 log = logging.getLogger(__name__)
+
+
+def _dialect():
+    try:
+        import mavlink_defs
+
+        return mavlink_defs.load()
+    except Exception as exc:  # the generated module is a convenience here, common.xml is enough
+        log.warning("MAVLink receiver: project dialect unavailable (%s); decoding with common.xml", exc)
+        from pymavlink.dialects.v20 import common
+
+        return common
 
 
 def free_udp_port() -> int:
@@ -69,7 +82,7 @@ class Receiver:
             self._sock.bind(("127.0.0.1", self.port))
         except OSError as exc:
             raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
-        self._mav = mavlink.MAVLink(None)
+        self._mav = _dialect().MAVLink(None)
         self._mav.robust_parsing = True
         self._lock = threading.Lock()
         self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -128,6 +141,8 @@ class Receiver:
                 d.counts["UNKNOWN"] += 1
             return
         d.counts[kind] += 1
+        if kind.startswith("UNKNOWN_"):
+            return  # pymavlink gives an unknown message no header to count its sequence by
         d.first_recv_s = t_recv if d.first_recv_s is None else d.first_recv_s
         d.last_recv_s = t_recv
         header = msg.get_header()
@@ -142,8 +157,6 @@ class Receiver:
             if self.flip_roll_sign:
                 # roll ↦ −roll with pitch and yaw kept is q ↦ (w, −x, y, −z)·… only for small angles; do it
                 # exactly through the Euler angles of the attitude.
-                from estimators import rotations as rot
-
                 rpy = np.asarray(rot.quat_to_euler(q), dtype=float)
                 q = np.asarray(rot.euler_to_quat(rpy * np.array([-1.0, 1.0, 1.0])), dtype=float)
                 rates = rates * np.array([-1.0, 1.0, 1.0])

@@ -111,3 +111,70 @@ def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths
+
+
+def closed_loop_table(result, config) -> str:
+    s = result.stream
+    lines = [
+        f"acf-bridge sitl --closed-loop  ({'short' if config.short else 'full'} plan, speed ×{config.speed:g}, "
+        f"IMU {config.imu_rate_hz:g} Hz, daemon {config.output_rate_hz:g} Hz)",
+        "",
+        f"  20° steps: settle into ±2° within the bound {result.settling_bound_s:.2f} s (from the controller design)",
+        f"    {'t (s)':>7}  {'target r,p,y (°)':<18}{'on the daemon':>14}{'on the truth':>14}",
+    ]
+    for st in result.steps:
+        target = ",".join(f"{v:g}" for v in st["target_rpy_deg"])
+        lines.append(f"    {st['t_s']:>7.2f}  {target:<18}{_fmt(st['settle_s'], ' s'):>14}{_fmt(st['truth_settle_s'], ' s'):>14}")
+    lines += [
+        "",
+        f"  {'hold under gusts (max error)':<34}{_fmt(result.hold_max_deg['chain'], '°')} on the daemon, "
+        f"{_fmt(result.hold_max_deg['truth'], '°')} on the truth (bound {result.hold_bound_deg:g}°)",
+    ]
+    if s:
+        err = s.get("attitude_error_deg", {})
+        lines += [
+            f"  {'estimate vs truth RMSE / max':<34}roll/pitch {_fmt(err.get('rmse', {}).get('roll_pitch'), '°')} / "
+            f"{_fmt(err.get('max', {}).get('roll_pitch'), '°')}, heading {_fmt(err.get('rmse', {}).get('heading'), '°')} / "
+            f"{_fmt(err.get('max', {}).get('heading'), '°')}",
+            f"  {'messages':<34}" + ", ".join(f"{k} {v}" for k, v in s.get("messages", {}).items()),
+            f"  {'rate (ATTITUDE_QUATERNION)':<34}{_fmt(s.get('rate_hz'), ' Hz', 1)}",
+            f"  {'latency p50 / p99':<34}{_fmt(s.get('latency_ms', {}).get('p50'), ' ms')} / "
+            f"{_fmt(s.get('latency_ms', {}).get('p99'), ' ms')}",
+            f"  {'lost samples':<34}{s.get('lost_samples')}",
+        ]
+    if result.events:
+        lines += ["", "  events"] + [f"    {e}" for e in result.events]
+    lines += ["", verdict_line(result.passed, result.failures)]
+    return "\n".join(lines)
+
+
+def closed_loop_plots(directory: str | Path, result) -> list[Path]:
+    """closed_loop.png: roll, pitch, yaw of the vehicle flown on the daemon and on the truth, and the setpoint."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    plt = _pyplot()
+    c, tr = result.chain, result.truth
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 9))
+    e_c, e_t, e_s = (np.degrees(rot.quat_to_euler(q)) for q in (c.q_true, tr.q_true, c.q_set))
+    for i, label in enumerate(("roll", "pitch", "yaw")):
+        axes[i].plot(c.t_s, e_s[:, i], color="k", lw=0.8, ls="--", label="setpoint")
+        axes[i].plot(tr.t_s, e_t[:, i], color="tab:blue", lw=1.0, label="flown on the true attitude")
+        axes[i].plot(c.t_s, e_c[:, i], color="tab:red", lw=1.0, label="flown on the daemon's ATTITUDE_QUATERNION")
+        axes[i].set_ylabel(f"{label} (°)")
+        axes[i].grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[3].plot(tr.t_s, tr.error_deg, color="tab:blue", lw=0.8)
+    axes[3].plot(c.t_s, c.error_deg, color="tab:red", lw=0.8)
+    axes[3].axhline(result.hold_bound_deg, color="gray", lw=0.6, ls=":")
+    axes[3].set_ylabel("error to setpoint (°)")
+    axes[3].set_xlabel("simulated time (s)")
+    axes[3].grid(alpha=0.3)
+    axes[0].set_title("closed loop: the vehicle's true attitude")
+    fig.tight_layout()
+    path = out / "closed_loop.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths = [path]
+    if result.comparison is not None and "ref_body" in result.comparison.series:
+        paths += replay_plots(out, "closed loop (estimate vs truth)", result.comparison)
+    return paths

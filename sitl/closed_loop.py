@@ -1,0 +1,291 @@
+"""The closed loop: a simulated vehicle flown on the daemon's own attitude, through the whole chain.
+
+Each simulation step (``dt = 1/imu_rate_hz``, paced on the wall clock at ``speed``):
+
+1. the controller takes the newest ATTITUDE_QUATERNION the receiver holds (its age counted on the simulated
+   clock), and computes a torque;
+2. the vehicle integrates one step under that torque, the gusts and the external accelerations;
+3. the IMU sample is synthesised from the vehicle's true state (body frame → the MTi's z-up sensor frame by
+   ``MOUNTING_Z_UP``, which the daemon undoes with its configured mounting), with the MTi-class noise, bias
+   and drift of ``sitl.imu_model``, and written by the emulator as an MTData2 frame to the daemon.
+
+The daemon runs as its own process (as systemd would start it) and answers over UDP, so every fault of the
+chain shows in the flight. The same plan is flown a second time in-process on the true attitude (no chain,
+no delay): the report puts the two side by side. The verdict:
+
+- every 20° step settles into ``settle_band_deg`` within ``AttitudeController.settling_bound_s`` (from the
+  design, printed), measured on the **true** attitude of the vehicle flown on the chain;
+- the true attitude stays within ``hold_bound_deg`` of the setpoint while gusts and external accelerations
+  act;
+- the attitude stream never goes stale (the controller flags it lost after ``stale_after_s``); a daemon
+  stopped mid-flight therefore fails with the time it went silent and how far the vehicle then drifted;
+- the daemon's estimate agrees with the truth (the replay comparison's thresholds, same code).
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+
+from estimators import rotations as rot
+from sitl.controller import AttitudeController, ControllerParams, Setpoint, default_plan
+from sitl.vehicle import Pulse, Vehicle, VehicleParams
+
+log = logging.getLogger(__name__)
+
+
+def default_disturbances(short: bool = False) -> VehicleParams:
+    """Gusts (body torques) and a shove (NED acceleration) after the steps of ``default_plan``."""
+    if short:
+        return VehicleParams(gusts=(Pulse(4.0, 1.0, (0.12, -0.08, 0.0)),))
+    return VehicleParams(
+        gusts=(Pulse(12.5, 1.0, (0.12, 0.0, 0.0)), Pulse(14.0, 1.0, (0.0, -0.12, 0.04))),
+        external_accelerations=(Pulse(15.5, 1.0, (0.0, 3.0, 0.0)),),
+    )
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    imu_rate_hz: float = 200.0
+    """Simulation and IMU sample rate, Hz."""
+    output_rate_hz: float = 100.0
+    """The daemon's ATTITUDE_QUATERNION rate, Hz."""
+    speed: float = 1.0
+    """Simulated seconds per wall-clock second."""
+    hold_bound_deg: float = 5.0
+    """Largest true attitude error allowed while a disturbance acts, degrees."""
+    short: bool = False
+    """Fly the short plan (one roll step and back, one gust) instead of the full one."""
+    stop_daemon_at_s: float | None = None
+    """Fault injection: stop the daemon at this simulated time, s."""
+    seed: int = 1
+    """Seed of the IMU model's noise."""
+
+
+@dataclass
+class Flight:
+    """The log of one flight: per step the true attitude, the setpoint and the controller's view."""
+
+    t_s: list = field(default_factory=list)
+    q_true: list = field(default_factory=list)
+    q_set: list = field(default_factory=list)
+    error_deg: list = field(default_factory=list)
+    stream_lost: list = field(default_factory=list)
+    gyr_sensor: list = field(default_factory=list)  # what was fed to the emulator (chain flights)
+
+    def arrays(self) -> SimpleNamespace:
+        return SimpleNamespace(t_s=np.asarray(self.t_s), q_true=np.asarray(self.q_true).reshape(-1, 4),
+                               q_set=np.asarray(self.q_set).reshape(-1, 4), error_deg=np.asarray(self.error_deg),
+                               stream_lost=np.asarray(self.stream_lost, dtype=bool),
+                               gyr_sensor=np.asarray(self.gyr_sensor).reshape(-1, 3))
+
+
+@dataclass
+class ClosedLoopResult:
+    settling_bound_s: float
+    hold_bound_deg: float
+    steps: list
+    hold_max_deg: dict
+    stream: dict
+    events: list
+    passed: bool
+    failures: list
+    chain: SimpleNamespace | None = None
+    truth: SimpleNamespace | None = None
+    comparison: object = None
+
+    def to_json(self) -> dict:
+        from sitl.harness.compare import _plain
+
+        stream = dict(self.stream)
+        return _plain({
+            "mode": "closed-loop",
+            "messages": stream.pop("messages", {}),
+            "rate_hz": stream.pop("rate_hz", None),
+            "latency_ms": stream.pop("latency_ms", {}),
+            "attitude_error_deg": stream.pop("attitude_error_deg", {}),
+            "lost_samples": stream.pop("lost_samples", None),
+            "passed": self.passed,
+            "failures": self.failures,
+            "settling_bound_s": self.settling_bound_s,
+            "hold_bound_deg": self.hold_bound_deg,
+            "steps": self.steps,
+            "hold_max_deg": self.hold_max_deg,
+            "events": self.events,
+            **stream,
+        })
+
+
+def _imu_model(seed: int, rate_hz: float, n: int):
+    """The MTi-class IMU model of ``sitl.imu_model`` (preset ``mti``: noise, bias, bias drift, ranges) as a
+    per-step function ``(k, gyr, acc, mag) -> (gyr, acc, mag)``.
+
+    ``imu_model.measure`` works on whole arrays; with ideal sensor dynamics its errors are additive, so they are
+    drawn once for the flight (``measure`` on zero signals) and added step by step, then clipped at the
+    model's ranges as ``measure`` would.
+    """
+    from sitl import imu_model
+
+    model = imu_model.ImuModel.preset("mti")
+    zeros = np.zeros((n, 3))
+    err = imu_model.measure(model, zeros, zeros, zeros, rate_hz, np.random.default_rng(seed))
+
+    def apply(k: int, gyr, acc, mag):
+        return (np.clip(gyr + err.gyr_rad_s[k], -model.gyr_range_rad_s, model.gyr_range_rad_s),
+                np.clip(acc + err.acc_m_s2[k], -model.acc_range_m_s2, model.acc_range_m_s2),
+                np.clip(mag + err.mag_ut[k], -model.mag_range_ut, model.mag_range_ut))
+
+    return apply
+
+
+def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, config: ClosedLoopConfig,
+        controller_params: ControllerParams | None = None, chain=None) -> Flight:
+    """Fly the plan: on the chain's attitude when ``chain`` is given (real time at ``config.speed``), else on
+    the true attitude (as fast as it computes)."""
+    dt = 1.0 / config.imu_rate_hz
+    vehicle = Vehicle(vehicle_params)
+    ctrl = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
+    flight = Flight()
+    q_sensor_from_body = rot.quat_conj(rot.MOUNTING_Z_UP)
+    k_set, n_steps = 0, int(round(duration_s / dt))
+    model = _imu_model(config.seed, config.imu_rate_hz, n_steps) if chain is not None else None
+    wall0 = time.monotonic()
+    stopped = False
+    overruns = 0
+    for n in range(n_steps):
+        t = n * dt
+        while k_set < len(plan) and plan[k_set].t_s <= t + 1e-9:
+            ctrl.set_setpoint(plan[k_set].quat_wxyz)
+            k_set += 1
+        if chain is None:
+            tau = ctrl.update(vehicle.state.quat_wxyz, vehicle.state.rates_rad_s, 0.0, dt)
+        else:
+            if config.stop_daemon_at_s is not None and not stopped and t >= config.stop_daemon_at_s:
+                chain.stop_daemon()
+                stopped = True
+            latest = chain.receiver.latest()
+            if latest is None:
+                # before the first estimate arrives, hold still (zero torque) without declaring a loss
+                tau, age = np.zeros(3), 0.0
+                ctrl.stream_lost = False
+            else:
+                t_recv, q_est, rates_est = latest
+                age = (time.monotonic() - t_recv) * config.speed
+                tau = ctrl.update(q_est, rates_est, age, dt)
+        vehicle.step(tau, dt)
+        flight.t_s.append(vehicle.state.t_s)
+        flight.q_true.append(vehicle.state.quat_wxyz)
+        flight.q_set.append(ctrl._setpoint_q)
+        flight.error_deg.append(math.degrees(np.linalg.norm(ctrl.error_rotvec(vehicle.state.quat_wxyz))))
+        flight.stream_lost.append(ctrl.stream_lost)
+        if chain is not None:
+            gyr, acc, mag = vehicle.imu()
+            gyr_s, acc_s, mag_s = (rot.quat_rotate(q_sensor_from_body, v) for v in (gyr, acc, mag))
+            if model is not None:
+                gyr_s, acc_s, mag_s = model(n, gyr_s, acc_s, mag_s)
+            chain.feed(vehicle.state.t_s, gyr_s, acc_s, mag_s)
+            flight.gyr_sensor.append(gyr_s)
+            # pace: the sample of simulated time t+dt leaves at wall0 + (t+dt)/speed
+            wait = wall0 + (n + 1) * dt / config.speed - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            elif wait < -0.05:
+                overruns += 1
+    if chain is not None and overruns:
+        log.warning("closed loop: %d steps ran more than 50 ms behind the wall clock (machine busy)", overruns)
+    flight.overruns = overruns
+    return flight
+
+
+def _settling(flight: SimpleNamespace, plan: list[Setpoint], ends: list[float], band_deg: float) -> list[float]:
+    """Per setpoint after the first: the time from the step until the error stays inside the band (inf if
+    it never does before the next event)."""
+    out = []
+    for i, sp in enumerate(plan[1:], start=1):
+        end = min([e for e in ends if e > sp.t_s + 1e-9] + [flight.t_s[-1]])
+        w = (flight.t_s >= sp.t_s) & (flight.t_s < end)
+        err = flight.error_deg[w]
+        outside = np.flatnonzero(err > band_deg)
+        if outside.size == 0:
+            out.append(0.0)
+        elif outside[-1] == err.size - 1:
+            out.append(math.inf)
+        else:
+            out.append(float(flight.t_s[w][outside[-1] + 1] - sp.t_s))
+    return out
+
+
+def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, truth_flight: Flight,
+             controller: AttitudeController, chain=None) -> ClosedLoopResult:
+    c, tr = chain_flight.arrays(), truth_flight.arrays()
+    band = controller.params.settle_band_deg
+    bound = controller.settling_bound_s(20.0)
+    disturbances = list(vehicle_params.gusts) + list(vehicle_params.external_accelerations)
+    ends = [sp.t_s for sp in plan] + [d.start_s for d in disturbances]
+    settle_chain = _settling(c, plan, ends, band)
+    settle_truth = _settling(tr, plan, ends, band)
+    failures, events = [], []
+    steps = []
+    for sp, s_c, s_t in zip(plan[1:], settle_chain, settle_truth):
+        steps.append({"t_s": sp.t_s, "target_rpy_deg": list(sp.euler_rpy_deg), "settle_s": s_c, "truth_settle_s": s_t})
+        if not s_c <= bound:
+            failures.append(f"step at {sp.t_s:g} s to {sp.euler_rpy_deg}: "
+                            + ("never settled" if math.isinf(s_c) else f"settled in {s_c:.2f} s") + f" (bound {bound:.2f} s)")
+    hold = {"chain": 0.0, "truth": 0.0}
+    for d in disturbances:
+        w_c = (c.t_s >= d.start_s) & (c.t_s <= d.end_s + 0.5)
+        w_t = (tr.t_s >= d.start_s) & (tr.t_s <= d.end_s + 0.5)
+        if w_c.any():
+            hold["chain"] = max(hold["chain"], float(c.error_deg[w_c].max()))
+        if w_t.any():
+            hold["truth"] = max(hold["truth"], float(tr.error_deg[w_t].max()))
+    if disturbances and hold["chain"] > config.hold_bound_deg:
+        failures.append(f"under gusts the attitude strayed {hold['chain']:.1f}° from the setpoint (bound {config.hold_bound_deg:g}°)")
+    lost_at = np.flatnonzero(c.stream_lost)
+    if lost_at.size:
+        t_lost = float(c.t_s[lost_at[0]])
+        after = c.t_s >= t_lost
+        drift = float(c.error_deg[after].max())
+        events.append(f"attitude stream lost at {t_lost:.2f} s (no ATTITUDE_QUATERNION for "
+                      f"{controller.params.stale_after_s:g} s); the vehicle then strayed up to {drift:.1f}° uncontrolled")
+        failures.append(f"attitude stream lost at {t_lost:.2f} s: flight not controlled")
+    stream: dict = {}
+    cmp = None
+    if chain is not None:
+        received = chain.received()
+        truth_rec = SimpleNamespace(
+            name="closed loop", t_s=c.t_s, q_body_from_sensor=rot.MOUNTING_Z_UP, movement=None, gyr_rad_s=c.gyr_sensor,
+            ref_quat_wxyz=rot.quat_mul(c.q_true, rot.MOUNTING_Z_UP),
+        )
+        from sitl.harness.compare import compare
+
+        cmp = compare(truth_rec, chain.write_log(), received, rate_hz=config.output_rate_hz, speed=config.speed,
+                      warmup_s=0.5)
+        stream = {"messages": cmp.messages, "rate_hz": cmp.rate_hz, "latency_ms": cmp.latency_ms,
+                  "attitude_error_deg": cmp.attitude_error_deg, "lost_samples": cmp.lost_samples,
+                  "overruns": getattr(chain_flight, "overruns", 0)}
+        if lost_at.size == 0:
+            failures += [f"estimate vs truth: {f}" for f in cmp.failures]
+        events += chain.events()
+    return ClosedLoopResult(bound, config.hold_bound_deg, steps, hold, stream, events, not failures, failures,
+                            c, tr, cmp)
+
+
+def run_closed_loop(config: ClosedLoopConfig, chain_factory, controller_params: ControllerParams | None = None,
+                    plan: list[Setpoint] | None = None, duration_s: float | None = None,
+                    vehicle_params: VehicleParams | None = None) -> ClosedLoopResult:
+    """Fly on the truth, then on the chain that ``chain_factory(config)`` starts (a context manager)."""
+    if plan is None:
+        plan, default_duration = default_plan(config.short)
+        duration_s = duration_s or default_duration
+    vehicle_params = vehicle_params or default_disturbances(config.short)
+    truth = fly(plan, duration_s, vehicle_params, config, controller_params)
+    with chain_factory(config) as chain:
+        flown = fly(plan, duration_s, vehicle_params, config, controller_params, chain=chain)
+        chain.settle()
+        controller = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
+        return evaluate(plan, duration_s, vehicle_params, config, flown, truth, controller, chain)

@@ -1,0 +1,104 @@
+"""``acf-bridge sitl``: the whole chain (emulated MTi → the real daemon → MAVLink) on a recording or in closed loop.
+
+    acf-bridge sitl default                      the bundled BROAD excerpt, the README's demo
+    acf-bridge sitl PATH|scenario:NAME [--speed X] [--json OUT] [--report DIR]
+    acf-bridge sitl --closed-loop [--short]      fly 20° steps and gusts on the daemon's attitude
+
+The ``--inject-*`` options break the chain on purpose, through the real processes, so that a test (or a
+sceptical reader) can see the verdict turn to FAIL: a wrong mounting handed to the daemon (a frame mix-up),
+a roll sign error in the receiver's reading of the messages (an integration sign error), a stall of the
+emulated device, dropped or corrupted frames, the port vanishing, the daemon stopped mid-run.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+log = logging.getLogger(__name__)
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        at, _, length = text.partition(":")
+        return float(at), float(length or 1.0)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected AT_S:FOR_S, e.g. 5:1.5") from exc
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", nargs="?", default=None,
+                        help="'default' (the bundled BROAD excerpt), a recording path (.npz .hdf5 .mat .ulg .bin .csv) "
+                             "or scenario:NAME[?k=v]; optional with --closed-loop")
+    parser.add_argument("--speed", type=float, default=None,
+                        help="recording (or simulated) seconds per wall-clock second (replay default 2, closed loop 1)")
+    parser.add_argument("--closed-loop", action="store_true", help="fly a simulated vehicle on the daemon's attitude")
+    parser.add_argument("--short", action="store_true", help="closed loop: one roll step and one gust (CI)")
+    parser.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT")
+    parser.add_argument("--report", metavar="DIR", help="write PNG plots to DIR")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="the daemon's ATTITUDE rate (replay default 50, closed loop 100)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="replay only the first S seconds of the recording")
+    parser.add_argument("--warmup", type=float, default=2.0, metavar="S",
+                        help="seconds of recording time left out of the attitude error (estimator start-up)")
+    faults = parser.add_argument_group("fault injection (through the real chain)")
+    faults.add_argument("--inject-mounting", metavar="SPEC",
+                        help="give the daemon this mounting instead of the recording's (a frame mix-up), e.g. identity")
+    faults.add_argument("--inject-roll-sign", action="store_true",
+                        help="the receiver reads roll (and roll rate) with the wrong sign")
+    faults.add_argument("--inject-stall", type=_window, metavar="AT_S:FOR_S",
+                        help="the emulated MTi stops sending at AT_S (recording time) for FOR_S seconds")
+    faults.add_argument("--inject-vanish", type=_window, metavar="AT_S:FOR_S",
+                        help="the emulated MTi's port disappears at AT_S for FOR_S seconds")
+    faults.add_argument("--inject-drop", type=float, metavar="P", help="drop each frame with probability P")
+    faults.add_argument("--inject-corrupt", type=float, metavar="P", help="corrupt each frame with probability P")
+    faults.add_argument("--stop-daemon-at", type=float, metavar="S",
+                        help="stop the daemon at S seconds (recording or simulated time)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.harness import report, runner
+
+    if args.closed_loop:
+        from sitl.closed_loop import ClosedLoopConfig
+
+        if args.input:
+            log.info("closed loop: the input %r is not used; the vehicle flies the default plan", args.input)
+        config = ClosedLoopConfig(
+            speed=args.speed or 1.0, output_rate_hz=args.rate or 100.0, short=args.short,
+            stop_daemon_at_s=args.stop_daemon_at,
+        )
+        result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args))
+        print(report.closed_loop_table(result, config))
+        if args.json:
+            report.write_json(args.json, result.to_json())
+        if args.report:
+            for path in report.closed_loop_plots(args.report, result):
+                log.info("wrote %s", path)
+        return 0 if result.passed else 1
+
+    if not args.input:
+        print("acf-bridge sitl: give an INPUT ('default' for the bundled recording) or --closed-loop",
+              file=sys.stderr)
+        return 2
+    from sitl.loaders import RecordingError, load
+
+    try:
+        recording = load(args.input)
+    except RecordingError as exc:
+        print(f"acf-bridge sitl: {exc}", file=sys.stderr)
+        return 2
+    if args.duration:
+        recording = recording.slice(0.0, args.duration)
+    speed = args.speed or 2.0
+    rate = args.rate or 50.0
+    result = runner.run_replay(recording, speed=speed, rate_hz=rate, warmup_s=args.warmup,
+                               faults=runner.Faults.from_args(args))
+    print(report.replay_table(recording.name, result, speed=speed, rate_hz=rate))
+    if args.json:
+        report.write_json(args.json, {"input": args.input, **result.to_json()})
+    if args.report:
+        for path in report.replay_plots(args.report, recording.name, result):
+            log.info("wrote %s", path)
+    return 0 if result.passed else 1

@@ -1,0 +1,230 @@
+"""One SITL run: the emulated MTi, the real daemon as a subprocess, and the MAVLink receiver, wired together.
+
+``Chain`` is the three processes' life cycle as a context manager:
+
+1. the receiver binds a free UDP port on 127.0.0.1 (it stands for the autopilot);
+2. the emulator opens a pseudo-terminal and links ``WORKDIR/mti`` to it (``sitl.emulator``, in-process);
+3. the daemon starts as its own process on that link, sending to the receiver (``daemon_process``);
+4. the chain is ready once the daemon has opened the device; a replay then plays the recording, the closed
+   loop feeds samples one by one;
+5. on exit everything is stopped, whatever happened: the daemon (SIGTERM, then SIGKILL), the emulator, the
+   receiver; the work directory (pty link, daemon log, state file) is removed.
+
+Fault injection (``Faults``) goes through the real chain: a wrong mounting is what the daemon is started with;
+stalls, drops, corruption and a vanishing port are the emulator's; a roll sign error is the receiver's reading
+of the real messages; stopping the daemon kills the real process.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl.harness.compare import Comparison, Thresholds, WriteLog, compare
+from sitl.harness.daemon_process import DaemonProcess
+from sitl.harness.receiver import Receiver
+
+log = logging.getLogger(__name__)
+
+BAUD = 921600  # what an MTi streaming 100–400 Hz of MTData2 needs
+READY_TIMEOUT_S = 60.0  # the daemon's first start compiles the estimator's kernel (numba, cached afterwards)
+
+
+class HarnessError(RuntimeError):
+    """The chain could not be set up; the message says which part and shows its log."""
+
+
+@dataclass(frozen=True)
+class Faults:
+    mounting: str | None = None  # the daemon is given this mounting instead of the recording's
+    roll_sign: bool = False  # the receiver reads roll with the wrong sign
+    stall: tuple[float, float] | None = None  # (at_s, for_s): the emulator stops sending
+    vanish: tuple[float, float] | None = None  # (at_s, for_s): the emulator's port disappears
+    drop: float | None = None  # probability of dropping each frame
+    corrupt: float | None = None  # probability of corrupting each frame
+    stop_daemon_at_s: float | None = None  # stop (kill) the daemon at this recording time
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "Faults":
+        return cls(mounting=args.inject_mounting, roll_sign=args.inject_roll_sign, stall=args.inject_stall,
+                   vanish=args.inject_vanish, drop=args.inject_drop, corrupt=args.inject_corrupt,
+                   stop_daemon_at_s=args.stop_daemon_at)
+
+
+def mounting_text(q_wxyz) -> str:
+    """The daemon's ``--mounting`` for a quaternion (``w,x,y,z``, full precision)."""
+    return ",".join(repr(float(v)) for v in np.asarray(q_wxyz, dtype=float))
+
+
+class Chain:
+    """The emulator, the daemon and the receiver, started in that order and always stopped (see the module)."""
+
+    def __init__(self, *, rate_hz: float, mounting: str, recording=None, speed: float = 1.0,
+                 faults: Faults | None = None, emulator_rate_hz: float | None = None):
+        self.rate_hz = rate_hz
+        self.mounting = mounting
+        self.recording = recording
+        self.speed = speed
+        self.faults = faults or Faults()
+        self.emulator_rate_hz = emulator_rate_hz
+        self._workdir: Path | None = None
+        self.receiver: Receiver | None = None
+        self.emulator = None
+        self.daemon: DaemonProcess | None = None
+        self.daemon_stopped_at: float | None = None
+        self._exit_code: int | None = None
+
+    # -- life cycle
+    def __enter__(self) -> "Chain":
+        try:
+            self._start()
+        except BaseException:
+            self._teardown()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._teardown()
+
+    def _start(self) -> None:
+        from sitl.emulator import Emulator, Faults as EmulatorFaults
+
+        self._workdir = Path(tempfile.mkdtemp(prefix="acf-sitl-"))
+        f = self.faults
+        self.receiver = Receiver(flip_roll_sign=f.roll_sign).start()
+        emu_faults = EmulatorFaults(
+            drop_prob=f.drop or 0.0, corrupt_prob=f.corrupt or 0.0,
+            stall_at_s=f.stall[0] if f.stall else None, stall_s=f.stall[1] if f.stall else 0.0,
+            vanish_at_s=f.vanish[0] if f.vanish else None, vanish_s=f.vanish[1] if f.vanish else 0.0,
+        )
+        link = self._workdir / "mti"
+        # The daemon configures the MTi's output rate; ask for the recording's own (MTi rates are whole Hz)
+        # so that the estimator sees every sample, at the baud rate an MTi needs for it.
+        sensor_rate = self.emulator_rate_hz or getattr(self.recording, "rate_hz", 100.0)
+        sensor_rate = float(min(max(round(sensor_rate), 1), 400))
+        self.sensor_rate_hz = sensor_rate
+        self.emulator = Emulator(self.recording, link, rate_hz=sensor_rate, speed=self.speed,
+                                 faults=emu_faults, baudrate=BAUD).start()
+        self.daemon = DaemonProcess(self._workdir, str(link), self.receiver.url_for_sender, self.rate_hz,
+                                    f.mounting or self.mounting,
+                                    extra_args=["--baud", str(BAUD), "--sensor-rate", f"{sensor_rate:g}"]).start()
+        self._wait_ready()
+
+    def _wait_ready(self) -> None:
+        """Until the daemon has the port open and the emulator measures; a daemon that dies says why."""
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if not self.daemon.running:
+                raise HarnessError(f"the daemon exited with code {self.daemon.proc.returncode} before it opened "
+                                   f"the emulated MTi; its log ends:\n{self.daemon.log_tail()}")
+            if self.emulator.wait_measuring(0.1):
+                return
+        raise HarnessError(f"the daemon did not open the emulated MTi within {READY_TIMEOUT_S:.0f} s; its log "
+                           f"ends:\n{self.daemon.log_tail()}")
+
+    def _teardown(self) -> None:
+        if self.daemon is not None:
+            code = self.daemon.stop()
+            self._exit_code = code if self._exit_code is None else self._exit_code
+        if self.emulator is not None:
+            self.emulator.stop()
+        if self.receiver is not None:
+            self.receiver.stop()
+        if self._workdir is not None:
+            self._daemon_log = self.daemon.log_text() if self.daemon is not None else ""
+            shutil.rmtree(self._workdir, ignore_errors=True)
+            self._workdir = None
+
+    # -- during the run
+    def feed(self, t_s: float, gyr_rad_s, acc_m_s2, mag) -> None:
+        self.emulator.feed(t_s, gyr_rad_s, acc_m_s2, mag)
+
+    def stop_daemon(self) -> None:
+        """Kill the daemon (SIGKILL: a crash, no goodbye), for the fault tests."""
+        log.warning("fault injection: stopping the daemon")
+        self.daemon_stopped_at = time.monotonic()
+        self._exit_code = self.daemon.stop(hard=True)
+
+    def settle(self, seconds: float = 0.3) -> None:
+        """Let the datagrams in flight arrive."""
+        time.sleep(seconds)
+
+    def write_log(self) -> WriteLog:
+        wl = self.emulator.write_log()
+        return WriteLog(wl.sample_index, wl.t_write_s)
+
+    def received(self):
+        return self.receiver.data
+
+    def events(self) -> list[str]:
+        """What happened, in words: the emulator's faults and the daemon's STATUSTEXTs, in time order."""
+        t0 = self.receiver.data.first_recv_s or time.monotonic()
+        rows = []
+        for ev in self.emulator.events():
+            kind = ev["kind"]
+            if kind in ("dropped", "corrupted"):
+                continue  # counted below, not listed one by one
+            extra = ", ".join(f"{k}={v}" for k, v in ev.items() if k not in ("kind", "t_s"))
+            rows.append((ev["t_s"], f"emulator: {kind}" + (f" ({extra})" if extra else "")))
+        counts = {}
+        for ev in self.emulator.events():
+            if ev["kind"] in ("dropped", "corrupted"):
+                counts[ev["kind"]] = counts.get(ev["kind"], 0) + 1
+        for t_recv, _, text in self.receiver.data.statustexts:
+            rows.append((t_recv, f"daemon: {text}"))
+        if self.daemon_stopped_at is not None:
+            rows.append((self.daemon_stopped_at, "harness: daemon killed (fault injection)"))
+        rows.sort(key=lambda r: r[0])
+        out = [f"{t - t0:+7.2f} s  {text}" for t, text in rows
+               if not text.startswith("emulator: power_up") and text != "emulator: measurement"]
+        out += [f"emulator: {n} frames {kind}" for kind, n in counts.items()]
+        return out
+
+
+def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s: float = 2.0,
+               faults: Faults | None = None, thresholds: Thresholds | None = None,
+               timeout_s: float | None = None) -> Comparison:
+    """Play ``recording`` through the chain and compare what arrives with its reference."""
+    faults = faults or Faults()
+    with Chain(rate_hz=rate_hz, mounting=mounting_text(recording.q_body_from_sensor), recording=recording,
+               speed=speed, faults=faults) as chain:
+        t_start = time.monotonic()
+        budget = timeout_s or (recording.duration_s / speed + 30.0 + sum(w[1] for w in (faults.stall, faults.vanish) if w))
+        stop_at = None if faults.stop_daemon_at_s is None else t_start + faults.stop_daemon_at_s / speed
+        while not chain.emulator.finished.wait(0.05):
+            if stop_at is not None and time.monotonic() >= stop_at and chain.daemon.running:
+                chain.stop_daemon()
+            if time.monotonic() - t_start > budget:
+                log.error("the replay did not finish within %.0f s: stopping it", budget)
+                break
+        chain.settle()
+        result = compare(recording, chain.write_log(), chain.received(), rate_hz=rate_hz, speed=speed,
+                         warmup_s=warmup_s, thresholds=thresholds)
+        result.details["events"] = chain.events()
+    if chain._exit_code not in (None, 0) and chain.daemon_stopped_at is None:
+        result.details["events"].append(f"daemon exited with code {chain._exit_code}")
+        result.failures.append(f"the daemon exited with code {chain._exit_code}; its log ends:\n"
+                               + "\n".join(chain._daemon_log.splitlines()[-10:]))
+        result.passed = False
+    return result
+
+
+def run_closed_loop(config, faults: Faults | None = None):
+    """``sitl.closed_loop`` flown on a chain started here (the sensor mounted z-up, as an MTi)."""
+    from estimators.rotations import MOUNTING_Z_UP
+    from sitl.closed_loop import run_closed_loop as fly_closed_loop
+
+    faults = faults or Faults()
+
+    def chain_factory(cfg):
+        return Chain(rate_hz=cfg.output_rate_hz, mounting=mounting_text(MOUNTING_Z_UP), recording=None,
+                     speed=cfg.speed, faults=faults, emulator_rate_hz=cfg.imu_rate_hz)
+
+    return fly_closed_loop(config, chain_factory)
