@@ -14,7 +14,8 @@ Events are plain data (kind, severity, message, data) the daemon turns into STAT
 ``lost``, ``error`` (a device Error message, with its meaning, or a failed reconnection), ``gap`` (samples
 missing per the packet counter), ``restarted`` (WakeUp during measurement), ``baudrate`` (the device
 answered at another baud rate than configured), ``corrupt`` (bytes dropped by the parser), ``stalled`` and
-``resumed`` (no sample for ``stall_timeout_s``).
+``resumed`` (no sample for ``stall_timeout_s``; after ``reconnect_after_stall_s`` of silence the session
+reconnects as if the device had been lost).
 """
 from __future__ import annotations
 
@@ -119,6 +120,7 @@ class MtiSession:
         target_baudrate: int | None = None,
         backoff_s: tuple[float, float] = (0.25, 5.0),
         stall_timeout_s: float = 1.0,
+        reconnect_after_stall_s: float = 5.0,
         raw_sink: Callable[[bytes], None] | None = None,
         serial_factory: Callable[[], Any] | None = None,
     ):
@@ -133,6 +135,7 @@ class MtiSession:
         self.target_baudrate = target_baudrate
         self.backoff_s = backoff_s
         self.stall_timeout_s = stall_timeout_s
+        self.reconnect_after_stall_s = reconnect_after_stall_s
         self.raw_sink = raw_sink
         self._serial_factory = serial_factory
         self.builder = SampleBuilder(q_body_from_sensor=q_body_from_sensor, rate_hz=rate_hz)
@@ -499,7 +502,15 @@ class MtiSession:
                                                    f"outside valid frames ({self.parser.bad_checksums} bad "
                                                    "checksums so far)", {"bytes": dropped - self._reported_dropped}))
             self._reported_dropped = dropped
-        if (not self._stalled and self._last_sample_s is not None
-                and now - self._last_sample_s > self.stall_timeout_s):
+        if self._last_sample_s is None:
+            return
+        silent_s = now - self._last_sample_s
+        if not self._stalled and silent_s > self.stall_timeout_s:
             self._stalled = True
-            out.append(Event("stalled", "warning", f"MTi: no sample for {now - self._last_sample_s:.1f} s"))
+            out.append(Event("stalled", "warning", f"MTi: no sample for {silent_s:.1f} s"))
+        elif self._stalled and self.reconnect_after_stall_s and silent_s > self.reconnect_after_stall_s:
+            # the port is there but the device says nothing: start it again from config mode
+            self.close()
+            self._schedule_retry(now)
+            out.append(Event("lost", "error", f"MTi silent for {silent_s:.1f} s: reconnecting and "
+                                              "configuring it again"))

@@ -311,13 +311,16 @@ class Emulator:
             # at the wrong speed the reader sees framing errors: bytes, but never a frame
             data = bytes(self._rng.choice(_NOISE) for _ in range(len(data)))
         view = memoryview(data)
-        deadline = time.monotonic() + 0.2
+        # a reader that does not keep up: in real time the device's buffer overflows (the frame is lost
+        # after a while); "as fast as possible" (speed <= 0) waits for the reader instead
+        deadline = time.monotonic() + (0.2 if self.speed > 0 else 3600.0)
         while view:
             try:
                 n = os.write(self._master, view)
                 view = view[n:]
             except BlockingIOError:
-                if time.monotonic() > deadline or self._stop.is_set():
+                if time.monotonic() > deadline or self._stop.is_set() or not self.reader_present():
+                    self._event("overflow")
                     return False
                 select.select([], [self._master], [], 0.02)
             except OSError:

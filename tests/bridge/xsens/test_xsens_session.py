@@ -220,3 +220,19 @@ def test_device_restart_mid_stream_is_reported_and_configured_again(link):
     assert len(configured) == 2 and configured[-1]["rate_hz"] == 50  # configured again after the WakeUp
     assert len(after) >= 10 and after[0].t_s > before[-1].t_s
     assert not [e for e in events if e.kind == "gap"]  # a restart is not a gap
+
+
+def test_a_stall_is_reported_and_a_long_silence_reconnects(link):
+    with Emulator(_recording(), link) as emu:
+        session = MtiSession(link, rate_hz=100, stall_timeout_s=0.3, reconnect_after_stall_s=1.0,
+                             backoff_s=(0.05, 0.2))
+        session.connect()
+        _collect(session, 1.0, until=lambda s, e: len(s) >= 5)
+        emu.stall(0.6)
+        _, events = _collect(session, 3.0, until=lambda s, e: any(x.kind == "resumed" for x in e))
+        assert [e.kind for e in events if e.kind != "gap"] == ["stalled", "resumed"]
+        emu.stall(2.5)
+        _, events = _collect(session, 6.0, until=lambda s, e: any(x.kind == "connected" for x in e))
+        session.close()
+    kinds = [e.kind for e in events]
+    assert kinds[:2] == ["stalled", "lost"] and "connected" in kinds
