@@ -102,7 +102,18 @@ class Receiver:
         return None
 
     def texts(self) -> list[str]:
-        return [m.text for _, m in self.of_type("STATUSTEXT")]
+        """STATUSTEXTs, chunks (same ``id``, MAVLink 2 extension) joined in ``chunk_seq`` order."""
+        out: list[str] = []
+        chunks: dict[int, list] = {}
+        for _, m in self.of_type("STATUSTEXT"):
+            if not getattr(m, "id", 0):
+                out.append(m.text)
+                continue
+            chunks.setdefault(m.id, []).append(m)
+            if len(m.text) < 50:  # the last chunk (NUL-terminated, shorter than the field)
+                parts = sorted(chunks.pop(m.id), key=lambda c: c.chunk_seq)
+                out.append("".join(c.text for c in parts))
+        return out
 
     def wait_text(self, needle: str, timeout: float = 10.0) -> str | None:
         m = self.wait_for("STATUSTEXT", timeout, cond=lambda m: needle.lower() in m.text.lower())

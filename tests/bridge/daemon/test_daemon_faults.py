@@ -1,0 +1,96 @@
+"""Faults: the process stays up (or exits cleanly on SIGTERM) and says what happened."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from daemon_support import ESTIMATOR, ROOT, Bench, free_udp_port, synthetic_recording
+
+
+@pytest.fixture
+def made(tmp_path):
+    benches = []
+    yield benches
+    for b in benches:
+        b.close()
+
+
+def test_garbage_nan_gaps_and_an_unreachable_destination(made, tmp_path):
+    rec = synthetic_recording(900, 100.0)
+    rec.gyr_rad_s[300] = np.nan  # one NaN sample in the stream
+    b = Bench(tmp_path, rate_hz=100.0, recording=rec)
+    made.append(b)
+    dead_port = free_udp_port()  # nobody listens there: ICMP port unreachable
+    d = b.start_daemon("--rate", "100", "--status-rate", "2", "--mavlink", f"udpout:127.0.0.1:{dead_port}")
+    assert b.rx.wait_for("ATTITUDE_QUATERNION", 10) is not None
+    b.emu.corrupt(5)  # garbage on the line
+    time.sleep(0.5)
+    b.emu.drop(3)  # a gap in the packet counter
+    b.wait_finished()
+
+    texts = " | ".join(b.rx.texts())
+    assert "unreachable" in texts and f"127.0.0.1:{dead_port}" in texts
+    assert "NaN" in texts
+    assert "outside valid frames" in texts or "garbage" in texts
+    assert "lost before counter" in texts or "samples lost in" in texts
+    assert d.alive()
+    quats = [m for _, m in b.rx.of_type("ATTITUDE_QUATERNION")]
+    q = np.array([[m.q1, m.q2, m.q3, m.q4] for m in quats])
+    assert np.isfinite(q).all()
+    # every sample that reached the daemon intact went out (900 written, 3 dropped, ≤ 5 corrupted)
+    assert 900 - 3 - 5 <= len(quats) <= 900 - 3
+    status = b.rx.wait_for("ACF_STATUS", 3, cond=lambda m: m.samples_missing >= 3)
+    assert status is not None and status.gap_events >= 1
+    log = d.log()
+    assert "unreachable" in log and "NaN" in log
+
+
+def test_device_unplugged_and_plugged_back_then_sigterm(made, tmp_path):
+    b = Bench(tmp_path, rate_hz=100.0, seconds=3.0, loop=True)
+    made.append(b)
+    d = b.start_daemon("--rate", "50")
+    assert b.rx.wait_for("ATTITUDE_QUATERNION", 10) is not None
+    t_unplug = time.monotonic()
+    b.emu.vanish(2.0)
+    assert b.rx.wait_for("STATUSTEXT", 5, cond=lambda m: "lost" in m.text and "MTi" in m.text, since=t_unplug)
+    time.sleep(1.2)
+    assert d.alive()
+    beat = b.rx.wait_for("HEARTBEAT", 3, since=time.monotonic())
+    assert beat is not None and beat.system_status == 5  # MAV_STATE_CRITICAL while the sensor is away
+    back = b.rx.wait_for("STATUSTEXT", 15, cond=lambda m: "connected" in m.text, since=t_unplug)
+    assert back is not None, d.log()
+    t_back = time.monotonic()
+    assert b.rx.wait_for("ATTITUDE_QUATERNION", 10, since=t_back) is not None
+    time.sleep(1.5)
+    resumed = b.rx.of_type("ATTITUDE_QUATERNION", since=t_back)
+    assert len(resumed) > 50  # streaming again at 50 Hz
+    beat = b.rx.wait_for("HEARTBEAT", 3, since=time.monotonic())
+    assert beat is not None and beat.system_status == 4
+    # SIGTERM: a clean exit that says so
+    assert d.terminate(timeout=10) == 0
+    log = d.log()
+    assert "stopping (SIGTERM)" in log and "lost" in log and "Traceback" not in log
+
+
+def _run(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bridge.cli", "run", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_wrong_config_values_stop_the_daemon_naming_key_and_fix(tmp_path):
+    done = _run("--estimator", ESTIMATOR, "--sensor-rate", "100", "--rate", "400", "--device", "/dev/null")
+    assert done.returncode == 2
+    assert "mavlink.rate_hz" in done.stderr and "lower the output rate" in done.stderr
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('[mavlink]\noutputs = ["udpout:127.0.0.1:14550"]\nsytem_id = 3\n')
+    done = _run("--config", str(cfg))
+    assert done.returncode == 2 and "mavlink.sytem_id" in done.stderr and "system_id" in done.stderr
+    cfg.write_text('[estimator]\nname = "acf"\n[estimator.params]\nno_such_gain = 1.0\n')
+    done = _run("--config", str(cfg))
+    assert done.returncode == 2 and "estimator.params.no_such_gain" in done.stderr
+    done = _run("--estimator", ESTIMATOR, "--mavlink", "udp-out:1.2.3.4")
+    assert done.returncode == 2 and "udpout:HOST:PORT" in done.stderr
