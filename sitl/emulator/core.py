@@ -36,7 +36,7 @@ import threading
 import time
 import tty
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -73,7 +73,8 @@ class DeviceProfile:
 
 @dataclass
 class Faults:
-    """Faults to inject while measuring. Probabilities are per frame; times are seconds of streaming."""
+    """Faults to inject while measuring. Probabilities are per frame; ``*_at_s`` are positions in the
+    recording (its time from the start, s), durations are wall-clock seconds."""
 
     drop_prob: float = 0.0  # frames not written (the counter still advances: the driver sees a gap)
     corrupt_prob: float = 0.0  # frames with a few bytes flipped
@@ -146,7 +147,6 @@ class Emulator:
         self._stream_t_s = 0.0  # time of the next frame, recording clock
         self._stream_index = 0  # next recording sample (or raw frame)
         self._stream_started_wall: float | None = None
-        self._stream_elapsed_s = 0.0  # streaming time so far (for scheduled faults), recording clock
         self._stall_until_s: float | None = None  # set while stalled
         self._stall_until_wall = 0.0
         self._loop_offset = 0.0  # recording time added per completed loop

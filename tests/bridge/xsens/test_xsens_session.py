@@ -11,7 +11,7 @@ from bridge.xsens import messages as xm
 from bridge.xsens.samples import ImuSample
 from bridge.xsens.session import DeviceErrorReply, Event, MtiSession, NoResponse, PortError, imu_outputs
 from estimators.rotations import MOUNTING_Z_UP, sensor_to_body
-from sitl.emulator import DeviceProfile, Emulator, Faults
+from sitl.emulator import DeviceProfile, Emulator
 from sitl.loaders import Recording
 
 pytestmark = pytest.mark.timeout(60)
