@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 #: The bundled demo recording (a BROAD excerpt, CC BY 4.0; see sitl/data/README.md).
-DEFAULT_RECORDING = DATA_DIR / "broad_07_undisturbed_fast_rotation_B_excerpt.npz"
+DEFAULT_RECORDING = DATA_DIR / "broad_02_undisturbed_slow_rotation_B_excerpt.npz"
 
 SUFFIXES = {
     ".npz": "BROAD trial (.npz, as in ../shared/data/broad)",
