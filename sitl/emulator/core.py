@@ -52,6 +52,7 @@ _SPEED_TO_BAUD = {
 }
 STF_MODULUS = 1 << 32
 WAKEUP_DELAY_S = 0.05  # between a reader opening the port and the WakeUp
+WRITE_PATIENCE_S = 1.0  # how long a frame waits for room in the pty before it is lost (event "overflow")
 TICKS_PER_S = 10_000.0
 
 
@@ -155,7 +156,8 @@ class Emulator:
         self._last_raw_t = 0.0
         self._stall_done = False
         self._vanish_done = False
-        self._manual: deque = deque()  # run-time fault requests
+        self._manual: deque = deque()  # run-time fault requests (kind, count or seconds)
+        self._manual_lock = threading.Lock()
         self._fed: deque = deque()
         self._fed_count = 0
         self._master: int | None = None
@@ -203,23 +205,23 @@ class Emulator:
 
     def drop(self, n: int = 1) -> None:
         """Do not write the next n frames (the packet counter still advances)."""
-        self._manual.append(("drop", n))
+        self._request("drop", n)
 
     def corrupt(self, n: int = 1) -> None:
         """Flip bytes in the next n frames."""
-        self._manual.append(("corrupt", n))
+        self._request("corrupt", n)
 
     def stall(self, seconds: float) -> None:
         """Stop the stream for this long (frames lost, the counter advances), then carry on."""
-        self._manual.append(("stall", seconds))
+        self._request("stall", seconds)
 
     def vanish(self, seconds: float) -> None:
         """Remove the port (symlink and pty) for this long, then power up again on a new pty."""
-        self._manual.append(("vanish", seconds))
+        self._request("vanish", seconds)
 
     def restart(self) -> None:
         """Power-cycle the device in place (same port): it sends WakeUp and starts again, counter at 0."""
-        self._manual.append(("restart", 1))
+        self._request("restart", 1)
 
     def answer_error(self, mid: int, code: int) -> None:
         """Answer the next request with this MID with an Error of this code (tests of error reporting)."""
@@ -312,8 +314,9 @@ class Emulator:
             data = bytes(self._rng.choice(_NOISE) for _ in range(len(data)))
         view = memoryview(data)
         # a reader that does not keep up: in real time the device's buffer overflows (the frame is lost
-        # after a while); "as fast as possible" (speed <= 0) waits for the reader instead
-        deadline = time.monotonic() + (0.2 if self.speed > 0 else 3600.0)
+        # after WRITE_PATIENCE_S: generous, since a pty holds only a few kB and a loaded machine may not
+        # schedule the reader for a while); "as fast as possible" (speed <= 0) waits for the reader
+        deadline = time.monotonic() + (WRITE_PATIENCE_S if self.speed > 0 else 3600.0)
         while view:
             try:
                 n = os.write(self._master, view)
@@ -658,15 +661,30 @@ class Emulator:
                 self._log_index.append(sample)
                 self._log_t.append(time.monotonic())
 
+    def _request(self, kind: str, value: float) -> None:
+        with self._manual_lock:
+            self._manual.append((kind, value))
+
     def _take_manual(self, kind: str) -> bool:
-        for i, (k, v) in enumerate(self._manual):
-            if k == kind:
-                if v <= 1:
-                    del self._manual[i]
-                else:
-                    self._manual[i] = (k, v - 1)
-                return True
+        """Consume one count of a pending run-time fault of this kind (drop, corrupt, restart)."""
+        with self._manual_lock:
+            for i, (k, v) in enumerate(self._manual):
+                if k == kind:
+                    if v <= 1:
+                        del self._manual[i]
+                    else:
+                        self._manual[i] = (k, v - 1)
+                    return True
         return False
+
+    def _take_whole(self, kind: str) -> float | None:
+        """Remove a pending stall or vanish request and return its duration."""
+        with self._manual_lock:
+            for i, (k, v) in enumerate(self._manual):
+                if k == kind:
+                    del self._manual[i]
+                    return v
+        return None
 
     # --------------------------------------------------------------------------------------------- thread
     def _run(self) -> None:
@@ -697,17 +715,14 @@ class Emulator:
             if self._take_manual("restart"):
                 self._event("restart")
                 self._power_up()
-            for kind in ("stall", "vanish"):
-                for i, (k, v) in enumerate(list(self._manual)):
-                    if k == kind:
-                        del self._manual[i]
-                        if kind == "stall":
-                            self._stall_until_wall = now + v
-                            self._stall_until_s = v
-                            self._event("stall", seconds=v)
-                        else:
-                            self._vanish_now(v)
-                        break
+            stall = self._take_whole("stall")
+            if stall is not None:
+                self._stall_until_wall = now + stall
+                self._stall_until_s = stall
+                self._event("stall", seconds=stall)
+            vanish = self._take_whole("vanish")
+            if vanish is not None:
+                self._vanish_now(vanish)
             if self._stall_until_s is not None and now >= self._stall_until_wall:
                 self._stall_until_s = None
                 self._event("stall_end")
@@ -775,7 +790,7 @@ class Emulator:
         f = self.faults
         if f.stall_at_s is not None and not self._stall_done and t_s >= f.stall_at_s:
             self._stall_done = True
-            self._manual.append(("stall", f.stall_s))
+            self._request("stall", f.stall_s)
         if f.vanish_at_s is not None and not self._vanish_done and t_s >= f.vanish_at_s:
             self._vanish_done = True
             self._vanish_now(f.vanish_s)

@@ -226,14 +226,14 @@ def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
     link = str(tmp_path / "ttyCLI")
     wl = tmp_path / "wl.npz"
     proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
-                             "--speed", "4", "--write-log", str(wl), "--linger", "0.1"], cwd=ROOT,
+                             "--speed", "2", "--write-log", str(wl), "--linger", "0.1"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 20
         while not os.path.exists(link) and time.monotonic() < deadline:
             time.sleep(0.05)
         c = Client(link)
-        c.read(6, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 100)
+        c.read(15, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 100)
         c.close()
         assert proc.wait(timeout=20) == 0, proc.stderr.read().decode()
     finally:
@@ -255,3 +255,27 @@ def test_looped_raw_replay_keeps_counter_and_time_continuous(link):
     imu_ticks = [d["SampleTimeFine"] for d in data if "Acceleration" in d]
     assert np.all(np.diff(imu_ticks) > 0)
     assert set(np.diff(imu_ticks)) <= {100, 200}  # 10 ms, 20 ms across a GNSS-only message
+
+
+def test_reference_orientation_is_sent_in_the_coordinate_system_asked_for(link):
+    from estimators.rotations import euler_to_quat, ned_to_enu_quat
+
+    rec = _recording(n=100)
+    q_ned = euler_to_quat(np.deg2rad(np.column_stack([np.full(100, 10.0), np.full(100, -20.0),
+                                                      np.linspace(0, 90, 100)])))
+    rec.ref_quat_wxyz = q_ned
+    outputs = [(0x1020, 0xFFFF), (0x2014, 100), (0x2013, 100), (0x4020, 100), (0x8020, 100)]  # NED f32, ENU f64
+    with Emulator(rec, link, speed=2.0) as emu:
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
+        c.ask(xm.GO_TO_MEASUREMENT)
+        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 5)
+        c.close()
+        log = emu.write_log()
+    data = [mtdata2.parse(f.data) for f in c.frames if f.mid == xm.MTDATA2]
+    i = log.sample_index[0]
+    ned, enu = data[0][1], data[0][2]
+    assert (ned.data_id, enu.data_id) == (0x2014, 0x2013)
+    np.testing.assert_allclose(ned.value, q_ned[i], atol=1e-7)
+    np.testing.assert_allclose(enu.value, ned_to_enu_quat(q_ned[i]), atol=1e-15)
