@@ -54,8 +54,7 @@ from . import _kernels as K
 from .base import param
 from .cf import CFParams, DesignedEstimator
 from .design import design_from_params
-from .filters import (DT_REL_TOL, FilterBank, bank_coeff_views, bank_ensure_dt, bank_reset, bank_shift,
-                      bank_state_views, bank_step)
+from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_shift, bank_size, bank_step
 from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
@@ -86,19 +85,24 @@ S_R = K.S_HEADER + 1           # observer: accelerometer noise ratio r ≥ 1 ((5
 S_DIST = K.S_HEADER + 2        # observer: 1.0 while (5.3) flags external acceleration
 S_EXT = K.S_HEADER + 3         # observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²
 S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
-S_QG = K.S_HEADER + 5          # 4: gyro-propagated reference attitude q_G
-S_PCF = K.S_HEADER + 9         # the PCF's own state (PCF_STATE_SIZE entries)
+S_A1 = K.S_HEADER + 5          # 2: observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (a cache)
+S_QG = K.S_HEADER + 7          # 4: gyro-propagated reference attitude q_G
+S_PCF = K.S_HEADER + 11        # the PCF's own state (PCF_STATE_SIZE entries)
 S_BANK = S_PCF + PCF_STATE_SIZE
 
 
 def error_form_bank(design) -> FilterBank:
-    """[F_AG north, F_AG east, F_MG down, H_AG north, H_AG east, H_MG down] (None: H ≡ 0, ideal models)."""
+    """[F_AG north, F_AG east, F_MG down] and, unless both are identically zero (ideal models, no D_AG),
+    [H_AG north, H_AG east, H_MG down]: K = 3 or 6."""
     att, head = design.chain_filters()
-    return FilterBank([att.f_low, att.f_low, head.f_low, att.h_rate, att.h_rate, head.h_rate])
+    filters = [att.f_low, att.f_low, head.f_low]
+    if att.h_rate is not None or head.h_rate is not None:
+        filters += [att.h_rate, att.h_rate, head.h_rate]
+    return FilterBank(filters)
 
 
 @kernel
-def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext):
+def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext, s_a1):
     """Suh's test (5.3) and the adapted noise ratio (5.4), (5.5); returns the accelerometer weight 1/r.
 
     ``pcf`` is the PCF's state (its attitude before this sample's update gives the predicted gravity)."""
@@ -110,7 +114,10 @@ def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext):
     f = abs(an * an / (g * g) - 1.0)                                     # (5.3)
     up = K.quat_rotate_inv(K.state_quat(pcf), (0.0, 0.0, g))             # R̂ᵀ g e_z: −(expected specific force)
     ext = K.norm3((acc[0] + up[0], acc[1] + up[1], acc[2] + up[2]))
-    a1 = math.exp(-dt / coeffs[C_DECAY])
+    if dt != state[s_a1 + 1]:
+        state[s_a1] = math.exp(-dt / coeffs[C_DECAY])
+        state[s_a1 + 1] = dt
+    a1 = state[s_a1]
     r = state[s_r]
     if f > coeffs[C_DELTA]:
         r = max(a1 * r + coeffs[C_GROW] * dt * ext / g, 1.0)            # (5.4)
@@ -128,37 +135,44 @@ def error_form_reset(state, coeffs, s_qg, so, co, q):
     """q_G = q and every filter at rest (e = 0, ω_e = 0): the output starts at q with no transient."""
     for i in range(4):
         state[s_qg + i] = q[i]
-    a, b, c, d, xss = bank_coeff_views(coeffs, co)
-    k, n = d.shape[0], xss.shape[1]
-    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so, k, n)
+    k, n = bank_size(coeffs, co)
     for i in range(k):
-        u[i] = 0.0
-    bank_reset(xss, u, x, u_prev)
-    dt_disc[0] = 0.0
+        state[so + 1 + i] = 0.0
+    bank_reset(state, so, coeffs, co)
+    state[so] = 0.0  # rediscretise at the next step
 
 
 @kernel
 def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_tol):
     """One sample of the compensated filter in error form (module docstring, 3 and 4); returns the output."""
-    a, b, c, d, xss = bank_coeff_views(coeffs, co)
-    k, n = d.shape[0], xss.shape[1]
-    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so, k, n)
-    bank_ensure_dt(a, b, dt, dt_rel_tol, phi, gam, dt_disc)
+    k, n = bank_size(coeffs, co)
+    bank_ensure_dt(state, so, coeffs, co, dt, dt_rel_tol)
     qg = (state[s_qg], state[s_qg + 1], state[s_qg + 2], state[s_qg + 3])
     if gyr_ok:
         qg = K.quat_integrate(qg, w, dt)                                 # G: the bias-corrected gyro
-    we = K.quat_rotate(qg, w) if gyr_ok else (0.0, 0.0, 0.0)             # ω_e, earth frame
-    e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))                   # e = Log(q_A ⊗ q_G⁻¹)
-    u[0], u[1], u[2] = e[0], e[1], e[2]
-    u[3], u[4], u[5] = we[0], we[1], we[2]
-    bank_step(phi, gam, c, d, x, u_prev, u, y, tmp)
-    v = (y[0] + y[3], y[1] + y[4], y[2] + y[5])                          # F e + H ω_e
+    e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))                   # e = Log(q_A ⊗ q_G⁻¹), earth frame
+    state[so + 1] = e[0]
+    state[so + 2] = e[1]
+    state[so + 3] = e[2]
+    if k == 6:                                                           # H: non-ideal models only
+        we = K.quat_rotate(qg, w) if gyr_ok else (0.0, 0.0, 0.0)         # ω_e, earth frame
+        state[so + 4] = we[0]
+        state[so + 5] = we[1]
+        state[so + 6] = we[2]
+    bank_step(state, so, coeffs, co)
+    py = so + 1 + k
+    if k == 6:
+        v = (state[py] + state[py + 3], state[py + 1] + state[py + 4], state[py + 2] + state[py + 5])  # F e + H ω_e
+    else:
+        v = (state[py], state[py + 1], state[py + 2])                    # F e
     q_out = K.quat_normalize(K.quat_mul(K.quat_exp(v), qg))
     # Re-anchor: q_G ← output, F's input history shifted by −v (its output drops by v, DC gain 1).
-    for i in range(3):
-        u[i] = -v[i]
-        u[i + 3] = 0.0
-    bank_shift(xss, u, x, u_prev)
+    state[so + 1] = -v[0]
+    state[so + 2] = -v[1]
+    state[so + 3] = -v[2]
+    for i in range(3, k):
+        state[so + 1 + i] = 0.0
+    bank_shift(state, so, coeffs, co)
     for i in range(4):
         state[s_qg + i] = q_out[i]
     return q_out
@@ -171,7 +185,7 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         return
     pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     was_init = pcf[K.S_INIT] != 0.0
-    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT)
+    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
     pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
              gyr, acc, mag, dt)
     if pcf[K.S_INIT] == 0.0:
@@ -225,6 +239,10 @@ class ACF(DesignedEstimator):
         head = self._head_coefficients(p)
         assert len(head) == C_BANK
         return np.concatenate([head, self._bank_cache.coeff_block()])
+
+    def set_param(self, name, value) -> None:
+        super().set_param(name, value)
+        self._state[S_A1 + 1] = 0.0  # the observer's cached α₁ may depend on the changed parameter
 
     def pcf_params(self) -> PCF.Params:
         """The parameters of this ACF's own PCF (for comparing with ``pcf`` alone)."""

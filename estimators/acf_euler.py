@@ -26,7 +26,7 @@ import numpy as np
 
 from . import _kernels as K
 from .acf import (C_BMAX, C_DECL, C_DTTOL, C_KI, C_KP, C_SWITCH, C_WINDUP, S_BRANCH, S_DIST, S_EXT,
-                  S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
+                  S_A1, S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
 from .cf import CH_BANK, CH_O, DesignedEstimator, chain_reinit, chain_reset, chain_step, euler_chain_bank
 from .design import design_from_params
 from .pcf import P_HEAD, PCF_STATE_SIZE, pcf_core
@@ -66,7 +66,7 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         return
     pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     was_init = pcf[K.S_INIT] != 0.0
-    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT)
+    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
     pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
              gyr, acc, mag, dt)
     if pcf[K.S_INIT] == 0.0:
@@ -128,6 +128,10 @@ class ACFEuler(DesignedEstimator):
 
     def pcf_params(self):
         return ACF.pcf_params(self)
+
+    def set_param(self, name, value) -> None:
+        super().set_param(name, value)
+        self._state[S_A1 + 1] = 0.0  # the observer's cached α₁ may depend on the changed parameter
 
     def _on_set_attitude(self, state) -> None:
         q = (state[0], state[1], state[2], state[3])

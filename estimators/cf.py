@@ -31,8 +31,7 @@ import numpy as np
 from . import _kernels as K
 from .base import Estimator, param
 from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S, Design, design_from_params
-from .filters import (DT_REL_TOL, FilterBank, bank_coeff_views, bank_ensure_dt, bank_reset, bank_state_views,
-                      bank_step, unwrap_to)
+from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_step, unwrap_to
 
 log = logging.getLogger(__name__)
 kernel = K.kernel
@@ -68,25 +67,21 @@ def chain_reset(state, coeffs, so, co, a0, a1, a2):
 def chain_reinit(state, coeffs, so, co):
     """Restart the filters (after a change of design) so that the output stays at its last value:
     F_low at the steady state of A ≡ O' and F_high at that of the current G (its DC gain is 0)."""
-    a, b, c, d, xss = bank_coeff_views(coeffs, co)
-    k, n = d.shape[0], xss.shape[1]
-    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so + CH_BANK, k, n)
+    sb = so + CH_BANK
     for i in range(3):
         state[so + CH_A + i] = state[so + CH_O + i]
-        u[i] = state[so + CH_O + i]
-        u[i + 3] = state[so + CH_G + i]
-    bank_reset(xss, u, x, u_prev)
-    dt_disc[0] = 0.0  # rediscretise at the next step
+        state[sb + 1 + i] = state[so + CH_O + i]
+        state[sb + 4 + i] = state[so + CH_G + i]
+    bank_reset(state, sb, coeffs, co)
+    state[sb] = 0.0  # rediscretise at the next step
 
 
 @kernel
 def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, dt_rel_tol):
     """One sample of the chain: A = ``a`` (wrapped angles; ignored where not ok), body rates ``w`` (None-free
     3-tuple, already bias-corrected or raw), interval ``dt`` > 0. Returns the unwrapped output (roll, pitch, yaw)."""
-    ar, bb, c, d, xss = bank_coeff_views(coeffs, co)
-    k, n = d.shape[0], xss.shape[1]
-    dt_disc, phi, gam, x, u_prev, tmp, u, y = bank_state_views(state, so + CH_BANK, k, n)
-    bank_ensure_dt(ar, bb, dt, dt_rel_tol, phi, gam, dt_disc)
+    sb = so + CH_BANK
+    bank_ensure_dt(state, sb, coeffs, co, dt, dt_rel_tol)
     o_roll, o_pitch = state[so + CH_O], state[so + CH_O + 1]
     # (2.17), (2.18): G integrated with the Jacobian at the previous output, |cos θ| floored.
     r1 = K.euler_rates(w[0], w[1], w[2], o_roll, o_pitch, cos_pitch_min)
@@ -104,15 +99,15 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     state[so + CH_A] = a_roll
     state[so + CH_A + 1] = a_pitch
     state[so + CH_A + 2] = a_yaw
-    u[0] = a_roll
-    u[1] = a_pitch
-    u[2] = a_yaw
+    state[sb + 1] = a_roll
+    state[sb + 2] = a_pitch
+    state[sb + 3] = a_yaw
     for i in range(3):
         state[so + CH_G + i] = g[i]
-        u[3 + i] = g[i]
-    bank_step(phi, gam, c, d, x, u_prev, u, y, tmp)  # O' = F_low·A + F_high·G
+        state[sb + 4 + i] = g[i]
+    bank_step(state, sb, coeffs, co)  # O' = F_low·A + F_high·G (outputs at sb + 1 + K, K = 6)
     for i in range(3):
-        state[so + CH_O + i] = y[i] + y[3 + i]
+        state[so + CH_O + i] = state[sb + 7 + i] + state[sb + 10 + i]
     return state[so + CH_O], state[so + CH_O + 1], state[so + CH_O + 2]
 
 

@@ -21,6 +21,16 @@ i.e. ``x⁺ = Φ x + Γ (u + u⁺)``. The state is the continuous state, so:
   which by superposition shifts its output by DC-gain·Δu exactly. The error-form ACF uses it to move its
   reference attitude without a transient.
 
+Layout. An estimator keeps one flat float64 coefficient array and one flat state array (estimators.base), so a
+bank lives in them as two blocks, addressed by offsets ``co`` and ``so`` with plain index arithmetic (no array
+views in the hot path):
+
+- coefficients at ``co``: ``[K, N, A (K·N·N), B (K·N), C (K·N), D (K), −A⁻¹B (K·N), order (K)]``
+  (:meth:`FilterBank.coeff_block`; a filter's states beyond its own order are padding and never touched by a step);
+- state at ``so``: ``[dt in use, u (K), y (K), u_prev (K), x (K·N), Γ (K·N), Φ (K·N·N), scratch (N)]``
+  (:meth:`FilterBank.state_size`). A caller writes the inputs at ``so + 1 + i`` and reads the outputs at
+  ``so + 1 + K + i``.
+
 Angles must be filtered unwrapped (a linear filter across the ±180° seam is wrong): :func:`unwrap_to` keeps
 an angle continuous with the previous one.
 """
@@ -38,7 +48,7 @@ DT_REL_TOL = 1e-3  # relative change of dt that triggers a rediscretisation
 
 
 class FilterBank:
-    """K SISO filters padded to a common state size; the coefficient and state arrays the kernels use.
+    """K SISO filters padded to a common state size N: their continuous realisations, packed for the kernels.
 
     ``tfs`` may contain ``None`` for "the zero filter" (output 0), kept so that channel indices stay fixed.
     """
@@ -53,6 +63,7 @@ class FilterBank:
         self.d = np.zeros(k)
         self.xss = np.zeros((k, n))     # steady state per unit constant input: −A⁻¹B
         self.dcgain = np.zeros(k)
+        self.orders = np.array([r[0].shape[0] for r in real], dtype=np.float64)
         for i, (a, b, c, d) in enumerate(real):
             m = a.shape[0]
             self.a[i, :m, :m], self.b[i, :m], self.c[i, :m], self.d[i] = a, b, c, d
@@ -61,27 +72,84 @@ class FilterBank:
             self.dcgain[i] = self.c[i] @ self.xss[i] + d
         self.n_filters, self.n_states = k, n
 
-    def new_state(self) -> dict[str, np.ndarray]:
-        """Fresh (uninitialised) state arrays: x, previous input, Φ, Γ and the dt they were built for."""
-        k, n = self.n_filters, self.n_states
-        return {"x": np.zeros((k, n)), "u_prev": np.zeros(k), "phi": np.zeros((k, n, n)),
-                "gam": np.zeros((k, n)), "dt_disc": np.zeros(1), "tmp": np.zeros(n)}
-
-    # Flat packing into an estimator's coefficient and state arrays (estimators.base: one float64 array each).
     def coeff_block(self) -> np.ndarray:
-        """``[K, N, A, B, C, D, −A⁻¹B]`` flattened: read back in a kernel with :func:`bank_coeff_views`."""
+        """``[K, N, A, B, C, D, −A⁻¹B, orders]`` flattened (see the module docstring)."""
         return np.concatenate([[self.n_filters, self.n_states], self.a.ravel(), self.b.ravel(), self.c.ravel(),
-                               self.d, self.xss.ravel()])
+                               self.d, self.xss.ravel(), self.orders])
 
     def state_size(self) -> int:
-        """Floats of state :func:`bank_state_views` expects: dt in use, Φ, Γ, x, previous input, scratch,
-        and the input and output vectors of a step."""
+        """Floats of state the bank needs (see the module docstring)."""
         k, n = self.n_filters, self.n_states
-        return 1 + k * n * n + 2 * k * n + k + n + 2 * k
+        return 1 + 3 * k + 2 * k * n + k * n * n + n
+
+    # Python-side conveniences (tests, tools): the same kernels on a private state.
+    def run(self, u: np.ndarray, dt_s: float | np.ndarray, u0: np.ndarray | None = None) -> np.ndarray:
+        """Outputs (T, K) for inputs ``u`` (T, K), started at the steady state of ``u0`` (default ``u[0]``);
+        ``y[0]`` is the output at that steady state, then one kernel step per further sample."""
+        u = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, self.n_filters)
+        dts = np.broadcast_to(np.asarray(dt_s, dtype=np.float64), (u.shape[0],))
+        coeffs = self.coeff_block()
+        state = np.zeros(self.state_size())
+        k = self.n_filters
+        state[1:1 + k] = u[0] if u0 is None else u0
+        bank_reset(state, 0, coeffs, 0)
+        y = np.empty_like(u)
+        y[0] = self.dcgain * state[1:1 + k]
+        for i in range(1, u.shape[0]):
+            bank_ensure_dt(state, 0, coeffs, 0, dts[i], DT_REL_TOL)
+            state[1:1 + k] = u[i]
+            bank_step(state, 0, coeffs, 0)
+            y[i] = state[1 + k:1 + 2 * k]
+        return y
+
+    def discretised(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """``Φ (K, N, N), Γ (K, N)`` as the kernel computes them for the interval ``dt_s``."""
+        coeffs = self.coeff_block()
+        state = np.zeros(self.state_size())
+        bank_set_dt(state, 0, coeffs, 0, dt_s)
+        k, n = self.n_filters, self.n_states
+        p = _off_gam(0, k, n)
+        gam = state[p:p + k * n].reshape(k, n).copy()
+        p = _off_phi(0, k, n)
+        phi = state[p:p + k * n * n].reshape(k, n, n).copy()
+        return phi, gam
+
+
+# --- offsets (state block at so, coefficient block at co) -------------------------------------------------
+
+@kernel
+def _off_uprev(so, k, n):
+    return so + 1 + 2 * k
 
 
 @kernel
-def _solve_inplace(m: np.ndarray, r: np.ndarray) -> None:
+def _off_x(so, k, n):
+    return so + 1 + 3 * k
+
+
+@kernel
+def _off_gam(so, k, n):
+    return so + 1 + 3 * k + k * n
+
+
+@kernel
+def _off_phi(so, k, n):
+    return so + 1 + 3 * k + 2 * k * n
+
+
+@kernel
+def _off_tmp(so, k, n):
+    return so + 1 + 3 * k + 2 * k * n + k * n * n
+
+
+@kernel
+def bank_size(coeffs, co):
+    """``(K, N)`` of the bank whose coefficients start at ``co``."""
+    return int(coeffs[co]), int(coeffs[co + 1])
+
+
+@kernel
+def _solve_inplace(m, r):
     """Solve ``m·X = r`` for X (r overwritten, m destroyed) by Gauss-Jordan with partial pivoting."""
     n = m.shape[0]
     ncol = r.shape[1]
@@ -94,9 +162,13 @@ def _solve_inplace(m: np.ndarray, r: np.ndarray) -> None:
                 piv = i
         if piv != col:
             for j in range(n):
-                t = m[col, j]; m[col, j] = m[piv, j]; m[piv, j] = t
+                t = m[col, j]
+                m[col, j] = m[piv, j]
+                m[piv, j] = t
             for j in range(ncol):
-                t = r[col, j]; r[col, j] = r[piv, j]; r[piv, j] = t
+                t = r[col, j]
+                r[col, j] = r[piv, j]
+                r[piv, j] = t
         inv = 1.0 / m[col, col]
         for j in range(n):
             m[col, j] *= inv
@@ -113,113 +185,100 @@ def _solve_inplace(m: np.ndarray, r: np.ndarray) -> None:
 
 
 @kernel
-def bank_set_dt(a: np.ndarray, b: np.ndarray, dt: float, phi: np.ndarray, gam: np.ndarray,
-                dt_disc: np.ndarray) -> None:
-    """Trapezoidal Φ = (I − ½TA)⁻¹(I + ½TA), Γ = (I − ½TA)⁻¹·½TB for every filter, for interval ``dt``."""
-    k, n = b.shape[0], b.shape[1]
+def bank_set_dt(state, so, coeffs, co, dt):
+    """Trapezoidal Φ = (I − ½TA)⁻¹(I + ½TA), Γ = (I − ½TA)⁻¹·½TB of every filter, for the interval ``dt``."""
+    k, n = bank_size(coeffs, co)
+    pa = co + 2
+    pb = pa + k * n * n
     h = 0.5 * dt
     m = np.empty((n, n))
     r = np.empty((n, n + 1))
+    pg = _off_gam(so, k, n)
+    pp = _off_phi(so, k, n)
     for f in range(k):
         for i in range(n):
             for j in range(n):
                 eye = 1.0 if i == j else 0.0
-                m[i, j] = eye - h * a[f, i, j]
-                r[i, j] = eye + h * a[f, i, j]
-            r[i, n] = h * b[f, i]
+                aij = coeffs[pa + (f * n + i) * n + j]
+                m[i, j] = eye - h * aij
+                r[i, j] = eye + h * aij
+            r[i, n] = h * coeffs[pb + f * n + i]
         _solve_inplace(m, r)
         for i in range(n):
             for j in range(n):
-                phi[f, i, j] = r[i, j]
-            gam[f, i] = r[i, n]
-    dt_disc[0] = dt
+                state[pp + (f * n + i) * n + j] = r[i, j]
+            state[pg + f * n + i] = r[i, n]
+    state[so] = dt
 
 
 @kernel
-def bank_ensure_dt(a: np.ndarray, b: np.ndarray, dt: float, rel_tol: float, phi: np.ndarray, gam: np.ndarray,
-                   dt_disc: np.ndarray) -> None:
+def bank_ensure_dt(state, so, coeffs, co, dt, rel_tol):
     """Rediscretise when ``dt`` differs from the interval in use by more than ``rel_tol`` (relative)."""
-    if abs(dt - dt_disc[0]) > rel_tol * dt_disc[0]:
-        bank_set_dt(a, b, dt, phi, gam, dt_disc)
+    if abs(dt - state[so]) > rel_tol * state[so]:
+        bank_set_dt(state, so, coeffs, co, dt)
 
 
 @kernel
-def bank_reset(xss: np.ndarray, u0: np.ndarray, x: np.ndarray, u_prev: np.ndarray) -> None:
-    """Start every filter at the steady state of the constant input ``u0`` (one value per filter)."""
-    k, n = xss.shape[0], xss.shape[1]
+def bank_reset(state, so, coeffs, co):
+    """Start every filter at the steady state of the constant input now in the bank's ``u``."""
+    k, n = bank_size(coeffs, co)
+    pxss = co + 2 + k * n * n + 2 * k * n + k
+    px = _off_x(so, k, n)
+    pu = _off_uprev(so, k, n)
     for f in range(k):
+        u = state[so + 1 + f]
         for i in range(n):
-            x[f, i] = xss[f, i] * u0[f]
-        u_prev[f] = u0[f]
+            state[px + f * n + i] = coeffs[pxss + f * n + i] * u
+        state[pu + f] = u
 
 
 @kernel
-def bank_shift(xss: np.ndarray, du: np.ndarray, x: np.ndarray, u_prev: np.ndarray) -> None:
-    """Add the constant ``du`` to each filter's entire input history: output shifts by DC-gain·du."""
-    k, n = xss.shape[0], xss.shape[1]
+def bank_shift(state, so, coeffs, co):
+    """Add the constant now in the bank's ``u`` to each filter's entire input history: the output shifts
+    by DC-gain·u, exactly (superposition)."""
+    k, n = bank_size(coeffs, co)
+    pxss = co + 2 + k * n * n + 2 * k * n + k
+    px = _off_x(so, k, n)
+    pu = _off_uprev(so, k, n)
     for f in range(k):
+        du = state[so + 1 + f]
         for i in range(n):
-            x[f, i] += xss[f, i] * du[f]
-        u_prev[f] += du[f]
+            state[px + f * n + i] += coeffs[pxss + f * n + i] * du
+        state[pu + f] += du
 
 
 @kernel
-def bank_step(phi: np.ndarray, gam: np.ndarray, c: np.ndarray, d: np.ndarray, x: np.ndarray,
-              u_prev: np.ndarray, u: np.ndarray, y: np.ndarray, tmp: np.ndarray) -> None:
-    """One trapezoidal step of every filter with inputs ``u`` (K,): outputs into ``y`` (K,); ``tmp`` (N,) scratch."""
-    k, n = c.shape[0], c.shape[1]
+def bank_step(state, so, coeffs, co):
+    """One trapezoidal step of every filter, ``x⁺ = Φx + Γ(u_prev + u)``, ``y = Cx⁺ + Du``: inputs from the
+    bank's ``u``, outputs into its ``y``. Each filter runs over its own order only (the rest is padding)."""
+    k, n = bank_size(coeffs, co)
+    pc = co + 2 + k * n * n + k * n
+    pd = pc + k * n
+    po = pd + k + k * n
+    px = _off_x(so, k, n)
+    pu = _off_uprev(so, k, n)
+    pg = _off_gam(so, k, n)
+    pp = _off_phi(so, k, n)
+    pt = _off_tmp(so, k, n)
     for f in range(k):
-        us = u_prev[f] + u[f]
-        for i in range(n):
-            acc = gam[f, i] * us
-            for j in range(n):
-                acc += phi[f, i, j] * x[f, j]
-            tmp[i] = acc
-        out = d[f] * u[f]
-        for i in range(n):
-            x[f, i] = tmp[i]
-            out += c[f, i] * tmp[i]
-        y[f] = out
-        u_prev[f] = u[f]
-
-
-@kernel
-def bank_coeff_views(coeffs: np.ndarray, co: int):
-    """``(A, B, C, D, −A⁻¹B)`` views of a :meth:`FilterBank.coeff_block` stored at ``coeffs[co:]``."""
-    k = int(coeffs[co])
-    n = int(coeffs[co + 1])
-    p = co + 2
-    a = coeffs[p:p + k * n * n].reshape((k, n, n))
-    p += k * n * n
-    b = coeffs[p:p + k * n].reshape((k, n))
-    p += k * n
-    c = coeffs[p:p + k * n].reshape((k, n))
-    p += k * n
-    d = coeffs[p:p + k]
-    p += k
-    xss = coeffs[p:p + k * n].reshape((k, n))
-    return a, b, c, d, xss
-
-
-@kernel
-def bank_state_views(state: np.ndarray, so: int, k: int, n: int):
-    """``(dt_disc (1,), Φ, Γ, x, u_prev, tmp, u, y)`` views of a bank's state stored at ``state[so:]``."""
-    dt_disc = state[so:so + 1]
-    p = so + 1
-    phi = state[p:p + k * n * n].reshape((k, n, n))
-    p += k * n * n
-    gam = state[p:p + k * n].reshape((k, n))
-    p += k * n
-    x = state[p:p + k * n].reshape((k, n))
-    p += k * n
-    u_prev = state[p:p + k]
-    p += k
-    tmp = state[p:p + n]
-    p += n
-    u = state[p:p + k]
-    p += k
-    y = state[p:p + k]
-    return dt_disc, phi, gam, x, u_prev, tmp, u, y
+        m = int(coeffs[po + f])
+        u = state[so + 1 + f]
+        us = state[pu + f] + u
+        xf = px + f * n
+        for i in range(m):
+            acc = state[pg + f * n + i] * us
+            row = pp + (f * n + i) * n
+            for j in range(m):
+                acc += state[row + j] * state[xf + j]
+            state[pt + i] = acc
+        out = coeffs[pd + f] * u
+        cf = pc + f * n
+        for i in range(m):
+            v = state[pt + i]
+            state[xf + i] = v
+            out += coeffs[cf + i] * v
+        state[so + 1 + k + f] = out
+        state[pu + f] = u
 
 
 @kernel

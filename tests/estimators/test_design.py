@@ -109,63 +109,72 @@ def test_discretised_chain_at_100hz_matches_continuous(preset):
             assert np.max(err) <= 0.012 * max(1.0, np.max(np.abs(tf.freqresp(W))))
 
 
-def test_kernel_filter_bank_matches_scipy_lsim_and_starts_at_steady_state():
+def test_kernel_filter_bank_matches_scipy_and_starts_at_steady_state():
     """The numba bank (trapezoid) reproduces scipy's bilinear discretisation sample by sample."""
     from scipy import signal
     att, _ = D.Design().chain_filters()
     bank = F.FilterBank([att.f_low])
-    st = bank.new_state()
     dt = 0.01
-    F.bank_set_dt(bank.a, bank.b, dt, st["phi"], st["gam"], st["dt_disc"])
     t = np.arange(3000) * dt
     u = 0.3 + 0.2 * np.sin(1.3 * t) + 0.1 * np.sign(np.sin(0.2 * t))
-    F.bank_reset(bank.xss, np.array([u[0]]), st["x"], st["u_prev"])
-    y = np.empty_like(u)
-    y[0] = bank.c[0] @ st["x"][0] + bank.d[0] * u[0]
-    out = np.zeros(1)
-    for i in range(1, u.size):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u[i]]), out, st["tmp"])
-        y[i] = out[0]
+    y = bank.run(u[:, None], dt)[:, 0]
     assert y[0] == pytest.approx(u[0], abs=1e-12)   # steady state: DC gain 1, no start-up transient
     a, b, c, d = D.realise(att.f_low)
     ad, bd, cd, dd, _ = signal.cont2discrete((a, b[:, None], c[None, :], np.array([[d]])), dt, method="bilinear")
     x0 = np.linalg.solve(np.eye(a.shape[0]) - ad, bd[:, 0] * u[0])  # the discrete steady state
     _, ref, _ = signal.dlsim((ad, bd, cd, dd, dt), u, x0=x0)
-    ref = ref[:, 0]
-    np.testing.assert_allclose(y, ref, atol=1e-9)
+    np.testing.assert_allclose(y, ref[:, 0], atol=1e-9)
 
 
-def test_rediscretisation_follows_a_changed_dt():
-    att, _ = D.Design().chain_filters()
-    bank = F.FilterBank([att.f_low])
-    st = bank.new_state()
-    F.bank_set_dt(bank.a, bank.b, 0.01, st["phi"], st["gam"], st["dt_disc"])
-    F.bank_ensure_dt(bank.a, bank.b, 0.010005, F.DT_REL_TOL, st["phi"], st["gam"], st["dt_disc"])
-    assert st["dt_disc"][0] == 0.01
-    F.bank_ensure_dt(bank.a, bank.b, 0.02, F.DT_REL_TOL, st["phi"], st["gam"], st["dt_disc"])
-    assert st["dt_disc"][0] == 0.02
-    phi, gam = D.discretise(bank.a[0], bank.b[0], 0.02)
-    np.testing.assert_allclose(st["phi"][0], phi, atol=1e-13)
-    np.testing.assert_allclose(st["gam"][0], gam, atol=1e-13)
+def test_kernel_discretisation_matches_reference_and_follows_dt():
+    att, _ = D.Design(models=D.SensorModels.preset("thesis-mti")).chain_filters()
+    bank = F.FilterBank([att.f_low, att.h_rate])
+    for dt in (0.01, 1 / 285.714, 1 / 30):
+        phi, gam = bank.discretised(dt)
+        for i in range(2):
+            ref_phi, ref_gam = D.discretise(bank.a[i], bank.b[i], dt)
+            np.testing.assert_allclose(phi[i], ref_phi, atol=1e-12)
+            np.testing.assert_allclose(gam[i], ref_gam, atol=1e-12)
+    # A stream whose interval doubles and then drops to a third: the bank rediscretises and follows the
+    # continuous filter (scipy's lsim on the same input) throughout.
+    from scipy import signal
+    dts = np.r_[np.full(1000, 0.01), np.full(1000, 0.02), np.full(1000, 1 / 150)]
+    t = np.r_[0.0, np.cumsum(dts[1:])]
+    def u_of(tt):
+        return np.sin(0.5 * tt) + 0.3 * np.sin(2.0 * tt)
+    y = F.FilterBank([att.f_low, None]).run(np.stack([u_of(t), 0 * t], 1), dts)
+    a, b, c, d = D.realise(att.f_low)
+    fine = np.arange(0.0, t[-1] + 1e-3, 5e-4)
+    x0 = -np.linalg.solve(a, b) * u_of(0.0)
+    _, ref, _ = signal.lsim((a, b[:, None], c[None, :], np.array([[d]])), u_of(fine), fine, X0=x0)
+    assert np.max(np.abs(y[:, 0] - np.interp(t, fine, ref))) < 2e-4
+    assert np.all(y[:, 1] == 0.0)
 
 
 def test_shift_moves_output_by_the_offset():
     att, _ = D.Design().chain_filters()
     bank = F.FilterBank([att.f_low])
-    st = bank.new_state()
-    F.bank_set_dt(bank.a, bank.b, 0.01, st["phi"], st["gam"], st["dt_disc"])
-    F.bank_reset(bank.xss, np.array([0.0]), st["x"], st["u_prev"])
-    out_a, out_b = np.zeros(1), np.zeros(1)
     rng = np.random.default_rng(1)
-    for u in rng.normal(size=200):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a, st["tmp"])
-    shifted = {k: v.copy() for k, v in st.items()}
-    F.bank_shift(bank.xss, np.array([0.7]), shifted["x"], shifted["u_prev"])
-    for u in rng.normal(size=50):
-        F.bank_step(st["phi"], st["gam"], bank.c, bank.d, st["x"], st["u_prev"], np.array([u]), out_a, st["tmp"])
-        F.bank_step(shifted["phi"], shifted["gam"], bank.c, bank.d, shifted["x"], shifted["u_prev"],
-                    np.array([u + 0.7]), out_b, shifted["tmp"])
-        assert out_b[0] - out_a[0] == pytest.approx(0.7, abs=1e-12)
+    u = rng.normal(size=300)
+    base = bank.run(u[:, None], 0.01)[:, 0]
+    # The same stream with a constant added to all of its history from the start: output + 0.7 (DC gain 1).
+    shifted = bank.run((u + 0.7)[:, None], 0.01)[:, 0]
+    np.testing.assert_allclose(shifted - base, 0.7, atol=1e-12)
+    # And bank_shift adds it mid-stream to the state, which is the same thing.
+    coeffs = bank.coeff_block()
+    s1 = np.zeros(bank.state_size())
+    s1[1] = u[0]
+    F.bank_reset(s1, 0, coeffs, 0)
+    for x in u[1:200]:
+        F.bank_ensure_dt(s1, 0, coeffs, 0, 0.01, F.DT_REL_TOL)
+        s1[1] = x
+        F.bank_step(s1, 0, coeffs, 0)
+    s1[1] = 0.7
+    F.bank_shift(s1, 0, coeffs, 0)
+    for i, x in enumerate(u[200:]):
+        s1[1] = x + 0.7
+        F.bank_step(s1, 0, coeffs, 0)
+        assert s1[2] == pytest.approx(shifted[200 + i], abs=1e-12)
 
 
 def test_unwrap_keeps_angles_continuous():
