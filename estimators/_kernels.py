@@ -444,10 +444,14 @@ def write_output(state, out):
     out[O_RATES + 2] = state[S_RATES + 2]
 
 
+GYRO_MAX_RAD_S = 1e3  # no gyro reads more (≈ 57 000 °/s): anything beyond is a corrupt sample
+
+
 @kernel
 def gyro_ok(gyr, dt):
-    """True when the gyro sample and the interval allow a propagation (finite, dt > 0)."""
-    return (math.isfinite(gyr[0]) and math.isfinite(gyr[1]) and math.isfinite(gyr[2])
+    """True when the gyro sample and the interval allow a propagation (finite and below GYRO_MAX_RAD_S
+    on every axis, dt > 0 and finite)."""
+    return (abs(gyr[0]) < GYRO_MAX_RAD_S and abs(gyr[1]) < GYRO_MAX_RAD_S and abs(gyr[2]) < GYRO_MAX_RAD_S
             and dt > 0.0 and math.isfinite(dt))
 
 
