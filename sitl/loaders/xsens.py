@@ -1,15 +1,24 @@
-"""Raw Xsens MTi byte streams (``.bin``: the bytes read from the serial port in measurement mode).
+"""Raw Xsens MTi byte streams (``.bin``: the bytes read from the serial port, e.g. ``acf-bridge run --record``).
 
-The stream is cut into XBus frames and each MTData2 (MID 0x36) frame decoded by ``bridge.xsens`` (the
-driver's own codec, so that a recording loads exactly as the daemon would read it). A frame becomes a sample
-when it carries ``Acceleration`` and ``RateOfTurn`` (sensor frame, m/s² and rad/s); ``MagneticField``
-(arbitrary units, about 1 at calibration) is NaN where absent. Time comes from ``SampleTimeFine``
-(10 kHz ticks, a u32 that wraps every 4.97 days; unwrapped here). The MTi's sensor frame has z up, so the
-mounting is ``MOUNTING_Z_UP``. The device's own orientation output (``Quaternion``, or else
-``EulerAngles``), when recorded, is the reference (converted to NED from the coordinate system its data id
-names): it is the MTi's Kalman filter, the thesis's baseline, not a ground truth.
+The stream is cut into XBus frames and each data frame decoded by ``bridge.xsens`` (the driver's own codec,
+so that a recording loads exactly as the daemon would read it):
 
-The bytes themselves are kept in ``raw_bytes`` so that the emulator can replay them as recorded.
+- MTData2 (MID 0x36, MTi 1/10/100/600 families): a frame becomes a sample when it carries ``Acceleration``
+  and ``RateOfTurn`` (or their ``HR`` variants); time from ``SampleTimeFine`` (10 kHz ticks, a u32 that
+  wraps every 4.97 days: unwrapped; a clock going back means the device restarted, and time then continues
+  one sample period later);
+- legacy MTData (MID 0x32, the thesis's MTi / MTi-G): its layout follows the device's OutputMode and
+  OutputSettings, read from the Configuration message (MID 0x0D) the stream must hold (a recording started
+  with the daemon has it: the driver asks for it); time from the sample counter and the configured period.
+
+``MagneticField`` (arbitrary units, about 1 at calibration) is NaN where absent. The MTi's sensor frame has z
+up, so the mounting is ``MOUNTING_Z_UP``. The device's own orientation output (``Quaternion``, else
+``EulerAngles``), when recorded, is the reference, converted to NED from the earth frame its data id names
+(MTData2) or the NED bit of OutputSettings (legacy: NED, else the legacy default X north, Y west, Z up). It is
+the MTi's Kalman filter, the thesis's baseline, not a ground truth.
+
+The bytes are kept in ``raw_bytes`` so that the emulator can replay them as recorded, with each frame's byte
+span in ``meta["frame_spans"]`` so that ``Recording.slice`` can keep the bytes of its window.
 """
 from __future__ import annotations
 
@@ -18,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.xsens import codec, mtdata2
-from bridge.xsens.messages import MTDATA, MTDATA2
+from bridge.xsens import codec, legacy, mtdata2
+from bridge.xsens.messages import CONFIGURATION, MTDATA, MTDATA2
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat, euler_to_quat, quat_mul
 from sitl.loaders import Recording, RecordingError
 
@@ -27,6 +36,8 @@ log = logging.getLogger(__name__)
 
 TICK_S = 1e-4  # SampleTimeFine counts 10 kHz ticks (xbus.md)
 Q_NED_FROM_NWU = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about north: NWU → NED
+NAN3 = (np.nan,) * 3
+NAN4 = (np.nan,) * 4
 
 
 def _ref_to_ned(q: np.ndarray, coord: int) -> np.ndarray:
@@ -37,12 +48,34 @@ def _ref_to_ned(q: np.ndarray, coord: int) -> np.ndarray:
     return enu_to_ned_quat(q)
 
 
+def _orientation(values: dict, coord: int) -> tuple[tuple, str | None]:
+    """The device's orientation output as a NED quaternion, and which packet it came from."""
+    if "Quaternion" in values:
+        return tuple(_ref_to_ned(np.asarray(values["Quaternion"], dtype=np.float64), coord)), "Quaternion"
+    if "EulerAngles" in values:
+        # Xsens Euler angles: ZYX, degrees, of the sensor relative to the earth frame of the output
+        q_earth = euler_to_quat(np.deg2rad(np.asarray(values["EulerAngles"], dtype=np.float64)))
+        return tuple(_ref_to_ned(q_earth, coord)), "EulerAngles"
+    return NAN4, None
+
+
+def _unwrap_ticks(ticks: np.ndarray) -> np.ndarray:
+    """SampleTimeFine (u32) as seconds from the first sample: wraps unwrapped, restarts bridged by one period."""
+    d = np.diff(ticks) % (1 << 32)
+    restart = d > (1 << 31)  # the clock went back: the device restarted
+    if restart.any():
+        log.warning("SampleTimeFine went back %d time(s): the device restarted; time continues", int(restart.sum()))
+        ok = (d > 0) & ~restart
+        d[restart] = int(np.median(d[ok])) if ok.any() else 1
+    return np.concatenate(([0.0], np.cumsum(d) * TICK_S))
+
+
 def load_xsens(path: Path) -> Recording:
     """Decode an MTi byte stream into a Recording (keeping the bytes for replay)."""
     raw = path.read_bytes()
     parser = codec.FrameParser(bid=None)
     frames = parser.feed(raw)
-    t_ticks: list[int] = []
+    ticks: list[int] = []
     gyr: list[tuple] = []
     acc: list[tuple] = []
     mag: list[tuple] = []
@@ -50,73 +83,103 @@ def load_xsens(path: Path) -> Recording:
     counters: list[int] = []
     status: list[int] = []
     ref_kind = None
-    skipped = legacy = 0
-    # byte span of every frame in the stream, and the sample it became (−1: none), so that a slice of the
-    # recording can keep the bytes of its window (Recording.slice)
-    spans: list[tuple[int, int, int]] = []
+    skipped = legacy_unknown = 0
+    legacy_format: legacy.LegacyFormat | None = None
+    legacy_period_s = None
+    kinds: set[str] = set()
+    spans: list[tuple[int, int, int]] = []  # start byte, end byte, sample index (−1: no sample)
     pos = 0
-    nan3 = (np.nan,) * 3
-    nan4 = (np.nan,) * 4
     for frame in frames:
         wire = codec.encode_frame(frame)
         start = raw.find(wire, pos)
         if start >= 0:
             pos = start + len(wire)
             spans.append((start, pos, -1))
-        if frame.mid == MTDATA:
-            legacy += 1
+        if frame.mid == CONFIGURATION:
+            try:
+                cfg = legacy.decode_configuration(frame.data)
+                legacy_format = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
+                legacy_period_s = cfg["period_ticks"] * (cfg["skip_factor"] + 1) / legacy.TICKS_PER_S
+            except ValueError as exc:
+                log.warning("%s: Configuration message not understood (%s)", path, exc)
             continue
-        if frame.mid != MTDATA2:
+        if frame.mid == MTDATA2:
+            packets = mtdata2.parse(frame.data)
+            values = {p.name: p.value for p in packets}
+            coord = next((mtdata2.coordinate_system(p.data_id) for p in packets
+                          if p.name in ("Quaternion", "EulerAngles")), mtdata2.ENU)
+            if "SampleTimeFine" not in values:
+                skipped += 1
+                continue
+        elif frame.mid == MTDATA:
+            if legacy_format is None:
+                legacy_unknown += 1
+                continue
+            try:
+                values = legacy_format.decode(frame.data)
+            except ValueError as exc:
+                log.debug("%s: %s", path, exc)
+                skipped += 1
+                continue
+            coord = mtdata2.NED if legacy_format.ned else mtdata2.NWU
+        else:
             continue
-        packets = mtdata2.parse(frame.data)
-        values = {p.name: p.value for p in packets}
-        if "Acceleration" not in values or "RateOfTurn" not in values or "SampleTimeFine" not in values:
+        a = values.get("Acceleration", values.get("AccelerationHR"))
+        w = values.get("RateOfTurn", values.get("RateOfTurnHR"))
+        if a is None or w is None:
             skipped += 1
             continue
         if start >= 0:
-            spans[-1] = (spans[-1][0], spans[-1][1], len(t_ticks))
-        t_ticks.append(int(values["SampleTimeFine"]))
-        acc.append(tuple(values["Acceleration"]))
-        gyr.append(tuple(values["RateOfTurn"]))
-        mag.append(tuple(values["MagneticField"]) if "MagneticField" in values else nan3)
+            spans[-1] = (spans[-1][0], spans[-1][1], len(gyr))
+        kinds.add("MTData2" if frame.mid == MTDATA2 else "MTData")
+        ticks.append(int(values.get("SampleTimeFine", -1)))
+        acc.append(tuple(a))
+        gyr.append(tuple(w))
+        mag.append(tuple(values["MagneticField"]) if "MagneticField" in values else NAN3)
         counters.append(int(values.get("PacketCounter", -1)))
         status.append(int(values.get("StatusWord", values.get("StatusByte", 0))))
-        q = nan4
-        for p in packets:
-            if p.name == "Quaternion":
-                q = tuple(_ref_to_ned(np.asarray(p.value, dtype=np.float64), mtdata2.coordinate_system(p.data_id)))
-                ref_kind = "Quaternion"
-                break
-            if p.name == "EulerAngles":
-                # Xsens Euler angles: ZYX, degrees, of the sensor relative to the id's earth frame.
-                q_earth = euler_to_quat(np.deg2rad(np.asarray(p.value, dtype=np.float64)))
-                q = tuple(_ref_to_ned(q_earth, mtdata2.coordinate_system(p.data_id)))
-                ref_kind = ref_kind or "EulerAngles"
+        q, kind = _orientation(values, coord)
+        ref_kind = ref_kind or kind
         ref.append(q)
-    if legacy and not t_ticks:
+    if not gyr:
+        if legacy_unknown:
+            raise RecordingError(
+                f"{path}: {legacy_unknown} legacy MTData (0x32) frames but no Configuration (0x0D) message telling "
+                "their layout; record from the daemon's start (it asks the device for its configuration), or "
+                "switch the device to MTData2 output"
+            )
         raise RecordingError(
-            f"{path}: the stream holds {legacy} legacy MTData (0x32) frames, which cannot be decoded without "
-            "the device's output settings; record it in MTData2 mode (SetOutputConfiguration) instead"
+            f"{path}: no data frame with time, Acceleration and RateOfTurn among {len(frames)} frame(s) "
+            f"({parser.bytes_dropped} byte(s) outside frames); configure the MTi to output SampleTimeFine, "
+            "Acceleration and RateOfTurn (acf-bridge xsens info shows the output configuration)"
         )
-    if not t_ticks:
-        raise RecordingError(
-            f"{path}: no MTData2 frame with SampleTimeFine, Acceleration and RateOfTurn among {len(frames)} "
-            f"frame(s) ({parser.bytes_dropped} byte(s) outside frames); configure the MTi to output those "
-            "packets (acf-bridge xsens info shows the output configuration)"
-        )
-    ticks = np.asarray(t_ticks, dtype=np.int64)
-    dticks = np.diff(ticks) % (1 << 32)  # u32 wrap of SampleTimeFine
-    t_s = np.concatenate(([0.0], np.cumsum(dticks) * TICK_S))
-    keep = np.concatenate(([True], dticks > 0))
-    if not keep.all():
-        log.warning("%s: dropped %d frame(s) repeating the previous SampleTimeFine", path, int((~keep).sum()))
-    gaps = 0
+    if len(kinds) > 1:
+        raise RecordingError(f"{path}: the stream mixes MTData2 and legacy MTData samples; split it per device mode")
     cnt = np.asarray(counters, dtype=np.int64)
+    tick_arr = np.asarray(ticks, dtype=np.int64)
+    if (tick_arr >= 0).all():
+        t_s = _unwrap_ticks(tick_arr)
+        t0_s = float(tick_arr[0] * TICK_S)
+        time_source = "SampleTimeFine"
+    elif (cnt >= 0).all() and legacy_period_s:
+        steps = np.diff(cnt) % (1 << 16)
+        steps[steps == 0] = 1  # a repeated counter: keep time moving; it is reported as a duplicate below
+        t_s = np.concatenate(([0.0], np.cumsum(steps) * legacy_period_s))
+        t0_s = 0.0
+        time_source = "sample counter × configured period"
+    else:
+        raise RecordingError(
+            f"{path}: the samples carry neither SampleTimeFine nor a sample counter with a known period; "
+            "configure the device to output SampleTimeFine (MTData2) or the sample counter (legacy)"
+        )
+    keep = np.concatenate(([True], np.diff(t_s) > 0))
+    if not keep.all():
+        log.warning("%s: dropped %d frame(s) repeating the previous sample time", path, int((~keep).sum()))
+    gaps = 0
     if (cnt >= 0).all() and cnt.size > 1:
         gaps = int(((np.diff(cnt) % (1 << 16)) - 1).clip(min=0).sum())
-    rate_hz = float(np.round(1.0 / (np.median(dticks[dticks > 0]) * TICK_S), 3)) if (dticks > 0).any() else float("nan")
-    ref_arr = np.asarray(ref, dtype=np.float64)[keep]
-    # renumber the spans' samples after dropping repeated times
+    dt = np.diff(t_s[keep])
+    rate_hz = float(np.round(1.0 / np.median(dt), 3)) if dt.size else float("nan")
     new_index = np.cumsum(keep) - 1
     frame_spans = np.array([(a, b, new_index[i] if i >= 0 and keep[i] else -1) for a, b, i in spans],
                            dtype=np.int64).reshape(-1, 3)
@@ -129,21 +192,22 @@ def load_xsens(path: Path) -> Recording:
         mag=np.asarray(mag, dtype=np.float64)[keep],
         mag_unit="a.u." if has_mag else "",
         q_body_from_sensor=MOUNTING_Z_UP,
-        ref_quat_wxyz=ref_arr if ref_kind else None,
+        ref_quat_wxyz=np.asarray(ref, dtype=np.float64)[keep] if ref_kind else None,
         movement=None,
         rate_hz=rate_hz,
         raw_bytes=raw,
         meta={
             "format": "xsens",
-            "t0_s": float(ticks[0] * TICK_S),
+            "message": kinds.pop(),
+            "time_source": time_source,
+            "t0_s": t0_s,
             "reference": f"MTi {ref_kind} (the device's own filter)" if ref_kind else None,
             "frames": len(frames),
             "frames_without_imu": skipped,
-            "legacy_frames": legacy,
             "bytes_dropped": parser.bytes_dropped,
             "packet_counter_gaps": gaps,
             "packet_counter": cnt[keep],
             "status_word": np.asarray(status, dtype=np.int64)[keep],
-            "frame_spans": frame_spans,  # (frames, 3): start byte, end byte, sample index or −1
+            "frame_spans": frame_spans,
         },
     )

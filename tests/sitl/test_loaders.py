@@ -430,3 +430,54 @@ def test_broad_mat_v73_is_read_through_hdf5(fixtures_dir, tmp_path):
     for name in ("gyr_rad_s", "acc_m_s2", "mag", "ref_quat_wxyz", "movement"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert b.meta["info"] == "BROAD v7.3"
+
+
+def test_xsens_legacy_mtdata_decoded_with_the_configuration_in_the_stream(tmp_path):
+    from bridge.xsens import codec, legacy
+    from bridge.xsens.messages import CONFIGURATION
+
+    mode = legacy.MODE_CALIBRATED | legacy.MODE_ORIENTATION | legacy.MODE_STATUS
+    settings = legacy.SETTINGS_SAMPLE_COUNTER  # quaternion, float32, legacy earth frame (X north, Y west, Z up)
+    fmt = legacy.LegacyFormat(mode, settings)
+    period = legacy.period_ticks(100.0)
+    stream = codec.encode(CONFIGURATION, legacy.encode_configuration(0x00500123, period, mode, settings,
+                                                                     fmt.data_length))
+    q_nwu = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.4)  # 0.4 rad left of north, about up
+    for k in range(6):
+        stream += fmt.encode_frame({
+            "Acceleration": (0.0, 0.0, G), "RateOfTurn": (0.0, 0.0, 0.1 * k), "MagneticField": (0.5, 0.0, -0.8),
+            "Quaternion": tuple(q_nwu), "StatusByte": 1, "PacketCounter": (65533 + k) % 65536,
+        })
+    (tmp_path / "legacy.bin").write_bytes(stream)
+    rec = load(str(tmp_path / "legacy.bin"))
+    assert rec.meta["message"] == "MTData" and rec.meta["time_source"].startswith("sample counter")
+    np.testing.assert_allclose(rec.t_s, np.arange(6) * period / 115200.0, atol=1e-12)  # across the u16 wrap
+    np.testing.assert_allclose(rec.gyr_rad_s[:, 2], 0.1 * np.arange(6), rtol=1e-6)
+    assert rec.meta["packet_counter_gaps"] == 0
+    # NWU yaw +0.4 (towards west) is NED yaw −0.4: the sensor's x points north-west
+    x_ned = quat_rotate(rec.ref_quat_wxyz[0], np.array([1.0, 0, 0]))
+    np.testing.assert_allclose(x_ned, [np.cos(0.4), -np.sin(0.4), 0.0], atol=1e-6)
+
+
+def test_xsens_legacy_without_configuration_names_the_fix(tmp_path):
+    from bridge.xsens import legacy
+
+    fmt = legacy.LegacyFormat(legacy.IMU_OUTPUT_MODE, legacy.IMU_OUTPUT_SETTINGS)
+    frame = fmt.encode_frame({"Acceleration": (0, 0, G), "RateOfTurn": (0, 0, 0), "MagneticField": (1, 0, 0),
+                              "StatusByte": 0, "PacketCounter": 1})
+    (tmp_path / "l.bin").write_bytes(frame * 3)
+    with pytest.raises(RecordingError, match="no Configuration .* record from the daemon's start"):
+        load(str(tmp_path / "l.bin"))
+
+
+def test_xsens_device_restart_keeps_time_increasing(tmp_path):
+    from bridge.xsens import mtdata2
+
+    stf = [5000, 5100, 5200, 10, 110]  # the clock starts again after the third frame
+    stream = b"".join(mtdata2.encode_frame([
+        (mtdata2.data_id("SampleTimeFine"), s), (mtdata2.data_id("Acceleration"), (0.0, 0.0, G)),
+        (mtdata2.data_id("RateOfTurn"), (0.0, 0.0, 0.0)),
+    ]) for s in stf)
+    (tmp_path / "r.bin").write_bytes(stream)
+    rec = load(str(tmp_path / "r.bin"))
+    np.testing.assert_allclose(rec.t_s, [0.0, 0.01, 0.02, 0.03, 0.04], atol=1e-12)
