@@ -48,7 +48,7 @@ class RecordingError(ValueError):
     """A recording that cannot be loaded; the message says what is wrong and how to fix it."""
 
 
-@dataclass
+@dataclass(repr=False)
 class Recording:
     """One IMU stream, in the sensor frame as recorded, with its mounting and optional reference.
 
@@ -88,6 +88,11 @@ class Recording:
         check_time(self.t_s, self.name)
         if not math.isfinite(self.rate_hz) and n > 1:
             self.rate_hz = float((n - 1) / (self.t_s[-1] - self.t_s[0]))
+
+    def __repr__(self) -> str:
+        ref = "none" if self.ref_quat_wxyz is None else f"{np.isfinite(self.ref_quat_wxyz[:, 0]).mean():.0%} known"
+        return (f"Recording({self.name!r}, {len(self)} samples, {self.duration_s:.2f} s at {self.rate_hz:.1f} Hz, "
+                f"mag {self.mag_unit or 'none'}, reference {ref}, mounting {np.round(self.q_body_from_sensor, 6).tolist()})")
 
     def __len__(self) -> int:
         return int(self.t_s.shape[0])
