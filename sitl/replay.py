@@ -152,6 +152,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
         if args.output is None:
             raise ValueError("give --output OUT.npz: where to write the attitude")
+        make_estimator(args.estimator, params)  # a wrong name or parameter fails before any loading
         mounting = None
         if args.mounting:
             from estimators.rotations import parse_mounting
