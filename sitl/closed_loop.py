@@ -264,7 +264,7 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
         from sitl.harness.compare import compare
 
         cmp = compare(truth_rec, chain.write_log(), received, rate_hz=config.output_rate_hz, speed=config.speed,
-                      warmup_s=0.5)
+                      warmup_s=0.5, stream_start_s=chain.stream_start_s())
         stream = {"messages": cmp.messages, "rate_hz": cmp.rate_hz, "latency_ms": cmp.latency_ms,
                   "attitude_error_deg": cmp.attitude_error_deg, "lost_samples": cmp.lost_samples,
                   "overruns": getattr(chain_flight, "overruns", 0)}

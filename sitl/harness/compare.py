@@ -23,7 +23,7 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
     The daemon-clock stamp is the time the daemon *read* the bytes, and it reads what has accumulated: on a
     busy machine several samples share one stamp. The message's body rates then settle which of them it is:
     ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so among the samples written in the
-    ``REFINE_WINDOW_S`` before the stamp the one whose body-frame gyro, less the run's median bias, is
+    ``REFINE_WINDOW_S`` before the stamp the one whose body-frame gyro, less the local median bias, is
     nearest to the message's rates is taken (the freshest of those within ``RATE_MATCH_RAD_S`` of the best).
     While nothing turns the candidates' rates differ by noise alone,
     and so does the attitude, so a wrong pick costs nothing there; in fast motion the pick is unambiguous.
@@ -44,7 +44,7 @@ Attitude error
     reported; a constant cannot hide a sign error or a mix-up, which vary with the motion.
 
 Lost samples
-    Samples of the compared window whose attitude (or a later one) did not reach the receiver within
+    Samples of the compared window (from the first attitude received to the end of the recording) whose attitude (or a later one) did not reach the receiver within
     ``2.5`` output intervals of recording time: a dropped datagram costs nothing, a stall costs every sample
     it swallows, and a stream that ends early costs the rest.
 """
@@ -146,7 +146,8 @@ def attitude_errors(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, float]:
     return np.degrees(inclination), np.degrees(heading), math.degrees(offset)
 
 
-REFINE_WINDOW_S = 0.25
+REFINE_WINDOW_S = 0.05  # wall-clock s: the longest the daemon plausibly lets samples pile up unread
+BIAS_NEIGHBOURS = 25
 RATE_MATCH_RAD_S = 0.01  # rates closer than this do not tell two samples apart (noise, bias error)
 
 
@@ -184,11 +185,15 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     out[good] = idx_written[js[good]]
     if rates_msg is not None and gyr_body is not None and good.sum() > 10:
         rates_msg = np.asarray(rates_msg, dtype=float)
-        bias = np.nanmedian(gyr_body[out[good]] - rates_msg[good], axis=0)
+        # the estimator's bias b̂ moves slowly: take it locally, as the median over the neighbouring messages
+        diff = np.full(rates_msg.shape, np.nan)
+        diff[good] = gyr_body[out[good]] - rates_msg[good]
         lo = np.searchsorted(t_write, stamp - REFINE_WINDOW_S, side="left")
         for i in np.flatnonzero(good):
             cand = idx_written[lo[i]:js[i] + 1]
             if cand.size > 1:
+                near = diff[max(0, i - BIAS_NEIGHBOURS):i + BIAS_NEIGHBOURS + 1]
+                bias = np.nanmedian(near, axis=0) if np.isfinite(near).any() else np.zeros(3)
                 resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
                 if np.isfinite(resid).any():
                     # the freshest candidate that matches as well as the best one (within RATE_MATCH_RAD_S)
@@ -199,8 +204,12 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
 
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
             warmup_s: float = 2.0, thresholds: Thresholds | None = None,
-            expect_heartbeat: bool = True) -> Comparison:
-    """The table's figures and the verdict for one run (see the module docstring for every definition)."""
+            expect_heartbeat: bool = True, stream_start_s: float | None = None) -> Comparison:
+    """The table's figures and the verdict for one run (see the module docstring for every definition).
+
+    ``stream_start_s`` (monotonic): when the daemon took the stream (its GoToMeasurement); samples the device
+    sent before, while the driver was still configuring it, are not counted as lost.
+    """
     th = thresholds or Thresholds()
     failures: list[str] = []
     t_rec = np.asarray(recording.t_s, dtype=float)
@@ -256,7 +265,11 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
         failures.append(f"latency p99 {latency['p99']} ms exceeds {th.latency_p99_ms:g} ms")
 
     # lost samples over the window the emulator was asked to play
-    first = int(log.sample_index.min())
+    written = log.sample_index if stream_start_s is None else log.sample_index[log.t_write_s >= stream_start_s]
+    first = int(written.min()) if written.size else int(log.sample_index.min())
+    if mapped.any():  # counted from the first attitude on: the start-up is the daemon's, not a loss
+        details["startup_samples"] = max(0, int(sample[mapped].min()) - first)
+        first = max(first, int(sample[mapped].min()))
     window = np.arange(first, len(t_rec))
     msg_times = np.sort(t_rec[sample[mapped]])
     allowance = 2.5 / rate_hz

@@ -34,7 +34,8 @@ from sitl.harness.receiver import Receiver
 log = logging.getLogger(__name__)
 
 BAUD = 921600  # what an MTi streaming 100–400 Hz of MTData2 needs
-READY_TIMEOUT_S = 60.0  # the daemon's first start compiles the estimator's kernel (numba, cached afterwards)
+READY_TIMEOUT_S = 60.0
+CONFIGURE_GRACE_S = 3.0  # the daemon's first start compiles the estimator's kernel (numba, cached afterwards)
 
 
 class HarnessError(RuntimeError):
@@ -120,12 +121,21 @@ class Chain:
     def _wait_ready(self) -> None:
         """Until the daemon has the port open and the emulator measures; a daemon that dies says why."""
         deadline = time.monotonic() + READY_TIMEOUT_S
+        measuring_since = None
         while time.monotonic() < deadline:
             if not self.daemon.running:
                 raise HarnessError(f"the daemon exited with code {self.daemon.proc.returncode} before it opened "
                                    f"the emulated MTi; its log ends:\n{self.daemon.log_tail()}")
             if self.emulator.wait_measuring(0.1):
-                return
+                # the daemon configures the device, then sends GoToMeasurement: ready after that, or after
+                # CONFIGURE_GRACE_S of measuring for a daemon that takes the stream as it comes
+                if self.stream_start_s() is not None:
+                    return
+                if measuring_since is None:
+                    measuring_since = time.monotonic()
+                elif time.monotonic() - measuring_since > CONFIGURE_GRACE_S:
+                    return
+                time.sleep(0.02)
         raise HarnessError(f"the daemon did not open the emulated MTi within {READY_TIMEOUT_S:.0f} s; its log "
                            f"ends:\n{self.daemon.log_tail()}")
 
@@ -162,6 +172,16 @@ class Chain:
 
     def received(self):
         return self.receiver.data
+
+    def stream_start_s(self) -> float | None:
+        """When the device last entered measurement after the driver configured it (monotonic), if it did."""
+        start, configured = None, False
+        for ev in self.emulator.events():
+            if ev["kind"] == "configured":
+                configured = True
+            elif ev["kind"] == "measurement" and configured and start is None:
+                start = ev["t_s"]
+        return start
 
     def events(self) -> list[str]:
         """What happened, in words: the emulator's faults and the daemon's STATUSTEXTs, in time order."""
@@ -206,7 +226,7 @@ def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s
                 break
         chain.settle()
         result = compare(recording, chain.write_log(), chain.received(), rate_hz=rate_hz, speed=speed,
-                         warmup_s=warmup_s, thresholds=thresholds)
+                         warmup_s=warmup_s, thresholds=thresholds, stream_start_s=chain.stream_start_s())
         result.details["events"] = chain.events()
     if chain._exit_code not in (None, 0) and chain.daemon_stopped_at is None:
         result.details["events"].append(f"daemon exited with code {chain._exit_code}")
