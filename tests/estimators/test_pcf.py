@@ -73,3 +73,18 @@ def test_translation_moves_the_pcf_less_than_the_raw_accelerometer():
     from estimators.accmag import AccMag
     raw = AccMag().batch(gyr, acc, mag, 0.01)
     assert np.mean(tilt_error_rad(out.quat_wxyz, q)) < 0.2 * np.mean(tilt_error_rad(raw.quat_wxyz, q))
+
+
+@pytest.mark.parametrize("name", ["pcf", "tsekf", "accmag", "gyro"])
+def test_declination_offsets_the_heading(name):
+    """A field whose magnetic north lies 0.3 rad east of true north, with declination_rad = 0.3: true heading."""
+    import estimators
+    decl = 0.3
+    m_ned = R.quat_rotate(R.quat_from_axis_angle([0, 0, 1], decl), [np.cos(1.0), 0.0, np.sin(1.0)])
+    q = np.tile(Q_TRUE, (300, 1))
+    gyr, acc, mag = imu_from_quats(q, 0.01, mag_ned=m_ned)
+    out = estimators.make(name, declination_rad=decl).batch(gyr, acc, mag, 0.01)
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.05
+    plain = estimators.make(name).batch(gyr, acc, mag, 0.01)
+    yaw_diff = (out.euler_rpy_rad[-1, 2] - plain.euler_rpy_rad[-1, 2] + np.pi) % (2 * np.pi) - np.pi
+    assert yaw_diff == pytest.approx(decl, abs=1e-3)

@@ -101,6 +101,9 @@ def test_kernel_twins_match_the_vectorised_functions():
         assert np.allclose(K.euler_to_quat(*e), R.euler_to_quat(e), atol=1e-14)
         m = R.quat_to_matrix(q[i])
         assert np.allclose(K.matrix_rows_to_quat(*m.reshape(-1)), R.matrix_to_quat(m), atol=1e-12)
+    for pitch in (np.pi / 2, -np.pi / 2):  # the kernel's Euler angles give the right rotation at gimbal lock
+        q90 = R.euler_to_quat([0.3, pitch, -1.1])
+        assert R.quat_angle(R.euler_to_quat(K.quat_to_euler(tuple(q90))), q90) < 1e-9
     assert K.quat_normalize((0.0, 0.0, 0.0, 0.0)) == (1.0, 0.0, 0.0, 0.0)
     assert K.quat_normalize((np.nan, 0.0, 0.0, 1.0)) == (1.0, 0.0, 0.0, 0.0)
 
