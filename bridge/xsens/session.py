@@ -2,10 +2,11 @@
 measurement, and a stream of samples that survives the device vanishing (MT0101P, "communication flow").
 
 Two ways to use it:
-- ``connect()`` then ``poll()`` (or iterate ``stream()``): ``poll(timeout_s)`` waits at most that long and
-  returns a list of ``ImuSample`` and ``Event`` items. It never raises for a lost or absent device: it
-  reports ``Event("lost", …)``, closes the port and reconnects with exponential backoff, reporting
-  ``connected`` when the device is back. A daemon calls it from its main loop (``fileno()`` is there for
+- ``poll()`` (or iterate ``stream()``), with or without ``connect()`` first: ``poll(timeout_s)`` waits at
+  most that long and returns a list of ``ImuSample`` and ``Event`` items. It never raises for a lost or
+  absent device: it reports ``Event("lost", …)``, closes the port and reconnects with exponential backoff
+  (each attempt in a background thread, so the caller's loop never blocks on it), reporting ``connected``
+  when the device is back. A daemon calls it from its main loop (``fileno()`` is there for
   ``select``); ``raw_sink(bytes)`` receives every byte read, for recording.
 - the config-mode steps one by one (``go_to_config``, ``identify``, ``configure_outputs``,
   ``go_to_measurement``, ``request``), which raise ``XsensError`` subclasses whose message says what to fix.
@@ -23,6 +24,7 @@ import errno
 import logging
 import os
 import select
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
@@ -149,6 +151,9 @@ class MtiSession:
         self._next_attempt_s = 0.0
         self._last_failure_text = ""
         self._stopped = False
+        self._worker: threading.Thread | None = None
+        self._worker_result: DeviceInfo | Exception | None = None
+        self._abort = threading.Event()
         self._last_sample_s: float | None = None
         self._stalled = False
         self._reported_dropped = 0
@@ -157,10 +162,16 @@ class MtiSession:
     # ------------------------------------------------------------------------------------------ the port
     @property
     def is_open(self) -> bool:
-        return self._ser is not None
+        """Connected and measuring (not while poll()'s background connection attempt runs)."""
+        return self._ser is not None and self._worker is None
+
+    @property
+    def connecting(self) -> bool:
+        return self._worker is not None
 
     def fileno(self) -> int | None:
-        return self._fd
+        """The port's descriptor for select/poll, None while closed or still connecting."""
+        return self._fd if self._worker is None else None
 
     def _open(self, baudrate: int) -> None:
         import serial
@@ -196,6 +207,12 @@ class MtiSession:
         self._flush_input()
 
     def close(self) -> None:
+        worker = self._worker
+        if worker is not None and worker is not threading.current_thread():
+            self._abort.set()  # the connection attempt ends at its next wait
+            worker.join(timeout=5.0)
+            self._abort.clear()
+            self._worker = None
         if self._ser is not None:
             try:
                 self._ser.close()
@@ -265,6 +282,8 @@ class MtiSession:
                     self.send(xm.WAKEUP_ACK)  # the device just powered up: keep it in config mode
             self._pending = [f for f in self._pending if f.mid in (want, xm.ERROR)]
             left = deadline - time.monotonic()
+            if self._abort.is_set():
+                raise NoResponse(f"{self.port}: closed while waiting for {xm.mid_name(mid)}")
             if left <= 0:
                 raise NoResponse(f"{self.port}: no answer to {xm.mid_name(mid)} within "
                                  f"{self.timeout_s if timeout_s is None else timeout_s:.2f} s")
@@ -381,6 +400,7 @@ class MtiSession:
         self.connects += 1
         self._last_sample_s = time.monotonic()
         self._stalled = False
+        self._reported_dropped = self.parser.bytes_dropped  # noise of the baud search is not stream damage
         log.info("%s: %s, measuring at %g Hz", self.port, info.text(), self.rate_hz)
         return info
 
@@ -409,29 +429,21 @@ class MtiSession:
         the device (a programming error still raises)."""
         now = time.monotonic()
         out: list[ImuSample | Event] = []
-        if self._ser is None:
+        if self._worker is None and self._ser is None:
             if now < self._next_attempt_s:
-                time.sleep(min(timeout_s, self._next_attempt_s - now))
+                time.sleep(max(0.0, min(timeout_s, self._next_attempt_s - now)))
                 return out
-            try:
-                info = self.connect()
-            except XsensError as exc:
-                delay = self._schedule_retry(now)
-                text = str(exc)
-                if text != self._last_failure_text:  # say it once, not at every retry
-                    out.append(Event("error", "error", f"MTi: {text}; retrying every ≤{self.backoff_s[1]:g} s",
-                                     {"retry_in_s": delay}))
-                    self._last_failure_text = text
-                log.debug("%s: connect failed (%s); next try in %.2f s", self.port, exc, delay)
+            # connecting takes a while (wake-up, retries, a baud-rate search): in a thread, so that the
+            # caller's loop keeps running; poll() reports the outcome when it is there
+            self._worker_result = None
+            self._worker = threading.Thread(target=self._connect_worker, name="mti-connect", daemon=True)
+            self._worker.start()
+        if self._worker is not None:
+            self._worker.join(timeout_s)
+            if self._worker.is_alive():
                 return out
-            self._failures = 0
-            self._last_failure_text = ""
-            out.append(Event("connected", "info", f"MTi connected: {info.text()}", {"info": info}))
-            if info.baudrate != self.baudrate:
-                out.append(Event("baudrate", "warning",
-                                 f"MTi answers at {info.baudrate} baud, not the configured {self.baudrate}: "
-                                 f"set the device baud rate to {info.baudrate} in the configuration",
-                                 {"found": info.baudrate, "configured": self.baudrate}))
+            self._worker = None
+            self._finish_connect(now, out)
             return out
         try:
             chunk = self._read_chunk(timeout_s)
@@ -447,6 +459,36 @@ class MtiSession:
                 self._on_frame(frame, out)
         self._check_stream(now, out)
         return out
+
+    def _connect_worker(self) -> None:
+        try:
+            self._worker_result = self.connect()
+        except XsensError as exc:
+            self._worker_result = exc
+        except Exception as exc:  # a bug must not kill the caller's loop silently: report it as an error
+            log.exception("%s: connecting failed unexpectedly", self.port)
+            self._worker_result = XsensError(f"{self.port}: unexpected {type(exc).__name__}: {exc}")
+
+    def _finish_connect(self, now: float, out: list) -> None:
+        result = self._worker_result
+        if not isinstance(result, DeviceInfo):
+            delay = self._schedule_retry(now)
+            text = str(result)
+            if text != self._last_failure_text:  # say it once, not at every retry
+                out.append(Event("error", "error", f"MTi: {text}; retrying every ≤{self.backoff_s[1]:g} s",
+                                 {"retry_in_s": delay}))
+                self._last_failure_text = text
+            log.debug("%s: connect failed (%s); next try in %.2f s", self.port, text, delay)
+            return
+        info = result
+        self._failures = 0
+        self._last_failure_text = ""
+        out.append(Event("connected", "info", f"MTi connected: {info.text()}", {"info": info}))
+        if info.baudrate != self.baudrate:
+            out.append(Event("baudrate", "warning",
+                             f"MTi answers at {info.baudrate} baud, not the configured {self.baudrate}: "
+                             f"set the device baud rate to {info.baudrate} in the configuration",
+                             {"found": info.baudrate, "configured": self.baudrate}))
 
     def _on_frame(self, frame: codec.Frame, out: list) -> None:
         mid = frame.mid

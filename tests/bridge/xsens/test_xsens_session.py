@@ -102,8 +102,7 @@ def test_wrong_baud_rate_is_found_and_reported(link):
         with pytest.raises(NoResponse, match="at 115200 baud"):
             MtiSession(link, baud_search=False, timeout_s=0.2, retries=1).connect()
         session = MtiSession(link, baudrate=115200, timeout_s=0.2)
-        events = session.poll()
-        samples, _ = _collect(session, 3.0, until=lambda s, e: len(s) >= 10)
+        samples, events = _collect(session, 8.0, until=lambda s, e: len(s) >= 10)
         session.close()
     assert [e.kind for e in events] == ["connected", "baudrate"]
     assert session.info.baudrate == 921600
@@ -124,8 +123,8 @@ def test_baud_rate_change_is_followed_through_the_reset(link):
 def test_port_that_vanishes_and_comes_back_is_reconnected(link):
     with Emulator(_recording(), link, speed=1.0) as emu:
         session = MtiSession(link, rate_hz=100, backoff_s=(0.05, 0.3))
-        assert [e.kind for e in session.poll()] == ["connected"]
-        before, _ = _collect(session, 2.0, until=lambda s, e: len(s) >= 20)
+        before, first = _collect(session, 4.0, until=lambda s, e: len(s) >= 20)
+        assert [e.kind for e in first] == ["connected"]
         emu.vanish(1.0)
         _, lost = _collect(session, 3.0, until=lambda s, e: any(x.kind == "lost" for x in e))
         assert not os.path.exists(link) or any(x.kind == "lost" for x in lost)
@@ -236,3 +235,23 @@ def test_a_stall_is_reported_and_a_long_silence_reconnects(link):
         session.close()
     kinds = [e.kind for e in events]
     assert kinds[:2] == ["stalled", "lost"] and "connected" in kinds
+
+
+def test_poll_never_blocks_on_a_slow_connection_attempt():
+    master, slave = os.openpty()  # a port where nobody answers: each attempt takes a while
+    try:
+        session = MtiSession(os.ttyname(slave), timeout_s=0.3, retries=3, baud_search=True)
+        t0 = time.monotonic()
+        longest = 0.0
+        while time.monotonic() - t0 < 1.0:
+            t = time.monotonic()
+            session.poll(0.0)
+            longest = max(longest, time.monotonic() - t)
+        assert session.connecting and session.fileno() is None and not session.is_open
+        assert longest < 0.1
+        t = time.monotonic()
+        session.close()  # ends the attempt promptly
+        assert time.monotonic() - t < 2.0 and not session.connecting
+    finally:
+        os.close(master)
+        os.close(slave)
