@@ -488,10 +488,31 @@ class Emulator:
         last_ticks = None
         t_rel = 0.0
         seen_ids: dict[int, None] = {}
+        legacy_format = None  # from a Configuration message in the stream (legacy MTi)
+        legacy_period_s = None
+        last_counter = None
         for f in frames:
             t_s = None
             sample = None
-            if f.mid == xm.MTDATA2:
+            if f.mid == xm.CONFIGURATION:
+                cfg = legacy.decode_configuration(f.data)
+                legacy_format = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
+                legacy_period_s = cfg["period_ticks"] * (cfg["skip_factor"] + 1) / legacy.TICKS_PER_S
+                self._become_legacy(cfg)
+            elif f.mid == xm.MTDATA and legacy_format is not None:
+                try:
+                    values = legacy_format.decode(f.data)
+                except ValueError:
+                    values = {}
+                if "Acceleration" in values and "RateOfTurn" in values:
+                    counter = values.get("PacketCounter")
+                    if index:
+                        step = 1 if counter is None or last_counter is None else (counter - last_counter) % (1 << 16)
+                        t_rel += max(step, 1) * legacy_period_s
+                    last_counter = counter
+                    t_s, sample = t_rel, index
+                    index += 1
+            elif f.mid == xm.MTDATA2:
                 values = mtdata2.decode(f.data)
                 for p in mtdata2.parse(f.data):
                     seen_ids.setdefault(p.data_id, None)
@@ -508,7 +529,11 @@ class Emulator:
                     index += 1
             out.append((codec.encode_frame(f), t_s, sample))
         if not any(s is not None for _, _, s in out):
-            raise ValueError("the recording's raw bytes hold no MTData2 frame with inertial data to replay")
+            raise ValueError("the recording's raw bytes hold no data message with inertial data to replay "
+                             "(legacy MTData needs the device's Configuration message in the stream)")
+        if legacy_format is not None:
+            self._raw_spans = (0, 0)  # legacy frames are replayed as recorded, also when looping
+            return out
         counters = [mtdata2.decode(codec.FrameParser(bid=None).feed(b)[0].data).get("PacketCounter")
                     for b, _, _ in out if b[2] == xm.MTDATA2]
         counters = [c for c in counters if c is not None]
@@ -520,6 +545,15 @@ class Emulator:
         self.outputs = [(did, 0xFFFF if did & 0xFFF0 in (0x1010, 0x1020, 0x1060, 0x1070, 0xE010, 0xE020) else rate)
                         for did in seen_ids if did & 0xFFF0 in _KNOWN_GROUPS]
         return out
+
+    def _become_legacy(self, cfg: dict) -> None:
+        """A recorded legacy stream: answer as the legacy device that produced it."""
+        if not self.device.legacy:
+            self.device = DeviceProfile.legacy_mti()
+            self.device.device_id = cfg["device_id"] or self.device.device_id
+        self.output_mode, self.output_settings = cfg["output_mode"], cfg["output_settings"]
+        self.period_ticks, self.skip_factor = cfg["period_ticks"], cfg["skip_factor"]
+        self.rate_hz = legacy.TICKS_PER_S / cfg["period_ticks"] / (cfg["skip_factor"] + 1)
 
     def _next_due(self) -> tuple[float | None, Any]:
         """(recording time of the next frame, what to send) or (None, None) when the recording is over."""

@@ -279,3 +279,32 @@ def test_reference_orientation_is_sent_in_the_coordinate_system_asked_for(link):
     assert (ned.data_id, enu.data_id) == (0x2014, 0x2013)
     np.testing.assert_allclose(ned.value, q_ned[i], atol=1e-7)
     np.testing.assert_allclose(enu.value, ned_to_enu_quat(q_ned[i]), atol=1e-15)
+
+
+def test_legacy_raw_stream_is_replayed_and_the_emulator_answers_as_that_device(link, tmp_path):
+    from sitl.loaders import load
+
+    mode, settings = legacy.MODE_CALIBRATED | legacy.MODE_STATUS, legacy.SETTINGS_SAMPLE_COUNTER
+    fmt = legacy.LegacyFormat(mode, settings)
+    cfg = legacy.encode_configuration(0x00501234, 1152, mode, settings, fmt.data_length)  # 100 Hz
+    frames = [codec.encode(xm.CONFIGURATION, cfg)] + [
+        fmt.encode_frame({"Acceleration": (0.0, 0.0, 9.81), "RateOfTurn": (0.01 * k, 0.0, 0.0),
+                          "MagneticField": (1.0, 0.0, 0.0), "StatusByte": 1, "PacketCounter": 100 + k})
+        for k in range(50)]
+    path = tmp_path / "legacy.bin"
+    path.write_bytes(b"".join(frames))
+    rec = load(str(path))
+    with Emulator(rec, link, speed=4.0) as emu:
+        c = Client(link)
+        assert emu.finished.wait(10)
+        c.read(0.3)
+        streamed = list(c.frames)
+        assert c.ask(xm.GO_TO_CONFIG).mid == xm.GO_TO_CONFIG_ACK
+        assert struct.unpack(">I", c.ask(xm.REQ_DID).data)[0] == 0x00501234
+        back = legacy.decode_configuration(c.ask(xm.CONFIGURATION_REQ).data)
+        c.close()
+        log = emu.write_log()
+    assert (back["output_mode"], back["output_settings"], back["period_ticks"]) == (mode, settings, 1152)
+    got = [codec.encode_frame(f) for f in streamed if f.mid in (xm.MTDATA, xm.CONFIGURATION)]
+    assert got == frames
+    np.testing.assert_array_equal(log.sample_index, np.arange(50))
