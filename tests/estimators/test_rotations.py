@@ -137,3 +137,16 @@ def test_broad_rmse_skips_unknown_reference_and_applies_mask():
     assert out["n_samples"] == 2
     assert out["total_rmse_deg"] == pytest.approx(np.sqrt((1 + 9) / 2), rel=1e-6)
     assert out["heading_rmse_deg"] == pytest.approx(out["total_rmse_deg"], rel=1e-6)
+
+
+def test_functions_are_vectorised_over_leading_axes():
+    q = random_quats(12, 14).reshape(3, 4, 4)
+    v = np.random.default_rng(15).normal(size=(3, 4, 3))
+    assert R.quat_mul(q, q).shape == (3, 4, 4)
+    assert R.quat_rotate(q, v).shape == (3, 4, 3)
+    assert R.quat_to_matrix(q).shape == (3, 4, 3, 3)
+    assert np.allclose(R.matrix_to_quat(R.quat_to_matrix(q)), R.quat_canonical(q), atol=1e-12)
+    assert np.allclose(R.euler_to_quat(R.quat_to_euler(q)) * np.sign(R.euler_to_quat(R.quat_to_euler(q))[..., :1]),
+                       R.quat_canonical(q), atol=1e-12)
+    assert R.quat_log(q).shape == (3, 4, 3) and R.enu_to_ned_quat(q).shape == (3, 4, 4)
+    assert np.allclose(R.quat_rotate(q[1, 2], v[1, 2]), R.quat_rotate(q, v)[1, 2])
