@@ -49,7 +49,8 @@ T_W = T_P + NX * NX             # estimated body rate ω̂, rad/s (3)
 T_R = T_W + 3                   # adaptive accelerometer variances r_k, g² (3)
 T_DIST = T_R + 3                # 1.0 while the observer (5.3) flags external acceleration
 T_F = T_DIST + 1                # f of (5.3), g²
-T_HEAD = T_F + 1                # 1.0 once the heading is aligned from the field
+T_EXT = T_F + 1                 # unexplained specific force ‖f + R̂ᵀ g e_z‖ before the update, m/s²
+T_HEAD = T_EXT + 1              # 1.0 once the heading is aligned from the field
 T_SCR = T_HEAD + 1              # scratch: P·hᵀ, (I − k h) P hᵀ, k, h (4 × 9), overwritten at each update
 T_H = T_SCR + 3 * NX            # the measurement row h of the scalar update in progress
 TSEKF_STATE_SIZE = T_SCR + 4 * NX
@@ -228,6 +229,7 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         q = K.state_quat(state)
         gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))  # ĝ: earth down in body components
         e = (z[0] + gb[0], z[1] + gb[1], z[2] + gb[2])  # z₁ − C₁ x̂_{k,g}, with C₁ x̂ = −ĝ
+        state[T_EXT] = g0 * K.norm3(e)
         rnom = coeffs[C_RNOM]
         a1 = coeffs[C_A1]
         for i in range(3):
@@ -341,7 +343,8 @@ class TSEKF(Estimator):
         P = state[T_P:T_P + NX * NX].reshape(NX, NX)
         return {
             "observer_disturbed": bool(state[T_DIST]),
-            "external_acceleration": float(state[T_F]),
+            "external_acceleration": float(state[T_EXT]),
+            "observer_f_g2": float(state[T_F]),
             "acc_variance_g2": tuple(float(x) for x in state[T_R:T_R + 3]),
             "attitude_std_rad": tuple(float(np.sqrt(max(P[i, i], 0.0))) for i in range(3)),
             "heading_aligned": bool(state[T_HEAD]),

@@ -52,6 +52,7 @@ def test_observer_flags_external_acceleration_and_the_covariance_adapts():
     est.batch(gyr[:300], acc[:300], mag[:300], 0.01)
     d = est.diagnostics()
     assert d["observer_disturbed"] is True
+    assert d["external_acceleration"] == pytest.approx(3.0, abs=0.5)  # m/s², as the ACF reports it
     assert min(d["acc_variance_g2"]) >= nominal and max(d["acc_variance_g2"]) > 5 * nominal  # (5.4)
     est.batch(gyr[300:], acc[300:], mag[300:], 0.01)
     d = est.diagnostics()
