@@ -193,3 +193,121 @@ def identify_plot(result: dict[str, Any], out_dir: Path) -> list[Path]:
         plt.close(fig)
         written.append(p)
     return written
+
+
+# ---------------------------------------------------------------------------------------------- thesis
+
+def thesis_markdown(doc: dict[str, Any]) -> str:
+    """The rotary-table rows and the claims as Markdown; the external-acceleration tables as one summary per
+    experiment (mean over the tilt states of the max and std of the pitch and roll errors)."""
+    ests = doc["estimators"]
+    rows = doc["rows"]
+    parts = []
+    sine = [r for r in rows.values() if r["kind"] == "sine"]
+    if sine:
+        body = [[f"{r['info']['axis']} {r['info']['freq_hz']:g} Hz",
+                 *[f"{r['results'][e]['amplitude_db']:+.2f} dB ({r['results'][e]['phase_deg']:+.1f}°)" for e in ests]]
+                for r in sine]
+        parts.append("6.3 single-axis sine ±10°: amplitude response (phase)\n\n" + markdown_table(["axis, f", *ests], body))
+    dual = [r for r in rows.values() if r["kind"] == "dual"]
+    if dual:
+        body = [["pitch amplitude error, deg", *[r["results"][e]["pitch_amplitude_error_deg"] for e in ests]] for r in dual]
+        body += [["roll std, deg", *[r["results"][e]["roll_std_deg"] for e in ests]] for r in dual]
+        parts.append("6.4 dual-axis (20° about X, ±10° sine about Y)\n\n" + markdown_table(["", *ests], body, digits=3))
+    steps = [r for r in rows.values() if r["kind"] == "steps"]
+    for r in steps:
+        body = []
+        for j, s in enumerate(r["results"][ests[0]]["steps"]):
+            cells = []
+            for e in ests:
+                st = r["results"][e]["steps"][j]
+                settle = "never" if not math.isfinite(st["settling_s"]) else f"{st['settling_s']:.2f} s"
+                cells.append(f"{settle} / {st['steady_state_deg']:+.2f}°")
+            body.append([f"{s['step_deg']:+.0f}°", *cells])
+        parts.append(f"6.5 steps about {r['info']['axis']}: settling time (5 % band) / steady-state error\n\n"
+                     + markdown_table(["step", *ests], body))
+    ext = [r for r in rows.values() if r["kind"] == "extacc"]
+    if ext:
+        by_exp: dict[str, list] = {}
+        for r in ext:
+            by_exp.setdefault(r["info"]["experiment"], []).append(r)
+        body = []
+        for exp, group in by_exp.items():
+            t_pitch, t_roll = group[0]["info"]["tables"]
+            for angle, number in (("pitch", t_pitch), ("roll", t_roll)):
+                used = [g for g in group if angle == "pitch" or not g.get("reference", {}).get("gimbal_lock")]
+                cells = []
+                for e in ests:
+                    if not used:
+                        cells.append("–")
+                        continue
+                    mx = np.mean([g["results"][e][angle]["max_deg"] for g in used])
+                    sd = np.mean([g["results"][e][angle]["std_deg"] for g in used])
+                    cells.append(f"{mx:.2f} / {sd:.2f}")
+                body.append([f"6.{number} {exp} {angle} ({len(used)})", *cells])
+        parts.append("6.6 external acceleration (tables 6.3–6.16): max / std of the error, deg, mean over "
+                     "table 6.2's tilt states (in brackets: how many; roll leaves out the states at 90° pitch, where "
+                     "the ZYX roll is undefined)\n\n"
+                     + markdown_table(["table, experiment, angle (tilts)", *ests], body))
+    if doc.get("claims"):
+        body = []
+        for e, items in doc["claims"].items():
+            for c in items:
+                body.append([e, c["claim"], f"{c['measured']:+.3f}", "holds" if c["holds"] else "**does not hold**"])
+        parts.append("the thesis's claims (worst case over the rows)\n\n"
+                     + markdown_table(["estimator", "claim", "measured", ""], body))
+    return "\n\n".join(parts) + "\n"
+
+
+def thesis_report(doc: dict[str, Any], out_dir: Path) -> list[Path]:
+    plt = _pyplot()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    md = out_dir / "thesis.md"
+    md.write_text(thesis_markdown(doc))
+    written.append(md)
+    ests = doc["estimators"]
+    sine = [r for r in doc["rows"].values() if r["kind"] == "sine"]
+    if sine:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), sharey=True)
+        for ax, axis in zip(axes, ("y", "x")):
+            rows = [r for r in sine if r["info"]["axis"] == axis]
+            f = [r["info"]["freq_hz"] for r in rows]
+            for e in ests:
+                ax.semilogx(f, [r["results"][e]["amplitude_db"] for r in rows], "o-", label=e)
+            ax.axhspan(-0.5, 0.5, color="0.9", zorder=0, label="±0.5 dB (thesis)")
+            ax.set_title(f"sine ±10° about {axis}")
+            ax.set_xlabel("frequency, Hz")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0].set_ylabel("amplitude response, dB")
+        axes[0].legend(fontsize="small")
+        fig.tight_layout()
+        p = out_dir / "thesis_amplitude.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+    ext = [r for r in doc["rows"].values() if r["kind"] == "extacc"]
+    if ext:
+        exps = list(dict.fromkeys(r["info"]["experiment"] for r in ext))
+        fig, ax = plt.subplots(figsize=(9, 4))
+        width = 0.8 / max(len(ests), 1)
+        x = np.arange(len(exps))
+        for i, e in enumerate(ests):
+            vals = []
+            for exp in exps:
+                worst = [max(r["results"][e]["pitch"]["max_deg"], r["results"][e]["roll"]["max_deg"])
+                         for r in ext if r["info"]["experiment"] == exp and not r.get("reference", {}).get("gimbal_lock")]
+                vals.append(float(np.mean(worst)) if worst else np.nan)
+            ax.bar(x + (i - (len(ests) - 1) / 2) * width, vals, width, label=e)
+        ax.set_xticks(x, exps, rotation=30, ha="right")
+        ax.set_ylabel("max pitch/roll error, deg\n(mean over tilts, 90° pitch left out)")
+        ax.set_title("6.6 external acceleration")
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize="small", ncol=min(len(ests), 5))
+        fig.tight_layout()
+        p = out_dir / "thesis_external_acceleration.png"
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+    return written

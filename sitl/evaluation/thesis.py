@@ -41,7 +41,10 @@ SINE_AMP_DEG = 10.0
 SINE_CYCLES = 6  # after the one-cycle ramp; the fit uses the last four
 STEP_BAND = 0.05  # settling band, fraction of the step
 STEP_SS_WINDOW_S = 1.0
-AXIS_ANGLE = {"x": 0, "y": 1}  # platform axis -> index of the body Euler angle it moves (roll, pitch)
+AXIS_ANGLE = {"x": 0, "y": 1}
+# Beyond this pitch the ZYX roll angle is ill-defined (roll and yaw turn about the same axis at ±90°): such
+# rows are flagged, and their roll errors left out of the summaries (the thesis's "pitch near 90°" rows).
+GIMBAL_LOCK_PITCH_DEG = 85.0  # platform axis -> index of the body Euler angle it moves (roll, pitch)
 
 CLAIMS = {
     "amplitude_db": 0.5,  # 6.3: within ±0.5 dB
@@ -253,7 +256,9 @@ def run_row(task: RowTask) -> dict[str, Any]:
             res["settling_max_s"] = max(s["settling_s"] for s in steps)
             res["steady_state_max_deg"] = max(abs(s["steady_state_deg"]) for s in steps)
         out[est] = res
-    return out
+    pitch_max = float(np.max(np.abs(ref_deg[move, 1]))) if move.any() else math.nan
+    return {"results": out, "reference": {"max_abs_pitch_deg": pitch_max,
+                                          "gimbal_lock": bool(pitch_max > GIMBAL_LOCK_PITCH_DEG)}}
 
 
 # ---------------------------------------------------------------------------------------------- the evaluation
@@ -320,7 +325,8 @@ def evaluate(
         "estimators": list(estimator_names),
         "rows": {
             r.key: {"kind": r.kind, "table": r.table, "title": r.title, "spec": r.spec,
-                    "info": {k: list(v) if isinstance(v, tuple) else v for k, v in r.info.items()}, "results": res}
+                    "info": {k: list(v) if isinstance(v, tuple) else v for k, v in r.info.items()},
+                    "reference": res["reference"], "results": res["results"]}
             for r, res in zip(selected, results)
         },
         "meta": {"rate_hz": rate_hz, "imu": imu, "sensor_models": sensor_models,
@@ -385,8 +391,10 @@ def format_tables(doc: dict[str, Any]) -> str:
                     for e in ests:
                         m = r["results"][e][angle]
                         cells.append(f"{m['cumulative_deg_s']:7.1f} {m['max_deg']:5.2f} {m['mean_deg']:+5.2f} {m['std_deg']:5.2f}")
-                    lines.append(f"{r['info']['tilt']} {r['info']['tilt_deg']:>4g}°  " + _cells(cells, cw))
+                    mark = "*" if r["reference"]["gimbal_lock"] else " "
+                    lines.append(f"{r['info']['tilt']} {r['info']['tilt_deg']:>4g}°{mark} " + _cells(cells, cw))
                 lines.append("")
+        lines += [f"* pitch beyond ±{GIMBAL_LOCK_PITCH_DEG:g}°: the ZYX roll is ill-defined there (gimbal lock)", ""]
     if doc.get("claims"):
         lines.append("the thesis's claims, worst case over the rows run")
         for e, items in doc["claims"].items():

@@ -103,3 +103,24 @@ def test_rows_cover_tables_6_3_to_6_16():
     assert len(ext) == 7 * 20
     numbers = sorted({n for r in ext for n in r.info["tables"]})
     assert numbers == list(range(3, 17))
+
+
+def test_cli_writes_json_tables_and_plots(tmp_path, capsys):
+    import json
+
+    from bridge.cli import main
+
+    out = tmp_path / "thesis.json"
+    assert main(["evaluate", "thesis", "--estimators", "acf,pcf", "--rows", "sine-y-0.5hz,shake/010/90",
+                 "--json", str(out), "--report", str(tmp_path / "report"), "--jobs", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "6.3 rotary table" in printed and "table 6.3:" in printed and "table 6.4:" in printed
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {"sine-y-0.5hz", "shake/010/90"}
+    assert doc["rows"]["shake/010/90"]["reference"]["gimbal_lock"] is True  # tilted 90° about y
+    for est in ("acf", "pcf"):
+        for angle in ("pitch", "roll"):
+            assert set(doc["rows"]["shake/010/90"]["results"][est][angle]) == {
+                "cumulative_deg_s", "max_deg", "mean_deg", "std_deg"}
+    assert {p.name for p in (tmp_path / "report").iterdir()} == {
+        "thesis.md", "thesis_amplitude.png", "thesis_external_acceleration.png"}
