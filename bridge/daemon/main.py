@@ -13,6 +13,7 @@ only on SIGTERM / SIGINT (exit 0) or a configuration error at start (exit 2).
 from __future__ import annotations
 
 import logging
+import gc
 import math
 import os
 import select
@@ -31,6 +32,7 @@ log = logging.getLogger("bridge.daemon")
 STALE_AFTER_S = 1.0  # no sample for this long: the sensor is unhealthy (HEARTBEAT CRITICAL)
 STREAM_REPORT_INTERVAL_S = 5.0  # garbage / NaN / gap reports at most this often
 HEARTBEAT_INTERVAL_S = 1.0
+GC_INTERVAL_S = 1.0  # the young generation is collected here, between samples, not at random
 
 
 def add_arguments(parser) -> None:
@@ -59,6 +61,7 @@ def _setup_journal_logging() -> None:
 _EVENT_SEVERITY = {"info": M.MAV_SEVERITY_NOTICE, "warning": M.MAV_SEVERITY_WARNING, "error": M.MAV_SEVERITY_ERROR}
 _AGGREGATED_EVENTS = ("gap", "corrupt")  # frequent under a bad line: summarised, not one STATUSTEXT each
 DEVICE_POLL_INTERVAL_S = 0.2  # poll the session this often even without bytes (reconnects, stall checks)
+CONNECTING_POLL_INTERVAL_S = 0.01  # ... and this often while it connects in its thread
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -91,6 +94,9 @@ class Daemon:
             from .record import Recorder
 
             self.recorder = Recorder(cfg.record_dir, int(cfg.record_max_file_mb * (1 << 20)), cfg.record_max_files)
+        from bridge.xsens.samples import ImuSample
+
+        self._sample_type = ImuSample
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
@@ -113,6 +119,8 @@ class Daemon:
         self.next_status_s = 0.0
         self.next_watchdog_s = 0.0
         self.next_device_poll_s = 0.0
+        self.next_timer_s = 0.0  # the earliest of the deadlines above
+        self.next_gc_s = 0.0
 
     def _warm_up(self) -> None:
         """Compile the estimator's kernel now (numba), not on the first sample: then reset it."""
@@ -154,10 +162,13 @@ class Daemon:
 
     # --- the device ---
     def _poll_device(self, now_s: float) -> None:
-        from bridge.xsens.samples import ImuSample
-
-        self.next_device_poll_s = now_s + DEVICE_POLL_INTERVAL_S
+        ImuSample = self._sample_type
         items = self.session.poll(0.0)
+        # while the session connects (in its own thread) look often: the first samples wait for it
+        self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
+                                           else DEVICE_POLL_INTERVAL_S)
+        if self.next_device_poll_s < self.next_timer_s:
+            self.next_timer_s = self.next_device_poll_s
         for item in items:
             if isinstance(item, ImuSample):
                 self._on_sample(item, now_s)
@@ -219,7 +230,7 @@ class Daemon:
         self.samples_received += 1
         self.last_sample_s = now_s
         dt = self._sample_dt(s.t_s)
-        if not (np.isfinite(s.gyr_rad_s).all() and np.isfinite(s.acc_m_s2).all()):
+        if not math.isfinite(s.gyr_rad_s.sum() + s.acc_m_s2.sum()):  # NaN and ±inf propagate through the sum
             # the estimator skips what it cannot use (its contract); the operator hears about it
             self.bad_samples += 1
             self._aggregate("bad", M.MAV_SEVERITY_WARNING,
@@ -235,11 +246,12 @@ class Daemon:
         if self.phase < 1.0 - 1e-6:
             return
         self.phase = self.phase - 1.0 if self.phase < 2.0 else 0.0
-        if not (np.isfinite(att.quat_wxyz).all() and np.isfinite(att.rates_rad_s).all()):
+        pair = M.attitude_pair(self.dialect, tb, att)
+        if pair is None:
             self.nonfinite_outputs += 1
             return
-        self.links.send(M.attitude_quaternion(self.dialect, tb, att))
-        self.links.send(M.attitude(self.dialect, tb, att))
+        self.links.send(pair[0])
+        self.links.send(pair[1])
         self.samples_sent += 1
 
     # --- MAVLink input ---
@@ -265,6 +277,9 @@ class Daemon:
         self.links.open_due(now_s)
         if self.recorder is not None:
             self.recorder.tick(now_s)
+        if now_s >= self.next_gc_s:
+            self.next_gc_s = now_s + GC_INTERVAL_S
+            gc.collect(0)
         wd = self.notifier.watchdog_interval_s
         if wd and now_s >= self.next_watchdog_s:
             # Ping only while samples flow, or while the loop knowingly waits for an absent device
@@ -274,7 +289,7 @@ class Daemon:
             self.next_watchdog_s = now_s + wd / 3.0
 
     def _next_deadline(self) -> float:
-        due = [self.next_heartbeat_s, self.next_device_poll_s]
+        due = [self.next_heartbeat_s, self.next_device_poll_s, self.next_gc_s]
         if self.cfg.status_rate_hz > 0:
             due.append(self.next_status_s)
         retry = self.links.next_retry_s()
@@ -308,40 +323,51 @@ class Daemon:
         poller = select.poll()
         registered: dict[int, object] = {}
         IN = select.POLLIN | select.POLLPRI
+        device_fd: int | None = -1  # not None: the first pass registers the wake-up pipe
+        link_fds: dict[int, object] = {}
+        # Steady state allocates many short-lived objects and no cycles: keep the collector out of the
+        # sample path (its pauses were the latency tail), collecting at the slow timer instead.
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         try:
             while self._stop_signal is None:
-                wanted: dict[int, object] = {wake_r.fileno(): "wake"}
                 fd = self.session.fileno()
-                if fd is not None:
-                    wanted[fd] = "device"
-                wanted.update(self.links.fds())
-                if wanted.keys() != registered.keys() or any(wanted[k] is not registered[k] for k in wanted):
+                fds = self.links.fds() if self.links.changed() else link_fds
+                if fd != device_fd or fds is not link_fds:
+                    device_fd, link_fds = fd, fds
+                    wanted: dict[int, object] = {wake_r.fileno(): "wake", **link_fds}
+                    if fd is not None:
+                        wanted[fd] = "device"
                     for old in registered:
                         poller.unregister(old)
                     for new in wanted:
                         poller.register(new, IN)
                     registered = wanted
                 now = time.monotonic()
-                timeout_ms = max(0, int(math.ceil((self._next_deadline() - now) * 1000.0)))
-                try:
-                    ready = poller.poll(min(timeout_ms, 500))
-                except InterruptedError:
-                    ready = []
+                timeout_ms = int(math.ceil((self.next_timer_s - now) * 1000.0))
+                ready = poller.poll(timeout_ms if timeout_ms > 0 else 0)
                 now = time.monotonic()
                 # the sensor first: its latency is the product (HUP/ERR too: the session finds out why)
-                if any(registered.get(fd) == "device" for fd, _ in ready):
-                    self._poll_device(now)
-                for fd, ev in ready:
-                    kind = registered.get(fd)
-                    if kind == "wake":
-                        try:
-                            wake_r.recv(64)
-                        except BlockingIOError:
-                            pass
-                    elif kind not in ("device", None):
-                        self._on_link_readable(kind)
-                self._timers(now)
+                for fd, _ev in ready:
+                    if fd == device_fd:
+                        self._poll_device(now)
+                        break
+                if len(ready) > 1 or (ready and ready[0][0] != device_fd):
+                    for fd, _ev in ready:
+                        kind = registered.get(fd)
+                        if kind == "wake":
+                            try:
+                                wake_r.recv(64)
+                            except BlockingIOError:
+                                pass
+                        elif kind not in ("device", None):
+                            self._on_link_readable(kind)
+                if now >= self.next_timer_s:
+                    self._timers(now)
+                    self.next_timer_s = self._next_deadline()
         finally:
+            gc.enable()
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
             b = self.session.builder
             log.info("stopping (%s): %d samples received, %d sent, %d with NaN, %d gaps (%d missing), "

@@ -219,6 +219,7 @@ class Links:
         for ep in self.endpoints:
             if signing is not None:
                 signing.apply(ep.mav, ep.link_id)
+        self._open_seen: set = set()
 
     def open_due(self, now_s: float) -> None:
         for ep in self.endpoints:
@@ -234,7 +235,12 @@ class Links:
             if ep.conn is not None:
                 ep.mav.send(msg)
 
+    def changed(self) -> bool:
+        """Whether an endpoint opened or closed since the last ``fds()``."""
+        return any((ep.conn is not None) != (ep in self._open_seen) for ep in self.endpoints)
+
     def fds(self) -> dict[int, Endpoint]:
+        self._open_seen = {ep for ep in self.endpoints if ep.conn is not None}
         out = {}
         for ep in self.endpoints:
             fd = ep.fileno()

@@ -54,6 +54,22 @@ def attitude_quaternion(dialect, time_boot_ms: int, att):
                                                        _REPR_OFFSET_UNUSED)
 
 
+def attitude_pair(dialect, time_boot_ms: int, att):
+    """(ATTITUDE_QUATERNION, ATTITUDE) of one estimate, or None when it holds a NaN or an infinity.
+
+    The hot path: one conversion of the arrays to Python floats for both messages."""
+    w, x, y, z = att.quat_wxyz.tolist()
+    r, p, yaw = att.euler_rpy_rad.tolist()
+    wx, wy, wz = att.rates_rad_s.tolist()
+    if not math.isfinite(w + x + y + z + r + p + yaw + wx + wy + wz):
+        return None
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    tb = time_boot_ms & 0xFFFFFFFF
+    return (dialect.MAVLink_attitude_quaternion_message(tb, w, x, y, z, wx, wy, wz, _REPR_OFFSET_UNUSED),
+            dialect.MAVLink_attitude_message(tb, _wrap_pi(r), _wrap_pi(p), _wrap_pi(yaw), wx, wy, wz))
+
+
 def heartbeat(dialect, system_status: int, standalone: bool):
     if standalone:
         return dialect.MAVLink_heartbeat_message(MAV_TYPE_GENERIC, MAV_AUTOPILOT_GENERIC,
