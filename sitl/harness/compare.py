@@ -21,16 +21,17 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
       ``c = min_i(t_recv_i − time_boot_ms_i/1000)`` (no message arrives before it was sent); a message
       reflects the freshest sample written before its send time.
     The daemon-clock stamp is the time the daemon *read* the bytes, and it reads what has accumulated: on a
-    busy machine several samples share one stamp. The message's body rates then settle which of them it is:
-    ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so among the samples written in the
-    ``REFINE_WINDOW_S`` before the stamp the one whose body-frame gyro, less the local median bias, is
-    nearest to the message's rates is taken (the freshest of those within ``RATE_MATCH_RAD_S`` of the best).
-    While nothing turns the candidates' rates differ by noise alone,
-    and so does the attitude, so a wrong pick costs nothing there; in fast motion the pick is unambiguous.
+    busy machine, or at start-up, several samples share one stamp. Messages go out in sample order, so a
+    message reflects one of the samples written after the previous message's sample and before its stamp;
+    its body rates settle which: ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so the candidates
+    whose body-frame gyro, less the local median bias, is nearest to the message's rates (within
+    ``RATE_MATCH_RAD_S``) are kept, and of those the one nearest to where the daemon's decimation puts the
+    next message (``1/rate`` after the previous one). In fast motion the rates decide alone; at rest the
+    decimation does, and the attitude does not depend on the pick there.
     Each message is thereby tied to one sample of the recording.
 
 Latency
-    From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
+    Over the messages whose sample the rates identified alone (when at least 20 are; otherwise all). From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
     receiver's ``recvfrom`` returned the datagram of the ATTITUDE_QUATERNION computed from that sample
     (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the compared messages.
 
@@ -146,14 +147,14 @@ def attitude_errors(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, float]:
     return np.degrees(inclination), np.degrees(heading), math.degrees(offset)
 
 
-REFINE_WINDOW_S = 0.05  # wall-clock s: the longest the daemon plausibly lets samples pile up unread
 BIAS_NEIGHBOURS = 25
 RATE_MATCH_RAD_S = 0.01  # rates closer than this do not tell two samples apart (noise, bias error)
 
 
 def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_msg=None,
-          gyr_body=None) -> tuple[np.ndarray, str, float]:
-    """The recording sample index each message reflects, the clock found, and the offset (s)."""
+          gyr_body=None, rate_hz: float = 50.0) -> tuple[np.ndarray, str, float, np.ndarray]:
+    """The recording sample index each message reflects, the clock found, the offset (s), and which
+    messages' samples the rates identified alone (no other candidate fitted)."""
     order = np.argsort(log.t_write_s, kind="stable")
     t_write = log.t_write_s[order]
     idx_written = log.sample_index[order]
@@ -162,7 +163,7 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     j = np.searchsorted(t_write, t_recv, side="right") - 1
     ok = j >= 0
     if ok.sum() < 2:
-        return np.full(t_recv.shape, -1, dtype=np.int64), "none", math.nan
+        return np.full(t_recv.shape, -1, dtype=np.int64), "none", math.nan, np.zeros(t_recv.shape, dtype=bool)
     freshest = np.full(t_recv.shape, math.nan)
     freshest[ok] = t_rec_s[idx_written[j[ok]]]
     slope = np.polyfit(freshest[ok], tbm[ok], 1)[0] if np.ptp(freshest[ok]) > 0 else 1.0
@@ -175,31 +176,44 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
         k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
         k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
         out[ok] = k[ok]
-        return out, "sample-clock", a
-    # daemon clock (at speed 1 the two are indistinguishable; the daemon-clock treatment is right for both
-    # as long as the daemon reads promptly, which is what the latency figure checks)
+        return out, "sample-clock", a, np.ones(t_recv.shape, dtype=bool)
+    # daemon clock (at speed 1 the two are indistinguishable; the daemon-clock treatment is right for both)
     c = float(np.min(t_recv - tbm))
     stamp = tbm + c + 1e-3  # the millisecond stamp is truncated
     js = np.searchsorted(t_write, stamp, side="right") - 1
     good = js >= 0
     out[good] = idx_written[js[good]]
-    if rates_msg is not None and gyr_body is not None and good.sum() > 10:
-        rates_msg = np.asarray(rates_msg, dtype=float)
-        # the estimator's bias b̂ moves slowly: take it locally, as the median over the neighbouring messages
-        diff = np.full(rates_msg.shape, np.nan)
-        diff[good] = gyr_body[out[good]] - rates_msg[good]
-        lo = np.searchsorted(t_write, stamp - REFINE_WINDOW_S, side="left")
-        for i in np.flatnonzero(good):
-            cand = idx_written[lo[i]:js[i] + 1]
-            if cand.size > 1:
-                near = diff[max(0, i - BIAS_NEIGHBOURS):i + BIAS_NEIGHBOURS + 1]
-                bias = np.nanmedian(near, axis=0) if np.isfinite(near).any() else np.zeros(3)
-                resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
-                if np.isfinite(resid).any():
-                    # the freshest candidate that matches as well as the best one (within RATE_MATCH_RAD_S)
-                    fits = np.flatnonzero(resid <= np.nanmin(resid) + RATE_MATCH_RAD_S)
-                    out[i] = cand[int(fits[-1])]
-    return out, "daemon-clock", c
+    if rates_msg is None or gyr_body is None or good.sum() <= 10:
+        return out, "daemon-clock", c, np.zeros(t_recv.shape, dtype=bool)
+    rates_msg = np.asarray(rates_msg, dtype=float)
+    # the estimator's bias b̂ moves slowly: take it locally, as the median over the neighbouring messages
+    diff = np.full(rates_msg.shape, np.nan)
+    diff[good] = gyr_body[out[good]] - rates_msg[good]
+    # the written samples in recording order (a sample the emulator wrote twice counts once)
+    written_sorted = np.unique(idx_written)
+    certain = np.zeros(t_recv.shape, dtype=bool)
+    prev = -1
+    for i in np.flatnonzero(good):
+        newest = out[i]
+        lo = np.searchsorted(written_sorted, prev, side="right")
+        hi = np.searchsorted(written_sorted, newest, side="right")
+        cand = written_sorted[lo:hi]
+        if cand.size == 0:
+            continue  # out of order; keep the clock's pick
+        if cand.size > 1:
+            near = diff[max(0, i - BIAS_NEIGHBOURS):i + BIAS_NEIGHBOURS + 1]
+            bias = np.nanmedian(near, axis=0) if np.isfinite(near).any() else np.zeros(3)
+            resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
+            fits = cand[resid <= np.nanmin(resid) + RATE_MATCH_RAD_S] if np.isfinite(resid).any() else cand
+            # among the samples that fit, the one nearest to where the decimation puts the next message
+            expected = t_rec_s[prev] + 1.0 / rate_hz if prev >= 0 else t_rec_s[newest]
+            out[i] = fits[int(np.argmin(np.abs(t_rec_s[fits] - expected)))]
+            certain[i] = fits.size == 1
+        else:
+            out[i] = cand[0]
+            certain[i] = True
+        prev = out[i]
+    return out, "daemon-clock", c, certain
 
 
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
@@ -230,7 +244,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     gyr_body = None
     if getattr(recording, "gyr_rad_s", None) is not None:
         gyr_body = rot.sensor_to_body(recording.gyr_rad_s, recording.q_body_from_sensor)
-    sample, clock, offset = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body)
+    sample, clock, offset, certain = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body, rate_hz)
     details["alignment"] = {"clock": clock, "offset_s": offset}
     mapped = sample >= 0
 
@@ -259,6 +273,10 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     lat_ms = np.full(n_q, math.nan)
     lat_ms[mapped] = (t_recv[mapped] - t_write_of[sample[mapped]]) * 1000.0
     fin = np.isfinite(lat_ms)
+    # latency from the messages whose sample the rates identified alone, when there are enough of them
+    if (certain & fin).sum() >= 20:
+        fin &= certain
+    details["latency_messages"] = int(fin.sum())
     latency = {"p50": float(np.percentile(lat_ms[fin], 50)) if fin.any() else None,
                "p99": float(np.percentile(lat_ms[fin], 99)) if fin.any() else None}
     if latency["p99"] is None or latency["p99"] > th.latency_p99_ms:
