@@ -43,7 +43,10 @@ class Client:
     def read(self, seconds, until=None):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            chunk = self.port.read(65536)
+            try:
+                chunk = self.port.read(65536)
+            except serial.SerialException:  # the emulator closed the port
+                return False
             if chunk:
                 self.raw += chunk
                 self.frames += self.parser.feed(chunk)
@@ -238,9 +241,10 @@ def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
         assert proc.wait(timeout=20) == 0, proc.stderr.read().decode()
     finally:
         proc.kill()
-    assert sum(f.mid == xm.MTDATA2 for f in c.frames) == 100
+    err = proc.stderr.read().decode()
+    assert sum(f.mid == xm.MTDATA2 for f in c.frames) == 100, err
     saved = np.load(wl)
-    assert len(saved["sample_index"]) == 96 and not os.path.exists(link)
+    assert len(saved["sample_index"]) == 96 and not os.path.exists(link), err
 
 
 def test_looped_raw_replay_keeps_counter_and_time_continuous(link):
@@ -308,3 +312,28 @@ def test_legacy_raw_stream_is_replayed_and_the_emulator_answers_as_that_device(l
     got = [codec.encode_frame(f) for f in streamed if f.mid in (xm.MTDATA, xm.CONFIGURATION)]
     assert got == frames
     np.testing.assert_array_equal(log.sample_index, np.arange(50))
+
+
+def test_emulate_command_fault_flags(tmp_path):
+    link = str(tmp_path / "ttyF")
+    events = tmp_path / "events.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
+                             "--speed", "2", "--drop", "0.2", "--seed", "3", "--events", str(events),
+                             "--linger", "0.1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 20
+        while not os.path.exists(link) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        c = Client(link)
+        c.read(15, until=lambda fs: proc.poll() is not None)
+        c.close()
+        assert proc.wait(timeout=20) == 0, proc.stderr.read().decode()
+    finally:
+        proc.kill()
+    import json
+
+    kinds = [json.loads(line)["kind"] for line in events.read_text().splitlines()]
+    counters = [mtdata2.decode(f.data)["PacketCounter"] for f in c.frames if f.mid == xm.MTDATA2]
+    dropped = kinds.count("dropped")
+    assert 5 <= dropped <= 40 and len(counters) == 100 - dropped
+    assert int((np.diff(counters) - 1).sum()) == dropped - (counters[0] - 43398)
