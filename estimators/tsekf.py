@@ -294,7 +294,7 @@ class TSEKF(Estimator):
                                                   lo_open=True)
         bias_noise_rad_s: float = param(1e-4, "Random-walk density of the gyro bias in rad/s per √s.",
                                         lo=0.0, hi=1.0)
-        acc_noise_g: float = param(0.05, "Nominal standard deviation of the accelerometer (r_nom = σ² of "
+        acc_noise_g: float = param(0.1, "Nominal standard deviation of the accelerometer (r_nom = σ² of "
                                          "(5.4), (5.5)) in g.", lo=0.0, hi=10.0, lo_open=True)
         heading_noise_rad: float = param(0.1, "Standard deviation of the magnetometer heading in rad.",
                                          lo=0.0, hi=10.0, lo_open=True)
