@@ -73,6 +73,7 @@ def _port_chunks(args) -> Iterator[bytes]:
                          raw_sink=chunks.append)
     if args.configure:
         info = session.connect()
+        chunks.clear()  # what was read while configuring is not the stream asked for
         log.info("%s: %s", args.input, info.text())
     else:
         session._open(args.baud)

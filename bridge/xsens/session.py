@@ -372,7 +372,7 @@ class MtiSession:
         self.request(xm.RESET)
         self._set_port_baud(baudrate)
         time.sleep(0.05)
-        self.go_to_config()
+        self.go_to_config(tries=max(self.retries, 6))  # the device boots for a moment after a Reset
 
     def go_to_measurement(self) -> None:
         self.request(xm.GO_TO_MEASUREMENT)

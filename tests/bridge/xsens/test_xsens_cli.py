@@ -67,6 +67,16 @@ def test_dump_missing_input_says_so(tmp_path, capsys, caplog):
     assert code == 2 and "no such file or serial port" in caplog.text
 
 
+def _synthetic():
+    from estimators.rotations import MOUNTING_Z_UP
+    from sitl.loaders import Recording
+
+    n = 500
+    return Recording(name="synthetic", t_s=np.arange(n) / 100.0, gyr_rad_s=np.zeros((n, 3)),
+                     acc_m_s2=np.tile([0.0, 0.0, 9.81], (n, 1)), mag=np.tile([1.0, 0.0, 0.0], (n, 1)),
+                     mag_unit="a.u.", q_body_from_sensor=MOUNTING_Z_UP, rate_hz=100.0)
+
+
 def test_info_and_dump_on_a_port(tmp_path):
     link = str(tmp_path / "ttyMTi")
     from sitl.loaders import load
@@ -76,6 +86,17 @@ def test_info_and_dump_on_a_port(tmp_path):
                               capture_output=True, text=True, timeout=30)
         dump = subprocess.run([sys.executable, "-m", "bridge.cli", "xsens", "dump", link, "--seconds", "1.5"],
                               cwd=ROOT, capture_output=True, text=True, timeout=30)
+    with Emulator(_synthetic(), link, speed=1.0):
+        configured = subprocess.run([sys.executable, "-m", "bridge.cli", "xsens", "dump", link, "--seconds", "1.0",
+                                     "--configure", "50", "--format", "csv"],
+                                    cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert configured.returncode == 0, configured.stderr
+    rows = list(csv.DictReader(io.StringIO(configured.stdout)))
+    assert len(rows) >= 10
+    assert set(rows[0]) == {"mid", "PacketCounter", "SampleTimeFine", "StatusWord", "Acceleration.x",
+                            "Acceleration.y", "Acceleration.z", "RateOfTurn.x", "RateOfTurn.y", "RateOfTurn.z",
+                            "MagneticField.x", "MagneticField.y", "MagneticField.z"}
+    assert {int(b["SampleTimeFine"]) - int(a["SampleTimeFine"]) for a, b in zip(rows, rows[1:])} == {200}
     assert info.returncode == 0, info.stderr
     assert "MTi-G-710-2A8G4" in info.stdout and "03782A5B" in info.stdout
     assert "EulerAngles" in info.stdout  # the recorded device's output configuration
