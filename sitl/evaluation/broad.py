@@ -74,8 +74,12 @@ def parse_estimators(text: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise ValueError("--estimators is empty: give a comma-separated list such as acf,vqf")
+    from sitl.evaluation import peers
+
     for name in names:
-        make_estimator(name)  # fails early, with the list of names, on a typo or a missing extra
+        make_estimator(name)  # fails early, with the list of names, on a typo
+        if name in peers.PEER_NAMES and not peers.available(name):
+            raise RuntimeError(f"peer {name!r} is not installed: pip install 'acf-bridge[bench]'")
     return names
 
 
@@ -110,14 +114,21 @@ class TrialTask:
     params: tuple[tuple[str, Any], ...] = ()
 
 
-def run_trial(task: TrialTask) -> dict[str, float]:
-    """The benchmark's three RMSE values (deg) of one estimator on one trial."""
+def run_trial(task: TrialTask) -> dict[str, Any]:
+    """The benchmark's three RMSE values (deg) of one estimator on one trial.
+
+    An estimator that raises on one trial does not end a long run: its numbers are NaN and ``error`` says why
+    (the command reports such tasks and exits non-zero)."""
     from estimators import metrics
 
     recording = _load(task.path)
     if recording.ref_quat_wxyz is None:
         raise ValueError(f"{task.path}: no reference orientation; the benchmark needs one")
-    q_sensor, _ = run_on_recording(recording, task.estimator, dict(task.params))
+    try:
+        q_sensor, _ = run_on_recording(recording, task.estimator, dict(task.params))
+    except (ArithmeticError, ValueError, RuntimeError) as exc:
+        log.error("%s on %s with %s failed: %s", task.estimator, trial_name(Path(task.path)), dict(task.params), exc)
+        return {**{key: math.nan for key in METRICS}, "error": f"{type(exc).__name__}: {exc}"}
     movement = recording.movement if recording.movement is not None else np.ones(len(recording), bool)
     rmse = metrics.broad_rmse_deg(q_sensor, recording.ref_quat_wxyz, movement)
     return {key: float(rmse[key]) for key in METRICS}
@@ -317,6 +328,10 @@ def evaluate(
     }
     if search:
         doc["grid"] = search
+    failures = [f"{t.estimator} {dict(t.params)} on {trial_name(Path(t.path))}: {r['error']}"
+                for t, r in zip(tasks, results) if "error" in r]
+    if failures:
+        doc["meta"]["failures"] = failures
     return doc
 
 

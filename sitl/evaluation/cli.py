@@ -94,6 +94,10 @@ def _run_broad(args: argparse.Namespace) -> int:
 
         for path in report.broad_report(doc, args.report):
             log.info("wrote %s", path)
+    failures = doc["meta"].get("failures", [])
+    if failures:
+        log.error("%d task(s) failed (NaN in the tables):\n  %s", len(failures), "\n  ".join(failures))
+        return 1
     return 0
 
 

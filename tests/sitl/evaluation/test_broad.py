@@ -114,3 +114,19 @@ def test_groups_follow_broad_names_without_trials_json():
 def test_unknown_estimator_lists_the_names():
     with pytest.raises(ValueError, match="vqf-offline"):
         broad.parse_estimators("acf,vqff")
+
+
+def test_a_failing_estimator_is_reported_not_fatal(excerpt_dir, monkeypatch):
+    real = broad.run_on_recording
+
+    def flaky(recording, estimator, params=None):
+        if estimator == "pcf":
+            raise FloatingPointError("diverged")
+        return real(recording, estimator, params)
+
+    monkeypatch.setattr(broad, "run_on_recording", flaky)
+    doc = broad.evaluate(excerpt_dir, ["acf", "pcf"], jobs=1)
+    (trial,) = doc["trials"]
+    assert math.isfinite(doc["trials"][trial]["acf"]["total_rmse_deg"])
+    assert math.isnan(doc["trials"][trial]["pcf"]["total_rmse_deg"])
+    assert doc["meta"]["failures"] == [f"pcf {{}} on {trial}: FloatingPointError: diverged"]

@@ -1,0 +1,220 @@
+#!/usr/bin/env python3
+"""Generate docs/results.md, the README's results section, from the evaluation commands. Never edit it by hand.
+
+    .venv/bin/python scripts/make_results.py [--data ../shared/data/broad] [--grid scripts/broad_grid.toml]
+
+It runs, as a user would:
+
+    acf-bridge evaluate broad --data DATA --estimators LIST [--grid FILE] --json ... --report ...
+    acf-bridge evaluate thesis --estimators LIST --json ... --report ...
+    acf-bridge evaluate thesis --estimators LIST --rate 30 --sensor-models thesis-mti --rows rotary --json ...
+
+then writes the Markdown with the data, the machine, the commit and the exact commands, and keeps the JSON
+and PNG files beside it (docs/results/). The numbers in docs/results.md are the JSON's, formatted.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+OURS = "acf,acf-euler,pcf,tsekf,cf,accmag,gyro"
+PEERS = "vqf,vqf-offline,imufusion,madgwick,mahony"
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def _memory_gib() -> str:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal"):
+                return f"{int(line.split()[1]) / 2**20:.1f} GiB"
+    except OSError:
+        pass
+    return "unknown"
+
+
+def _version(pkg: str) -> str:
+    try:
+        return metadata.version(pkg)
+    except metadata.PackageNotFoundError:
+        return "absent"
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> list[str]:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count()
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "unknown"
+    return [
+        f"- machine: {_cpu()}, {cores} cores available, {_memory_gib()} RAM, {platform.system()} "
+        f"{platform.release()}; load average at the start {load} (the machine was shared)",
+        f"- Python {platform.python_version()}, numpy {_version('numpy')}, scipy {_version('scipy')}, "
+        f"numba {_version('numba')}; peers: vqf {_version('vqf')}, imufusion {_version('imufusion')}, "
+        f"ahrs {_version('ahrs')}",
+        f"- acf-bridge commit {_git('rev-parse', '--short', 'HEAD')}"
+        + (" (with uncommitted changes)" if _git("status", "--porcelain", "--untracked-files=no") else ""),
+    ]
+
+
+def run(cmd: list[str]) -> float:
+    """Run one command (stdout to the log), return its wall-clock time."""
+    print("+", shlex.join(cmd), flush=True)
+    start = time.monotonic()
+    subprocess.run(cmd, cwd=ROOT, check=True, stdout=sys.stderr)
+    return time.monotonic() - start
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "broad")
+    parser.add_argument("--grid", type=Path, help="also search this parameter grid (the benchmark's TAGP)")
+    parser.add_argument("--estimators", default=f"{OURS},{PEERS}")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
+    parser.add_argument("--jobs", type=int, default=None)
+    args = parser.parse_args(argv)
+
+    from sitl.evaluation import report
+    from sitl.evaluation.peers import PEER_NAMES, available
+
+    names = [n for n in args.estimators.split(",") if n not in PEER_NAMES or available(n)]
+    missing = [n for n in args.estimators.split(",") if n not in names]
+    estimators = ",".join(names)
+    assets = args.out.parent / "results"
+    assets.mkdir(parents=True, exist_ok=True)
+    exe = [str(Path(sys.executable).parent / "acf-bridge")]
+    jobs = ["--jobs", str(args.jobs)] if args.jobs else []
+    started = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    header = machine()
+
+    def rel(p: Path) -> str:
+        try:
+            return str(p.resolve().relative_to(ROOT))
+        except ValueError:
+            return str(p)
+
+    commands: list[tuple[str, float]] = []
+    broad_cmd = [*exe, "evaluate", "broad", "--data", str(args.data), "--estimators", estimators,
+                 "--json", str(assets / "broad.json"), "--report", str(assets / "broad"), *jobs]
+    commands.append((shlex.join(broad_cmd).replace(str(args.data), rel(args.data)), run(broad_cmd)))
+    if args.grid:
+        grid_cmd = [*exe, "evaluate", "broad", "--data", str(args.data), "--estimators", estimators,
+                    "--grid", str(args.grid), "--json", str(assets / "broad_tagp.json"),
+                    "--report", str(assets / "broad_tagp"), *jobs]
+        commands.append((shlex.join(grid_cmd).replace(str(args.data), rel(args.data)), run(grid_cmd)))
+    thesis_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--json", str(assets / "thesis.json"),
+                  "--report", str(assets / "thesis"), *jobs]
+    commands.append((shlex.join(thesis_cmd), run(thesis_cmd)))
+    cond_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--rows", "rotary", "--rate", "30",
+                "--sensor-models", "thesis-mti", "--json", str(assets / "thesis_30hz_thesis_mti.json"),
+                "--report", str(assets / "thesis_30hz_thesis_mti"), *jobs]
+    commands.append((shlex.join(cond_cmd), run(cond_cmd)))
+
+    broad_doc = json.loads((assets / "broad.json").read_text())
+    thesis_doc = json.loads((assets / "thesis.json").read_text())
+    cond_doc = json.loads((assets / "thesis_30hz_thesis_mti.json").read_text())
+    n_trials = broad_doc["meta"]["n_trials"]
+
+    md: list[str] = [
+        "# Results",
+        "",
+        f"Generated by `scripts/make_results.py` on {started}; do not edit by hand, rerun the script.",
+        "",
+        "## Where and how",
+        "",
+        f"- data: BROAD (Laidig et al., Data 6(7), 2021, CC BY 4.0), the {n_trials} trials in `{rel(args.data)}` "
+        "of the benchmark's 39: the figures are indicative, not the benchmark's full score; the chapter-6 "
+        "experiments are simulated (`sitl.scenarios`, MTi-class noise and bias, truth as the reference)",
+        *header,
+        "- parameters: every estimator with its defaults (one set for all trials), unless a TAGP section follows"
+        + ("" if not missing else f"; not installed and left out: {', '.join(missing)}"),
+        "",
+        "Commands (wall-clock time on this machine):",
+        "",
+        *[f"    {c}    # {t:.0f} s" for c, t in commands],
+        "",
+        "Metric (BROAD): with `e = q ⊗ r⁻¹`, total error `2·acos(|e_w|)`, heading `2·atan(|e_z/e_w|)`, inclination "
+        "`2·acos(√(e_w² + e_z²))`, RMSE over the trial's movement samples with a reference; a group's figure is "
+        "the mean over its trials.",
+        "",
+        "## BROAD, default parameters",
+        "",
+        report.broad_markdown(broad_doc).strip(),
+        "",
+        "![BROAD groups](results/broad/broad_groups.png)",
+        "",
+    ]
+    if args.grid:
+        tagp = json.loads((assets / "broad_tagp.json").read_text())
+        md += [
+            f"## BROAD, best common parameters over the grid `{rel(args.grid)}` (TAGP)",
+            "",
+            "The parameter set with the lowest mean total RMSE over these trials, one set for all of them, per "
+            "estimator (ours and the peers alike). With only part of BROAD, the choice is tuned to these trials.",
+            "",
+            report.broad_markdown(tagp).strip().split("\n\ntotal RMSE per trial")[0],
+            "",
+            "Chosen parameters:",
+            "",
+            *[f"- `{est}`: " + ", ".join(f"{k} = {tagp['params'][est][k]}" for k in rows[0]["params"])
+              + f" (of {len(rows)} sets)"
+              for est, rows in tagp.get("grid", {}).items()],
+            "",
+        ]
+    md += [
+        "## The thesis's chapter-6 experiments (simulated, 100 Hz, ideal sensor dynamics)",
+        "",
+        "Errors are the estimate minus the truth in the body frame's ZYX Euler angles. The amplitude response is "
+        "a sine fit at the table's frequency; settling is to within 5 % of the step; the external-acceleration "
+        "rows run table 6.2's twenty tilt states each (per-row tables in `results/thesis.json` and in the "
+        "command's printed output).",
+        "",
+        report.thesis_markdown(thesis_doc).strip(),
+        "",
+        "![amplitude response](results/thesis/thesis_amplitude.png)",
+        "",
+        "## The rotary-table rows in the thesis's conditions (30 Hz, thesis-mti sensor dynamics)",
+        "",
+        "The simulated MTi gets the identified dynamics (3.1)–(3.3); estimators with a `sensor_models` parameter "
+        "are designed for the same preset, which also applies the rig correction D_AG (6.1) that the simulated "
+        "sensor does not have. Where a claim does not hold here, the test suite carries it as a strict xfail "
+        "with the measured number.",
+        "",
+        report.thesis_markdown(cond_doc).strip(),
+        "",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(md) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
