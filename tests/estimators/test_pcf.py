@@ -88,3 +88,54 @@ def test_declination_offsets_the_heading(name):
     plain = estimators.make(name).batch(gyr, acc, mag, 0.01)
     yaw_diff = (out.euler_rpy_rad[-1, 2] - plain.euler_rpy_rad[-1, 2] + np.pi) % (2 * np.pi) - np.pi
     assert yaw_diff == pytest.approx(decl, abs=1e-3)
+
+
+def _skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _expm_so3(v):
+    """Rodrigues: exp([v]×)."""
+    a = np.linalg.norm(v)
+    if a < 1e-12:
+        return np.eye(3) + _skew(v)
+    k = _skew(v / a)
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+def reference_pcf(gyr, acc, mag, dt, r0, kp, ki, windup, bias_max):
+    """(5.1) literally on rotation matrices: R̂ ← R̂ exp([Ω Δt]×), R̃ = R̂ᵀ R_y, ω_mes = vex(π_a(R̃)),
+    R̂ ← R̂ exp([k_P Δt ω_mes]×), b̂ ← b̂ − k_I Δt ω_mes. R_y has rows north, east, down in body components."""
+    rh, b = r0.copy(), np.zeros(3)
+    out = []
+    for k in range(len(gyr)):
+        rh = rh @ _expm_so3((gyr[k] - b) * dt)
+        g = -acc[k] / np.linalg.norm(acc[k])
+        m = mag[k] / np.linalg.norm(mag[k])
+        x = m - (m @ g) * g
+        x /= np.linalg.norm(x)
+        ry = np.vstack([x, np.cross(g, x), g])
+        rt = rh.T @ ry
+        pa = 0.5 * (rt - rt.T)
+        w_mes = np.array([pa[2, 1], pa[0, 2], pa[1, 0]])
+        rh = rh @ _expm_so3(min(kp * dt, 1.0) * w_mes)
+        if np.linalg.norm(w_mes) < windup:
+            b = np.clip(b - ki * dt * w_mes, -bias_max, bias_max)
+        out.append(rh)
+    return np.array(out)
+
+
+def test_quaternion_kernel_matches_the_rotation_matrix_form_of_51():
+    q = wavy_motion(1500, 0.01, seed=7)
+    gyr, acc, mag = imu_from_quats(q, 0.01)
+    rng = np.random.default_rng(8)
+    gyr = gyr + 0.02 + 0.01 * rng.standard_normal(gyr.shape)
+    acc = acc + 0.2 * rng.standard_normal(acc.shape)
+    q0 = R.quat_mul(q[0], R.quat_from_axis_angle([1, 2, 3], 1.0))
+    est = PCF(kp_1_s=2.0, ki_1_s2=0.3)
+    est.set_attitude(q0)
+    got = R.quat_to_matrix(est.batch(gyr[1:], acc[1:], mag[1:], 0.01).quat_wxyz)
+    p = est.params
+    want = reference_pcf(gyr[1:], acc[1:], mag[1:], 0.01, R.quat_to_matrix(q0), p.kp_1_s, p.ki_1_s2,
+                         p.bias_windup_rad, p.gyro_bias_max_rad_s)
+    assert np.max(np.abs(got - want)) < 1e-9
