@@ -143,16 +143,16 @@ def _imu_model(seed: int, rate_hz: float, n: int):
 
 
 def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, config: ClosedLoopConfig,
-        controller_params: ControllerParams | None = None, chain=None) -> Flight:
-    """Fly the plan: on the chain's attitude when ``chain`` is given (real time at ``config.speed``), else on
-    the true attitude (as fast as it computes)."""
+        controller_params: ControllerParams | None = None, chain=None, imu=None) -> Flight:
+    """Fly the plan: on the chain's attitude when ``chain`` is given (real time at ``config.speed``, the IMU
+    samples through ``imu``, see ``_imu_model``), else on the true attitude (as fast as it computes)."""
     dt = 1.0 / config.imu_rate_hz
     vehicle = Vehicle(vehicle_params)
     ctrl = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
     flight = Flight()
     q_sensor_from_body = rot.quat_conj(rot.MOUNTING_Z_UP)
     k_set, n_steps = 0, int(round(duration_s / dt))
-    model = _imu_model(config.seed, config.imu_rate_hz, n_steps) if chain is not None else None
+    model = imu
     wall0 = time.monotonic()
     stopped = False
     overruns = 0
@@ -233,8 +233,16 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
     for sp, s_c, s_t in zip(plan[1:], settle_chain, settle_truth):
         steps.append({"t_s": sp.t_s, "target_rpy_deg": list(sp.euler_rpy_deg), "settle_s": s_c, "truth_settle_s": s_t})
         if not s_c <= bound:
-            failures.append(f"step at {sp.t_s:g} s to {sp.euler_rpy_deg}: "
-                            + ("never settled" if math.isinf(s_c) else f"settled in {s_c:.2f} s") + f" (bound {bound:.2f} s)")
+            what = f"settled in {s_c:.2f} s"
+            if math.isinf(s_c):
+                after = (c.t_s >= sp.t_s) & (c.error_deg <= band)
+                what = "never settled"
+                if after.any():
+                    t_in = c.t_s[np.flatnonzero(after)[0]]
+                    out = np.flatnonzero((c.t_s > t_in) & (c.error_deg > band))
+                    if out.size:
+                        what = f"reached the ±{band:g}° band at {t_in:.2f} s, then left it at {c.t_s[out[0]]:.2f} s"
+            failures.append(f"step at {sp.t_s:g} s to {sp.euler_rpy_deg}: {what} (bound {bound:.2f} s)")
     hold = {"chain": 0.0, "truth": 0.0}
     for d in disturbances:
         w_c = (c.t_s >= d.start_s) & (c.t_s <= d.end_s + 0.5)
@@ -284,8 +292,9 @@ def run_closed_loop(config: ClosedLoopConfig, chain_factory, controller_params: 
         duration_s = duration_s or default_duration
     vehicle_params = vehicle_params or default_disturbances(config.short)
     truth = fly(plan, duration_s, vehicle_params, config, controller_params)
+    imu = _imu_model(config.seed, config.imu_rate_hz, int(round(duration_s * config.imu_rate_hz)))
     with chain_factory(config) as chain:
-        flown = fly(plan, duration_s, vehicle_params, config, controller_params, chain=chain)
+        flown = fly(plan, duration_s, vehicle_params, config, controller_params, chain=chain, imu=imu)
         chain.settle()
         controller = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
         return evaluate(plan, duration_s, vehicle_params, config, flown, truth, controller, chain)
