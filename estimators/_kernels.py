@@ -333,6 +333,24 @@ def accmag_euler(acc, mag, declination_rad, switch_pitch_rad, roll_ref, use_ref,
 
 
 @kernel
+def track_inclination(state, i_sin, i_ok, acc, mag, pitch, switch_pitch_rad, dt, tau_s):
+    """A running estimate of sin(field inclination) in ``state[i_sin]`` (``state[i_ok]`` 1 once set) for
+    (2.16): ``m̂·ĝ`` low-passed with time constant ``tau_s``, learnt only while |pitch| is below the switch
+    (where gravity alone is well conditioned), the first usable sample taken as is. Returns the estimate,
+    or NaN while there is none (then (2.16) falls back to the sample's own ``m̂·ĝ``)."""
+    an = vec3_ok(acc)
+    mn = vec3_ok(mag)
+    if an > 0.0 and mn > 0.0 and (abs(pitch) < switch_pitch_rad or state[i_ok] == 0.0):
+        s_meas = dot3(gravity_dir(acc, an), mag) / mn
+        if state[i_ok] == 0.0:
+            state[i_sin] = s_meas
+            state[i_ok] = 1.0
+        elif dt > 0.0 and math.isfinite(dt):
+            state[i_sin] += min(dt / tau_s, 1.0) * (s_meas - state[i_sin])
+    return state[i_sin] if state[i_ok] != 0.0 else math.nan
+
+
+@kernel
 def accmag_quat(acc, mag, declination_rad):
     """The attitude ``R_y`` of acc and mag as a quaternion, singularity-free (for the PCF's (5.1)).
 

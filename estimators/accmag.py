@@ -36,15 +36,8 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
     sin_incl = state[A_SINC] if state[A_SINC_OK] != 0.0 else math.nan
     roll, pitch, yaw, branch, ok_a, ok_m = K.accmag_euler(acc, mag, decl, switch, state[A_EUL],
                                                           state[K.S_INIT] != 0.0, sin_incl)
-    if ok_a and ok_m and (abs(pitch) < switch or state[A_SINC_OK] == 0.0):
-        # The field's inclination for (2.16), learnt where (2.11) is well conditioned: m̂·ĝ, low-passed.
-        an = K.vec3_ok(acc)
-        s_meas = K.dot3(K.gravity_dir(acc, an), mag) / K.vec3_ok(mag)
-        if state[A_SINC_OK] == 0.0:
-            state[A_SINC] = s_meas
-            state[A_SINC_OK] = 1.0
-        elif dt > 0.0 and math.isfinite(dt):
-            state[A_SINC] += min(dt / tau, 1.0) * (s_meas - state[A_SINC])
+    if ok_a:
+        K.track_inclination(state, A_SINC, A_SINC_OK, acc, mag, pitch, switch, dt, tau)
     state[A_ACC] = 1.0 if ok_a else 0.0
     state[A_MAG] = 1.0 if ok_m else 0.0
     if ok_a:

@@ -127,3 +127,14 @@ def test_accmag_estimator_sweeps_through_90_deg_pitch_without_a_roll_jump():
     out = AccMag().batch(np.zeros_like(acc), acc, mag, 0.01)
     assert np.max(R.quat_angle(out.quat_wxyz, q)) < 1e-8
     assert np.allclose(out.euler_rpy_rad[:, 0], 0.3, atol=1e-8)
+
+
+def test_accmag_estimator_learns_the_inclination_below_the_switch_only():
+    level = R.euler_to_quat(np.tile([0.1, 0.2, 0.3], (200, 1)))
+    steep = R.euler_to_quat(np.tile([0.1, np.radians(85.0), 0.3], (200, 1)))
+    _, acc, mag = imu_from_quats(np.vstack([level, steep]), 0.01)
+    acc[200:] += np.array([0.0, 0.3, 0.0])  # a biased accelerometer while steep must not teach it
+    est = AccMag(gimbal_switch_deg=80.0)
+    est.batch(np.zeros_like(acc), acc, mag, 0.01)
+    assert est.diagnostics()["field_inclination_rad"] == pytest.approx(np.radians(60.0), abs=1e-9)
+    assert est.diagnostics()["gimbal_branch"] == 1
