@@ -228,11 +228,11 @@ def _make_decoder(did: int, size: int):
     return name, fn
 
 
-_DECODERS: dict[tuple[int, int], tuple[str, Any] | None] = {}
+_DECODERS: dict[int, tuple[str, Any] | None] = {}  # key: data id << 8 | size
 
 
 def _decoder(did: int, size: int):
-    key = (did, size)
+    key = did << 8 | size
     try:
         return _DECODERS[key]
     except KeyError:
@@ -253,7 +253,7 @@ def iter_packets(data: bytes):
             log.debug("MTData2 packet 0x%04X claims %d bytes, %d remain: message truncated", did, size, n - off)
             yield Packet(did, "Truncated", bytes(data[off - 3 :]))
             return
-        dec = _DECODERS.get((did, size), 0)
+        dec = _DECODERS.get(did << 8 | size, 0)
         if dec == 0:
             dec = _decoder(did, size)
         if dec is None:
@@ -282,7 +282,7 @@ def decode(data: bytes) -> dict[str, Any]:
         if off + size > n:
             out["Truncated"] = bytes(data[off - 3 :])
             return out
-        dec = decoders.get((did, size), 0)
+        dec = decoders.get(did << 8 | size, 0)
         if dec == 0:
             dec = _decoder(did, size)
         if dec is None:
