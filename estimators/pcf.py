@@ -95,12 +95,13 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
             g_est = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))
             corr = K.scale3(K.cross3(g_meas, g_est), w_acc)
         acc_used = True
-    if mn > 0.0 and w_acc < 1.0:
-        # The heading's share that the accelerometer weight removed, from the field alone.
+    if mn > 0.0 and (w_acc < 1.0 or not acc_used):
+        # The heading's share that the accelerometer weight removed (all of it without an accelerometer),
+        # from the field and the estimated tilt.
         dpsi, ok = K.heading_error(q, m_unit, declination_rad)
         if ok:
             up = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))  # earth vertical in body components
-            k = (1.0 - w_acc) * math.sin(dpsi)
+            k = (1.0 - w_acc if acc_used else 1.0) * math.sin(dpsi)
             corr = (corr[0] + k * up[0], corr[1] + k * up[1], corr[2] + k * up[2])
             mag_used = True
     # (5.1) correction k_P Δt ω_mes (capped at the whole error), and the bias integrator.

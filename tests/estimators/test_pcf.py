@@ -139,3 +139,13 @@ def test_quaternion_kernel_matches_the_rotation_matrix_form_of_51():
     want = reference_pcf(gyr[1:], acc[1:], mag[1:], 0.01, R.quat_to_matrix(q0), p.kp_1_s, p.ki_1_s2,
                          p.bias_windup_rad, p.gyro_bias_max_rad_s)
     assert np.max(np.abs(got - want)) < 1e-9
+
+
+def test_without_an_accelerometer_the_field_still_corrects_the_heading():
+    gyr, acc, mag = static_imu(Q_TRUE, 800)
+    est = PCF()
+    est.batch(gyr[:1], acc[:1], mag[:1], 0.01)
+    est.set_attitude(R.quat_mul(R.quat_from_axis_angle([0, 0, 1], 0.5), Q_TRUE))  # heading off by 0.5 rad
+    out = est.batch(gyr[1:], np.full_like(acc[1:], np.nan), mag[1:], 0.01)
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.5
+    assert est.diagnostics()["acc_used"] is False and est.diagnostics()["mag_used"] is True
