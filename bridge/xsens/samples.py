@@ -57,8 +57,9 @@ class SampleBuilder:
         self.q_body_from_sensor = np.asarray(
             MOUNTING_Z_UP if q_body_from_sensor is None else q_body_from_sensor, dtype=float
         )
-        # sensor_to_body(v, q) is R(q)·v: the matrix once, then one small product per sample
-        self._r_body_from_sensor_t = np.ascontiguousarray(quat_to_matrix(self.q_body_from_sensor).T)
+        # sensor_to_body(v, q) is R(q)·v: the matrix once, then 27 multiply-adds per sample in plain Python
+        # (a numpy product on 3-vectors costs more in call overhead than the arithmetic)
+        self._r_rows = tuple(tuple(float(x) for x in row) for row in quat_to_matrix(self.q_body_from_sensor))
         self.rate_hz = rate_hz
         self.samples = 0
         self.gap_events = 0
@@ -141,7 +142,11 @@ class SampleBuilder:
             return None
         t_s = self._sample_time(packets.get("SampleTimeFine"), counter)
         mag = packets.get("MagneticField", _NAN3)
-        body = np.array((gyr, acc, mag), dtype=float) @ self._r_body_from_sensor_t
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
+        flat: list[float] = []
+        for x, y, z in (gyr, acc, mag):
+            flat += (r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z)
+        body = np.array(flat).reshape(3, 3)
         status = packets.get("StatusWord")
         if status is None:
             status = packets.get("StatusByte", 0)
