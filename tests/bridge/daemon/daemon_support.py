@@ -132,8 +132,8 @@ class DaemonProcess:
         self.log_path = tmp / f"{name}.log"
         self._log = open(self.log_path, "wb")
         full_env = dict(os.environ)
-        full_env.pop("NOTIFY_SOCKET", None)
-        full_env.pop("WATCHDOG_USEC", None)
+        for var in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "JOURNAL_STREAM", "INVOCATION_ID"):
+            full_env.pop(var, None)
         full_env.update(env or {})
         self.proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "run", *args], cwd=ROOT,
                                      stdout=self._log, stderr=subprocess.STDOUT, env=full_env)
@@ -217,9 +217,11 @@ class Bench:
         return ["--estimator", ESTIMATOR, "--device", str(self.link), "--baud", str(self.baud), "--sensor-rate", f"{self.rate_hz:g}",
                 "--mavlink", self.rx.url, "--state-file", str(self.state_file)]
 
-    def start_daemon(self, *args: str, base: bool = True, wait_connected: bool = True) -> DaemonProcess:
+    def start_daemon(self, *args: str, base: bool = True, wait_connected: bool = True,
+                     env: dict | None = None) -> DaemonProcess:
         since = time.monotonic()
-        d = DaemonProcess((self.base_args() if base else []) + list(args), self.tmp, name=f"daemon{len(self.daemons)}")
+        d = DaemonProcess((self.base_args() if base else []) + list(args), self.tmp, env=env,
+                          name=f"daemon{len(self.daemons)}")
         self.daemons.append(d)
         if wait_connected:
             m = self.rx.wait_for("STATUSTEXT", 60, cond=lambda m: "connected" in m.text, since=since)
