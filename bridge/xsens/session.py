@@ -335,10 +335,14 @@ class MtiSession:
     def configure_outputs(self, info: DeviceInfo) -> DeviceInfo:
         """Ask for the estimators' outputs at ``rate_hz`` (MTData2 devices) or their legacy equivalents."""
         if not info.legacy:
+            wanted = imu_outputs(self.rate_hz, self.magnetometer)
             try:
-                self.request(xm.SET_OUTPUT_CONFIGURATION,
-                             xm.encode_output_configuration(imu_outputs(self.rate_hz, self.magnetometer)))
+                ack = self.request(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(wanted))
                 self._legacy_format = None
+                if ack.data and xm.decode_output_configuration(ack.data) != wanted:
+                    # the device echoes what it applied: it may round a rate to one it can do
+                    log.warning("%s: asked for outputs %s, the device applied %s", self.port, wanted,
+                                xm.decode_output_configuration(ack.data))
                 return info
             except DeviceErrorReply as exc:
                 if exc.code != 0x04:

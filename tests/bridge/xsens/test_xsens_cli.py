@@ -119,3 +119,14 @@ def test_flush_recovers_frames_behind_a_lying_length_at_the_end_of_a_file():
     parser = codec.FrameParser()
     assert parser.feed(lying + frame) == []
     assert len(parser.flush()) == 1
+
+
+def test_info_on_a_legacy_device_prints_its_layout(tmp_path, capsys):
+    from sitl.emulator import DeviceProfile
+
+    link = str(tmp_path / "ttyLegacy")
+    with Emulator(_synthetic(), link, device=DeviceProfile.legacy_mti()):
+        code, out = _run(["info", "--port", link], capsys)
+    assert code == 0
+    assert "MTi-28A53G35" in out and "legacy MTi" in out
+    assert "output mode:  0x0802" in out and "Acceleration, RateOfTurn, MagneticField, StatusByte, PacketCounter" in out
