@@ -4,6 +4,12 @@
 The parser never trusts a length before the checksum has passed: a candidate whose checksum fails costs
 one byte (the preamble it started on) and the scan resumes right after it, so a frame hidden behind a lying
 length, a truncated frame or garbage is still found.
+
+The checksum is one byte, so a cut frame's header followed by the next frames' bytes passes it once in 256
+and would swallow them. Frames on the wire are back to back, so a candidate that passes but is not followed
+by a preamble, and that contains a complete valid frame, is taken for that accident and skipped (the cost:
+a real frame followed by garbage *and* containing a valid frame in its data would be lost; neither happens
+in an MTi stream).
 """
 from __future__ import annotations
 

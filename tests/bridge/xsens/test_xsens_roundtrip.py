@@ -117,3 +117,34 @@ def test_legacy_encode_then_decode_returns_the_same_fields(fmt, rnd):
     values = fmt.decode(data)
     assert fmt.encode(values) == data
     assert _same(fmt.decode(fmt.encode(values)), values)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=3000), st.lists(st.integers(1, 700), min_size=1, max_size=20))
+def test_parser_emits_only_frames_that_were_on_the_wire_with_a_valid_checksum(junk, cuts):
+    parser = codec.FrameParser(bid=None)
+    got, i, k = [], 0, 0
+    while i < len(junk):
+        step = cuts[k % len(cuts)]
+        got += parser.feed(junk[i : i + step])
+        i, k = i + step, k + 1
+    got += parser.flush()
+    for f in got:
+        raw = codec.encode_frame(f)
+        assert raw in junk and sum(raw[1:]) % 256 == 0
+    assert parser.pending == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=500).map(lambda b: b.replace(b"\xfa", b"\x00")), st.integers(0, 255),
+       st.binary(max_size=300), st.binary(max_size=500), st.integers(1, 64))
+def test_a_frame_behind_garbage_is_always_found(prefix, mid, data, suffix, chunk):
+    # the garbage before it has no preamble, so nothing can start there; the garbage after it may
+    frame = codec.encode(mid, data)
+    wire = prefix + frame + suffix
+    parser = codec.FrameParser()
+    got = []
+    for i in range(0, len(wire), chunk):
+        got += parser.feed(wire[i : i + chunk])
+    got += parser.flush()
+    assert got[:1] == [codec.Frame(mid, data)]
