@@ -129,7 +129,7 @@ def test_mavsdk_telemetry_receives_the_standalone_attitude(bench_factory):
         sdk.destroy()
 
 
-def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
+def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory, tmp_path):
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.mavlink_direct import MavlinkDirect
 
@@ -138,8 +138,19 @@ def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        # configured from a TOML file this time, flags over it (the outputs)
+        cfg = tmp_path / "bridge.toml"
+        cfg.write_text(f"""
+[device]
+mounting = "z-up"
+[mavlink]
+rate_hz = 50
+status_rate_hz = 2.0
+component_id = 191
+outputs = ["udpout:127.0.0.1:{port}"]
+""")
         t_start = time.monotonic()
-        b.start_daemon("--rate", "50", "--status-rate", "2", "--mavlink", f"udpout:127.0.0.1:{port}")
+        b.start_daemon("--config", str(cfg), "--mavlink", f"udpout:127.0.0.1:{port}")
         deadline = time.monotonic() + 20
         while not sdk.get_systems() and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -158,6 +169,8 @@ def test_mavsdk_mavlink_direct_decodes_attitude_and_acf_status(bench_factory):
         s = status[-1]
         assert s["samples_received"] >= 700 and s["samples_missing"] == 0
         assert s["observer_state"] in (1, 2) and len(s["gyro_bias"]) == 3
+        beat = b.rx.of_type("HEARTBEAT")[-1][1]
+        assert (beat.get_srcComponent(), beat.type) == (191, 18)  # the config file's component id
         # every sample counted (the next status after the stream ended)
         assert b.rx.wait_for("ACF_STATUS", 3.0, cond=lambda m: m.samples_received == 800) is not None
     finally:
