@@ -65,6 +65,8 @@ class DeviceProfile:
     firmware: tuple = (1, 8, 2, 47, 53476)  # major, minor, revision, build, svn
     legacy: bool = False  # an MTi / MTi-G of the thesis's generation: MTData 0x32, OutputMode/Settings
     max_rate_hz: float = 400.0
+    acc_range_m_s2: float = 160.0  # ±16 g: beyond, the value is clipped and StatusWord flags it
+    gyr_range_rad_s: float = math.radians(2000.0)
 
     @classmethod
     def legacy_mti(cls) -> "DeviceProfile":
@@ -600,11 +602,32 @@ class Emulator:
             self._stream_index = what[1] + 1
             self._stream_t_s += 1.0 / self.rate_hz
 
+    def _clip(self, acc, gyr) -> tuple[tuple, tuple, int]:
+        """Saturate at the device's ranges; the StatusWord clipping bits (8–10 acc, 11–13 gyr) say so."""
+        flags = 0
+        a_max, g_max = self.device.acc_range_m_s2, self.device.gyr_range_rad_s
+        acc_out, gyr_out = [], []
+        for k, v in enumerate(acc):
+            if abs(v) > a_max:
+                flags |= 1 << (8 + k)
+                v = math.copysign(a_max, v)
+            acc_out.append(v)
+        for k, v in enumerate(gyr):
+            if abs(v) > g_max:
+                flags |= 1 << (11 + k)
+                v = math.copysign(g_max, v)
+            gyr_out.append(v)
+        return tuple(acc_out), tuple(gyr_out), flags
+
     def _sample_packets(self, t_s: float, gyr, acc, mag, quat_ned=None) -> list[tuple[int, Any]]:
         ticks = (self._stf0 + int(round(t_s * TICKS_PER_S))) % STF_MODULUS
+        acc, gyr, clip_flags = self._clip(acc, gyr)
+        frame_index = self._counter  # packets configured at a lower rate go out on every n-th frame
         out = []
-        for did, _rate in self.outputs:
+        for did, rate in self.outputs:
             group = did & 0xFFF0
+            if rate != 0xFFFF and rate < self.rate_hz and frame_index % max(1, round(self.rate_hz / rate)):
+                continue
             if group == 0x1020:
                 out.append((did, self._counter & 0xFFFF))
             elif group == 0x1060:
@@ -612,7 +635,7 @@ class Emulator:
             elif group == 0x1070:
                 out.append((did, ticks // 10_000))
             elif group == 0xE020:
-                out.append((did, 0x3))  # self test passed, filter valid
+                out.append((did, 0x3 | clip_flags))  # self test passed, filter valid, clipping
             elif group == 0xE010:
                 out.append((did, 0x3))
             elif group in (0x4020, 0x4040):

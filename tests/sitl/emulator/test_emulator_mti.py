@@ -337,3 +337,20 @@ def test_emulate_command_fault_flags(tmp_path):
     dropped = kinds.count("dropped")
     assert 5 <= dropped <= 40 and len(counters) == 100 - dropped
     assert int((np.diff(counters) - 1).sum()) == dropped - (counters[0] - 43398)
+
+
+def test_slower_packets_come_on_every_nth_frame_and_saturation_sets_clipping(link):
+    rec = _recording(n=200)
+    rec.acc_m_s2[:, 2] = 200.0  # beyond ±16 g
+    outputs = [(0x1020, 0xFFFF), (0xE020, 0xFFFF), (0x4020, 100), (0x8020, 100), (0xC020, 25)]
+    with Emulator(rec, link, speed=2.0):
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
+        c.ask(xm.GO_TO_MEASUREMENT)
+        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 12)
+        c.close()
+    data = [mtdata2.decode(f.data) for f in c.frames if f.mid == xm.MTDATA2][:12]
+    with_mag = [d["PacketCounter"] % 4 for d in data if "MagneticField" in d]
+    assert len(with_mag) == 3 and len(set(with_mag)) == 1  # 25 Hz in a 100 Hz stream
+    assert all(d["Acceleration"][2] == 160.0 and d["StatusWord"] & (1 << 10) for d in data)
