@@ -157,14 +157,16 @@ def quat_to_euler(q):
     r22 = 1.0 - 2.0 * (x * x + y * y)
     r20 = 2.0 * (x * z - w * y)
     c = math.sqrt(r21 * r21 + r22 * r22)
-    roll = 0.0 if c < 1e-12 else math.atan2(r21, r22)
+    if c < 1e-12:
+        roll, cr, sr = 0.0, 1.0, 0.0
+    else:
+        roll, cr, sr = math.atan2(r21, r22), r22 / c, r21 / c
     pitch = math.atan2(-r20, c)
     # Yaw consistent with that roll (rotations.matrix_to_euler): exact rotation at ±90° too.
     r01 = 2.0 * (x * y - w * z)
     r02 = 2.0 * (x * z + w * y)
     r11 = 1.0 - 2.0 * (x * x + z * z)
     r12 = 2.0 * (y * z - w * x)
-    cr, sr = math.cos(roll), math.sin(roll)
     yaw = math.atan2(-(r01 * cr - r02 * sr), r11 * cr - r12 * sr)
     return (roll, pitch, yaw)
 
