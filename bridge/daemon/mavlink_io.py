@@ -48,6 +48,7 @@ class Endpoint:
         self._last_error_report_s = 0.0
         self._errors_since_report = 0
         self._last_error = ""
+        self._last_error_s = 0.0
 
     # --- life ------------------------------------------------------------------------------------------
     @property
@@ -102,6 +103,7 @@ class Endpoint:
     # --- errors ----------------------------------------------------------------------------------------
     def _report_failure(self, now_s: float, text: str) -> None:
         self._errors_since_report += 1
+        self._last_error_s = now_s
         self._last_error = text
         if not self._failing:
             self._failing = True
@@ -156,8 +158,8 @@ class Endpoint:
             return 0
         self.sent += 1
         if self._failing and self.kind == "udpout":
-            # a send that did not fail is no proof for UDP (ICMP arrives later); wait for a clean period
-            if time.monotonic() - self._last_error_report_s > 2 * RETRY_INTERVAL_S and self._errors_since_report == 0:
+            # a send that did not fail is no proof for UDP (the ICMP error comes later): wait for a clean period
+            if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:
                 self.note_success()
         return n or 0
 

@@ -36,9 +36,10 @@ def free_udp_port() -> int:
 class Receiver:
     """A ground station on a UDP port: records every message with its CLOCK_MONOTONIC receipt time."""
 
-    def __init__(self, key: bytes | None = None, system_id: int = 255, component_id: int = 190):
+    def __init__(self, key: bytes | None = None, system_id: int = 255, component_id: int = 190, port: int = 0):
         self.dialect = mavlink_defs.load()
-        self.sock = free_udp_socket()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.1)
         self.port = self.sock.getsockname()[1]
         self.url = f"udpout:127.0.0.1:{self.port}"
@@ -116,8 +117,15 @@ class Receiver:
         return out
 
     def wait_text(self, needle: str, timeout: float = 10.0) -> str | None:
-        m = self.wait_for("STATUSTEXT", timeout, cond=lambda m: needle.lower() in m.text.lower())
-        return None if m is None else m.text
+        """The first STATUSTEXT (chunks joined) containing ``needle``, waiting up to ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for text in self.texts():
+                if needle.lower() in text.lower():
+                    return text
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.02)
 
     def close(self) -> None:
         self._stop = True

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from daemon_support import ESTIMATOR, ROOT, Bench, free_udp_port, synthetic_recording
+from daemon_support import ESTIMATOR, ROOT, Bench, Receiver, free_udp_port, synthetic_recording
 
 
 @pytest.fixture
@@ -20,7 +20,7 @@ def made(tmp_path):
 
 
 def test_garbage_nan_gaps_and_an_unreachable_destination(made, tmp_path):
-    rec = synthetic_recording(900, 100.0)
+    rec = synthetic_recording(1200, 100.0)
     rec.gyr_rad_s[300] = np.nan  # one NaN sample in the stream
     b = Bench(tmp_path, rate_hz=100.0, recording=rec)
     made.append(b)
@@ -30,6 +30,11 @@ def test_garbage_nan_gaps_and_an_unreachable_destination(made, tmp_path):
     b.emu.corrupt(5)  # garbage on the line
     time.sleep(0.5)
     b.emu.drop(3)  # a gap in the packet counter
+    assert b.rx.wait_text("unreachable", 5) is not None
+    late = Receiver(port=dead_port)  # the ground station comes up: the link recovers by itself
+    b.extra_receivers.append(late)
+    assert b.rx.wait_text("reachable again", 12) is not None
+    assert late.wait_for("ATTITUDE_QUATERNION", 3) is not None
     b.wait_finished()
 
     texts = " | ".join(b.rx.texts())
@@ -41,8 +46,8 @@ def test_garbage_nan_gaps_and_an_unreachable_destination(made, tmp_path):
     quats = [m for _, m in b.rx.of_type("ATTITUDE_QUATERNION")]
     q = np.array([[m.q1, m.q2, m.q3, m.q4] for m in quats])
     assert np.isfinite(q).all()
-    # every sample that reached the daemon intact went out (900 written, 3 dropped, ≤ 5 corrupted)
-    assert 900 - 3 - 5 <= len(quats) <= 900 - 3
+    # every sample that reached the daemon intact went out (1200 written, 3 dropped, ≤ 5 corrupted)
+    assert 1200 - 3 - 5 <= len(quats) <= 1200 - 3
     status = b.rx.wait_for("ACF_STATUS", 3, cond=lambda m: m.samples_missing >= 3)
     assert status is not None and status.gap_events >= 1
     log = d.log()
