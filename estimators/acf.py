@@ -36,7 +36,13 @@ How the blocks are wired (Fig. 5.7 is not in the text; this is the reading of 5.
    is always in its small-error regime, ``Log`` never nears its ±π cut, and a body-frame gyro drift never turns
    into a rotating earth-frame error. Hence no singularity and no seam: it stays bounded through any
    orientation sequence (flips included).
-5. **The ±90° switch** (Fig. 4.4) belongs to the Euler chain (``acf-euler``); nothing here is singular there.
+5. **Large errors** (a 90° initial error, a saturated gyro, a long outage): the design above is linear in
+   the small error; when its tilt part (north, east) exceeds ``max_tilt_error_rad``, or its heading part
+   ``max_heading_error_rad``, the excess is taken at once (q_G moved onto the
+   observer's side by it), so the output is never further than that from the adaptive observer and recovers
+   in the PCF's time (seconds) rather than the compensator's slow poles' (tens of seconds with BROAD-tuned
+   corners). Not in the thesis; a robustness measure.
+6. **The ±90° switch** (Fig. 4.4) belongs to the Euler chain (``acf-euler``); nothing here is singular there.
    ``gimbal_branch`` reports ±1 while |pitch| is beyond ``switch_pitch_rad`` (where the Euler chain switches to
    (2.16)), 0 otherwise.
 
@@ -64,20 +70,49 @@ __all__ = ["ACF", "ACFParams", "observer_step"]
 
 @dataclass(frozen=True)
 class ACFParams(CFParams, PCF.Params):
-    """The PCF's parameters (same names and defaults as ``pcf``), the design's (as ``cf``), and the observer's."""
+    """The PCF's parameters (same names as ``pcf``), the design's (as ``cf``), and the observer's.
 
-    acc_norm_threshold: float = param(0.1, "δ of Suh's test (5.3): external acceleration is flagged while "
-                                           "|‖a‖²/g² − 1| > δ (dimensionless).", lo=0.0, hi=10.0)
-    observer_growth_1_s: float = param(100.0, "α₂ of (5.4): growth rate of the accelerometer noise ratio r per "
+    Defaults tuned on the twelve BROAD trials in ../shared/data/broad (one parameter set, mean total RMSE,
+    benchmarks/bench_broad.py); where they differ from the thesis or from ``pcf``'s defaults the field says so.
+    """
+
+    kp_1_s: float = param(0.5, "Proportional gain k_P of the PCF (5.1) in 1/s: the inverse time constant with "
+                               "which the adaptive observer follows the accelerometer and magnetometer (pcf: 1.0; "
+                               "0.5 tuned on BROAD).", lo=0.0, hi=1e4)
+    ki_1_s2: float = param(0.007, "Integral gain k_I of the PCF's gyro-bias integrator in 1/s² (0 disables it; "
+                                  "0.007 tuned on BROAD).", lo=0.0, hi=1e4)
+    highpass_corner_rad_s: float = param(0.05, "Corner of the high-pass G_H (4.2), rad/s (thesis 0.3; 0.05 tuned "
+                                               "on BROAD: the gyro carries more, the observer's attitude less).",
+                                         lo=0.001, hi=100.0)
+    lowpass_corner_mag_rad_s: float = param(0.1, "Corner of the heading low-pass G_LM (4.4), rad/s (thesis 2.513; "
+                                                 "0.1 from BROAD, whose field is disturbed in places: 0.04 scores "
+                                                 "0.1° better there but leaves the heading loop underdamped, "
+                                                 "ζ = 0.39). Keep the high-pass corner below 4× this (else the "
+                                                 "compensator is unstable and the design is refused).",
+                                            lo=0.001, hi=100.0)
+    acc_norm_threshold: float = param(0.5, "δ of Suh's test (5.3): external acceleration is flagged while "
+                                           "|‖a‖²/g² − 1| > δ (dimensionless; 0.5 ≈ ‖a‖ outside 0.71–1.22 g, tuned "
+                                           "on BROAD).", lo=0.0, hi=10.0)
+    observer_growth_1_s: float = param(150.0, "α₂ of (5.4): growth rate of the accelerometer noise ratio r per "
                                               "second per g of unexplained specific force, while flagged.",
                                        lo=0.0, hi=1e6)
     observer_decay_s: float = param(0.5, "Time constant of the decay of r towards nominal (α₁ = exp(−Δt/τ) in "
                                          "(5.4), (5.5)), s.", lo_open=True, lo=0.0, hi=1e3)
     gravity_m_s2: float = param(9.81, "Magnitude of gravity used by the observer (5.3), m/s².", lo=1.0, hi=20.0)
+    max_tilt_error_rad: float = param(0.1, "Largest tilt (earth north/east part of the rotation) by which the "
+                                            "output may lag the adaptive observer, rad: beyond it the excess is "
+                                            "taken at once (the linear design is for small errors; recovers from a "
+                                            "large error or a saturated gyro in the PCF's time).",
+                                      lo_open=True, lo=0.0, hi=math.pi)
+    max_heading_error_rad: float = param(1.0, "The same bound for the heading (earth down part), rad; larger than "
+                                              "the tilt's because magnetic disturbances pull the observer's heading "
+                                              "far (BROAD's magnet trials) and the slow heading filter should ride "
+                                              "them out.", lo_open=True, lo=0.0, hi=math.pi)
 
 
 # --- coefficient layout ---------------------------------------------------------------------------------
-C_KP, C_KI, C_BMAX, C_WINDUP, C_DECL, C_DELTA, C_GROW, C_DECAY, C_G, C_SWITCH, C_DTTOL, C_BANK = range(12)
+(C_KP, C_KI, C_BMAX, C_WINDUP, C_DECL, C_DELTA, C_GROW, C_DECAY, C_G, C_SWITCH, C_DTTOL, C_MAXERR, C_MAXHEAD,
+ C_BANK) = range(14)
 
 # --- state layout after the header ----------------------------------------------------------------------
 S_REINIT = K.S_HEADER          # restart the filters at the next step (a design parameter changed)
@@ -143,14 +178,22 @@ def error_form_reset(state, coeffs, s_qg, so, co, q):
 
 
 @kernel
-def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_tol):
-    """One sample of the compensated filter in error form (module docstring, 3 and 4); returns the output."""
+def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_tol, max_tilt, max_head):
+    """One sample of the compensated filter in error form (module docstring, 3–5); returns the output."""
     k, n = bank_size(coeffs, co)
     bank_ensure_dt(state, so, coeffs, co, dt, dt_rel_tol)
     qg = (state[s_qg], state[s_qg + 1], state[s_qg + 2], state[s_qg + 3])
     if gyr_ok:
         qg = K.quat_integrate(qg, w, dt)                                 # G: the bias-corrected gyro
     e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))                   # e = Log(q_A ⊗ q_G⁻¹), earth frame
+    nt = math.sqrt(e[0] * e[0] + e[1] * e[1])
+    nh = abs(e[2])
+    if nt > max_tilt or nh > max_head:
+        # Beyond the small-error regime: move q_G (and with it the output) by the excess at once.
+        kt = 1.0 - max_tilt / nt if nt > max_tilt else 0.0
+        kh = 1.0 - max_head / nh if nh > max_head else 0.0
+        qg = K.quat_normalize(K.quat_mul(K.quat_exp((kt * e[0], kt * e[1], kh * e[2])), qg))
+        e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))
     state[so + 1] = e[0]
     state[so + 2] = e[1]
     state[so + 3] = e[2]
@@ -203,7 +246,8 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, K.state_quat(state))
         ok = K.gyro_ok(gyr, dt)
         w = K.corrected_rates(state, gyr) if ok else (0.0, 0.0, 0.0)   # ω − b̂ with the PCF's b̂
-        q = error_form_step(state, coeffs, S_QG, S_BANK, C_BANK, q_low, w, ok, dt, coeffs[C_DTTOL])
+        q = error_form_step(state, coeffs, S_QG, S_BANK, C_BANK, q_low, w, ok, dt, coeffs[C_DTTOL],
+                            coeffs[C_MAXERR], coeffs[C_MAXHEAD])
         K.set_state_quat(state, q)
     state[S_REINIT] = 0.0
     K.write_output(state, out)
@@ -231,7 +275,7 @@ class ACF(DesignedEstimator):
         """The coefficients before the filter bank (layout C_KP … C_DTTOL, shared with acf-euler)."""
         return [p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad,
                 p.acc_norm_threshold, p.observer_growth_1_s, p.observer_decay_s, p.gravity_m_s2,
-                p.switch_pitch_rad, DT_REL_TOL]
+                p.switch_pitch_rad, DT_REL_TOL, p.max_tilt_error_rad, p.max_heading_error_rad]
 
     def _coefficients(self, p) -> np.ndarray:
         self._bank_cache = error_form_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,

@@ -25,18 +25,29 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from .acf import (C_BMAX, C_DECL, C_DTTOL, C_KI, C_KP, C_SWITCH, C_WINDUP, S_BRANCH, S_DIST, S_EXT,
+from .acf import (C_BMAX, C_DECL, C_DTTOL, C_MAXHEAD, C_KI, C_KP, C_SWITCH, C_WINDUP, S_BRANCH, S_DIST, S_EXT,
                   S_A1, S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
 from .cf import CH_BANK, CH_O, DesignedEstimator, chain_reinit, chain_reset, chain_step, euler_chain_bank
-from .design import design_from_params
+from .base import param
+from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S, design_from_params
 from .pcf import P_HEAD, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
 
-__all__ = ["ACFEuler"]
+__all__ = ["ACFEuler", "ACFEulerParams"]
 
-C_COSMIN = C_DTTOL + 1
-C_BANK = C_DTTOL + 2
+@dataclass(frozen=True)
+class ACFEulerParams(ACFParams):
+    """As ``acf``'s, but with the thesis's corner frequencies by default (this realisation reproduces it)."""
+
+    highpass_corner_rad_s: float = param(THESIS_HIGHPASS_CORNER_RAD_S, "Corner of the high-pass G_H (4.2), "
+                                         "rad/s (the thesis's).", lo=0.001, hi=100.0)
+    lowpass_corner_mag_rad_s: float = param(THESIS_LOWPASS_CORNER_RAD_S, "Corner of the heading low-pass G_LM "
+                                            "(4.4), rad/s (the thesis's).", lo=0.001, hi=100.0)
+
+
+C_COSMIN = C_MAXHEAD + 1
+C_BANK = C_MAXHEAD + 2
 S_CHAIN = S_PCF + PCF_STATE_SIZE
 
 
@@ -105,7 +116,7 @@ class ACFEuler(DesignedEstimator):
     """The ACF as the thesis's Euler-angle chain (to reproduce it); ``acf`` is the singularity-free default."""
 
     name = "acf-euler"
-    Params = ACFParams
+    Params = ACFEulerParams
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 

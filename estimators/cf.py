@@ -5,8 +5,8 @@ Per angle (roll and pitch on the attitude path, yaw on the heading path)::
     A  = the low-frequency angle: (2.10), (2.11) from gravity, (2.5) from the field, and near ±90° pitch
          (|θ| ≥ switch) the roll of (2.16) from gravity and field (Fig. 4.4's switch), on the branch nearest
          the filter's previous roll; unwrapped (roll and yaw) so that a linear filter never sees the ±180° seam
-    G  = the gyro-integrated angle: (2.17) corrected, integrated by (2.18), unwrapped; the Euler-rate
-         Jacobian is evaluated at the filter's previous *output* roll and pitch (the best attitude at hand; G's
+    G  = the gyro-integrated angle: (2.17) corrected, integrated by (2.18) (trapezoidal form), unwrapped; the
+         Euler-rate Jacobian is evaluated at the filter's previous *output* roll and pitch (the best attitude at hand; G's
          own drifting angles would mis-rotate the rates) and |cos θ| is floored (bounded tan θ and 1/cos θ)
     O' = C'·(G_L·A + G_H·G) = F_low·A + F_high·G        (4.1)–(4.7), (6.1); filters from estimators.design
 
@@ -84,8 +84,13 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     bank_ensure_dt(state, sb, coeffs, co, dt, dt_rel_tol)
     o_roll, o_pitch = state[so + CH_O], state[so + CH_O + 1]
     # (2.17), (2.18): G integrated with the Jacobian at the previous output, |cos θ| floored.
+    # (2.18) in its trapezoidal (Heun) form: the printed forward-Euler step leaves an O(ω²Δt) drift (0.16° in
+    # 40 s of ±40° motion at 100 Hz) that the high-pass removes only at its corner; the average of the rates
+    # at the start and at the predicted end of the interval is second order.
     r1 = K.euler_rates(w[0], w[1], w[2], o_roll, o_pitch, cos_pitch_min)
-    g = (state[so + CH_G] + r1[0] * dt, state[so + CH_G + 1] + r1[1] * dt, state[so + CH_G + 2] + r1[2] * dt)
+    r2 = K.euler_rates(w[0], w[1], w[2], o_roll + r1[0] * dt, o_pitch + r1[1] * dt, cos_pitch_min)
+    g = (state[so + CH_G] + 0.5 * (r1[0] + r2[0]) * dt, state[so + CH_G + 1] + 0.5 * (r1[1] + r2[1]) * dt,
+         state[so + CH_G + 2] + 0.5 * (r1[2] + r2[2]) * dt)
     # A unwrapped against its previous value; a missing A is replaced by the previous output.
     if ok_att:
         a_roll = unwrap_to(state[so + CH_A], a[0])

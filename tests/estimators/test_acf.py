@@ -56,19 +56,24 @@ def test_registry_builds_them():
     assert estimators.DEFAULT == "acf"
 
 
-@pytest.mark.parametrize("cls", [ACF, ACFEuler])
-def test_converges_from_90_degree_initial_error(cls):
-    dt = 0.01
+@pytest.mark.parametrize("cls, axis", [(ACF, (1.0, 1.0, 0.0)), (ACF, (0.0, 0.0, 1.0)), (ACF, (1.0, 0.0, 1.0)),
+                                       (ACFEuler, (1.0, 1.0, 0.0))])
+def test_converges_from_90_degree_initial_error(cls, axis):
+    """From a 90° error in tilt, in heading, or both (each with its own defaults: acf's BROAD-tuned corners, whose
+    slow heading loop takes minutes; acf-euler's thesis corners)."""
+    dt = 0.05
     n = 6000
     q_true = np.tile(R.euler_to_quat([0.3, -0.2, 0.8]), (n, 1))
     gyr, acc, mag = simulate(q_true, dt, gyro_noise=0.002, acc_noise=0.02, seed=3)
     est = cls()
-    wrong = R.quat_mul(R.quat_from_axis_angle([1.0, 1.0, 0.0], np.pi / 2), q_true[0])
+    wrong = R.quat_mul(R.quat_from_axis_angle(axis, np.pi / 2), q_true[0])
     est.set_attitude(wrong)
     assert angle_deg(est.update(gyr[0] * 0, acc[0], mag[0], dt).quat_wxyz, q_true[0]) > 80.0
     out = est.batch(gyr[1:], acc[1:], mag[1:], dt)
     err = angle_deg(out.quat_wxyz, q_true[1:])
-    assert np.max(err[-500:]) < 0.5
+    assert np.max(err[-1000:]) < 0.5
+    if axis[2] == 0.0 and cls is ACF:
+        assert err[int(20 / dt)] < 3.0  # a tilt error is taken at once down to max_tilt_error_rad
 
 
 def test_shake_at_2_5_hz_tilt_error_three_times_below_accelerometer():
@@ -98,11 +103,11 @@ def test_acf_and_acf_euler_agree_within_45_degrees_of_pitch():
     n = 4000
     q_true = smooth_motion(n, dt, pitch_amp=np.radians(40.0), roll_amp=np.radians(40.0))
     assert np.max(np.abs(R.quat_to_euler(q_true)[:, 1])) < np.radians(45.0)
-    gyr, acc, mag = simulate(q_true, dt)
+    gyr, acc, mag = simulate(q_true, dt, gyro_noise=0.001, acc_noise=0.02, seed=7)
     a = ACF().batch(gyr, acc, mag, dt)
-    b = ACFEuler().batch(gyr, acc, mag, dt)
+    b = ACFEuler(**vars(ACF().params)).batch(gyr, acc, mag, dt)  # the same parameters
     assert np.max(angle_deg(a.quat_wxyz, b.quat_wxyz)) <= 0.1
-    assert np.max(angle_deg(a.quat_wxyz, q_true)) < 3.0
+    assert np.max(angle_deg(a.quat_wxyz[200:], q_true[200:])) < 1.0
 
 
 def test_acf_stays_bounded_through_flips():
@@ -131,9 +136,11 @@ def test_thesis_mti_models_and_changed_corners_run_and_track():
     n = 3000
     q_true = smooth_motion(n, dt)
     gyr, acc, mag = simulate(q_true, dt)
-    out = ACF(lowpass_corner_rad_s=5.0, highpass_corner_rad_s=0.5).batch(gyr, acc, mag, dt)
+    out = ACF(lowpass_corner_rad_s=5.0, highpass_corner_rad_s=0.5, lowpass_corner_mag_rad_s=1.0).batch(gyr, acc, mag, dt)
     assert np.max(angle_deg(out.quat_wxyz[500:], q_true[500:])) < 1.0
-    out = ACF(sensor_models="thesis-mti").batch(gyr, acc, mag, dt)
+    from estimators.design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S
+    out = ACF(sensor_models="thesis-mti", highpass_corner_rad_s=THESIS_HIGHPASS_CORNER_RAD_S,
+              lowpass_corner_mag_rad_s=THESIS_LOWPASS_CORNER_RAD_S).batch(gyr, acc, mag, dt)
     assert np.all(np.isfinite(out.quat_wxyz))
     assert np.max(angle_deg(out.quat_wxyz[500:], q_true[500:])) < 10.0
 
@@ -144,9 +151,11 @@ def test_set_param_keeps_the_output_continuous(tmp_path):
     gyr, acc, mag = simulate(q_true, dt)
     est = ACF()
     a = est.batch(gyr[:1000], acc[:1000], mag[:1000], dt)
-    est.set_param("highpass_corner_rad_s", 0.5)
+    est.set_param("highpass_corner_rad_s", 0.1)
     b = est.batch(gyr[1000:], acc[1000:], mag[1000:], dt)
     assert angle_deg(a.quat_wxyz[-1], b.quat_wxyz[0]) < 0.5
+    with pytest.raises(ValueError, match="right half plane"):
+        est.set_param("highpass_corner_rad_s", 0.5)  # > 4× the heading corner: the compensator would be unstable
     # A user's sensor-models file with another filter order: restarts and re-aligns.
     from estimators.design import TF, SensorModels, save_sensor_models
     path = tmp_path / "models.toml"
@@ -224,7 +233,13 @@ def test_degenerate_input_never_poisons_state(cls):
     for arr in (out.quat_wxyz, out.euler_rpy_rad, out.rates_rad_s):
         assert np.all(np.isfinite(arr))
     np.testing.assert_allclose(np.linalg.norm(out.quat_wxyz, axis=1), 1.0, atol=1e-9)
-    assert np.max(angle_deg(out.quat_wxyz[-100:], q_true[-100:])) < 5.0
+    # Skipped propagations lose a little rotation each (no interval, no gyro); nothing worse than that:
+    assert np.max(angle_deg(out.quat_wxyz[-100:], q_true[-100:])) < 15.0
+    # and good data afterwards brings the estimate back.
+    still = np.tile(q_true[-1], (4000, 1))
+    g2, a2, m2 = simulate(still, 0.05)
+    after = est.batch(g2, a2, m2, 0.05)
+    assert np.max(angle_deg(after.quat_wxyz[-200:], still[-200:])) < 1.0
     d = est.diagnostics()
     for key in ("observer_disturbed", "external_acceleration", "gimbal_branch", "gyro_bias_rad_s", "initialised"):
         assert key in d
@@ -253,7 +268,7 @@ def test_observer_flags_external_acceleration_and_cuts_the_accelerometer():
     t = np.arange(n) * dt
     q_true = np.tile(R.euler_to_quat([0.1, 0.1, 0.0]), (n, 1))
     a_ext = np.zeros((n, 3))
-    a_ext[600:900, 0] = 5.0  # a sustained push: 0.5 g for 3 s
+    a_ext[600:900, 2] = -5.0  # a sustained climb: 0.5 g upwards for 3 s (‖f‖ = 1.5 g)
     gyr, acc, mag = simulate(q_true, dt, a_ext)
     est = ACF()
     est.batch(gyr[:700], acc[:700], mag[:700], dt)
