@@ -77,10 +77,12 @@ def integrate_rate(rate_rad_s: np.ndarray, dt_s: np.ndarray, start_rad: float) -
 # ---------------------------------------------------------------------------------------------- response
 
 def frequency_response(
-    ref: np.ndarray, out: np.ndarray, rate_hz: float, segment_s: float, min_coherence: float = 0.9
+    ref: np.ndarray, out: np.ndarray, rate_hz: float, segment_s: float, min_coherence: float = 0.9,
+    min_power: float = 1e-3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Welch H1 estimate of out/ref: (ω rad/s, H complex, coherence), only where the reference is excited and
-    the coherence is at least ``min_coherence``."""
+    """Welch H1 estimate of out/ref: (ω rad/s, H complex, coherence), only where the reference is excited (its
+    power at least ``min_power`` times its peak: weaker bins hold mostly the segments' window effects) and the
+    coherence is at least ``min_coherence``."""
     nperseg = int(min(len(ref), max(64, round(segment_s * rate_hz))))
     kw = dict(fs=rate_hz, nperseg=nperseg, detrend="linear", window="hann")
     f, p_rr = signal.welch(ref, **kw)
@@ -88,7 +90,7 @@ def frequency_response(
     _, coh = signal.coherence(ref, out, **kw)
     h = p_ro / np.where(p_rr > 0, p_rr, np.inf)
     # csd(x, y) = E[conj(X)·Y]: H = S_xy / S_xx is out/ref as wanted
-    keep = (f > 0) & (p_rr > 1e-3 * p_rr.max()) & (coh >= min_coherence)
+    keep = (f > 0) & (p_rr >= min_power * p_rr.max()) & (coh >= min_coherence)
     return 2 * np.pi * f[keep], h[keep], coh[keep]
 
 
@@ -183,6 +185,7 @@ def identify(
     reference_rad: np.ndarray | None = None,
     segment_s: float = 20.0,
     min_coherence: float = 0.9,
+    min_power: float = 1e-3,
 ) -> dict[str, PathResponse]:
     """Fit the chapter-3 models of the paths a single-axis sweep excites: {"acc"|"mag"|"gyro": PathResponse}."""
     from estimators import rotations
@@ -205,8 +208,9 @@ def identify(
     i = AXES.index(axis)
     ref = reference_rad if reference_rad is not None else _unwrap_nan(ref_all[:, i])
     good = np.isfinite(ref)
-    if good.sum() < 10 * segment_s * rate_hz / 20:
-        raise ValueError(f"{recording.name}: too few samples with a reference angle ({good.sum()})")
+    if good.sum() < 2 * segment_s * rate_hz:
+        raise ValueError(f"{recording.name}: {good.sum()} samples with a reference angle; Welch needs at least "
+                         f"two segments of {segment_s:g} s: record longer or lower --segment-s")
     if not good.all():  # interpolate short reference gaps: Welch needs a uniform series
         idx = np.arange(len(ref))
         ref = np.interp(idx, idx[good], ref[good])
@@ -224,7 +228,7 @@ def identify(
 
     results: dict[str, PathResponse] = {}
     for path, (model, angle) in sensor_angles.items():
-        w, h, coh = frequency_response(ref, angle, rate_hz, segment_s, min_coherence)
+        w, h, coh = frequency_response(ref, angle, rate_hz, segment_s, min_coherence, min_power)
         if w.size < 3:
             raise ValueError(
                 f"{recording.name}: the {path} path has {w.size} usable frequencies (coherence ≥ {min_coherence}); "

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Welch segment length, s (longer resolves lower frequencies; default 20)")
     parser.add_argument("--min-coherence", type=float, default=0.9,
                         help="use only frequencies with at least this coherence (default 0.9)")
+    parser.add_argument("--min-power", type=float, default=1e-3,
+                        help="use only frequencies where the reference's power is at least this fraction of its peak "
+                        "(default 1e-3; lower it for stepped sines whose high-frequency steps are short)")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write measured-vs-fit Bode plots here")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the measured responses and fits as JSON")
 
@@ -49,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--reference CSV gives one angle: say which with --axis roll|pitch|yaw")
         reference = identify.read_reference_csv(Path(args.reference), recording.t_s)
     results = identify.identify(recording, axis=args.axis, reference_rad=reference,
-                                segment_s=args.segment_s, min_coherence=args.min_coherence)
+                                segment_s=args.segment_s, min_coherence=args.min_coherence,
+                                min_power=args.min_power)
     base = design.load_sensor_models(args.base) if args.base else None
     models = identify.sensor_models(results, base=base, name=Path(args.out).stem)
     design.Design(models=models)  # the design must accept what we write (DC gains, stable compensators)

@@ -86,3 +86,14 @@ def test_identify_writes_a_file_the_design_accepts(tmp_path, monkeypatch, capsys
     assert models.mag.dcgain() == 1.0  # not excited by a roll sweep: left ideal
     assert main(["design", "--sensor-models", str(out), "--rate", "100"]) == 0
     assert (tmp_path / "identify_acc.png").stat().st_size > 10_000
+
+
+def test_identify_recovers_the_simulated_mti_from_a_scenario_sweep():
+    """End to end with sitl.scenarios: a yaw sweep of an MTi with the thesis's dynamics (3.1)–(3.3)."""
+    from sitl.loaders import load
+
+    rec = load("scenario:sweep?sensor_models=thesis-mti&imu=ideal&axis=z&amp_deg=5"
+               "&freqs_hz=0.05,0.1,0.2,0.5,1,2,3&cycles=6")
+    res = identify.identify(rec)
+    assert res["mag"].params["corner_rad_s"] == pytest.approx(W_MAG, rel=0.02)
+    assert res["gyro"].params["c_rad_s"] == pytest.approx(C_GYRO, rel=0.02)
