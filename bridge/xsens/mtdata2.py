@@ -351,11 +351,44 @@ def encode_value(did: int, value: Any) -> bytes:
     raise AssertionError(kind)
 
 
+def _fast_encoder(did: int):
+    """header + payload in one precompiled struct for float32/float64 vectors and integers, else None."""
+    spec = PACKETS.get(did & 0xFFF0)
+    if spec is None:
+        return None
+    _, kind, count = spec
+    if kind == "num" and did & 3 in (FLOAT32, FLOAT64):
+        code = "f" if did & 3 == FLOAT32 else "d"
+        pack = struct.Struct(f">HB{count}{code}").pack
+        size = count * (4 if code == "f" else 8)
+        if count == 1:
+            return lambda v: pack(did, size, v)
+        return lambda v: pack(did, size, *v)
+    if kind in ("u8", "u16", "u32"):
+        code, size = {"u8": ("B", 1), "u16": ("H", 2), "u32": ("I", 4)}[kind]
+        pack = struct.Struct(f">HB{code}").pack
+        return lambda v: pack(did, size, v)
+    return None
+
+
+_ENCODERS: dict[int, Any] = {}
+
+
 def encode_packets(packets: Iterable[tuple[int, Any]] | Iterable[Packet]) -> bytes:
     """MTData2 data from ``(data id, value)`` pairs (or ``Packet``s), in the order given."""
     out = bytearray()
+    encoders = _ENCODERS
     for item in packets:
         did, value = (item.data_id, item.value) if isinstance(item, Packet) else item
+        fast = encoders.get(did, 0)
+        if fast == 0:
+            fast = encoders[did] = _fast_encoder(did)
+        if fast is not None and not isinstance(value, (bytes, bytearray, memoryview)):
+            try:
+                out += fast(value)
+                continue
+            except (struct.error, TypeError):
+                pass  # wrong count or type: the general path says what is wrong
         payload = encode_value(did, value)
         if len(payload) > 255:
             raise ValueError(f"MTData2 packet 0x{did:04X} payload of {len(payload)} bytes exceeds 255")

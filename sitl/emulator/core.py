@@ -153,6 +153,8 @@ class Emulator:
         self._stall_until_s: float | None = None  # set while stalled
         self._stall_until_wall = 0.0
         self._loop_offset = 0.0  # recording time added per completed loop
+        self._t_rec: list[float] | None = None
+        self._rows: tuple[list, list, list] = ([], [], [])
         self._loops = 0
         self._raw_spans = (0, 0)  # raw replay: packet counts and SampleTimeFine ticks per loop
         self._last_raw_t = 0.0
@@ -574,18 +576,24 @@ class Emulator:
                 t_s += self._loop_offset
             return t_s, ("raw", frame, sample)
         t_s = self._stream_t_s
-        t_rec = rec.t_s - rec.t_s[0]
-        span = float(t_rec[-1]) + 1.0 / max(rec.rate_hz, 1e-9) if math.isfinite(rec.rate_hz) else float(t_rec[-1])
-        k = self._stream_index
-        if k >= len(t_rec) or (self._stream_t_s - self._loop_offset) > t_rec[-1] + 1e-9:
+        if self._t_rec is None:  # the recording as plain Python numbers, once (numpy scalars pack slowly)
+            self._t_rec = (np.asarray(rec.t_s, dtype=float) - float(rec.t_s[0])).tolist()
+            self._rows = (np.asarray(rec.gyr_rad_s, dtype=float).tolist(),
+                          np.asarray(rec.acc_m_s2, dtype=float).tolist(),
+                          np.asarray(rec.mag, dtype=float).tolist())
+        t_rec = self._t_rec
+        n = len(t_rec)
+        span = t_rec[-1] + 1.0 / max(rec.rate_hz, 1e-9) if math.isfinite(rec.rate_hz) else t_rec[-1]
+        if self._stream_index >= n or (t_s - self._loop_offset) > t_rec[-1] + 1e-9:
             if not self.loop:
                 return None, None
             self._loop_offset = self._loop_offset + span
             self._stream_index = 0
-        t_local = t_s - self._loop_offset
-        # the latest recording sample at or before this output time
-        idx = int(np.searchsorted(t_rec, t_local + 1e-9, side="right") - 1)
-        idx = max(idx, 0)
+        t_local = t_s - self._loop_offset + 1e-9
+        # the latest recording sample at or before this output time (playback moves forward: a short walk)
+        idx = max(self._stream_index - 1, 0)
+        while idx + 1 < n and t_rec[idx + 1] <= t_local:
+            idx += 1
         return t_s, ("sample", idx)
 
     def _raw_span(self) -> float:
@@ -681,8 +689,8 @@ class Emulator:
         idx = what[1]
         rec = self.recording
         quat = rec.ref_quat_wxyz[idx] if getattr(rec, "ref_quat_wxyz", None) is not None else None
-        return self._encode_sample(t_s, tuple(rec.gyr_rad_s[idx]), tuple(rec.acc_m_s2[idx]),
-                                   tuple(rec.mag[idx]), quat), idx
+        gyr, acc, mag = self._rows
+        return self._encode_sample(t_s, gyr[idx], acc[idx], mag[idx], quat), idx
 
     def _continue_raw(self, frame: bytes) -> bytes:
         """A recorded frame on a later loop: counter and SampleTimeFine moved on, so the stream stays
