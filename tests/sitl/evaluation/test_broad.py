@@ -130,3 +130,21 @@ def test_a_failing_estimator_is_reported_not_fatal(excerpt_dir, monkeypatch):
     assert math.isfinite(doc["trials"][trial]["acf"]["total_rmse_deg"])
     assert math.isnan(doc["trials"][trial]["pcf"]["total_rmse_deg"])
     assert doc["meta"]["failures"] == [f"pcf {{}} on {trial}: FloatingPointError: diverged"]
+
+
+def test_original_broad_layout_hdf5_and_mat_give_the_same_numbers(fixtures_dir, tmp_path):
+    """BROAD as published: data_hdf5/ and data_mat/ folders, trials.json one level up."""
+    name = "07_undisturbed_fast_rotation_B"
+    (tmp_path / "trials.json").write_text(json.dumps({
+        "groups": [{"name": "all_trials"}, {"name": "undisturbed"}, {"name": "fast"}],
+        "trials": {name: {"groups": ["all_trials", "undisturbed", "fast"]}},
+    }))
+    docs = []
+    for folder, suffix in (("data_hdf5", ".hdf5"), ("data_mat", ".mat")):
+        (tmp_path / folder).mkdir()
+        shutil.copy(fixtures_dir / "broad" / f"07_excerpt{suffix}", tmp_path / folder / f"{name}{suffix}")
+        docs.append(broad.evaluate(tmp_path / folder, ["acf"], jobs=1))
+    assert list(docs[0]["trials"]) == [name]
+    assert list(docs[0]["groups"]) == ["all_trials", "undisturbed", "fast"]
+    assert docs[0]["trials"] == docs[1]["trials"]
+    assert math.isfinite(docs[0]["trials"][name]["acf"]["total_rmse_deg"])
