@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     broad.add_argument("--trials", metavar="LIST", help="comma-separated subset of trial names")
     _common(broad, "acf")
     thesis = sub.add_parser("thesis", help="the chapter-6 experiments (tables 6.3-6.16) through each estimator")
-    thesis.add_argument("--rows", metavar="LIST", help="comma-separated subset of rows (default: all); see --list")
+    thesis.add_argument("--rows", metavar="LIST", help="comma-separated rows, key prefixes or groups: rotary (sine, dual-axis, steps), extacc "
+                        "(tables 6.3-6.16), sine, steps, shake/, ... (default: all; see --list)")
     thesis.add_argument("--list", action="store_true", help="list the rows and exit")
     thesis.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="sample rate of the simulated MTi (default 100; the thesis's ran at 30)")

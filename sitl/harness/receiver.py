@@ -87,6 +87,7 @@ class Receiver:
         self._lock = threading.Lock()
         self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
+        self._chunks: dict[int, tuple[float, int, str]] = {}
         self._stop = threading.Event()
         self.data = Received()
         self._thread = threading.Thread(target=self._loop, name="mavlink-receiver", daemon=True)
@@ -174,5 +175,19 @@ class Receiver:
             d.heartbeats.append((t_recv, msg.system_status, msg.type, msg.autopilot))
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
-            d.statustexts.append((t_recv, msg.severity, text.rstrip("\x00")))
-            log.info("daemon STATUSTEXT (severity %d): %s", msg.severity, text.rstrip("\x00"))
+            text = text.split("\x00", 1)[0]
+            text_id, chunk = getattr(msg, "id", 0), getattr(msg, "chunk_seq", 0)
+            # a text longer than 50 characters comes in chunks sharing an id (MAVLink 2 extension fields)
+            if text_id and chunk > 0 and self._chunks.get(text_id) is not None:
+                t0, severity, head = self._chunks[text_id]
+                self._chunks[text_id] = (t0, severity, head + text)
+            elif text_id:
+                self._chunks[text_id] = (t_recv, msg.severity, text)
+            if text_id and len(text) == 50:
+                return  # more chunks to come
+            if text_id:
+                t_recv, severity, text = self._chunks.pop(text_id)
+            else:
+                severity = msg.severity
+            d.statustexts.append((t_recv, severity, text))
+            log.info("daemon STATUSTEXT (severity %d): %s", severity, text)

@@ -44,3 +44,12 @@ def test_unreachable_scheduler_says_how_to_fix(monkeypatch):
     monkeypatch.setattr(runner, "CONNECT_TIMEOUT_S", 1.0)
     with pytest.raises(RuntimeError, match="dask scheduler"):
         run_tasks(_square, [1, 2], scheduler="tcp://127.0.0.1:9")
+
+
+def test_thesis_on_dask_equals_local(cluster):
+    from sitl.evaluation import thesis
+
+    rows = ["sine-y-1hz", "steps-y"]
+    local = thesis.evaluate(["acf"], rows=rows, jobs=1)
+    remote = thesis.evaluate(["acf"], rows=rows, scheduler=cluster.scheduler_address)
+    assert remote["rows"] == local["rows"]
