@@ -14,7 +14,8 @@ Per angle (roll and pitch on the attitude path, yaw on the heading path)::
 started at the first sample's steady state (output = A at start, no transient) and rediscretised when dt
 changes. There is no bias estimator here: G_H's double zero at s = 0 rejects the ramp a constant gyro bias
 puts into G. Without a valid field (6D), or for an invalid accelerometer sample, the missing A is replaced
-by the previous output: with ideal models ``F_low + F_high = 1`` so O' then follows the gyro alone.
+by the previous output moved by the sample's gyro increment: with ideal models ``F_low + F_high = 1`` so O'
+then follows the gyro alone.
 
 The chain (``chain_reset``, ``chain_step``) is shared with ``acf-euler``, which feeds it the adaptive
 observer's attitude as A instead of the raw sensor angles.
@@ -91,16 +92,19 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     r2 = K.euler_rates(w[0], w[1], w[2], o_roll + r1[0] * dt, o_pitch + r1[1] * dt, cos_pitch_min)
     g = (state[so + CH_G] + 0.5 * (r1[0] + r2[0]) * dt, state[so + CH_G + 1] + 0.5 * (r1[1] + r2[1]) * dt,
          state[so + CH_G + 2] + 0.5 * (r1[2] + r2[2]) * dt)
-    # A unwrapped against its previous value; a missing A is replaced by the previous output.
+    # A unwrapped against its previous value; a missing A is replaced by the previous output moved by this
+    # sample's gyro increment (then, with ideal models, the output follows the gyro exactly; the previous
+    # output alone would close a loop with a one-sample delay that rejects slow motion).
     if ok_att:
         a_roll = unwrap_to(state[so + CH_A], a[0])
         a_pitch = a[1]
     else:
-        a_roll, a_pitch = o_roll, o_pitch
+        a_roll = o_roll + g[0] - state[so + CH_G]
+        a_pitch = o_pitch + g[1] - state[so + CH_G + 1]
     if ok_head:
         a_yaw = unwrap_to(state[so + CH_A + 2], a[2])
     else:
-        a_yaw = state[so + CH_O + 2]
+        a_yaw = state[so + CH_O + 2] + g[2] - state[so + CH_G + 2]
     state[so + CH_A] = a_roll
     state[so + CH_A + 1] = a_pitch
     state[so + CH_A + 2] = a_yaw
@@ -160,14 +164,18 @@ class CFParams:
                                     hi=math.pi / 2)
     cos_pitch_min: float = param(0.02, "Floor of |cos θ| in the Euler-rate kinematics (2.17): bounds tan θ and "
                                  "1/cos θ near ±90° pitch.", lo=1e-4, hi=0.5)
+    inclination_tau_s: float = param(10.0, "Time constant in s of the running estimate of the field's inclination "
+                                           "that (2.16) uses (as accmag's).", lo=0.0, hi=1e6, lo_open=True)
 
 
 # coefficient layout
-C_DECL, C_SWITCH, C_COSMIN, C_DTTOL, C_BANK = 0, 1, 2, 3, 4
-# state layout after the header: reinit flag, gimbal branch, then the chain block
+C_DECL, C_SWITCH, C_COSMIN, C_DTTOL, C_TAU, C_BANK = 0, 1, 2, 3, 4, 5
+# state layout after the header: reinit flag, gimbal branch, inclination estimate, then the chain block
 S_REINIT = K.S_HEADER
 S_BRANCH = K.S_HEADER + 1
-S_CHAIN = K.S_HEADER + 2
+S_SINC = K.S_HEADER + 2        # running sin(field inclination) for (2.16) (K.track_inclination)
+S_SINC_OK = K.S_HEADER + 3
+S_CHAIN = K.S_HEADER + 4
 
 
 @kernel
@@ -180,8 +188,11 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         roll_ref = K.wrap_pi(state[so + CH_O])
     else:
         roll_ref = 0.0
+    sin_incl = state[S_SINC] if state[S_SINC_OK] != 0.0 else math.nan
     roll, pitch, yaw, branch, ok_acc, ok_mag = K.accmag_euler(acc, mag, coeffs[C_DECL], coeffs[C_SWITCH],
-                                                              roll_ref, state[K.S_INIT] != 0.0)
+                                                              roll_ref, state[K.S_INIT] != 0.0, sin_incl)
+    if ok_acc:
+        K.track_inclination(state, S_SINC, S_SINC_OK, acc, mag, pitch, coeffs[C_SWITCH], dt, coeffs[C_TAU])
     if state[K.S_INIT] == 0.0:
         if not ok_acc:
             K.write_output(state, out)
@@ -222,7 +233,8 @@ class CF(DesignedEstimator):
 
     def _coefficients(self, p) -> np.ndarray:
         self._bank_cache = self._bank(p)
-        return np.concatenate([[p.declination_rad, p.switch_pitch_rad, p.cos_pitch_min, DT_REL_TOL],
+        return np.concatenate([[p.declination_rad, p.switch_pitch_rad, p.cos_pitch_min, DT_REL_TOL,
+                                p.inclination_tau_s],
                                self._bank_cache.coeff_block()])
 
     def _state_size(self) -> int:
