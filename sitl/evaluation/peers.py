@@ -128,6 +128,10 @@ class Peer:
         if name not in known:
             raise ValueError(f"{self.name}: unknown parameter {name!r}; known: {', '.join(known)}")
         current = getattr(self.params, name)
+        if isinstance(current, bool) and isinstance(value, str):
+            if value.lower() not in ("true", "false", "1", "0", "yes", "no", "on", "off"):
+                raise ValueError(f"{self.name}.{name}: {value!r} is not a boolean (true/false)")
+            value = value.lower() in ("true", "1", "yes", "on")
         try:
             value = type(current)(value)
         except (TypeError, ValueError) as exc:
