@@ -55,8 +55,11 @@ def _pick_float_param(values: dict) -> tuple[str, float]:
     raise AssertionError("no positive parameter to tune")
 
 
-def test_list_read_set_and_persistence_across_restart(bench):
+def test_list_read_set_reset_and_persistence_across_restart(bench):
+    """QGroundControl's sequence, signing off: unsigned traffic both ways."""
     d = bench.start_daemon()
+    assert bench.rx.wait_for("ATTITUDE_QUATERNION", 5) is not None
+    assert not any(_signed_on_wire(m) for _, m in bench.rx.messages[-50:])
     values = _request_list(bench.rx)
     assert values, "no parameters listed"
     first = next(iter(values.values()))
@@ -82,24 +85,22 @@ def test_list_read_set_and_persistence_across_restart(bench):
     assert echo is not None and echo.param_value == pytest.approx(new, rel=1e-6)
     assert bench.rx.wait_text("rejected", 3) is not None
 
-    # the value survives a restart
+    # the reset command is acknowledged, an unknown command is answered as unsupported
+    dl = bench.rx.dialect
+    since = time.monotonic()
+    bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_ACF_RESET_ESTIMATOR, 0, 0, 0, 0, 0, 0, 0, 0))
+    ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == dl.MAV_CMD_ACF_RESET_ESTIMATOR, since=since)
+    assert ack is not None and ack.result == dl.MAV_RESULT_ACCEPTED
+    assert bench.rx.wait_text("estimator reset", 3) is not None
+    bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
+    ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == dl.MAV_CMD_DO_SET_SERVO, since=since)
+    assert ack is not None and ack.result == dl.MAV_RESULT_UNSUPPORTED
+
+    # the value survives a restart (and the reset: parameters are kept)
     assert d.terminate() == 0
     bench.start_daemon()
     back = _read(bench.rx, pid)
     assert back is not None and back.param_value == pytest.approx(new, rel=1e-6)
-
-
-def test_reset_command_is_acknowledged(bench):
-    bench.start_daemon()
-    d = bench.rx.dialect
-    since = time.monotonic()
-    bench.rx.send(d.MAVLink_command_long_message(SYS, COMP, d.MAV_CMD_ACF_RESET_ESTIMATOR, 0, 0, 0, 0, 0, 0, 0, 0))
-    ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == d.MAV_CMD_ACF_RESET_ESTIMATOR, since=since)
-    assert ack is not None and ack.result == d.MAV_RESULT_ACCEPTED
-    assert bench.rx.wait_text("estimator reset", 3) is not None
-    bench.rx.send(d.MAVLink_command_long_message(SYS, COMP, d.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
-    ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == d.MAV_CMD_DO_SET_SERVO, since=since)
-    assert ack is not None and ack.result == d.MAV_RESULT_UNSUPPORTED
 
 
 def test_signing_on_signs_everything_and_ignores_unsigned_param_set(bench, tmp_path):
@@ -124,14 +125,4 @@ def test_signing_on_signs_everything_and_ignores_unsigned_param_set(bench, tmp_p
     assert status is not None
     # signed with the key: accepted
     echo = _set(signed_rx, pid, old * 0.5)
-    assert echo is not None and echo.param_value == pytest.approx(old * 0.5, rel=1e-6)
-
-
-def test_signing_off_sends_unsigned_and_accepts_unsigned_param_set(bench):
-    bench.start_daemon()
-    assert bench.rx.wait_for("ATTITUDE_QUATERNION", 5) is not None
-    assert not any(_signed_on_wire(m) for _, m in bench.rx.messages[-50:])
-    values = _request_list(bench.rx)
-    pid, old = _pick_float_param(values)
-    echo = _set(bench.rx, pid, old * 0.5)
     assert echo is not None and echo.param_value == pytest.approx(old * 0.5, rel=1e-6)

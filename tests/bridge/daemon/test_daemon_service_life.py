@@ -18,7 +18,29 @@ def bench(tmp_path):
     b.close()
 
 
-def test_ready_watchdog_only_while_samples_flow_and_stopping(bench, tmp_path):
+def _read_serial(master: int, seconds: float) -> dict[str, int]:
+    from pymavlink.dialects.v20 import common
+
+    mav = common.MAVLink(None)
+    mav.robust_parsing = True
+    seen: dict[str, int] = {}
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            data = os.read(master, 4096)
+        except BlockingIOError:
+            time.sleep(0.02)
+            continue
+        for m in mav.parse_buffer(data) or []:
+            seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
+    return seen
+
+
+def test_sd_notify_and_a_serial_telem_link_beside_udp(bench, tmp_path):
+    """READY, WATCHDOG only while samples flow, STOPPING; and MAVLink on a serial TELEM port and UDP at once."""
+    master, slave = os.openpty()  # the autopilot's end of a TELEM cable
+    tty.setraw(slave)
+    os.set_blocking(master, False)
     path = str(tmp_path / "notify.sock")
     manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     manager.bind(path)
@@ -34,8 +56,14 @@ def test_ready_watchdog_only_while_samples_flow_and_stopping(bench, tmp_path):
                 pass
 
     try:
-        d = bench.start_daemon(env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "600000"})
+        d = bench.start_daemon("--rate", "20", "--mavlink", f"{os.ttyname(slave)},921600",
+                               env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "600000"})
         assert bench.rx.wait_for("ATTITUDE_QUATERNION", 10) is not None
+        t_serial = time.monotonic()
+        seen = _read_serial(master, 2.0)
+        assert seen.get("ATTITUDE_QUATERNION", 0) >= 30 and seen.get("ATTITUDE", 0) >= 30
+        assert seen.get("HEARTBEAT", 0) >= 1
+        assert len(bench.rx.of_type("ATTITUDE", since=t_serial)) >= 30  # the UDP ground station meanwhile
         drain(1.5)
         assert any(m.startswith("READY=1") for _, m in got)
         flowing = [t for t, m in got if m == "WATCHDOG=1"]
@@ -53,34 +81,5 @@ def test_ready_watchdog_only_while_samples_flow_and_stopping(bench, tmp_path):
         assert any(m.startswith("STOPPING=1") for _, m in got)
     finally:
         manager.close()
-
-
-def test_serial_telem_link_and_udp_at_once(bench):
-    from pymavlink.dialects.v20 import common
-
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    telem = os.ttyname(slave)
-    try:
-        bench.start_daemon("--rate", "20", "--mavlink", f"{telem},921600")
-        assert bench.rx.wait_for("ATTITUDE_QUATERNION", 10) is not None
-        mav = common.MAVLink(None)
-        mav.robust_parsing = True
-        seen: dict[str, int] = {}
-        end = time.monotonic() + 3
-        os.set_blocking(master, False)
-        while time.monotonic() < end:
-            try:
-                data = os.read(master, 4096)
-            except BlockingIOError:
-                time.sleep(0.02)
-                continue
-            for m in mav.parse_buffer(data) or []:
-                seen[m.get_type()] = seen.get(m.get_type(), 0) + 1
-        assert seen.get("ATTITUDE_QUATERNION", 0) >= 40 and seen.get("ATTITUDE", 0) >= 40
-        assert seen.get("HEARTBEAT", 0) >= 2
-        # the UDP ground station got the same stream meanwhile
-        assert len(bench.rx.of_type("ATTITUDE", since=end - 3)) >= 40
-    finally:
         os.close(master)
         os.close(slave)
