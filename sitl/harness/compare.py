@@ -333,4 +333,5 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
                     failures.append(f"{what} {value:.2f}° exceeds {bound:g}°")
 
     details["thresholds"] = asdict(th)
+    details["warmup_s"] = warmup_s
     return Comparison(counts, float(rate), latency, err, lost, not failures, failures, details, series)

@@ -22,23 +22,35 @@ def _fmt(value, unit: str = "", digits: int = 2) -> str:
 
 def replay_table(name: str, cmp, *, speed: float, rate_hz: float) -> str:
     err = cmp.attitude_error_deg
+    th = cmp.details.get("thresholds", {})
+    chain = cmp.details.get("chain", "emulated MTi → acf-bridge run → MAVLink/UDP → receiver")
     lines = [
-        f"acf-bridge sitl: {name}  (speed ×{speed:g}, requested {rate_hz:g} Hz)",
+        f"acf-bridge sitl: {name}  (speed ×{speed:g}, ATTITUDE requested at {rate_hz:g} Hz)",
+        f"  chain: {chain}",
         "",
         "  messages received",
     ]
     for kind, count in cmp.messages.items():
         lines.append(f"    {kind:<24}{count:>8}")
+    rows = [
+        ("rate (ATTITUDE_QUATERNION)", _fmt(cmp.rate_hz, " Hz", 1), f"±{th.get('rate_tolerance', 0.1):.0%}"),
+        ("latency p50 / p99", f"{_fmt(cmp.latency_ms['p50'], ' ms')} / {_fmt(cmp.latency_ms['p99'], ' ms')}",
+         f"p99 ≤ {th.get('latency_p99_ms', 50):g} ms"),
+        ("roll/pitch error RMSE / max", f"{_fmt(err['rmse']['roll_pitch'], '°')} / {_fmt(err['max']['roll_pitch'], '°')}",
+         f"≤ {th.get('tilt_rmse_deg', 3):g}° / {th.get('tilt_max_deg', 10):g}°"),
+        ("heading error RMSE / max", f"{_fmt(err['rmse']['heading'], '°')} / {_fmt(err['max']['heading'], '°')}",
+         f"≤ {th.get('heading_rmse_deg', 10):g}° / {th.get('heading_max_deg', 30):g}°"),
+        ("lost samples", f"{cmp.lost_samples} of {cmp.details.get('window_samples', '?')}",
+         f"≤ {th.get('lost_fraction', 0.01):.0%}"),
+        ("longest silence", _fmt(cmp.details.get("max_gap_s"), " s", 3), f"≤ {th.get('max_gap_s', 0.5):g} s"),
+    ]
+    lines.append("")
+    lines.append(f"  {'figure':<30}{'measured':<22}pass if")
+    lines += [f"  {what:<30}{value:<22}{bound}" for what, value, bound in rows]
     lines += [
-        "",
-        f"  {'rate (ATTITUDE_QUATERNION)':<34}{_fmt(cmp.rate_hz, ' Hz', 1)}",
-        f"  {'latency p50 / p99':<34}{_fmt(cmp.latency_ms['p50'], ' ms')} / {_fmt(cmp.latency_ms['p99'], ' ms')}",
-        f"  {'roll/pitch error RMSE / max':<34}{_fmt(err['rmse']['roll_pitch'], '°')} / {_fmt(err['max']['roll_pitch'], '°')}",
-        f"  {'heading error RMSE / max':<34}{_fmt(err['rmse']['heading'], '°')} / {_fmt(err['max']['heading'], '°')}",
-        f"  {'heading offset removed':<34}{_fmt(cmp.details.get('heading_offset_deg'), '°', 1)}",
-        f"  {'lost samples':<34}{cmp.lost_samples} of {cmp.details.get('window_samples', '?')}",
-        f"  {'lost datagrams (MAVLink seq)':<34}{cmp.details.get('lost_datagrams', 0)}",
-        f"  {'longest silence':<34}{_fmt(cmp.details.get('max_gap_s'), ' s', 3)}",
+        f"  {'heading offset removed':<30}{_fmt(cmp.details.get('heading_offset_deg'), '°', 1)}",
+        f"  {'lost datagrams (MAVLink seq)':<30}{cmp.details.get('lost_datagrams', 0)}",
+        f"  {'compared messages':<30}{cmp.details.get('compared_messages', 0)} (after {cmp.details.get('warmup_s', 0):g} s of start-up)",
     ]
     events = cmp.details.get("events") or []
     if events:

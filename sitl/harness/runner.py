@@ -156,6 +156,10 @@ class Chain:
     def feed(self, t_s: float, gyr_rad_s, acc_m_s2, mag) -> None:
         self.emulator.feed(t_s, gyr_rad_s, acc_m_s2, mag)
 
+    def describe(self) -> str:
+        return (f"emulated MTi at {self.sensor_rate_hz:g} Hz on a pty → acf-bridge run (pid {self.daemon.proc.pid}) "
+                f"→ MAVLink to udp 127.0.0.1:{self.receiver.port}")
+
     def stop_daemon(self) -> None:
         """Kill the daemon (SIGKILL: a crash, no goodbye), for the fault tests."""
         log.warning("fault injection: stopping the daemon")
@@ -202,8 +206,8 @@ class Chain:
         if self.daemon_stopped_at is not None:
             rows.append((self.daemon_stopped_at, "harness: daemon killed (fault injection)"))
         rows.sort(key=lambda r: r[0])
-        out = [f"{t - t0:+7.2f} s  {text}" for t, text in rows
-               if not text.startswith("emulator: power_up") and text != "emulator: measurement"]
+        quiet = ("emulator: power_up", "emulator: measurement", "emulator: config", "emulator: finished")
+        out = [f"{t - t0:+7.2f} s  {text}" for t, text in rows if not text.startswith(quiet)]
         out += [f"emulator: {n} frames {kind}" for kind, n in counts.items()]
         return out
 
@@ -228,6 +232,7 @@ def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s
         result = compare(recording, chain.write_log(), chain.received(), rate_hz=rate_hz, speed=speed,
                          warmup_s=warmup_s, thresholds=thresholds, stream_start_s=chain.stream_start_s())
         result.details["events"] = chain.events()
+        result.details["chain"] = chain.describe()
     if chain._exit_code not in (None, 0) and chain.daemon_stopped_at is None:
         result.details["events"].append(f"daemon exited with code {chain._exit_code}")
         result.failures.append(f"the daemon exited with code {chain._exit_code}; its log ends:\n"
