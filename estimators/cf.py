@@ -95,14 +95,17 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     # A unwrapped against its previous value; a missing A is replaced by the previous output moved by this
     # sample's gyro increment (then, with ideal models, the output follows the gyro exactly; the previous
     # output alone would close a loop with a one-sample delay that rejects slow motion).
+    # Roll and yaw are unwrapped against the previous *output* (not the previous A): near ±90° pitch the
+    # individual angles of A are ill-conditioned and jump, and unwrapping A against itself would let it slip
+    # by 2π against the filter's state; against O' it stays within π of the estimate.
     if ok_att:
-        a_roll = unwrap_to(state[so + CH_A], a[0])
+        a_roll = unwrap_to(o_roll, a[0])
         a_pitch = a[1]
     else:
         a_roll = o_roll + g[0] - state[so + CH_G]
         a_pitch = o_pitch + g[1] - state[so + CH_G + 1]
     if ok_head:
-        a_yaw = unwrap_to(state[so + CH_A + 2], a[2])
+        a_yaw = unwrap_to(state[so + CH_O + 2], a[2])
     else:
         a_yaw = state[so + CH_O + 2] + g[2] - state[so + CH_G + 2]
     state[so + CH_A] = a_roll

@@ -1,0 +1,116 @@
+"""Throughput and latency of every estimator (issue 2, Speed): prints figures, asserts nothing.
+
+    .venv/bin/python benchmarks/bench_estimators.py [--samples N] [--calls N] [--cpu K]
+
+- batch throughput (samples/s) of ``Estimator.batch`` on one core (the process is pinned to one CPU), best
+  of a few repetitions, wall clock and process CPU time (on a shared machine CPU time is the steadier figure);
+- the same for ``vqf.VQF(...).updateBatch`` (9D) measured in the same run, and each estimator's ratio to it;
+- a streaming ``update()`` from Python: the median µs per call.
+
+Data: the first BROAD trial in ../shared/data/broad tiled to N samples if present, else a synthetic motion.
+Targets (issue 2): ACF batch ≥ 1,000,000 samples/s and ≥ VQF's; ``update`` ≤ 10 µs median.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import estimators  # noqa: E402
+from estimators import rotations as R  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "broad"
+
+
+def load_data(n: int):
+    paths = sorted(SHARED.glob("*.npz")) if SHARED.is_dir() else []
+    if paths:
+        with np.load(paths[0]) as f:
+            gyr, acc, mag = f["imu_gyr"], f["imu_acc"], f["imu_mag"]
+            dt = 1.0 / float(f["sampling_rate"])
+        src = f"BROAD {paths[0].name}"
+    else:
+        t = np.arange(n) * 0.01
+        q = R.euler_to_quat(np.stack([0.5 * np.sin(0.6 * t), 0.4 * np.sin(0.45 * t), 0.3 * t], 1))
+        dq = R.quat_mul(R.quat_conj(q[:-1]), q[1:])
+        gyr = np.vstack([np.zeros((1, 3)), R.quat_log(dq) / 0.01])
+        acc = R.quat_rotate(R.quat_conj(q), np.array([0.0, 0.0, -9.81]))
+        mag = R.quat_rotate(R.quat_conj(q), np.broadcast_to([20.0, 0.0, 45.0], (n, 3)))
+        dt = 0.01
+        src = "synthetic motion (../shared absent)"
+    reps = int(np.ceil(n / gyr.shape[0]))
+    m = R.MOUNTING_Z_UP if paths else R.IDENTITY
+    tile = lambda a: np.ascontiguousarray(np.tile(R.sensor_to_body(a, m), (reps, 1))[:n])
+    return tile(gyr), tile(acc), tile(mag), dt, src
+
+
+def best_of(fn, repeats=3):
+    walls, cpus = [], []
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    return min(walls), min(cpus)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=1_000_000)
+    ap.add_argument("--calls", type=int, default=20_000)
+    ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first allowed)")
+    args = ap.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {cpu})
+        print(f"pinned to CPU {cpu}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    gyr, acc, mag, dt, src = load_data(args.samples)
+    n = gyr.shape[0]
+    print(f"data: {src}, {n} samples at {1 / dt:.1f} Hz\n")
+
+    results = {}
+    try:
+        import vqf
+        def run_vqf():
+            vqf.VQF(dt).updateBatch(gyr, acc, mag)
+        run_vqf()
+        results["vqf (updateBatch, 9D)"] = best_of(run_vqf)
+    except ImportError:
+        print("vqf not installed (pip install vqf): no peer figure")
+    for name in estimators.NAMES:
+        est = estimators.make(name)
+        est.batch(gyr[:100], acc[:100], mag[:100], dt)  # compile (or load the cache) outside the timing
+
+        def run(name=name):
+            estimators.make(name).batch(gyr, acc, mag, dt)
+        results[name] = best_of(run)
+
+    vqf_key = "vqf (updateBatch, 9D)"
+    print(f"{'batch':28s} {'samples/s (wall)':>18s} {'samples/s (CPU)':>17s} {'÷ vqf (CPU)':>12s}")
+    for name, (wall, cpu) in results.items():
+        ratio = (results[vqf_key][1] / cpu) if vqf_key in results else float("nan")
+        print(f"{name:28s} {n / wall:18,.0f} {n / cpu:17,.0f} {ratio:12.2f}")
+
+    print(f"\n{'streaming update()':28s} {'median µs':>10s} {'p99 µs':>9s}")
+    m = min(args.calls, n)
+    for name in estimators.NAMES:
+        est = estimators.make(name)
+        est.update(gyr[0], acc[0], mag[0], dt)
+        times = np.empty(m)
+        for i in range(m):
+            t0 = time.perf_counter_ns()
+            est.update(gyr[i], acc[i], mag[i], dt)
+            times[i] = time.perf_counter_ns() - t0
+        print(f"{name:28s} {np.median(times) / 1e3:10.2f} {np.percentile(times, 99) / 1e3:9.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
