@@ -584,11 +584,17 @@ class Emulator:
         t_rec = self._t_rec
         n = len(t_rec)
         span = t_rec[-1] + 1.0 / max(rec.rate_hz, 1e-9) if math.isfinite(rec.rate_hz) else t_rec[-1]
-        if self._stream_index >= n or (t_s - self._loop_offset) > t_rec[-1] + 1e-9:
+        step = self._decimation()
+        if self._stream_index >= n or (not step and (t_s - self._loop_offset) > t_rec[-1] + 1e-9):
             if not self.loop:
                 return None, None
             self._loop_offset = self._loop_offset + span
             self._stream_index = 0
+        if step:
+            # the output rate is the recording's (or a whole fraction of it): every step-th sample, at its
+            # own recorded time, so that each is written once and a gap in the recording stays a gap
+            idx = self._stream_index
+            return t_rec[idx] + self._loop_offset, ("sample", idx)
         t_local = t_s - self._loop_offset + 1e-9
         # the latest recording sample at or before this output time (playback moves forward: a short walk)
         idx = max(self._stream_index - 1, 0)
@@ -606,9 +612,21 @@ class Emulator:
             if t_s is not None:
                 self._last_raw_t = t_s + self._loop_offset
             self._stream_index += 1
+        elif self._decimation():
+            self._stream_index = what[1] + self._decimation()
+            self._stream_t_s = self._t_rec[what[1]] + self._loop_offset + 1.0 / self.rate_hz
         else:
             self._stream_index = what[1] + 1
             self._stream_t_s += 1.0 / self.rate_hz
+
+    def _decimation(self) -> int:
+        """N when the output rate is the recording's divided by a whole N (within 2 %), else 0 (resample)."""
+        rec_rate = getattr(self.recording, "rate_hz", math.nan)
+        if not math.isfinite(rec_rate) or rec_rate <= 0:
+            return 0
+        ratio = rec_rate / self.rate_hz
+        step = round(ratio)
+        return step if step >= 1 and abs(ratio - step) <= 0.02 * step else 0
 
     def _clip(self, acc, gyr) -> tuple[tuple, tuple, int]:
         """Saturate at the device's ranges; the StatusWord clipping bits (8–10 acc, 11–13 gyr) say so."""

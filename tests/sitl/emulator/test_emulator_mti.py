@@ -354,3 +354,20 @@ def test_slower_packets_come_on_every_nth_frame_and_saturation_sets_clipping(lin
     with_mag = [d["PacketCounter"] % 4 for d in data if "MagneticField" in d]
     assert len(with_mag) == 3 and len(set(with_mag)) == 1  # 25 Hz in a 100 Hz stream
     assert all(d["Acceleration"][2] == 160.0 and d["StatusWord"] & (1 << 10) for d in data)
+
+
+def test_each_recorded_sample_goes_out_once_at_its_own_recorded_time(link):
+    rec = _recording(n=120)
+    rng = np.random.default_rng(0)
+    rec.t_s = np.arange(120) / 100.0 + rng.uniform(-0.002, 0.002, 120)  # a logger's jitter
+    rec.t_s[60:] += 0.05  # and a 50 ms hole
+    rec.rate_hz = 100.0
+    with Emulator(rec, link, speed=2.0, stf_start_ticks=0) as emu:
+        c = Client(link)
+        assert emu.finished.wait(10)
+        c.read(0.3)
+        c.close()
+        log = emu.write_log()
+    np.testing.assert_array_equal(log.sample_index, np.arange(120))
+    ticks = np.array([mtdata2.decode(f.data)["SampleTimeFine"] for f in c.frames if f.mid == xm.MTDATA2])
+    np.testing.assert_array_equal(ticks, np.round((rec.t_s - rec.t_s[0]) * 10_000).astype(int))
