@@ -48,6 +48,15 @@ How the blocks are wired (Fig. 5.7 is not in the text; this is the reading of 5.
 
 Bad input: dt ≤ 0 or not finite skips the sample; a non-finite or zero accelerometer or magnetometer sample
 skips that correction inside the PCF (and the observer holds); a non-finite gyro sample skips propagation.
+
+Defaults and figures (benchmarks/bench_broad.py, the twelve BROAD trials of ../shared/data/broad, one parameter
+set, total RMSE over movement samples): tuned by coordinate search over k_P, k_I, δ, α₂, the corners and the
+error bounds, then rounded. Mean total RMSE: ``acf`` 6.18° (worst trial 22.4°, 21_undisturbed_fast_combined;
+worst single moment 36.9°); its own PCF with the same k_P, k_I 15.4°; ``acf`` with the thesis's corners
+(0.3, 2.513 rad/s) 7.5°; ``acf-euler`` 13.9° (its chain loses the attitude near ±90° pitch on three trials);
+``cf`` 41.3° (no observer: fast translation ruins it). Suh's TSEKF (``tsekf``) scores 5.9° on the same
+trials. Per trial ``acf`` ≤ 1.27 × its PCF (27_disturbed_phone_vibration_B; tests/estimators/test_acf_broad.py
+holds it ≤ 1.5×).
 """
 from __future__ import annotations
 
