@@ -13,7 +13,7 @@ stack impose on any Python bridge on this machine.
 
 Targets: p50 ≤ 1 ms, p99 ≤ 3 ms, daemon CPU ≤ 10 % of a core, no sample lost.
 
-    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--rate 400] [--estimator acf]
+    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--rate 400] [--estimator acf] [--nice -10]
 """
 from __future__ import annotations
 
@@ -95,7 +95,11 @@ def _latencies(write_t: np.ndarray, stamps: list[float]) -> np.ndarray:
     return (np.asarray(stamps[:n]) - write_t[:n]) * 1e3
 
 
-def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path) -> dict:
+def _niced(nice: int):
+    return (lambda: os.nice(nice)) if nice else None
+
+
+def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path, nice: int = 0) -> dict:
     n = int(seconds * rate_hz)
     rec = synthetic_recording(n, rate_hz)
     link = tmp / "ttyMTi"
@@ -110,7 +114,7 @@ def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path) -> dic
              "--baud", "921600", "--sensor-rate", f"{rate_hz:g}", "--rate", f"{rate_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
-            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env, preexec_fn=_niced(nice))
     try:
         if not emu.wait_measuring(60):
             raise RuntimeError("the daemon never configured the emulated MTi:\n" + log_path.read_text())
@@ -134,7 +138,7 @@ def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path) -> dic
             "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
 
 
-def run_relay(seconds: float, rate_hz: float, tmp: Path) -> dict:
+def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
     n = int(seconds * rate_hz)
     rec = synthetic_recording(n, rate_hz)
     link = tmp / "ttyRelay"
@@ -143,7 +147,7 @@ def run_relay(seconds: float, rate_hz: float, tmp: Path) -> dict:
     emu.start()
     receiver, port = _start_receiver(n, timeout_s=30.0)
     relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
-                             text=True)
+                             text=True, preexec_fn=_niced(nice))
     try:
         relay.stdout.readline()
         emu.finished.wait(seconds + 60)
@@ -163,14 +167,17 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--rate", type=float, default=400.0)
     ap.add_argument("--estimator", default="acf")
+    ap.add_argument("--nice", type=int, default=0,
+                    help="run the daemon and the peer at this niceness (the unit uses Nice=-10; needs root)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
-        d = run_daemon(args.seconds, args.rate, args.estimator, Path(tmp))
-        p = run_relay(args.seconds, args.rate, Path(tmp))
+        d = run_daemon(args.seconds, args.rate, args.estimator, Path(tmp), args.nice)
+        p = run_relay(args.seconds, args.rate, Path(tmp), args.nice)
     lost = d["written"] - d["received"]
     p50, p99 = np.percentile(d["latency_ms"], [50, 99])
     r50, r99 = np.percentile(p["latency_ms"], [50, 99])
-    print(f"daemon latency at {args.rate:g} Hz, estimator {args.estimator}, {d['written']} samples:")
+    print(f"daemon latency at {args.rate:g} Hz, estimator {args.estimator}, {d['written']} samples, "
+          f"nice {args.nice}, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores:")
     print(f"  p50 {p50:.3f} ms (target ≤ 1)   p99 {p99:.3f} ms (target ≤ 3)   max {d['latency_ms'].max():.3f} ms")
     print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core (target ≤ 10 %)")
     print(f"  lost samples {lost} (target 0)")

@@ -61,7 +61,7 @@ def _setup_journal_logging() -> None:
 _EVENT_SEVERITY = {"info": M.MAV_SEVERITY_NOTICE, "warning": M.MAV_SEVERITY_WARNING, "error": M.MAV_SEVERITY_ERROR}
 _AGGREGATED_EVENTS = ("gap", "corrupt")  # frequent under a bad line: summarised, not one STATUSTEXT each
 DEVICE_POLL_INTERVAL_S = 0.2  # poll the session this often even without bytes (reconnects, stall checks)
-CONNECTING_POLL_INTERVAL_S = 0.01  # ... and this often while it connects in its thread
+CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in its thread
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -257,7 +257,10 @@ class Daemon:
     # --- MAVLink input ---
     def _on_link_readable(self, ep) -> None:
         for msg in ep.read_messages():
-            self.params.handle(msg, self.dialect, reply=ep.send, broadcast=self.links.send)
+            try:
+                self.params.handle(msg, self.dialect, reply=ep.send, broadcast=self.links.send)
+            except Exception:  # one odd message from a ground station must not end the bridge
+                log.exception("MAVLink %s: handling %s failed; ignored", ep.url, msg.get_type())
 
     # --- timers ---
     def _timers(self, now_s: float) -> None:
