@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -120,13 +121,16 @@ class Recorder:
         self.sync_interval_s = sync_interval_s
         self._last_sync_s = time.monotonic()
         self.failed = False
+        # raw bytes can come from the device session's connect thread while the loop syncs
+        self._lock = threading.Lock()
         log.info("recording raw bytes to %s and estimates to %s", self.raw.path, self.est.path)
 
     def _guard(self, fn, *args) -> None:
         if self.failed:
             return
         try:
-            fn(*args)
+            with self._lock:
+                fn(*args)
         except OSError as exc:
             self.failed = True
             log.error("recording stopped: %s — free space in %s or fix its permissions", exc, self.directory)
@@ -154,6 +158,7 @@ class Recorder:
     def close(self) -> None:
         for f in (self.raw, self.est):
             try:
-                f.close()
+                with self._lock:
+                    f.close()
             except OSError as exc:
                 log.error("recording: closing %s failed: %s", f.path, exc)

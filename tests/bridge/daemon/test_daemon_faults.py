@@ -81,9 +81,13 @@ def test_device_unplugged_and_plugged_back_then_sigterm(made, tmp_path):
     assert "stopping (SIGTERM)" in log and "lost" in log and "Traceback" not in log
 
 
-def _run(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+def _run(*args: str, timeout: float = 60.0, env: dict | None = None) -> subprocess.CompletedProcess:
+    import os
+
+    full = {k: v for k, v in os.environ.items() if k not in ("JOURNAL_STREAM", "INVOCATION_ID")}
+    full.update(env or {})
     return subprocess.run([sys.executable, "-m", "bridge.cli", "run", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=timeout)
+                          text=True, timeout=timeout, env=full)
 
 
 def test_wrong_config_values_stop_the_daemon_naming_key_and_fix(tmp_path):
@@ -99,3 +103,7 @@ def test_wrong_config_values_stop_the_daemon_naming_key_and_fix(tmp_path):
     assert done.returncode == 2 and "estimator.params.no_such_gain" in done.stderr
     done = _run("--estimator", ESTIMATOR, "--mavlink", "udp-out:1.2.3.4")
     assert done.returncode == 2 and "udpout:HOST:PORT" in done.stderr
+    # under systemd (journald on stderr): syslog priorities, no timestamps
+    done = _run("--estimator", ESTIMATOR, "--mavlink", "udp-out:1.2.3.4", env={"JOURNAL_STREAM": "8:1234"})
+    assert done.returncode == 2
+    assert done.stderr.splitlines()[-1].startswith("<3>bridge.daemon: configuration error: mavlink output")
