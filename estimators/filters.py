@@ -25,8 +25,10 @@ Layout. An estimator keeps one flat float64 coefficient array and one flat state
 bank lives in them as two blocks, addressed by offsets ``co`` and ``so`` with plain index arithmetic (no array
 views in the hot path):
 
-- coefficients at ``co``: ``[K, N, A (K·N·N), B (K·N), C (K·N), D (K), −A⁻¹B (K·N), order (K)]``
-  (:meth:`FilterBank.coeff_block`; a filter's states beyond its own order are padding and never touched by a step);
+- coefficients at ``co``: ``[K, N, A (K·N·N), B (K·N), C (K·N), D (K), −A⁻¹B (K·N), order (K), row band lo
+  (K·N), hi (K·N)]`` (:meth:`FilterBank.coeff_block`; a filter's states beyond its own order are padding and never
+  touched by a step). Each filter is realised in real modal form (block-diagonal A, so Φ is block-diagonal too and a
+  step costs O(N)), and each row of Φ is only multiplied over its block, the band ``[lo, hi)``;
 - state at ``so``: ``[dt in use, u (K), y (K), u_prev (K), x (K·N), Γ (K·N), Φ (K·N·N), scratch (N)]``
   (:meth:`FilterBank.state_size`). A caller writes the inputs at ``so + 1 + i`` and reads the outputs at
   ``so + 1 + K + i``.
@@ -54,7 +56,8 @@ class FilterBank:
     """
 
     def __init__(self, tfs: Sequence[TF | None]):
-        real = [realise(tf) if tf is not None else (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0) for tf in tfs]
+        real = [_modal(*realise(tf)) if tf is not None else (np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0)
+                for tf in tfs]
         k = len(real)
         n = max(1, max(r[0].shape[0] for r in real))
         self.a = np.zeros((k, n, n))
@@ -64,18 +67,28 @@ class FilterBank:
         self.xss = np.zeros((k, n))     # steady state per unit constant input: −A⁻¹B
         self.dcgain = np.zeros(k)
         self.orders = np.array([r[0].shape[0] for r in real], dtype=np.float64)
+        # Per row, the columns [lo, hi) where A (and so Φ, which keeps A's block structure) can be non-zero.
+        self.row_lo = np.zeros((k, n))
+        self.row_hi = np.zeros((k, n))
         for i, (a, b, c, d) in enumerate(real):
             m = a.shape[0]
             self.a[i, :m, :m], self.b[i, :m], self.c[i, :m], self.d[i] = a, b, c, d
+            for r in range(m):
+                nz = np.flatnonzero(a[r])
+                self.row_lo[i, r], self.row_hi[i, r] = (nz[0], nz[-1] + 1) if nz.size else (r, r + 1)
+            lo, hi = self.row_lo[i, :m].copy(), self.row_hi[i, :m].copy()
+            for r in range(m):  # a band must also cover what Φ = (I − hA)⁻¹(I + hA) fills in: whole blocks
+                self.row_lo[i, r] = min(lo[j] for j in range(m) if lo[j] <= r < hi[j] or j == r)
+                self.row_hi[i, r] = max(hi[j] for j in range(m) if lo[j] <= r < hi[j] or j == r)
             if m:
                 self.xss[i, :m] = -np.linalg.solve(a, b)
             self.dcgain[i] = self.c[i] @ self.xss[i] + d
         self.n_filters, self.n_states = k, n
 
     def coeff_block(self) -> np.ndarray:
-        """``[K, N, A, B, C, D, −A⁻¹B, orders]`` flattened (see the module docstring)."""
+        """``[K, N, A, B, C, D, −A⁻¹B, orders, row bands]`` flattened (see the module docstring)."""
         return np.concatenate([[self.n_filters, self.n_states], self.a.ravel(), self.b.ravel(), self.c.ravel(),
-                               self.d, self.xss.ravel(), self.orders])
+                               self.d, self.xss.ravel(), self.orders, self.row_lo.ravel(), self.row_hi.ravel()])
 
     def state_size(self) -> int:
         """Floats of state the bank needs (see the module docstring)."""
@@ -113,6 +126,43 @@ class FilterBank:
         p = _off_phi(0, k, n)
         phi = state[p:p + k * n * n].reshape(k, n, n).copy()
         return phi, gam
+
+
+def _modal(a, b, c, d):
+    """The same filter in real modal form (block-diagonal A: 1×1 real poles, 2×2 [[σ, ω], [−ω, σ]] pairs), so that
+    a step costs O(N) instead of O(N²); the dense controllable form is kept when the poles are repeated or the
+    eigenvectors ill-conditioned."""
+    n = a.shape[0]
+    if n < 2:
+        return a, b, c, d
+    lam, v = np.linalg.eig(a)
+    cols, done = [], np.zeros(n, bool)
+    for i in np.argsort(-lam.real, kind="stable"):
+        if done[i]:
+            continue
+        done[i] = True
+        if abs(lam[i].imag) > 1e-12 * max(1.0, abs(lam[i])):
+            j = min((j for j in range(n) if not done[j]), key=lambda j: abs(lam[j] - np.conj(lam[i])), default=None)
+            if j is None:
+                return a, b, c, d
+            done[j] = True
+            vi = v[:, i] if lam[i].imag > 0 else v[:, j]
+            cols += [vi.real, vi.imag]
+        else:
+            cols.append(v[:, i].real)
+    t = np.column_stack(cols)
+    if not np.isfinite(np.linalg.cond(t)) or np.linalg.cond(t) > 1e8 or np.min(np.abs(np.diff(np.sort_complex(lam)))) < 1e-6:
+        return a, b, c, d
+    ti = np.linalg.inv(t)
+    am = ti @ a @ t
+    mask = np.zeros((n, n), bool)
+    r = 0
+    while r < n:  # keep only the diagonal blocks (the rest is rounding noise)
+        w = 2 if r + 1 < n and abs(am[r, r + 1]) > 1e-9 * np.max(np.abs(am)) else 1
+        mask[r:r + w, r:r + w] = True
+        r += w
+    am = np.where(mask, am, 0.0)
+    return am, ti @ b, c @ t, d
 
 
 # --- offsets (state block at so, coefficient block at co) -------------------------------------------------
@@ -255,6 +305,8 @@ def bank_step(state, so, coeffs, co):
     pc = co + 2 + k * n * n + k * n
     pd = pc + k * n
     po = pd + k + k * n
+    plo = po + k
+    phi_ = plo + k * n
     px = _off_x(so, k, n)
     pu = _off_uprev(so, k, n)
     pg = _off_gam(so, k, n)
@@ -268,7 +320,7 @@ def bank_step(state, so, coeffs, co):
         for i in range(m):
             acc = state[pg + f * n + i] * us
             row = pp + (f * n + i) * n
-            for j in range(m):
+            for j in range(int(coeffs[plo + f * n + i]), int(coeffs[phi_ + f * n + i])):
                 acc += state[row + j] * state[xf + j]
             state[pt + i] = acc
         out = coeffs[pd + f] * u
