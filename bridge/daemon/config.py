@@ -13,7 +13,7 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
     [estimator]
     name = "acf"                 # one of estimators.NAMES
     [estimator.params]           # the estimator's Params fields, by name
-    # k_p = 1.0
+    # kp_1_s = 0.5              (MAVLink: KP_1_S; `acf-bridge replay --list-params` lists them)
 
     [mavlink]
     outputs = ["udpout:127.0.0.1:14550"]   # pymavlink connection strings, several at once
@@ -306,6 +306,11 @@ def load(args) -> Config:
 
 
 def add_arguments(parser) -> None:
+    import argparse
+
+    doc = __doc__ or ""
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = "configuration file (TOML; flags override it):\n" + doc[doc.index("    [device]"):].rstrip()
     parser.add_argument("--config", metavar="FILE", help="TOML configuration file (flags override it)")
     parser.add_argument("--device", metavar="PORT", help="the MTi's serial port (device.port)")
     parser.add_argument("--baud", type=int, metavar="N", help="the MTi's baud rate (device.baud)")

@@ -3,8 +3,8 @@
 PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered with PARAM_VALUE (MAVLink guide,
 "Parameter protocol"), as QGroundControl expects from any component:
 
-- ids are the estimator's field names upper-cased, cut to the protocol's 16 characters (a clash after the
-  cut gets a two-digit suffix); the map is logged at start;
+- ids are the estimator's field names upper-cased, shortened word by word to the protocol's 16 characters
+  (``_shorten``; a clash gets a two-digit suffix); the map is logged at start;
 - every value travels as MAV_PARAM_TYPE_REAL32: booleans as 0/1, integers as their float value. One type
   avoids the bytewise-versus-C-cast ambiguity for integer parameters between ground stations;
 - an accepted PARAM_SET is applied to the running estimator, persisted (atomically, fsynced) in the state
@@ -36,12 +36,22 @@ MAV_RESULT_FAILED = 4
 STATE_FORMAT = 1
 
 
+def _shorten(name: str) -> str:
+    """``name`` upper-cased within 16 characters: the longest word loses its last letter until it fits,
+    so every word (and the unit at the end) keeps its start: lowpass_corner_rad_s -> LOWP_CORNE_RAD_S."""
+    words = name.upper().split("_")
+    while len("_".join(words)) > PARAM_ID_LEN and max(len(w) for w in words) > 1:
+        i = max(range(len(words)), key=lambda k: (len(words[k]), -k))
+        words[i] = words[i][:-1]
+    return "_".join(words)[:PARAM_ID_LEN]
+
+
 def param_ids(names: list[str]) -> dict[str, str]:
     """Field name -> MAVLink param id (≤ 16 chars, unique, deterministic in the order given)."""
     out: dict[str, str] = {}
     used: set[str] = set()
-    for i, name in enumerate(names):
-        pid = name.upper()[:PARAM_ID_LEN]
+    for name in names:
+        pid = _shorten(name)
         if pid in used:
             n = 1
             while True:

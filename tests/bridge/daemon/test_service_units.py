@@ -83,3 +83,15 @@ def test_dialect_generated_with_acf_status_clear_of_common():
     assert back.gyro_bias == pytest.approx([0.01, -0.02, 0.03], abs=1e-7)
     # never written into the package: generated into a cache directory
     assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
+
+
+def test_param_ids_fit_16_chars_unique_and_keep_each_word_start():
+    from bridge.daemon.params import param_ids
+
+    names = ["kp_1_s", "lowpass_corner_rad_s", "lowpass_corner_mag_rad_s", "observer_growth_1_s",
+             "a_very_long_parameter_name_x", "a_very_long_parameter_name_y"]
+    ids = param_ids(names)
+    assert ids["kp_1_s"] == "KP_1_S"
+    assert ids["lowpass_corner_rad_s"] == "LOWP_CORNE_RAD_S"
+    assert all(len(v) <= 16 for v in ids.values()) and len(set(ids.values())) == len(names)
+    assert param_ids(names) == ids  # the same ids at every start: QGC's cache and the state file agree
