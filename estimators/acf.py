@@ -83,6 +83,8 @@ class ACFParams(CFParams, PCF.Params):
 
     Defaults tuned on the twelve BROAD trials in ../shared/data/broad (one parameter set, mean total RMSE,
     benchmarks/bench_broad.py); where they differ from the thesis or from ``pcf``'s defaults the field says so.
+    ``cos_pitch_min`` and ``inclination_tau_s`` serve the Euler chain only (``acf-euler``, ``cf``), and
+    ``switch_pitch_rad`` only ``gimbal_branch`` here; the error form has no singularity to guard.
     """
 
     kp_1_s: float = param(0.5, "Proportional gain k_P of the PCF (5.1) in 1/s: the inverse time constant with "
