@@ -25,9 +25,10 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
     message reflects one of the samples written after the previous message's sample and before its stamp;
     its body rates settle which: ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so the candidates
     whose body-frame gyro, less the local median bias, is nearest to the message's rates (within
-    ``RATE_MATCH_RAD_S``) are kept, and of those the one nearest to where the daemon's decimation puts the
-    next message (``1/rate`` after the previous one). In fast motion the rates decide alone; at rest the
-    decimation does, and the attitude does not depend on the pick there.
+    ``RATE_MATCH_RAD_S``) are kept, and of those the one nearest to where the clock puts it: the freshest
+    sample for the last message of a read, ``1/rate`` earlier for each later message of the same read (they
+    share the stamp). In fast motion the rates decide alone; at rest the clock does, and the attitude does
+    not depend on the pick there.
     Each message is thereby tied to one sample of the recording.
 
 Latency
@@ -191,6 +192,11 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     diff[good] = gyr_body[out[good]] - rates_msg[good]
     # the written samples in recording order (a sample the emulator wrote twice counts once)
     written_sorted = np.unique(idx_written)
+    # messages of one read share their stamp; count, for each, the messages after it from the same read
+    later_in_read = np.zeros(t_recv.shape)
+    for i in range(len(tbm) - 2, -1, -1):
+        if tbm[i] == tbm[i + 1]:
+            later_in_read[i] = later_in_read[i + 1] + 1
     certain = np.zeros(t_recv.shape, dtype=bool)
     prev = -1
     for i in np.flatnonzero(good):
@@ -205,8 +211,9 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
             bias = np.nanmedian(near, axis=0) if np.isfinite(near).any() else np.zeros(3)
             resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
             fits = cand[resid <= np.nanmin(resid) + RATE_MATCH_RAD_S] if np.isfinite(resid).any() else cand
-            # among the samples that fit, the one nearest to where the decimation puts the next message
-            expected = t_rec_s[prev] + 1.0 / rate_hz if prev >= 0 else t_rec_s[newest]
+            # among the samples that fit, the one nearest to where the clock puts it: the freshest sample for
+            # the last message of a read, 1/rate earlier for each later message of the same read
+            expected = t_rec_s[newest] - later_in_read[i] / rate_hz
             out[i] = fits[int(np.argmin(np.abs(t_rec_s[fits] - expected)))]
             certain[i] = fits.size == 1
         else:

@@ -166,9 +166,15 @@ class Chain:
         self.daemon_stopped_at = time.monotonic()
         self._exit_code = self.daemon.stop(hard=True)
 
-    def settle(self, seconds: float = 0.3) -> None:
-        """Let the datagrams in flight arrive."""
-        time.sleep(seconds)
+    def settle(self, quiet_s: float = 0.3, max_s: float = 5.0) -> None:
+        """Let what is in flight arrive: until no ATTITUDE_QUATERNION came for ``quiet_s`` (at most ``max_s``),
+        so that a daemon running behind delivers its backlog (and its latency shows)."""
+        deadline = time.monotonic() + max_s
+        while time.monotonic() < deadline:
+            latest = self.receiver.latest()
+            if latest is None or time.monotonic() - latest[0] >= quiet_s:
+                return
+            time.sleep(0.05)
 
     def write_log(self) -> WriteLog:
         wl = self.emulator.write_log()

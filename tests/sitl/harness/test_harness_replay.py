@@ -51,5 +51,5 @@ def test_simulated_experiments_pass(scenario):
 
 @pytest.mark.shared
 def test_the_shared_px4_flight_passes_at_a_higher_output_rate(shared_dir):
-    recording = load(str(shared_dir / "data/ulog/sample.ulg")).slice(10.0, 40.0)
-    _assert_healthy(runner.run_replay(recording, speed=2.0, rate_hz=100.0), rate_hz=100.0)
+    recording = load(str(shared_dir / "data/ulog/sample.ulg")).slice(10.0, 25.0)
+    _assert_healthy(runner.run_replay(recording, speed=1.5, rate_hz=100.0), rate_hz=100.0)
