@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import socket
 import time
 from typing import Callable, Iterable
@@ -21,6 +22,7 @@ from typing import Callable, Iterable
 log = logging.getLogger(__name__)
 
 RETRY_INTERVAL_S = 3.0
+SERIAL_BACKLOG_BYTES = 4096  # at most this much waits for a serial link (≈ 0.7 s at 57600 baud)
 ERROR_REPORT_INTERVAL_S = 30.0  # repeat "still failing" at most this often
 
 
@@ -49,6 +51,10 @@ class Endpoint:
         self._errors_since_report = 0
         self._last_error = ""
         self._last_error_s = 0.0
+        self.dropped = 0  # messages a saturated serial link could not take
+        self._last_drop_report_s = -1e9
+        self._serial_fd: int | None = None
+        self._backlog = bytearray()
 
     # --- life ------------------------------------------------------------------------------------------
     @property
@@ -79,6 +85,12 @@ class Endpoint:
                 conn.close()
                 self._report_failure(now_s, f"cannot reach: {exc.strerror or exc}")
                 return False
+        if self.kind == "serial":
+            # never block the loop on a slow or stuck TELEM link: non-blocking writes through a small backlog
+            fd = conn.port.fileno()
+            os.set_blocking(fd, False)
+            self._serial_fd = fd
+            self._backlog = bytearray()
         self.conn = conn
         if self._failing:
             self._failing = False
@@ -148,7 +160,7 @@ class Endpoint:
                 for address in list(conn.clients):
                     n = conn.port.sendto(buf, address)
             elif self.kind == "serial":
-                n = conn.port.write(bytes(buf))
+                n = self._serial_write(buf)
             else:
                 n = conn.write(buf)
                 if n is not None and n < 0:
@@ -162,6 +174,27 @@ class Endpoint:
             if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:
                 self.note_success()
         return n or 0
+
+    def _serial_write(self, buf) -> int:
+        """Append whole messages to the backlog and write what the port takes now; a message that does not
+        fit in ``SERIAL_BACKLOG_BYTES`` is dropped whole (the link is slower than the output rate)."""
+        backlog = self._backlog
+        if len(backlog) + len(buf) > SERIAL_BACKLOG_BYTES:
+            self.dropped += 1
+            now_s = time.monotonic()
+            if now_s - self._last_drop_report_s >= ERROR_REPORT_INTERVAL_S:
+                self._last_drop_report_s = now_s
+                log.warning("MAVLink %s: link saturated, %d messages dropped so far — lower the output rate "
+                            "(--rate) or raise the link's baud rate", self.url, self.dropped)
+                self.on_report(4, f"MAVLink {self.url}: saturated, messages dropped")
+        else:
+            backlog += buf
+        try:
+            n = os.write(self._serial_fd, backlog)
+        except BlockingIOError:
+            return 0
+        del backlog[:n]
+        return n
 
     def send(self, msg) -> None:
         if self.conn is not None:

@@ -95,3 +95,45 @@ def test_param_ids_fit_16_chars_unique_and_keep_each_word_start():
     assert ids["lowpass_corner_rad_s"] == "LOWP_CORNE_RAD_S"
     assert all(len(v) <= 16 for v in ids.values()) and len(set(ids.values())) == len(names)
     assert param_ids(names) == ids  # the same ids at every start: QGC's cache and the state file agree
+
+
+def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
+    import os
+    import time
+    import tty
+
+    import numpy as np
+
+    from bridge.daemon import messages as M
+    from bridge.daemon.mavlink_io import Endpoint
+    from estimators.base import Attitude
+
+    master, slave = os.openpty()  # an autopilot that reads nothing
+    tty.setraw(slave)
+    try:
+        d = mavlink_defs.load()
+        reports = []
+        ep = Endpoint(f"{os.ttyname(slave)},57600", d, 1, 200, on_report=lambda sev, text: reports.append(text))
+        assert ep.open(time.monotonic())
+        att = Attitude(np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+        t0 = time.monotonic()
+        for i in range(2000):  # ~150 kB: far more than the pty and the backlog hold
+            for msg in M.attitude_pair(d, i, att):
+                ep.send(msg)
+        assert time.monotonic() - t0 < 5.0
+        assert ep.dropped > 0 and any("saturated" in r for r in reports)
+        # what did go out is whole messages: the reader decodes them without a single bad one
+        os.set_blocking(master, False)
+        data = b""
+        while True:
+            try:
+                data += os.read(master, 65536)
+            except BlockingIOError:
+                break
+        mav = d.MAVLink(None)
+        msgs = mav.parse_buffer(data) or []
+        assert msgs and all(m.get_type() in ("ATTITUDE", "ATTITUDE_QUATERNION") for m in msgs)
+        ep.close()
+    finally:
+        os.close(master)
+        os.close(slave)
