@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import os
 import platform
 import shlex
@@ -84,11 +85,18 @@ def machine() -> list[str]:
     ]
 
 
-def run(cmd: list[str]) -> float:
+def _commit() -> str:
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    return _git("rev-parse", "--short", "HEAD") + ("+changes" if dirty else "")
+
+
+def _run(cmd: list[str]) -> float:
     """Run one command (stdout to the log), return its wall-clock time."""
     print("+", shlex.join(cmd), flush=True)
     start = time.monotonic()
-    subprocess.run(cmd, cwd=ROOT, check=True, stdout=sys.stderr)
+    code = subprocess.run(cmd, cwd=ROOT, stdout=sys.stderr).returncode
+    if code not in (0, 1):  # 1: some tasks failed; their NaNs and the failures are in the JSON
+        raise SystemExit(f"{shlex.join(cmd)} exited with {code}")
     return time.monotonic() - start
 
 
@@ -99,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimators", default=f"{OURS},{PEERS}")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
     parser.add_argument("--jobs", type=int, default=None)
+    parser.add_argument("--reuse", action="store_true",
+                        help="do not rerun: rewrite the Markdown from the JSON of the last run (docs/results/)")
     args = parser.parse_args(argv)
 
     from sitl.evaluation import report
@@ -115,27 +125,46 @@ def main(argv: list[str] | None = None) -> int:
     header = machine()
 
     def rel(p: Path) -> str:
-        try:
-            return str(p.resolve().relative_to(ROOT))
-        except ValueError:
-            return str(p)
+        return os.path.relpath(p.resolve(), ROOT)
 
     commands: list[tuple[str, float]] = []
+    if args.reuse:
+        commands = [tuple(c) for c in json.loads((assets / "commands.json").read_text())]
+        run_commands = False
+    else:
+        run_commands = True
+
+    def run(cmd: list[str]) -> float:
+        return _run(cmd) if run_commands else math.nan
+
+    def shown(cmd: list[str]) -> str:
+        text = shlex.join(["acf-bridge", *cmd[1:]])
+        return text.replace(str(args.data), rel(args.data)).replace(str(ROOT) + "/", "")
+
+    def record(item: tuple[str, float]) -> None:
+        if run_commands:  # the code each command ran (others may commit while the script runs), saved as we go
+            commands.append((*item, _commit()))
+            (assets / "commands.json").write_text(json.dumps(commands, indent=1) + "\n")
+            (assets / "machine.json").write_text(json.dumps({"started": started, "header": header}, indent=1) + "\n")
+
+    thesis_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--json", str(assets / "thesis.json"),
+                  "--report", str(assets / "thesis"), *jobs]
+    record((shown(thesis_cmd), run(thesis_cmd)))
+    cond_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--rows", "rotary", "--rate", "30",
+                "--sensor-models", "thesis-mti", "--json", str(assets / "thesis_30hz_thesis_mti.json"),
+                "--report", str(assets / "thesis_30hz_thesis_mti"), *jobs]
+    record((shown(cond_cmd), run(cond_cmd)))
     broad_cmd = [*exe, "evaluate", "broad", "--data", str(args.data), "--estimators", estimators,
                  "--json", str(assets / "broad.json"), "--report", str(assets / "broad"), *jobs]
-    commands.append((shlex.join(broad_cmd).replace(str(args.data), rel(args.data)), run(broad_cmd)))
+    record((shown(broad_cmd), run(broad_cmd)))
     if args.grid:
         grid_cmd = [*exe, "evaluate", "broad", "--data", str(args.data), "--estimators", estimators,
                     "--grid", str(args.grid), "--json", str(assets / "broad_tagp.json"),
                     "--report", str(assets / "broad_tagp"), *jobs]
-        commands.append((shlex.join(grid_cmd).replace(str(args.data), rel(args.data)), run(grid_cmd)))
-    thesis_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--json", str(assets / "thesis.json"),
-                  "--report", str(assets / "thesis"), *jobs]
-    commands.append((shlex.join(thesis_cmd), run(thesis_cmd)))
-    cond_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--rows", "rotary", "--rate", "30",
-                "--sensor-models", "thesis-mti", "--json", str(assets / "thesis_30hz_thesis_mti.json"),
-                "--report", str(assets / "thesis_30hz_thesis_mti"), *jobs]
-    commands.append((shlex.join(cond_cmd), run(cond_cmd)))
+        record((shown(grid_cmd), run(grid_cmd)))
+    if not run_commands:
+        saved = json.loads((assets / "machine.json").read_text())
+        started, header = saved["started"], saved["header"]
 
     broad_doc = json.loads((assets / "broad.json").read_text())
     thesis_doc = json.loads((assets / "thesis.json").read_text())
@@ -158,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Commands (wall-clock time on this machine):",
         "",
-        *[f"    {c}    # {t:.0f} s" for c, t in commands],
+        *[f"    {c[0]}    # {c[1]:.0f} s, at commit {c[2] if len(c) > 2 else '?'}" for c in commands],
         "",
         "Metric (BROAD): with `e = q ⊗ r⁻¹`, total error `2·acos(|e_w|)`, heading `2·atan(|e_z/e_w|)`, inclination "
         "`2·acos(√(e_w² + e_z²))`, RMSE over the trial's movement samples with a reference; a group's figure is "
@@ -166,12 +195,14 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "## BROAD, default parameters",
         "",
+        *([f"Failed tasks (NaN in the tables): {'; '.join(broad_doc['meta']['failures'])}", ""]
+          if broad_doc["meta"].get("failures") else []),
         report.broad_markdown(broad_doc).strip(),
         "",
         "![BROAD groups](results/broad/broad_groups.png)",
         "",
     ]
-    if args.grid:
+    if args.grid and (assets / "broad_tagp.json").is_file():
         tagp = json.loads((assets / "broad_tagp.json").read_text())
         md += [
             f"## BROAD, best common parameters over the grid `{rel(args.grid)}` (TAGP)",

@@ -221,7 +221,8 @@ def thesis_markdown(doc: dict[str, Any]) -> str:
             cells = []
             for e in ests:
                 st = r["results"][e]["steps"][j]
-                settle = "never" if not math.isfinite(st["settling_s"]) else f"{st['settling_s']:.2f} s"
+                settle = "never" if st["settling_s"] is None or not math.isfinite(st["settling_s"]) \
+                    else f"{st['settling_s']:.2f} s"  # JSON keeps inf (not settled) as null
                 cells.append(f"{settle} / {st['steady_state_deg']:+.2f}°")
             body.append([f"{s['step_deg']:+.0f}°", *cells])
         parts.append(f"6.5 steps about {r['info']['axis']}: settling time (5 % band) / steady-state error\n\n"
@@ -250,12 +251,20 @@ def thesis_markdown(doc: dict[str, Any]) -> str:
                      "the ZYX roll is undefined)\n\n"
                      + markdown_table(["table, experiment, angle (tilts)", *ests], body))
     if doc.get("claims"):
+        claim_names = list(dict.fromkeys(c["claim"] for items in doc["claims"].values() for c in items))
         body = []
-        for e, items in doc["claims"].items():
-            for c in items:
-                body.append([e, c["claim"], f"{c['measured']:+.3f}", "holds" if c["holds"] else "**does not hold**"])
-        parts.append("the thesis's claims (worst case over the rows)\n\n"
-                     + markdown_table(["estimator", "claim", "measured", ""], body))
+        for name in claim_names:
+            cells = []
+            for e in ests:
+                c = next((c for c in doc["claims"].get(e, []) if c["claim"] == name), None)
+                if c is None:
+                    cells.append("–")
+                    continue
+                measured = "never settles" if c["measured"] is None else f"{c['measured']:+.2f}"
+                cells.append(f"{measured} {'holds' if c['holds'] else '**fails**'}")
+            body.append([name, *cells])
+        parts.append("the thesis's claims, worst case over the rows (dB, deg or s)\n\n"
+                     + markdown_table(["claim", *ests], body))
     return "\n\n".join(parts) + "\n"
 
 
