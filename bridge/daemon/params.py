@@ -11,8 +11,10 @@ PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered with PARAM_VAL
   file and announced on every link; a rejected one is answered with the old value, and the reason goes out
   as STATUSTEXT.
 
-COMMAND_LONG with ``MAV_CMD_ACF_RESET_ESTIMATOR`` (43100, acf.xml) resets the estimator; every command is
-acknowledged with COMMAND_ACK (unknown ones with MAV_RESULT_UNSUPPORTED).
+COMMAND_LONG with ``MAV_CMD_ACF_RESET_ESTIMATOR`` (43100, acf.xml) resets the estimator; a request for
+AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE 148, or the older REQUEST_AUTOPILOT_CAPABILITIES) is answered with
+the capabilities PARAM_FLOAT | MAVLINK2; every command is acknowledged with COMMAND_ACK (unknown ones with
+MAV_RESULT_UNSUPPORTED).
 """
 from __future__ import annotations
 
@@ -29,6 +31,9 @@ log = logging.getLogger(__name__)
 MAV_PARAM_TYPE_REAL32 = 9
 PARAM_ID_LEN = 16
 MAV_CMD_ACF_RESET_ESTIMATOR = 43100
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MSG_ID_AUTOPILOT_VERSION = 148
 MAV_RESULT_ACCEPTED = 0
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
@@ -263,9 +268,28 @@ class ParamServer:
             self.notify(3, f"param not saved: {exc.strerror or exc}")
         broadcast(self.param_value_msg(dialect, name))
 
+    def _autopilot_version(self, dialect):
+        try:
+            from importlib.metadata import version
+
+            major, minor, patch = (int(x) for x in (version("acf-bridge").split(".") + ["0", "0"])[:3])
+        except Exception:
+            major = minor = patch = 0
+        sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # 0xFF: an official release (MAVLink guide)
+        return dialect.MAVLink_autopilot_version_message(
+            # what ground stations read from it: parameters are plain floats, MAVLink 2 is spoken
+            dialect.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | dialect.MAV_PROTOCOL_CAPABILITY_MAVLINK2, sw, 0, 0, 0,
+            [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+
     def _command(self, msg, dialect, reply) -> None:
         result = MAV_RESULT_UNSUPPORTED
-        if msg.command == MAV_CMD_ACF_RESET_ESTIMATOR:
+        asks_version = (msg.command == MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_ID_AUTOPILOT_VERSION) or (
+            msg.command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)
+        if asks_version:
+            # ground stations ask every component: tells them the parameters are floats (no bytewise encoding)
+            reply(self._autopilot_version(dialect))
+            result = MAV_RESULT_ACCEPTED
+        elif msg.command == MAV_CMD_ACF_RESET_ESTIMATOR:
             try:
                 self.estimator.reset()
                 result = MAV_RESULT_ACCEPTED

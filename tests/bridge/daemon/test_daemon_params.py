@@ -95,6 +95,11 @@ def test_list_read_set_reset_and_persistence_across_restart(bench):
     bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
     ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == dl.MAV_CMD_DO_SET_SERVO, since=since)
     assert ack is not None and ack.result == dl.MAV_RESULT_UNSUPPORTED
+    # AUTOPILOT_VERSION, which QGroundControl requests from each component: parameters are plain floats
+    bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0))
+    version = bench.rx.wait_for("AUTOPILOT_VERSION", 5, since=since)
+    assert version is not None and version.capabilities & dl.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    assert version.capabilities & dl.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 
     # the value survives a restart (and the reset: parameters are kept)
     assert d.terminate() == 0
