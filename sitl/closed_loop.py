@@ -2,8 +2,9 @@
 
 Each simulation step (``dt = 1/imu_rate_hz``, paced on the wall clock at ``speed``):
 
-1. the controller takes the newest ATTITUDE_QUATERNION the receiver holds (its age counted on the simulated
-   clock), and computes a torque;
+1. the controller takes the newest ATTITUDE_QUATERNION the receiver holds, aged on the simulated clock
+   (now minus the time of the newest sample fed when it arrived, so a harness process that the machine
+   stalls for a moment does not age it), and computes a torque;
 2. the vehicle integrates one step under that torque, the gusts and the external accelerations;
 3. the IMU sample is synthesised from the vehicle's true state (body frame → the MTi's z-up sensor frame by
    ``MOUNTING_Z_UP``, which the daemon undoes with its configured mounting), with the MTi-class noise, bias
@@ -170,12 +171,12 @@ def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, 
             latest = chain.receiver.latest()
             if latest is None:
                 # before the first estimate arrives, hold still (zero torque) without declaring a loss
-                tau, age = np.zeros(3), 0.0
+                tau = np.zeros(3)
                 ctrl.stream_lost = False
             else:
-                t_recv, q_est, rates_est = latest
-                age = (time.monotonic() - t_recv) * config.speed
-                tau = ctrl.update(q_est, rates_est, age, dt)
+                _, q_est, rates_est, sim_t_at_receipt = latest
+                # aged on the simulated clock: the newest sample fed when it arrived was at sim_t_at_receipt
+                tau = ctrl.update(q_est, rates_est, t - sim_t_at_receipt, dt)
         vehicle.step(tau, dt)
         flight.t_s.append(vehicle.state.t_s)
         flight.q_true.append(vehicle.state.quat_wxyz)
@@ -184,10 +185,11 @@ def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, 
         flight.stream_lost.append(ctrl.stream_lost)
         if chain is not None:
             gyr, acc, mag = vehicle.imu()
-            gyr_s, acc_s, mag_s = (rot.quat_rotate(q_sensor_from_body, v) for v in (gyr, acc, mag))
+            gyr_s, acc_s, mag_s = rot.quat_rotate(q_sensor_from_body, np.stack([gyr, acc, mag]))  # body → sensor
             if model is not None:
                 gyr_s, acc_s, mag_s = model(n, gyr_s, acc_s, mag_s)
             chain.feed(vehicle.state.t_s, gyr_s, acc_s, mag_s)
+            chain.receiver.sim_time_s = vehicle.state.t_s
             flight.gyr_sensor.append(gyr_s)
             # pace: the sample of simulated time t+dt leaves at wall0 + (t+dt)/speed
             wait = wall0 + (n + 1) * dt / config.speed - time.monotonic()

@@ -75,6 +75,7 @@ class Vehicle:
         self.params = params or VehicleParams()
         self._inertia = np.asarray(self.params.inertia_kg_m2, dtype=float)
         self._limit = np.asarray(self.params.torque_limit_n_m, dtype=float)
+        self._inertia_t = tuple(float(v) for v in self._inertia)
         if np.any(self._inertia <= 0) or np.any(self._limit <= 0):
             raise ValueError("VehicleParams: inertia_kg_m2 and torque_limit_n_m must be positive on every axis")
         self.state = VehicleState()
@@ -86,37 +87,57 @@ class Vehicle:
 
     def disturbance_torque(self, t_s: float) -> np.ndarray:
         total = np.zeros(3)
+        if not self.params.gusts:
+            return total
         for gust in self.params.gusts:
             total += gust.value(t_s)
         return total
 
     def external_acceleration(self, t_s: float) -> np.ndarray:
         total = np.zeros(3)
+        if not self.params.external_accelerations:
+            return total
         for pulse in self.params.external_accelerations:
             total += pulse.value(t_s)
         return total
 
-    def _derivative(self, t_s: float, q: np.ndarray, w: np.ndarray, tau: np.ndarray):
-        q_dot = 0.5 * rot.quat_mul(q, np.array([0.0, w[0], w[1], w[2]]))
-        torque = tau + self.disturbance_torque(t_s)
-        w_dot = (torque - np.cross(w, self._inertia * w)) / self._inertia
+    def _derivative(self, t_s: float, q, w, tau):
+        """(q̇, ω̇) as tuples of floats: 4-vector numpy calls cost more than the arithmetic, in a real-time loop."""
+        qw, qx, qy, qz = q
+        p, r_q, r = w
+        # q̇ = ½ q ⊗ (0, ω), Hamilton product written out
+        q_dot = (0.5 * (-qx * p - qy * r_q - qz * r), 0.5 * (qw * p + qy * r - qz * r_q),
+                 0.5 * (qw * r_q + qz * p - qx * r), 0.5 * (qw * r + qx * r_q - qy * p))
+        jx, jy, jz = self._inertia_t
+        hx, hy, hz = jx * p, jy * r_q, jz * r
+        dist = self.disturbance_torque(t_s) if self.params.gusts else (0.0, 0.0, 0.0)
+        # J ω̇ = τ − ω × Jω
+        w_dot = ((tau[0] + dist[0] - (r_q * hz - r * hy)) / jx,
+                 (tau[1] + dist[1] - (r * hx - p * hz)) / jy,
+                 (tau[2] + dist[2] - (p * hy - r_q * hx)) / jz)
         return q_dot, w_dot
 
     def step(self, torque_cmd_n_m, dt_s: float) -> None:
         """Advance by ``dt_s`` with the commanded torque (clipped to the limits) held over the step (RK4)."""
         if dt_s <= 0:
             raise ValueError(f"Vehicle.step: dt_s must be positive, got {dt_s}")
-        tau = np.clip(np.asarray(torque_cmd_n_m, dtype=float), -self._limit, self._limit)
-        self.applied_torque_n_m = tau
+        tau_arr = np.clip(np.asarray(torque_cmd_n_m, dtype=float), -self._limit, self._limit)
+        self.applied_torque_n_m = tau_arr
+        tau = tuple(float(v) for v in tau_arr)
         s = self.state
-        t, q, w = s.t_s, s.quat_wxyz, s.rates_rad_s
+        t, q, w = s.t_s, tuple(s.quat_wxyz.tolist()), tuple(s.rates_rad_s.tolist())
+        h = dt_s / 2
+
+        def add(a, k, b):
+            return tuple(ai + k * bi for ai, bi in zip(a, b))
+
         k1q, k1w = self._derivative(t, q, w, tau)
-        k2q, k2w = self._derivative(t + dt_s / 2, q + dt_s / 2 * k1q, w + dt_s / 2 * k1w, tau)
-        k3q, k3w = self._derivative(t + dt_s / 2, q + dt_s / 2 * k2q, w + dt_s / 2 * k2w, tau)
-        k4q, k4w = self._derivative(t + dt_s, q + dt_s * k3q, w + dt_s * k3w, tau)
-        q = q + dt_s / 6 * (k1q + 2 * k2q + 2 * k3q + k4q)
-        w = w + dt_s / 6 * (k1w + 2 * k2w + 2 * k3w + k4w)
-        q = rot.quat_normalize(q)
+        k2q, k2w = self._derivative(t + h, add(q, h, k1q), add(w, h, k1w), tau)
+        k3q, k3w = self._derivative(t + h, add(q, h, k2q), add(w, h, k2w), tau)
+        k4q, k4w = self._derivative(t + dt_s, add(q, dt_s, k3q), add(w, dt_s, k3w), tau)
+        q = np.array([q[i] + dt_s / 6 * (k1q[i] + 2 * k2q[i] + 2 * k3q[i] + k4q[i]) for i in range(4)])
+        w = np.array([w[i] + dt_s / 6 * (k1w[i] + 2 * k2w[i] + 2 * k3w[i] + k4w[i]) for i in range(3)])
+        q = q / np.sqrt(q @ q)
         if q[0] < 0:  # keep one hemisphere so that logged quaternions are continuous
             q = -q
         self.state = VehicleState(t_s=t + dt_s, quat_wxyz=q, rates_rad_s=w)
@@ -124,7 +145,6 @@ class Vehicle:
     def imu(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gyr rad/s, specific force m/s², magnetic field µT), ideal, in the FRD body frame, now."""
         s = self.state
-        q_body_from_ned = rot.quat_conj(s.quat_wxyz)
-        acc = rot.quat_rotate(q_body_from_ned, self.external_acceleration(s.t_s) - GRAVITY_NED_M_S2)
-        mag = rot.quat_rotate(q_body_from_ned, FIELD_NED_UT)
+        earth = np.stack([self.external_acceleration(s.t_s) - GRAVITY_NED_M_S2, FIELD_NED_UT])
+        acc, mag = rot.quat_rotate(rot.quat_conj(s.quat_wxyz), earth)  # Rᵀ v: earth → body
         return s.rates_rad_s.copy(), acc, mag

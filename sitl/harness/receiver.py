@@ -85,9 +85,10 @@ class Receiver:
         self._mav = _dialect().MAVLink(None)
         self._mav.robust_parsing = True
         self._lock = threading.Lock()
-        self._latest: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._latest: tuple[float, np.ndarray, np.ndarray, float] | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
         self._chunks: dict[int, tuple[float, int, str]] = {}
+        self.sim_time_s = 0.0
         self._stop = threading.Event()
         self.data = Received()
         self._thread = threading.Thread(target=self._loop, name="mavlink-receiver", daemon=True)
@@ -107,8 +108,10 @@ class Receiver:
         self._sock.close()
         return self.data
 
-    def latest(self) -> tuple[float, np.ndarray, np.ndarray] | None:
-        """(t_recv_s, quat_wxyz, rates_rad_s) of the newest ATTITUDE_QUATERNION, or None before the first."""
+    def latest(self) -> tuple[float, np.ndarray, np.ndarray, float] | None:
+        """(t_recv_s, quat_wxyz, rates_rad_s, sim_time_s at receipt) of the newest ATTITUDE_QUATERNION, or
+        None before the first. ``sim_time_s`` is whatever the closed loop last set in ``self.sim_time_s``, so
+        that it can age an estimate on its own clock (a stalled harness process does not age it)."""
         with self._lock:
             return self._latest
 
@@ -163,7 +166,7 @@ class Receiver:
                 rates = rates * np.array([-1.0, 1.0, 1.0])
             with self.new_attitude:
                 d.att_quat.append((t_recv, msg.time_boot_ms, *q, *rates))
-                self._latest = (t_recv, q, rates)
+                self._latest = (t_recv, q, rates, self.sim_time_s)
                 self.new_attitude.notify_all()
         elif kind == "ATTITUDE":
             sign = -1.0 if self.flip_roll_sign else 1.0

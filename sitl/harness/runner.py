@@ -235,9 +235,10 @@ def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s
                 log.error("the replay did not finish within %.0f s: stopping it", budget)
                 break
         chain.settle()
+        events = chain.events()
         result = compare(recording, chain.write_log(), chain.received(), rate_hz=rate_hz, speed=speed,
                          warmup_s=warmup_s, thresholds=thresholds, stream_start_s=chain.stream_start_s())
-        result.details["events"] = chain.events()
+        result.details["events"] = events
         result.details["chain"] = chain.describe()
     if chain._exit_code not in (None, 0) and chain.daemon_stopped_at is None:
         result.details["events"].append(f"daemon exited with code {chain._exit_code}")

@@ -27,14 +27,15 @@ def test_short_flight_settles_each_step_and_holds_the_gust():
 
 
 def test_full_flight_steps_on_every_axis_and_holds_gusts_and_a_shove():
-    result = runner.run_closed_loop(ClosedLoopConfig())
+    result = runner.run_closed_loop(ClosedLoopConfig(speed=1.5))
     _check_flight(result)
     assert {tuple(s["target_rpy_deg"]) for s in result.steps} >= {(20, 0, 0), (0, 20, 0), (0, 0, 20)}
 
 
 def test_the_loop_fails_visibly_when_the_daemon_is_stopped_mid_flight(tmp_path, capsys):
     out = tmp_path / "cl.json"
-    code = cli.main(["sitl", "--closed-loop", "--short", "--stop-daemon-at", "2.0", "--json", str(out)])
+    code = cli.main(["sitl", "--closed-loop", "--short", "--speed", "2", "--stop-daemon-at", "2.0",
+                     "--json", str(out)])
     table = capsys.readouterr().out
     assert code == 1
     assert "FAIL" in table and "attitude stream lost at 2." in table

@@ -23,7 +23,8 @@ def _assert_healthy(result, rate_hz=50.0):
 
 def test_the_demo_on_the_bundled_recording_prints_a_passing_table(tmp_path, capsys):
     out = tmp_path / "demo.json"
-    code = cli.main(["sitl", "default", "--duration", "12", "--speed", str(SPEED), "--json", str(out)])
+    code = cli.main(["sitl", "default", "--duration", "12", "--speed", str(SPEED), "--json", str(out),
+                     "--report", str(tmp_path / "report")])
     table = capsys.readouterr().out
     assert code == 0, table
     for line in ("ATTITUDE_QUATERNION", "latency p50 / p99", "roll/pitch error RMSE / max", "lost samples", "PASS"):
@@ -33,6 +34,8 @@ def test_the_demo_on_the_bundled_recording_prints_a_passing_table(tmp_path, caps
     assert set(figures) >= {"messages", "rate_hz", "latency_ms", "attitude_error_deg", "lost_samples", "passed"}
     assert set(figures["latency_ms"]) == {"p50", "p99"}
     assert figures["attitude_error_deg"]["rmse"]["roll_pitch"] < 3.0
+    for png in ("attitude.png", "error.png"):
+        assert (tmp_path / "report" / png).stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("path", ["broad/07_excerpt.npz", "ulog/sample_excerpt.ulg"])
