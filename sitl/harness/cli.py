@@ -58,6 +58,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sitl.harness import runner
+
+    try:
+        return _run(args)
+    except runner.HarnessError as exc:
+        print(f"acf-bridge sitl: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     from sitl.harness import report, runner
 
     if args.closed_loop:

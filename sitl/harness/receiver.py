@@ -72,16 +72,17 @@ class Receiver:
     """Receives on ``127.0.0.1:port`` in a thread until ``stop()``; ``latest()`` is the newest attitude."""
 
     def __init__(self, port: int | None = None, *, flip_roll_sign: bool = False):
-        self.port = port or free_udp_port()
+        self.port = port or 0
         # Fault injection for the tests: a receiver that reads roll with the wrong sign, as an autopilot
         # integrating the bridge with a sign error would. Applied to what is stored and returned.
         self.flip_roll_sign = flip_roll_sign
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
-            self._sock.bind(("127.0.0.1", self.port))
+            self._sock.bind(("127.0.0.1", self.port))  # port 0: the system picks a free one
         except OSError as exc:
             raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
+        self.port = self._sock.getsockname()[1]
         self._mav = _dialect().MAVLink(None)
         self._mav.robust_parsing = True
         self._lock = threading.Lock()

@@ -56,3 +56,10 @@ def test_simulated_experiments_pass(scenario):
 def test_the_shared_px4_flight_passes_at_a_higher_output_rate(shared_dir):
     recording = load(str(shared_dir / "data/ulog/sample.ulg")).slice(10.0, 25.0)
     _assert_healthy(runner.run_replay(recording, speed=1.5, rate_hz=100.0), rate_hz=100.0)
+
+
+def test_a_daemon_that_cannot_start_ends_the_run_with_its_own_message(fixtures_dir, capsys):
+    code = cli.main(["sitl", str(fixtures_dir / "broad/07_excerpt.npz"), "--inject-mounting", "sideways"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "the daemon exited" in err and "device.mounting" in err  # the daemon's message, with its fix
