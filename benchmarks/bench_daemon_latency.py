@@ -1,7 +1,7 @@
 """Latency, CPU share and lost samples of the bridge daemon at 400 Hz (issue 4's targets).
 
-The real daemon process (``python -m bridge.cli run``) reads an emulated MTi (``sitl.emulator``) on a
-pseudo-terminal at 400 Hz and sends ATTITUDE_QUATERNION at the sensor rate (``--rate 400``, no decimation)
+The real daemon process (``python -m bridge.cli run``) reads an emulated MTi (``sitl.emulator``, playing the
+thesis's dual-axis experiment from ``sitl.scenarios``) on a pseudo-terminal at 400 Hz and sends ATTITUDE_QUATERNION at the sensor rate (``--rate 400``, no decimation)
 to a UDP receiver running in its own process. Latency is from the moment the emulator's ``os.write`` of a
 sample's frame returned (its last byte is in the pty) to the moment the receiver's ``recvfrom`` returned the
 datagram carrying that sample's ATTITUDE_QUATERNION, both on CLOCK_MONOTONIC. With no decimation the k-th
@@ -32,10 +32,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "bridge" / "daemon"))
 
-from daemon_support import synthetic_recording  # noqa: E402
 from sitl.emulator import Emulator  # noqa: E402
+from sitl.loaders import load  # noqa: E402
+
+
+def _recording(seconds: float, rate_hz: float):
+    """The thesis's dual-axis experiment (6.4) as a simulated MTi stream."""
+    return load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
 
 # Receives datagrams, stamps those carrying MAVLink 2 message id 31 (ATTITUDE_QUATERNION), prints the stamps.
 _RECEIVER = textwrap.dedent("""
@@ -100,8 +104,8 @@ def _niced(nice: int):
 
 
 def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path, nice: int = 0) -> dict:
-    n = int(seconds * rate_hz)
-    rec = synthetic_recording(n, rate_hz)
+    rec = _recording(seconds, rate_hz)
+    n = len(rec.t_s)
     link = tmp / "ttyMTi"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=921600).start()
     receiver, port = _start_receiver(n, timeout_s=30.0)
@@ -139,8 +143,8 @@ def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path, nice: 
 
 
 def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
-    n = int(seconds * rate_hz)
-    rec = synthetic_recording(n, rate_hz)
+    rec = _recording(seconds, rate_hz)
+    n = len(rec.t_s)
     link = tmp / "ttyRelay"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=921600, wakeup_window_s=0.0,
                    check_baud=False)
