@@ -52,7 +52,7 @@ def test_acf_steps_settle_within_a_second_and_half_a_degree(default_run):
         assert abs(s["steady_state_deg"]) <= 0.5, s
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14: -1.67 dB at 0.5 Hz about y (30 Hz, thesis-mti); "
+@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: -1.65 dB at 0.5 Hz about y (30 Hz, thesis-mti); "
                    "the design's thesis-mti preset compensates D_AG (6.1), which the simulated sensor lacks")
 def test_acf_amplitude_response_in_the_thesis_conditions(thesis_run):
     amps = _amplitudes(thesis_run)
@@ -60,7 +60,7 @@ def test_acf_amplitude_response_in_the_thesis_conditions(thesis_run):
     assert abs(worst[1]) <= 0.5, f"{worst[0]}: {worst[1]:+.2f} dB"
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14: settling up to 2.13 s, steady-state error up to 0.73° "
+@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: settling up to 1.87 s, steady-state error up to 0.51° "
                    "(30 Hz, thesis-mti)")
 def test_acf_steps_in_the_thesis_conditions(thesis_run):
     for s in _steps(thesis_run):
