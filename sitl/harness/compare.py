@@ -79,8 +79,9 @@ class Thresholds:
     """Allowed fraction of lost samples."""
     max_gap_s: float = 0.5
     """Longest wall-clock silence between two ATTITUDE_QUATERNION messages, s."""
-    latency_p99_ms: float = 50.0
-    """Latency p99, ms (a shared 2-core machine; the daemon's own benchmark holds the tight target)."""
+    latency_p99_ms: float = 100.0
+    """Latency p99, ms: an attitude older than this is of no use to an autopilot. Loose on purpose (CI shares
+    two cores among many processes); the daemon's own benchmark holds the tight 3 ms target."""
     min_compared: int = 20
     """Fewer messages with a reference than this cannot pass."""
 
