@@ -113,7 +113,8 @@ class Daemon:
         self.samples_sent = 0
         self.bad_samples = 0
         self.nonfinite_outputs = 0
-        self._pending_summary: dict[str, list] = {k: [0, 0, ""] for k in (*_AGGREGATED_EVENTS, "bad")}
+        self.estimator_errors = 0
+        self._pending_summary: dict[str, list] = {k: [0, 0, ""] for k in (*_AGGREGATED_EVENTS, "bad", "estimator")}
         self._last_summary_s: dict[str, float] = {}
         self.next_heartbeat_s = 0.0
         self.next_status_s = 0.0
@@ -210,6 +211,8 @@ class Daemon:
             self._say(severity, f"MTi: {amount} samples lost in {count} gaps")
         elif kind == "corrupt":
             self._say(severity, f"MTi stream: {amount} bytes of garbage dropped ({count} times)")
+        elif kind == "estimator":
+            self._say(severity, f"estimator failed on {count} samples (see the log)")
         else:
             self._say(severity, f"MTi: {count} samples with NaN/inf gyro or accelerometer values")
 
@@ -236,7 +239,14 @@ class Daemon:
             self._aggregate("bad", M.MAV_SEVERITY_WARNING,
                             f"MTi: a sample with NaN/inf gyro or accelerometer values (counter "
                             f"{s.packet_counter}): the estimator skipped it", 1, now_s)
-        att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+        try:
+            att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+        except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
+            self.estimator_errors += 1
+            self._aggregate("estimator", M.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}", 1, now_s)
+            if self.estimator_errors == 1:
+                log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
+            return
         tb = self.time_boot_ms(now_s)
         if self.recorder is not None:
             self.recorder.estimate(s.t_s, tb, s.packet_counter, s.gap, att)
