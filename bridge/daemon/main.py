@@ -1,19 +1,27 @@
-"""``acf-bridge run``: the daemon. MTi in, ACF attitude out as MAVLink, one thread, one ``poll``.
+"""``acf-bridge run``: the daemon. MTi in, ACF attitude out as MAVLink, from one ``poll`` loop.
 
 The loop waits on the serial port, every MAVLink endpoint and a signal wake-up pipe at once, with a
-timeout to the next timer (HEARTBEAT 1 Hz, ACF_STATUS, reconnects, record sync, watchdog). When MTi bytes
-arrive they are parsed, each sample goes through the estimator and, decimated to the output rate by the
-device's own clock, out as ATTITUDE + ATTITUDE_QUATERNION on every link before the loop looks at anything
-else: a sample's latency is its parse, one estimator step and two packs and sends.
+timeout to the next timer (HEARTBEAT 1 Hz, ACF_STATUS, device session upkeep, link retries, record sync,
+watchdog). When MTi bytes arrive they are parsed, each sample goes through the estimator and, decimated to the
+output rate by the device's own clock, out as ATTITUDE_QUATERNION + ATTITUDE on every link before the loop
+looks at anything else: a sample's latency is its parse, one estimator step, two packs and sends. The only
+other thread is ``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search).
+The garbage collector is kept out of the sample path (frozen after start, young generation collected by a
+1 s timer).
 
 Device life: the port vanishing (unplugged, EIO, HUP) is reported (log + STATUSTEXT), the port is retried
-by ``bridge.xsens.session.MtiSession`` with its backoff, and the stream resumes with the estimator's state kept. The process ends
-only on SIGTERM / SIGINT (exit 0) or a configuration error at start (exit 2).
+by ``bridge.xsens.session.MtiSession`` with its backoff, and the stream resumes with the estimator's state
+kept (no integration across the outage: the first interval after it is 0). The process ends only on
+SIGTERM / SIGINT (exit 0) or a configuration error at start (exit 2).
+
+Watchdog (``WatchdogSec=``): WATCHDOG=1 goes out while samples flow, and while the device is absent and
+being retried (a restart would not bring it back, and the device vanishing must not end the process); an
+open port that stays silent, or a wedged loop, stops the pings and systemd restarts the service.
 """
 from __future__ import annotations
 
-import logging
 import gc
+import logging
 import math
 import os
 import select
