@@ -15,8 +15,9 @@ kept (no integration across the outage: the first interval after it is 0). The p
 SIGTERM / SIGINT (exit 0) or a configuration error at start (exit 2).
 
 Watchdog (``WatchdogSec=``): WATCHDOG=1 goes out while samples flow, and while the device is absent and
-being retried (a restart would not bring it back, and the device vanishing must not end the process); an
-open port that stays silent, or a wedged loop, stops the pings and systemd restarts the service.
+being retried (a restart would not bring it back, and the device vanishing must not end the process). An
+open port gone silent stops the pings until the session gives up on it and reconnects (after 5 s, well within
+the unit's WatchdogSec=10); a wedged loop stops them for good, and systemd restarts the service.
 """
 from __future__ import annotations
 
