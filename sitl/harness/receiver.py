@@ -194,4 +194,4 @@ class Receiver:
             else:
                 severity = msg.severity
             d.statustexts.append((t_recv, severity, text))
-            log.info("daemon STATUSTEXT (severity %d): %s", severity, text)
+            log.debug("daemon STATUSTEXT (severity %d): %s", severity, text)
