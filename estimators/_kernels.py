@@ -464,6 +464,30 @@ def write_output(state, out):
     out[O_RATES + 2] = state[S_RATES + 2]
 
 
+
+@kernel
+def write_output_euler(state, e, out):
+    """``write_output`` with the Euler angles ``e`` of the header's attitude already computed."""
+    for j in range(4):
+        out[O_Q + j] = state[S_Q + j]
+    out[O_EUL] = e[0]
+    out[O_EUL + 1] = e[1]
+    out[O_EUL + 2] = e[2]
+    for j in range(3):
+        out[O_RATES + j] = state[S_RATES + j]
+
+
+@kernel
+def write_output_row(state, e, out, i):
+    """``write_output_euler`` into row ``i`` of an (N, O_SIZE) output (no row view: no reference counting)."""
+    for j in range(4):
+        out[i, O_Q + j] = state[S_Q + j]
+    out[i, O_EUL] = e[0]
+    out[i, O_EUL + 1] = e[1]
+    out[i, O_EUL + 2] = e[2]
+    for j in range(3):
+        out[i, O_RATES + j] = state[S_RATES + j]
+
 GYRO_MAX_RAD_S = 1e3  # no gyro reads more (≈ 57 000 °/s): anything beyond is a corrupt sample
 
 

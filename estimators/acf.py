@@ -233,18 +233,20 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
 
 
 @kernel
-def _step(state, coeffs, gyr, acc, mag, dt, out):
+def _core(state, coeffs, gyr, acc, mag, dt):
+    """One sample of the whole ACF (module docstring, 1–6) with the sensor samples as 3-tuples; returns the
+    output's ZYX Euler angles. The one kernel behind both ``update`` (``_step``) and ``batch`` (``_batch``):
+    tuples, not row views of the input arrays, because every array view costs numba two atomic reference
+    count updates per sample (measured: about a third of the step's time)."""
     if not (dt > 0.0 and math.isfinite(dt)):
-        K.write_output(state, out)
-        return
+        return K.quat_to_euler(K.state_quat(state))
     pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     was_init = pcf[K.S_INIT] != 0.0
     weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
     pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
              gyr, acc, mag, dt)
     if pcf[K.S_INIT] == 0.0:
-        K.write_output(state, out)
-        return
+        return K.quat_to_euler(K.state_quat(state))
     q_low = K.state_quat(pcf)
     for i in range(3):
         state[K.S_BIAS + i] = pcf[K.S_BIAS + i]
@@ -261,15 +263,24 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
                             coeffs[C_MAXERR], coeffs[C_MAXHEAD])
         K.set_state_quat(state, q)
     state[S_REINIT] = 0.0
-    K.write_output(state, out)
-    p = out[K.O_EUL + 1]
+    e = K.quat_to_euler(K.state_quat(state))
+    p = e[1]
     state[S_BRANCH] = (1.0 if p > 0.0 else -1.0) if abs(p) >= coeffs[C_SWITCH] else 0.0
+    return e
+
+
+@kernel
+def _step(state, coeffs, gyr, acc, mag, dt, out):
+    e = _core(state, coeffs, K.row3(gyr), K.row3(acc), K.row3(mag), dt)
+    K.write_output_euler(state, e, out)
 
 
 @kernel
 def _batch(state, coeffs, gyr, acc, mag, dt, out):
     for i in range(gyr.shape[0]):
-        _step(state, coeffs, gyr[i], acc[i], mag[i], dt[i], out[i])
+        e = _core(state, coeffs, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
+                  (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
+        K.write_output_row(state, e, out, i)
 
 
 class ACF(DesignedEstimator):
