@@ -126,12 +126,17 @@ def quat_rotate_inv(q, v):
 @kernel
 def quat_exp(v):
     """Unit quaternion of the rotation vector ``v`` (rad)."""
-    a = norm3(v)
+    a2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    if a2 < 0.01:
+        # |v| < 0.1 (every gyro step and filter correction): Taylor series of cos(a/2) and sin(a/2)/a to
+        # (a/2)⁸; the first term left out is below 3e-20 relative, under the last bit of a float64.
+        h2 = 0.25 * a2
+        c = 1.0 - h2 * (1.0 / 2.0 - h2 * (1.0 / 24.0 - h2 * (1.0 / 720.0 - h2 * (1.0 / 40320.0))))
+        k = 0.5 * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0 - h2 * (1.0 / 5040.0 - h2 * (1.0 / 362880.0)))))
+        return (c, k * v[0], k * v[1], k * v[2])
+    a = math.sqrt(a2)
     half = 0.5 * a
-    if a < 1e-4:
-        k = 0.5 - a * a / 48.0  # sin(a/2)/a, Taylor: exact to machine precision here
-    else:
-        k = math.sin(half) / a
+    k = math.sin(half) / a
     return (math.cos(half), k * v[0], k * v[1], k * v[2])
 
 
@@ -141,7 +146,14 @@ def quat_log(q):
     w, x, y, z = q
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
-    s = math.sqrt(x * x + y * y + z * z)
+    s2 = x * x + y * y + z * z
+    if s2 < 1e-4 * (w * w):
+        # |tan(θ/2)| < 0.01 (the error form's per-sample differences): atan(t)/t = 1 − t²/3 + t⁴/5 − …, with
+        # t = s/w, to t⁸; the first term left out is below 1e-21 relative. (Also covers s = 0 exactly.)
+        t2 = s2 / (w * w)
+        k = 2.0 / w * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0)))))
+        return (k * x, k * y, k * z)
+    s = math.sqrt(s2)
     if s < 1e-12:
         k = 2.0 / w if w > 0.0 else 0.0
     else:

@@ -233,14 +233,14 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
 
 
 @kernel
-def _core(state, coeffs, gyr, acc, mag, dt):
-    """One sample of the whole ACF (module docstring, 1–6) with the sensor samples as 3-tuples; returns the
-    output's ZYX Euler angles. The one kernel behind both ``update`` (``_step``) and ``batch`` (``_batch``):
-    tuples, not row views of the input arrays, because every array view costs numba two atomic reference
-    count updates per sample (measured: about a third of the step's time)."""
+def _core(state, pcf, coeffs, gyr, acc, mag, dt):
+    """One sample of the whole ACF (module docstring, 1–6) with the sensor samples as 3-tuples; ``pcf`` is
+    the view ``state[S_PCF:S_PCF + PCF_STATE_SIZE]`` (made once per call of ``_step`` or ``_batch``); returns
+    the output's ZYX Euler angles. The one kernel behind both ``update`` (``_step``) and ``batch``
+    (``_batch``): tuples and a hoisted view, not per-sample array views, because every view costs numba two
+    atomic reference-count updates (measured: about a third of the step's time)."""
     if not (dt > 0.0 and math.isfinite(dt)):
         return K.quat_to_euler(K.state_quat(state))
-    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     was_init = pcf[K.S_INIT] != 0.0
     weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
     pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
@@ -271,14 +271,16 @@ def _core(state, coeffs, gyr, acc, mag, dt):
 
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
-    e = _core(state, coeffs, K.row3(gyr), K.row3(acc), K.row3(mag), dt)
+    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
+    e = _core(state, pcf, coeffs, K.row3(gyr), K.row3(acc), K.row3(mag), dt)
     K.write_output_euler(state, e, out)
 
 
 @kernel
 def _batch(state, coeffs, gyr, acc, mag, dt, out):
+    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     for i in range(gyr.shape[0]):
-        e = _core(state, coeffs, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
+        e = _core(state, pcf, coeffs, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
                   (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
         K.write_output_row(state, e, out, i)
 
