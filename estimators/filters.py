@@ -80,6 +80,14 @@ class FilterBank:
             for r in range(m):  # a band must also cover what Φ = (I − hA)⁻¹(I + hA) fills in: whole blocks
                 self.row_lo[i, r] = min(lo[j] for j in range(m) if lo[j] <= r < hi[j] or j == r)
                 self.row_hi[i, r] = max(hi[j] for j in range(m) if lo[j] <= r < hi[j] or j == r)
+            r = 0
+            while r < m:  # bank_step walks the rows block by block: each band must be a diagonal block
+                lo_r, hi_r = int(self.row_lo[i, r]), int(self.row_hi[i, r])
+                if lo_r != r or not all(self.row_lo[i, j] == r and self.row_hi[i, j] == hi_r
+                                        for j in range(r, hi_r)):
+                    self.row_lo[i, :m], self.row_hi[i, :m] = 0, m  # not block-diagonal: one dense block
+                    break
+                r = hi_r
             if m:
                 self.xss[i, :m] = -np.linalg.solve(a, b)
             self.dcgain[i] = self.c[i] @ self.xss[i] + d
@@ -300,7 +308,10 @@ def bank_shift(state, so, coeffs, co):
 @kernel
 def bank_step(state, so, coeffs, co):
     """One trapezoidal step of every filter, ``x⁺ = Φx + Γ(u_prev + u)``, ``y = Cx⁺ + Du``: inputs from the
-    bank's ``u``, outputs into its ``y``. Each filter runs over its own order only (the rest is padding)."""
+    bank's ``u``, outputs into its ``y``. Each filter runs over its own order only (the rest is padding), block
+    by block of Φ (the row bands partition the rows into diagonal blocks, see ``FilterBank``): the 1×1 and 2×2
+    blocks of the modal form written out (no inner loops, no scratch: a third of the looped step's time),
+    larger blocks (the dense fallback) looped through the scratch."""
     k, n = bank_size(coeffs, co)
     pc = co + 2 + k * n * n + k * n
     pd = pc + k * n
@@ -317,18 +328,38 @@ def bank_step(state, so, coeffs, co):
         u = state[so + 1 + f]
         us = state[pu + f] + u
         xf = px + f * n
-        for i in range(m):
-            acc = state[pg + f * n + i] * us
-            row = pp + (f * n + i) * n
-            for j in range(int(coeffs[plo + f * n + i]), int(coeffs[phi_ + f * n + i])):
-                acc += state[row + j] * state[xf + j]
-            state[pt + i] = acc
-        out = coeffs[pd + f] * u
+        gf = pg + f * n
         cf = pc + f * n
-        for i in range(m):
-            v = state[pt + i]
-            state[xf + i] = v
-            out += coeffs[cf + i] * v
+        out = coeffs[pd + f] * u
+        i = 0
+        while i < m:
+            hi = int(coeffs[phi_ + f * n + i])
+            row = pp + (f * n + i) * n
+            if hi == i + 1:                                   # 1×1 block (a real pole)
+                v = state[gf + i] * us + state[row + i] * state[xf + i]
+                state[xf + i] = v
+                out += coeffs[cf + i] * v
+            elif hi == i + 2:                                 # 2×2 block (a complex pair)
+                x0 = state[xf + i]
+                x1 = state[xf + i + 1]
+                v0 = state[gf + i] * us + state[row + i] * x0 + state[row + i + 1] * x1
+                v1 = state[gf + i + 1] * us + state[row + n + i] * x0 + state[row + n + i + 1] * x1
+                state[xf + i] = v0
+                state[xf + i + 1] = v1
+                out += coeffs[cf + i] * v0
+                out += coeffs[cf + i + 1] * v1
+            else:                                             # a dense block [i, hi)
+                for r in range(i, hi):
+                    acc = state[gf + r] * us
+                    rr = pp + (f * n + r) * n
+                    for j in range(i, hi):
+                        acc += state[rr + j] * state[xf + j]
+                    state[pt + r - i] = acc
+                for r in range(i, hi):
+                    v = state[pt + r - i]
+                    state[xf + r] = v
+                    out += coeffs[cf + r] * v
+            i = hi
         state[so + 1 + k + f] = out
         state[pu + f] = u
 
