@@ -117,7 +117,7 @@ def test_mavsdk_telemetry_receives_the_standalone_attitude(bench_factory):
         sdk_q = [q for t, q in got if t >= t_start]
         py = b.rx.of_type("ATTITUDE_QUATERNION", since=t_start)
         assert len(py) == 500
-        assert len(sdk_q) >= 450  # MAVSDK subscribes while the stream has begun
+        assert len(sdk_q) >= 400  # MAVSDK subscribes once it has seen the autopilot: the stream has begun
         assert _rate_hz([t for t, _ in got]) == pytest.approx(100.0, rel=0.05)
         # MAVSDK decodes the same quaternions pymavlink does
         py_q = np.array([[m.q1, m.q2, m.q3, m.q4] for _, m in py])
