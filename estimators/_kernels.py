@@ -38,6 +38,10 @@ import numba
 #: The decorator of every kernel and helper: compiled, cached on disk, numpy error model (no exceptions
 #: from a division in the hot path), GIL released.
 kernel = numba.njit(cache=True, error_model="numpy", nogil=True)
+#: The same, inlined into its callers by numba (not left to LLVM) — for the few large per-sample blocks that
+#: take the state arrays: a real call makes numba count references to each array argument, two atomic
+#: operations per array per call, measured at about a tenth of the ACF's step. Costs compile time.
+inline_kernel = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
 
 TINY = 1e-12  # below this norm a vector carries no direction
 

@@ -73,6 +73,7 @@ from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_sh
 from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
+inline_kernel = K.inline_kernel
 
 __all__ = ["ACF", "ACFParams", "observer_step"]
 
@@ -147,7 +148,7 @@ def error_form_bank(design) -> FilterBank:
     return FilterBank(filters)
 
 
-@kernel
+@inline_kernel
 def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext, s_a1):
     """Suh's test (5.3) and the adapted noise ratio (5.4), (5.5); returns the accelerometer weight 1/r.
 
@@ -188,7 +189,7 @@ def error_form_reset(state, coeffs, s_qg, so, co, q):
     state[so] = 0.0  # rediscretise at the next step
 
 
-@kernel
+@inline_kernel
 def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_tol, max_tilt, max_head):
     """One sample of the compensated filter in error form (module docstring, 3–5); returns the output."""
     k, n = bank_size(coeffs, co)
@@ -232,7 +233,7 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
     return q_out
 
 
-@kernel
+@inline_kernel
 def _core(state, pcf, coeffs, gyr, acc, mag, dt):
     """One sample of the whole ACF (module docstring, 1–6) with the sensor samples as 3-tuples; ``pcf`` is
     the view ``state[S_PCF:S_PCF + PCF_STATE_SIZE]`` (made once per call of ``_step`` or ``_batch``); returns

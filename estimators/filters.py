@@ -43,7 +43,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ._kernels import kernel
+from ._kernels import inline_kernel, kernel
 from .design import TF, realise
 
 DT_REL_TOL = 1e-3  # relative change of dt that triggers a rediscretisation
@@ -269,7 +269,7 @@ def bank_set_dt(state, so, coeffs, co, dt):
     state[so] = dt
 
 
-@kernel
+@inline_kernel
 def bank_ensure_dt(state, so, coeffs, co, dt, rel_tol):
     """Rediscretise when ``dt`` differs from the interval in use by more than ``rel_tol`` (relative)."""
     if abs(dt - state[so]) > rel_tol * state[so]:
@@ -290,7 +290,7 @@ def bank_reset(state, so, coeffs, co):
         state[pu + f] = u
 
 
-@kernel
+@inline_kernel
 def bank_shift(state, so, coeffs, co):
     """Add the constant now in the bank's ``u`` to each filter's entire input history: the output shifts
     by DC-gain·u, exactly (superposition)."""
@@ -305,7 +305,7 @@ def bank_shift(state, so, coeffs, co):
         state[pu + f] += du
 
 
-@kernel
+@inline_kernel
 def bank_step(state, so, coeffs, co):
     """One trapezoidal step of every filter, ``x⁺ = Φx + Γ(u_prev + u)``, ``y = Cx⁺ + Du``: inputs from the
     bank's ``u``, outputs into its ``y``. Each filter runs over its own order only (the rest is padding), block

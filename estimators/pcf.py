@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from ._kernels import kernel
+from ._kernels import inline_kernel, kernel
 from .base import Estimator, param
 
 __all__ = ["PCF", "pcf_core"]
@@ -47,7 +47,7 @@ P_MAG = K.S_HEADER + 3     # 1.0 if the last sample's magnetometer corrected the
 PCF_STATE_SIZE = K.S_HEADER + 4
 
 
-@kernel
+@inline_kernel
 def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, gyr, acc, mag, dt):
     """One PCF sample on ``state`` (the header plus the four entries above). See the module docstring."""
     an = K.vec3_ok(acc)
