@@ -87,6 +87,7 @@ class Daemon:
         from .signing import SigningPolicy, load_key
 
         self.cfg = cfg
+        self.configured_rate_hz = cfg.rate_hz
         self.t0 = time.monotonic()
         self.dialect = mavlink_defs.load()
         self.estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
@@ -95,7 +96,7 @@ class Daemon:
         self.links = Links(cfg.outputs, self.dialect, cfg.system_id, self.component_id, baud=cfg.serial_baud,
                            signing=self.signing, on_report=self.report)
         self.params = ParamServer(self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
-                                  self.component_id, notify=self.report)
+                                  self.component_id, notify=self.report, set_interval=self.set_message_interval)
         self.params.restore()
         self._warm_up()
         self.recorder = None
@@ -272,6 +273,21 @@ class Daemon:
         self.links.send(pair[0])
         self.links.send(pair[1])
         self.samples_sent += 1
+
+    def set_message_interval(self, msg_id: int, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL for ATTITUDE (30) / ATTITUDE_QUATERNION (31): they share one output rate,
+        at most the sensor rate; 0 restores the configured rate. Returns a MAV_RESULT."""
+        if msg_id not in (30, 31):
+            return 3  # MAV_RESULT_UNSUPPORTED: the other messages have fixed rates
+        if interval_us == 0:
+            rate = self.configured_rate_hz
+        elif interval_us > 0:
+            rate = min(1e6 / interval_us, self.cfg.device_rate_hz)
+        else:
+            return 2  # MAV_RESULT_DENIED: ATTITUDE is what the bridge is for; it is not switched off
+        log.info("output rate set to %g Hz by MAV_CMD_SET_MESSAGE_INTERVAL (message %d)", rate, msg_id)
+        self.cfg.rate_hz = rate
+        return 0  # MAV_RESULT_ACCEPTED
 
     # --- MAVLink input ---
     def _on_link_readable(self, ep) -> None:

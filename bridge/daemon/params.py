@@ -13,7 +13,8 @@ PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered with PARAM_VAL
 
 COMMAND_LONG with ``MAV_CMD_ACF_RESET_ESTIMATOR`` (43100, acf.xml) resets the estimator; a request for
 AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE 148, or the older REQUEST_AUTOPILOT_CAPABILITIES) is answered with
-the capabilities PARAM_FLOAT | MAVLINK2; every command is acknowledged with COMMAND_ACK (unknown ones with
+the capabilities PARAM_FLOAT | MAVLINK2; MAV_CMD_SET_MESSAGE_INTERVAL for ATTITUDE / ATTITUDE_QUATERNION sets
+the output rate (both messages share it); every command is acknowledged with COMMAND_ACK (unknown ones with
 MAV_RESULT_UNSUPPORTED).
 """
 from __future__ import annotations
@@ -31,6 +32,7 @@ log = logging.getLogger(__name__)
 MAV_PARAM_TYPE_REAL32 = 9
 PARAM_ID_LEN = 16
 MAV_CMD_ACF_RESET_ESTIMATOR = 43100
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 MSG_ID_AUTOPILOT_VERSION = 148
@@ -139,13 +141,16 @@ class ParamServer:
     """Answers the parameter protocol for one estimator, persisting accepted values."""
 
     def __init__(self, estimator, estimator_name: str, state: StateFile, system_id: int, component_id: int,
-                 notify: Callable[[int, str], None] | None = None):
+                 notify: Callable[[int, str], None] | None = None,
+                 set_interval: Callable[[int, float], int] | None = None):
         self.estimator = estimator
         self.estimator_name = estimator_name
         self.state = state
         self.system_id = system_id
         self.component_id = component_id
         self.notify = notify or (lambda severity, text: None)
+        # MAV_CMD_SET_MESSAGE_INTERVAL handler: (message id, interval µs) -> MAV_RESULT
+        self.set_interval = set_interval
         self.names: list[str] = []
         skipped = []
         for name, value in _items(estimator):
@@ -289,6 +294,8 @@ class ParamServer:
             # ground stations ask every component: tells them the parameters are floats (no bytewise encoding)
             reply(self._autopilot_version(dialect))
             result = MAV_RESULT_ACCEPTED
+        elif msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and self.set_interval is not None:
+            result = self.set_interval(int(msg.param1), float(msg.param2))
         elif msg.command == MAV_CMD_ACF_RESET_ESTIMATOR:
             try:
                 self.estimator.reset()

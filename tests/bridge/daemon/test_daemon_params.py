@@ -101,6 +101,26 @@ def test_list_read_set_reset_and_persistence_across_restart(bench):
     assert version is not None and version.capabilities & dl.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     assert version.capabilities & dl.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 
+    # MAV_CMD_SET_MESSAGE_INTERVAL (MAVSDK's set_rate_attitude_quaternion): 10 Hz, then back to the configured 50
+    bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 31, 100_000,
+                                                  0, 0, 0, 0, 0))
+    ack = bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == dl.MAV_CMD_SET_MESSAGE_INTERVAL, since=since)
+    assert ack is not None and ack.result == dl.MAV_RESULT_ACCEPTED
+    time.sleep(0.3)
+    t10 = time.monotonic()
+    time.sleep(2.0)
+    n10 = len(bench.rx.of_type("ATTITUDE_QUATERNION", since=t10))
+    assert 17 <= n10 <= 23  # 10 Hz over 2 s
+    since = time.monotonic()
+    bench.rx.send(dl.MAVLink_command_long_message(SYS, COMP, dl.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 31, 0,
+                                                  0, 0, 0, 0, 0))
+    assert bench.rx.wait_for("COMMAND_ACK", 5, cond=lambda m: m.command == dl.MAV_CMD_SET_MESSAGE_INTERVAL,
+                             since=since) is not None
+    time.sleep(0.3)
+    t50 = time.monotonic()
+    time.sleep(1.0)
+    assert len(bench.rx.of_type("ATTITUDE_QUATERNION", since=t50)) >= 45
+
     # the value survives a restart (and the reset: parameters are kept)
     assert d.terminate() == 0
     bench.start_daemon()
