@@ -236,7 +236,10 @@ def matrix_rows_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):
 @kernel
 def wrap_pi(a):
     """Angle wrapped to [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    x = a + math.pi
+    if 0.0 <= x < 2.0 * math.pi:
+        return x - math.pi  # the same as below (x % 2π is x exactly here), without the modulo's call
+    return x % (2.0 * math.pi) - math.pi
 
 
 # --- chapter 2: attitude from single sensors ---------------------------------------------------------

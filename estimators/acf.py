@@ -135,7 +135,8 @@ S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
 S_A1 = K.S_HEADER + 5          # 2: observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (a cache)
 S_QG = K.S_HEADER + 7          # 4: gyro-propagated reference attitude q_G
 S_PCF = K.S_HEADER + 11        # the PCF's own state (PCF_STATE_SIZE entries)
-S_BANK = S_PCF + PCF_STATE_SIZE
+S_DT = S_PCF + PCF_STATE_SIZE  # scratch: the interval of a streaming sample (``_step``)
+S_BANK = S_DT + 1
 
 
 def error_form_bank(design) -> FilterBank:
@@ -233,57 +234,59 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
     return q_out
 
 
-@inline_kernel
-def _core(state, pcf, coeffs, gyr, acc, mag, dt):
-    """One sample of the whole ACF (module docstring, 1–6) with the sensor samples as 3-tuples; ``pcf`` is
-    the view ``state[S_PCF:S_PCF + PCF_STATE_SIZE]`` (made once per call of ``_step`` or ``_batch``); returns
-    the output's ZYX Euler angles. The one kernel behind both ``update`` (``_step``) and ``batch``
-    (``_batch``): tuples and a hoisted view, not per-sample array views, because every view costs numba two
-    atomic reference-count updates (measured: about a third of the step's time)."""
-    if not (dt > 0.0 and math.isfinite(dt)):
-        return K.quat_to_euler(K.state_quat(state))
-    was_init = pcf[K.S_INIT] != 0.0
-    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
-    pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
-             gyr, acc, mag, dt)
-    if pcf[K.S_INIT] == 0.0:
-        return K.quat_to_euler(K.state_quat(state))
-    q_low = K.state_quat(pcf)
-    for i in range(3):
-        state[K.S_BIAS + i] = pcf[K.S_BIAS + i]
-    if not was_init or state[K.S_INIT] == 0.0:
-        error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, q_low)
-        state[K.S_INIT] = 1.0
-        K.set_state_quat(state, q_low)
-    else:
-        if state[S_REINIT] != 0.0:
-            error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, K.state_quat(state))
-        ok = K.gyro_ok(gyr, dt)
-        w = K.corrected_rates(state, gyr) if ok else (0.0, 0.0, 0.0)   # ω − b̂ with the PCF's b̂
-        q = error_form_step(state, coeffs, S_QG, S_BANK, C_BANK, q_low, w, ok, dt, coeffs[C_DTTOL],
-                            coeffs[C_MAXERR], coeffs[C_MAXHEAD])
-        K.set_state_quat(state, q)
-    state[S_REINIT] = 0.0
-    e = K.quat_to_euler(K.state_quat(state))
-    p = e[1]
-    state[S_BRANCH] = (1.0 if p > 0.0 else -1.0) if abs(p) >= coeffs[C_SWITCH] else 0.0
-    return e
+@kernel
+def _batch(state, coeffs, gyr, acc, mag, dt, out):
+    """The ACF, N samples ((N, 3) inputs, (N,) intervals, (N, O_SIZE) output): the one kernel behind both
+    ``batch`` and ``update`` (``_step`` runs it on one sample). Per sample (module docstring, 1–6): observer,
+    adaptive PCF, error-form compensated filter, output. The loop body is written here rather than in a
+    per-sample function, and reads the samples as tuples, because numba counts references to every array
+    it binds per sample (row views, a function's array arguments): two atomic operations each, measured at
+    a third of the step's time."""
+    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
+    for i in range(gyr.shape[0]):
+        g = (gyr[i, 0], gyr[i, 1], gyr[i, 2])
+        a = (acc[i, 0], acc[i, 1], acc[i, 2])
+        m = (mag[i, 0], mag[i, 1], mag[i, 2])
+        h = dt[i]
+        if not (h > 0.0 and math.isfinite(h)):
+            K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
+            continue
+        was_init = pcf[K.S_INIT] != 0.0
+        weight = observer_step(state, pcf, coeffs, a, h, S_R, S_DIST, S_EXT, S_A1)
+        pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
+                 g, a, m, h)
+        if pcf[K.S_INIT] == 0.0:
+            K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
+            continue
+        q_low = K.state_quat(pcf)
+        for j in range(3):
+            state[K.S_BIAS + j] = pcf[K.S_BIAS + j]
+        if not was_init or state[K.S_INIT] == 0.0:
+            error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, q_low)
+            state[K.S_INIT] = 1.0
+            K.set_state_quat(state, q_low)
+        else:
+            if state[S_REINIT] != 0.0:
+                error_form_reset(state, coeffs, S_QG, S_BANK, C_BANK, K.state_quat(state))
+            ok = K.gyro_ok(g, h)
+            w = K.corrected_rates(state, g) if ok else (0.0, 0.0, 0.0)   # ω − b̂ with the PCF's b̂
+            q = error_form_step(state, coeffs, S_QG, S_BANK, C_BANK, q_low, w, ok, h, coeffs[C_DTTOL],
+                                coeffs[C_MAXERR], coeffs[C_MAXHEAD])
+            K.set_state_quat(state, q)
+        state[S_REINIT] = 0.0
+        e = K.quat_to_euler(K.state_quat(state))
+        K.write_output_row(state, e, out, i)
+        p = e[1]
+        state[S_BRANCH] = (1.0 if p > 0.0 else -1.0) if abs(p) >= coeffs[C_SWITCH] else 0.0
 
 
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
-    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
-    e = _core(state, pcf, coeffs, K.row3(gyr), K.row3(acc), K.row3(mag), dt)
-    K.write_output_euler(state, e, out)
-
-
-@kernel
-def _batch(state, coeffs, gyr, acc, mag, dt, out):
-    pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
-    for i in range(gyr.shape[0]):
-        e = _core(state, pcf, coeffs, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
-                  (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
-        K.write_output_row(state, e, out, i)
+    """One sample: ``_batch`` on (1, ·) views of the sample, with ``dt`` passed through the state's slot
+    ``S_DT`` (no allocation)."""
+    state[S_DT] = dt
+    _batch(state, coeffs, gyr.reshape((1, 3)), acc.reshape((1, 3)), mag.reshape((1, 3)),
+           state[S_DT:S_DT + 1], out.reshape((1, K.O_SIZE)))
 
 
 class ACF(DesignedEstimator):
