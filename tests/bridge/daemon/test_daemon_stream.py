@@ -159,9 +159,20 @@ outputs = ["udpout:127.0.0.1:{port}"]
         md.load_custom_xml(mavlink_defs.xml_text())
         quats, status = [], []
         md.subscribe_message("ATTITUDE_QUATERNION", lambda m, _ud: quats.append((time.monotonic(), json.loads(m.fields_json))))
+        atts = []
+        md.subscribe_message("ATTITUDE", lambda m, _ud: atts.append((time.monotonic(), json.loads(m.fields_json))))
         md.subscribe_message("ACF_STATUS", lambda m, _ud: status.append(json.loads(m.fields_json)))
         b.wait_finished()
         assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
+        assert _rate_hz([t for t, _ in atts]) == pytest.approx(50.0, rel=0.05)
+        # as MAVSDK decodes them, the two messages of one sample agree
+        by_time = {a["time_boot_ms"]: a for _, a in atts}
+        pairs = [(q, by_time[q["time_boot_ms"]]) for _, q in quats if q["time_boot_ms"] in by_time]
+        assert len(pairs) >= 100
+        for q, a in pairs[-100:]:
+            rpy = rot.quat_to_euler(np.array([q["q1"], q["q2"], q["q3"], q["q4"]]))
+            d = (np.array([a["roll"], a["pitch"], a["yaw"]]) - rpy + np.pi) % (2 * np.pi) - np.pi
+            assert np.abs(d).max() < 1e-4
         last = quats[-1][1]
         py = b.rx.of_type("ATTITUDE_QUATERNION")[-1][1]
         assert [last["q1"], last["q2"], last["q3"], last["q4"]] == pytest.approx([py.q1, py.q2, py.q3, py.q4], abs=1e-6)
