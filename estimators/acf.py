@@ -135,7 +135,7 @@ S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
 S_A1 = K.S_HEADER + 5          # 2: observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (a cache)
 S_QG = K.S_HEADER + 7          # 4: gyro-propagated reference attitude q_G
 S_PCF = K.S_HEADER + 11        # the PCF's own state (PCF_STATE_SIZE entries)
-S_DT = S_PCF + PCF_STATE_SIZE  # scratch: the interval of a streaming sample (``_step``)
+S_DT = S_PCF + PCF_STATE_SIZE  # the last sample's interval (``_step`` passes its dt to ``_batch`` through it)
 S_BANK = S_DT + 1
 
 
@@ -248,6 +248,7 @@ def _batch(state, coeffs, gyr, acc, mag, dt, out):
         a = (acc[i, 0], acc[i, 1], acc[i, 2])
         m = (mag[i, 0], mag[i, 1], mag[i, 2])
         h = dt[i]
+        state[S_DT] = h  # as _step leaves it: batch and streaming end in the same state
         if not (h > 0.0 and math.isfinite(h)):
             K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
             continue
@@ -283,7 +284,7 @@ def _batch(state, coeffs, gyr, acc, mag, dt, out):
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
     """One sample: ``_batch`` on (1, ·) views of the sample, with ``dt`` passed through the state's slot
-    ``S_DT`` (no allocation)."""
+    ``S_DT`` (no allocation; ``_batch`` writes every sample's interval there too)."""
     state[S_DT] = dt
     _batch(state, coeffs, gyr.reshape((1, 3)), acc.reshape((1, 3)), mag.reshape((1, 3)),
            state[S_DT:S_DT + 1], out.reshape((1, K.O_SIZE)))
