@@ -189,6 +189,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         *[f"    {c[0]}    # {c[1]:.0f} s, at commit {c[2] if len(c) > 2 else '?'}" for c in commands],
         "",
+        *(["The code changed between these commands (other work was being committed meanwhile): where two "
+           "sections disagree for the same parameters, the commits above are why.", ""]
+          if len({c[2] for c in commands if len(c) > 2}) > 1 else []),
         "Metric (BROAD): with `e = q ⊗ r⁻¹`, total error `2·acos(|e_w|)`, heading `2·atan(|e_z/e_w|)`, inclination "
         "`2·acos(√(e_w² + e_z²))`, RMSE over the trial's movement samples with a reference; a group's figure is "
         "the mean over its trials.",
