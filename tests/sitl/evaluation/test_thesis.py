@@ -53,7 +53,8 @@ def test_acf_steps_settle_within_a_second_and_half_a_degree(default_run):
 
 
 @pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: -1.65 dB at 0.5 Hz about y (30 Hz, thesis-mti); "
-                   "the design's thesis-mti preset compensates D_AG (6.1), which the simulated sensor lacks")
+                   "the preset also compensates D_AG (6.1), which the simulated sensor lacks; without D_AG in the "
+                   "design: -0.85 dB")
 def test_acf_amplitude_response_in_the_thesis_conditions(thesis_run):
     amps = _amplitudes(thesis_run)
     worst = max(amps.items(), key=lambda kv: abs(kv[1]))
@@ -61,7 +62,7 @@ def test_acf_amplitude_response_in_the_thesis_conditions(thesis_run):
 
 
 @pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: settling up to 1.87 s, steady-state error up to 0.51° "
-                   "(30 Hz, thesis-mti)")
+                   "(30 Hz, thesis-mti; without D_AG in the design: 1.40 s, 0.38°)")
 def test_acf_steps_in_the_thesis_conditions(thesis_run):
     for s in _steps(thesis_run):
         assert s["settling_s"] < 1.0, s
