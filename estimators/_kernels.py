@@ -37,11 +37,14 @@ import numba
 
 #: The decorator of every kernel and helper: compiled, cached on disk, numpy error model (no exceptions
 #: from a division in the hot path), GIL released.
-kernel = numba.njit(cache=True, error_model="numpy", nogil=True)
+#: FAST: LLVM may fuse multiply-adds, use reciprocals and reassociate sums; not the flags that assume no NaN or
+#: infinity (``nnan``, ``ninf``: the bad-input checks rely on them) nor ``nsz`` (signed zeros reach atan2).
+FAST = {"contract", "arcp", "reassoc"}
+kernel = numba.njit(cache=True, error_model="numpy", nogil=True, fastmath=FAST)
 #: The same, inlined into its callers by numba (not left to LLVM) — for the few large per-sample blocks that
 #: take the state arrays: a real call makes numba count references to each array argument, two atomic
 #: operations per array per call, measured at about a tenth of the ACF's step. Costs compile time.
-inline_kernel = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always")
+inline_kernel = numba.njit(cache=True, error_model="numpy", nogil=True, inline="always", fastmath=FAST)
 
 TINY = 1e-12  # below this norm a vector carries no direction
 
@@ -154,8 +157,9 @@ def quat_log(q):
     if s2 < 1e-4 * (w * w):
         # |tan(θ/2)| < 0.01 (the error form's per-sample differences): atan(t)/t = 1 − t²/3 + t⁴/5 − …, with
         # t = s/w, to t⁸; the first term left out is below 1e-21 relative. (Also covers s = 0 exactly.)
-        t2 = s2 / (w * w)
-        k = 2.0 / w * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0)))))
+        iw = 1.0 / w
+        t2 = s2 * iw * iw
+        k = 2.0 * iw * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0)))))
         return (k * x, k * y, k * z)
     s = math.sqrt(s2)
     if s < 1e-12:
@@ -176,7 +180,8 @@ def quat_to_euler(q):
     if c < 1e-12:
         roll, cr, sr = 0.0, 1.0, 0.0
     else:
-        roll, cr, sr = math.atan2(r21, r22), r22 / c, r21 / c
+        ic = 1.0 / c
+        roll, cr, sr = math.atan2(r21, r22), r22 * ic, r21 * ic
     pitch = math.atan2(-r20, c)
     # Yaw consistent with that roll (rotations.matrix_to_euler): exact rotation at ±90° too.
     r01 = 2.0 * (x * y - w * z)

@@ -298,9 +298,10 @@ def bank_shift(state, so, coeffs, co):
     pxss = co + 2 + k * n * n + 2 * k * n + k
     px = _off_x(so, k, n)
     pu = _off_uprev(so, k, n)
+    po = pxss + k * n  # orders: the padding beyond a filter's order is never read, so left alone
     for f in range(k):
         du = state[so + 1 + f]
-        for i in range(n):
+        for i in range(int(coeffs[po + f])):
             state[px + f * n + i] += coeffs[pxss + f * n + i] * du
         state[pu + f] += du
 
