@@ -3,8 +3,11 @@
     .venv/bin/python benchmarks/bench_estimators.py [--samples N] [--calls N] [--cpu K]
 
 - batch throughput (samples/s) of ``Estimator.batch`` on one core (the process is pinned to one CPU), best
-  of a few repetitions, wall clock and process CPU time (on a shared machine CPU time is the steadier figure);
-- the same for ``vqf.VQF(...).updateBatch`` (9D) measured in the same run, and each estimator's ratio to it;
+  of ``--repeats`` repetitions, wall clock and process CPU time (on a shared machine CPU time is the steadier
+  figure);
+- the same for ``vqf.VQF(...).updateBatch`` (9D) measured in the same run, pinned to the same CPU, its
+  repetitions interleaved with the estimators' (each round times every peer once, so a load change on the
+  machine affects all of them alike), and each estimator's ratio to it;
 - a streaming ``update()`` from Python: the median µs per call.
 
 Data: the first BROAD trial in ../shared/data/broad tiled to N samples if present, else a synthetic motion.
@@ -51,14 +54,10 @@ def load_data(n: int):
     return tile(gyr), tile(acc), tile(mag), dt, src
 
 
-def best_of(fn, repeats=3):
-    walls, cpus = [], []
-    for _ in range(repeats):
-        w0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        walls.append(time.perf_counter() - w0)
-        cpus.append(time.process_time() - c0)
-    return min(walls), min(cpus)
+def time_once(fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
 
 
 def main() -> int:
@@ -66,6 +65,7 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--calls", type=int, default=20_000)
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first allowed)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed rounds per peer (the best is reported)")
     args = ap.parse_args()
     if hasattr(os, "sched_setaffinity"):
         cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
@@ -75,13 +75,15 @@ def main() -> int:
     n = gyr.shape[0]
     print(f"data: {src}, {n} samples at {1 / dt:.1f} Hz\n")
 
-    results = {}
+    runs = {}  # name -> the function timed
+    vqf_key = "vqf (updateBatch, 9D)"
     try:
         import vqf
+
         def run_vqf():
             vqf.VQF(dt).updateBatch(gyr, acc, mag)
         run_vqf()
-        results["vqf (updateBatch, 9D)"] = best_of(run_vqf)
+        runs[vqf_key] = run_vqf
     except ImportError:
         print("vqf not installed (pip install vqf): no peer figure")
     for name in estimators.NAMES:
@@ -90,16 +92,25 @@ def main() -> int:
 
         def run(name=name):
             estimators.make(name).batch(gyr, acc, mag, dt)
-        results[name] = best_of(run)
+        runs[name] = run
+    walls = {k: [] for k in runs}
+    cpus = {k: [] for k in runs}
+    for _ in range(args.repeats):  # interleaved rounds: every peer once per round
+        for k, fn in runs.items():
+            w, c = time_once(fn)
+            walls[k].append(w)
+            cpus[k].append(c)
+    results = {k: (min(walls[k]), min(cpus[k])) for k in runs}
 
-    vqf_key = "vqf (updateBatch, 9D)"
-    print(f"{'batch':28s} {'samples/s (wall)':>18s} {'samples/s (CPU)':>17s} {'÷ vqf (CPU)':>12s}")
+    print(f"{'batch (best of ' + str(args.repeats) + ')':28s} {'samples/s (wall)':>18s} {'samples/s (CPU)':>17s} "
+          f"{'÷ vqf (CPU)':>12s}")
     for name, (wall, cpu) in results.items():
         ratio = (results[vqf_key][1] / cpu) if vqf_key in results else float("nan")
         print(f"{name:28s} {n / wall:18,.0f} {n / cpu:17,.0f} {ratio:12.2f}")
 
     print(f"\n{'streaming update()':28s} {'median µs':>10s} {'p99 µs':>9s}")
     m = min(args.calls, n)
+    medians = {}
     for name in estimators.NAMES:
         est = estimators.make(name)
         est.update(gyr[0], acc[0], mag[0], dt)
@@ -109,6 +120,16 @@ def main() -> int:
             est.update(gyr[i], acc[i], mag[i], dt)
             times[i] = time.perf_counter_ns() - t0
         print(f"{name:28s} {np.median(times) / 1e3:10.2f} {np.percentile(times, 99) / 1e3:9.2f}")
+        medians[name] = np.median(times) / 1e3
+
+    acf_rate = n / results["acf"][1]
+    print(f"\nissue 2 targets (CPU time, one core):")
+    print(f"  acf batch {acf_rate:,.0f} samples/s (target ≥ 1,000,000)")
+    if vqf_key in results:
+        vqf_rate = n / results[vqf_key][1]
+        print(f"  acf ÷ vqf updateBatch = {acf_rate:,.0f} / {vqf_rate:,.0f} = {acf_rate / vqf_rate:.2f} (target ≥ 1)")
+    print(f"  acf update() median {medians['acf']:.2f} µs (target ≤ 10)")
+    print(f"load average now {os.getloadavg()[0]:.1f} (1 min), {os.getloadavg()[1]:.1f} (5 min)")
     return 0
 
 
