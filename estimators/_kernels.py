@@ -417,6 +417,21 @@ def heading_error(q, m_unit, declination_rad):
     return wrap_pi(declination_rad - math.atan2(me[1], me[0])), True
 
 
+@kernel
+def heading_error_sin(q, m_unit, declination_rad):
+    """``sin δψ`` of ``heading_error`` (the same ``ok``), without the angle: with the field's azimuth in the
+    estimated earth frame, ``sin(declination − az) = sin(decl)·cos(az) − cos(decl)·sin(az)``, no atan2 or
+    wrapping (and no trigonometry at all for a zero declination). Returns ``(sin δψ, ok)``."""
+    me = quat_rotate(q, m_unit)
+    h2 = me[0] * me[0] + me[1] * me[1]
+    if h2 < 0.05 * 0.05:
+        return 0.0, False
+    ih = 1.0 / math.sqrt(h2)
+    if declination_rad == 0.0:
+        return -me[1] * ih, True
+    return (math.sin(declination_rad) * me[0] - math.cos(declination_rad) * me[1]) * ih, True
+
+
 # --- (2.17), (2.18): Euler-rate kinematics -----------------------------------------------------------
 
 @kernel

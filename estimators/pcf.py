@@ -16,7 +16,7 @@ In quaternions: with ``q̃ = q̂* ⊗ q_y`` (the rotation from the estimate to t
 (2.10), (2.11), (2.5), without their singularity at ±90° pitch. Without a usable field (6D) ``R_y`` keeps
 the estimate's heading and corrects the tilt only, for which ``ω_mes = ĝ_meas × ĝ_est``; without a usable
 accelerometer only the heading is corrected, from the field and the estimated tilt
-(``_kernels.heading_error``). ``k_P Δt`` is capped at 1 (a long interval never overshoots the measurement)
+(``_kernels.heading_error``, as its sine). ``k_P Δt`` is capped at 1 (a long interval never overshoots the measurement)
 and the bias is bounded by ``gyro_bias_max_rad_s``. One deviation from Mahony: the integrator runs only
 while ``|ω_mes|`` is below ``bias_windup_rad`` (where ω_mes is a small-error measurement); otherwise a large
 initial error winds the bias up and its slow mode (time constant ≈ k_P/k_I) leaves a degree of error for
@@ -98,10 +98,10 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
     if mn > 0.0 and (w_acc < 1.0 or not acc_used):
         # The heading's share that the accelerometer weight removed (all of it without an accelerometer),
         # from the field and the estimated tilt.
-        dpsi, ok = K.heading_error(q, m_unit, declination_rad)
+        sin_dpsi, ok = K.heading_error_sin(q, m_unit, declination_rad)
         if ok:
             up = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))  # earth vertical in body components
-            k = (1.0 - w_acc if acc_used else 1.0) * math.sin(dpsi)
+            k = (1.0 - w_acc if acc_used else 1.0) * sin_dpsi
             corr = (corr[0] + k * up[0], corr[1] + k * up[1], corr[2] + k * up[2])
             mag_used = True
     # (5.1) correction k_P Δt ω_mes (capped at the whole error), and the bias integrator.
