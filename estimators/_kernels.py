@@ -384,11 +384,15 @@ def accmag_quat(acc, mag, declination_rad):
     field — built from the earth axes in body components (``R`` has rows X, Y, Z = ĝ), so it stays exact
     at ±90° pitch. Returns ``(q, ok_acc, ok_mag)``; without a valid field the heading is 0 (6D).
     """
-    an = vec3_ok(acc)
+    return accmag_quat_norms(acc, vec3_ok(acc), mag, vec3_ok(mag), declination_rad)
+
+
+@kernel
+def accmag_quat_norms(acc, an, mag, mn, declination_rad):
+    """``accmag_quat`` with the samples' ``vec3_ok`` norms already known (``an``, ``mn``; 0.0: unusable)."""
     if an == 0.0:
         return (1.0, 0.0, 0.0, 0.0), False, False
     g = gravity_dir(acc, an)
-    mn = vec3_ok(mag)
     ok_mag = False
     if mn != 0.0:
         x, y, ok_mag = earth_axes_in_body(g, scale3(mag, 1.0 / mn))

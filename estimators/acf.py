@@ -199,10 +199,11 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
     if gyr_ok:
         qg = K.quat_integrate(qg, w, dt)                                 # G: the bias-corrected gyro
     e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))                   # e = Log(q_A ⊗ q_G⁻¹), earth frame
-    nt = math.sqrt(e[0] * e[0] + e[1] * e[1])
+    nt2 = e[0] * e[0] + e[1] * e[1]
     nh = abs(e[2])
-    if nt > max_tilt or nh > max_head:
+    if nt2 > max_tilt * max_tilt or nh > max_head:
         # Beyond the small-error regime: move q_G (and with it the output) by the excess at once.
+        nt = math.sqrt(nt2)
         kt = 1.0 - max_tilt / nt if nt > max_tilt else 0.0
         kh = 1.0 - max_head / nh if nh > max_head else 0.0
         qg = K.quat_normalize(K.quat_mul(K.quat_exp((kt * e[0], kt * e[1], kh * e[2])), qg))

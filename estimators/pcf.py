@@ -84,7 +84,7 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
     w_acc = min(max(acc_weight, 0.0), 1.0)
     if an > 0.0 and w_acc > 0.0:
         g_meas = K.gravity_dir(acc, an)
-        qy, ok_a, ok_m = K.accmag_quat(acc, mag, declination_rad)
+        qy, ok_a, ok_m = K.accmag_quat_norms(acc, an, mag, mn, declination_rad)
         if ok_m:
             # (5.1): vex(π_a(R̂ᵀ R_y)) = 2 q̃_w q̃_v with q̃ = q̂* ⊗ q_y.
             qt = K.quat_mul(K.quat_conj(q), qy)
