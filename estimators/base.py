@@ -20,6 +20,9 @@ An estimator is three things (docs/architecture.md, style.md):
               _step(state, coeffs, gyr[i], acc[i], mag[i], dt[i], out[i])
 
   and sets ``step_kernel = staticmethod(_step)``, ``batch_kernel = staticmethod(_batch)`` on its class.
+  The ACF, the hot path, turns this inside out: its per-sample body is written once inside ``_batch``
+  and ``_step`` runs ``_batch`` on one-row views, because numba's reference counting of per-sample
+  array views cost a fifth of its step. Either way one body serves both paths.
 
 ``update()`` copies the sample into preallocated arrays and calls the step kernel directly; ``batch()``
 calls the batch kernel. Both run the same compiled step, so they agree to the last bit.
