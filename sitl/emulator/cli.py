@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop streaming at AT s (recording time) for SECONDS")
     parser.add_argument("--vanish", type=_at_duration, default=None, metavar="AT:SECONDS",
                         help="remove the port at AT s for SECONDS, then power up again")
+    parser.add_argument("--sign", default="", metavar="SENSOR_AXIS[,...]",
+                        help="send this axis of this sensor negated (a sign error), e.g. gyr_y or gyr_x,acc_z")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random faults")
     parser.add_argument("--write-log", default=None, metavar="FILE.npz", help="save the write log at exit")
     parser.add_argument("--events", default=None, metavar="FILE.jsonl", help="save the emulator events at exit")
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from .core import DeviceProfile, Emulator, Faults
 
     recording = load(args.input)
-    faults = Faults(drop_prob=args.drop, corrupt_prob=args.corrupt, seed=args.seed)
+    faults = Faults(drop_prob=args.drop, corrupt_prob=args.corrupt, flip_axes=args.sign, seed=args.seed)
     if args.stall:
         faults.stall_at_s, faults.stall_s = args.stall
     if args.vanish:

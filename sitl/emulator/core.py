@@ -18,7 +18,9 @@ behaves like an MTi there, in a thread:
   while it differs from the emulated device's baud rate, what the device sends is line noise and what it
   receives is ignored, as on a real wire, so baud discovery is testable.
 - faults (``Faults``, or ``drop()``/``corrupt()``/``stall()``/``vanish()`` at run time): dropped frames,
-  corrupted bytes, a stall, a port that vanishes (symlink removed, pty closed) and comes back.
+  corrupted bytes, a stall, a port that vanishes (symlink removed, pty closed) and comes back, and a sign
+  error (``flip_axes``: one axis of one sensor negated in every frame sent, as a miswired or misconfigured
+  sensor would give; recorded MTData2 frames are re-encoded with it, a recorded legacy stream refuses it).
 
 Every frame written is logged (``write_log()``: the recording sample it carried and the CLOCK_MONOTONIC time
 its last byte was written) for the harness's latency figures; ``events()`` lists what happened.
@@ -85,7 +87,26 @@ class Faults:
     stall_s: float = 0.0
     vanish_at_s: float | None = None  # the port disappears for vanish_s, then the device powers up again
     vanish_s: float = 0.0
+    flip_axes: tuple = ()  # e.g. ("gyr_y",): that axis of that sensor (gyr, acc, mag; x, y, z) negated
     seed: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.flip_axes, str):
+            object.__setattr__(self, "flip_axes", tuple(a for a in self.flip_axes.split(",") if a))
+        for axis in self.flip_axes:
+            parse_axis(axis)
+
+
+SIGN_SENSORS = ("gyr", "acc", "mag")
+
+
+def parse_axis(text: str) -> tuple[str, int]:
+    """``"gyr_y"`` -> ``("gyr", 1)``; a ValueError names what is accepted."""
+    sensor, _, axis = text.strip().lower().partition("_")
+    if sensor not in SIGN_SENSORS or axis not in ("x", "y", "z"):
+        raise ValueError(f"{text!r}: expected SENSOR_AXIS with SENSOR one of gyr, acc, mag and AXIS one of "
+                         "x, y, z (e.g. gyr_y)")
+    return sensor, "xyz".index(axis)
 
 
 class WriteLog(NamedTuple):
@@ -131,6 +152,11 @@ class Emulator:
         self.check_baud = check_baud
         self.pause_without_reader = pause_without_reader
         self._rng = random.Random(self.faults.seed)
+        self._signs = {name: [1.0, 1.0, 1.0] for name in SIGN_SENSORS}
+        for axis in self.faults.flip_axes:
+            sensor, k = parse_axis(axis)
+            self._signs[sensor][k] = -1.0
+        self._flipping = bool(self.faults.flip_axes)
         rate = rate_hz or (getattr(recording, "rate_hz", None) if recording is not None else None) or 100.0
         if not math.isfinite(rate) or rate <= 0:
             rate = 100.0
@@ -177,6 +203,9 @@ class Emulator:
         self.finished = threading.Event()  # the recording has been played to its end (no loop)
         self.measuring = threading.Event()
         self._raw_frames = self._prepare_raw() if recording is not None and getattr(recording, "raw_bytes", None) else None
+        if self._flipping and self._raw_frames is not None and self.device.legacy:
+            raise ValueError("a sign error (flip_axes) cannot be put into a recorded legacy MTData stream; "
+                             "replay it as samples (a .npz/.csv/scenario input) instead")
         self._wake_deadline: float | None = None
         self._reader_since: float | None = None
         self._error_on: dict[int, int] = {}  # mid -> error code to answer instead (tests)
@@ -689,7 +718,33 @@ class Emulator:
                         "flags": 0},
         }
 
+    def _flip(self, gyr, acc, mag):
+        """The sign error of ``Faults.flip_axes`` applied to one sample (the sensor frame, as sent)."""
+        sg, sa, sm = self._signs["gyr"], self._signs["acc"], self._signs["mag"]
+        gyr = [v * s for v, s in zip(gyr, sg)]
+        acc = [v * s for v, s in zip(acc, sa)]
+        if mag is not None:
+            mag = [v * s for v, s in zip(mag, sm)]
+        return gyr, acc, mag
+
+    def _flip_raw(self, frame: bytes) -> bytes:
+        """A recorded MTData2 frame with the sign error of ``Faults.flip_axes`` in its inertial packets."""
+        f = codec.FrameParser(bid=None).feed(frame)[0]
+        if f.mid != xm.MTDATA2:
+            return frame
+        by_group = {0x8020: self._signs["gyr"], 0x8040: self._signs["gyr"], 0x4020: self._signs["acc"],
+                    0x4040: self._signs["acc"], 0xC020: self._signs["mag"]}
+        packets = []
+        for p in mtdata2.parse(f.data):
+            signs = by_group.get(p.data_id & 0xFFF0)
+            if signs is not None and isinstance(p.value, tuple) and len(p.value) == 3:
+                p = p._replace(value=tuple(v * s for v, s in zip(p.value, signs)))
+            packets.append(p)
+        return mtdata2.encode_frame(packets)
+
     def _encode_sample(self, t_s, gyr, acc, mag, quat=None) -> bytes:
+        if self._flipping:
+            gyr, acc, mag = self._flip(gyr, acc, mag)
         if self.device.legacy:
             fmt = legacy.LegacyFormat(self.output_mode, self.output_settings)
             values = self._legacy_values(gyr, acc, mag)
@@ -701,9 +756,12 @@ class Emulator:
 
     def _frame_for(self, what, t_s: float) -> tuple[bytes, int | None]:
         if what[0] == "raw":
-            if self._loops and what[1][2] == xm.MTDATA2:
-                return self._continue_raw(what[1]), what[2]
-            return what[1], what[2]
+            frame = what[1]
+            if self._loops and frame[2] == xm.MTDATA2:
+                frame = self._continue_raw(frame)
+            if self._flipping:
+                frame = self._flip_raw(frame)
+            return frame, what[2]
         idx = what[1]
         rec = self.recording
         quat = rec.ref_quat_wxyz[idx] if getattr(rec, "ref_quat_wxyz", None) is not None else None

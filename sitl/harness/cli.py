@@ -6,8 +6,9 @@
 
 The ``--inject-*`` options break the chain on purpose, through the real processes, so that a test (or a
 sceptical reader) can see the verdict turn to FAIL: a wrong mounting handed to the daemon (a frame mix-up),
-a roll sign error in the receiver's reading of the messages (an integration sign error), a stall of the
-emulated device, dropped or corrupted frames, the port vanishing, the daemon stopped mid-run.
+a sign error in the sensor data the emulated MTi sends (``--inject-sign gyr_y``: a miswired or misconfigured
+sensor axis), a stall of the emulated device, dropped or corrupted frames, the port vanishing, the daemon
+stopped mid-run.
 """
 from __future__ import annotations
 
@@ -24,6 +25,20 @@ def _window(text: str) -> tuple[float, float]:
         return float(at), float(length or 1.0)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{text!r}: expected AT_S:FOR_S, e.g. 5:1.5") from exc
+
+
+def _axes(text: str) -> tuple[str, ...]:
+    from sitl.emulator.core import parse_axis
+
+    axes = tuple(a.strip() for a in text.split(",") if a.strip())
+    try:
+        for a in axes:
+            parse_axis(a)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    if not axes:
+        raise argparse.ArgumentTypeError("expected at least one SENSOR_AXIS, e.g. gyr_y")
+    return axes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,8 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     faults = parser.add_argument_group("fault injection (through the real chain)")
     faults.add_argument("--inject-mounting", metavar="SPEC",
                         help="give the daemon this mounting instead of the recording's (a frame mix-up), e.g. identity")
-    faults.add_argument("--inject-roll-sign", action="store_true",
-                        help="the receiver reads roll (and roll rate) with the wrong sign")
+    faults.add_argument("--inject-sign", type=_axes, metavar="SENSOR_AXIS[,...]",
+                        help="the emulated MTi sends this axis of this sensor negated in every frame (a sign "
+                             "error of the sensor data): gyr_x gyr_y gyr_z acc_x acc_y acc_z mag_x mag_y mag_z")
     faults.add_argument("--inject-stall", type=_window, metavar="AT_S:FOR_S",
                         help="the emulated MTi stops sending at AT_S (recording time) for FOR_S seconds")
     faults.add_argument("--inject-vanish", type=_window, metavar="AT_S:FOR_S",

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimators import rotations as rot
 log = logging.getLogger(__name__)
 
 
@@ -71,11 +70,8 @@ class Received:
 class Receiver:
     """Receives on ``127.0.0.1:port`` in a thread until ``stop()``; ``latest()`` is the newest attitude."""
 
-    def __init__(self, port: int | None = None, *, flip_roll_sign: bool = False):
+    def __init__(self, port: int | None = None):
         self.port = port or 0
-        # Fault injection for the tests: a receiver that reads roll with the wrong sign, as an autopilot
-        # integrating the bridge with a sign error would. Applied to what is stored and returned.
-        self.flip_roll_sign = flip_roll_sign
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
@@ -159,21 +155,13 @@ class Receiver:
         if kind == "ATTITUDE_QUATERNION":
             q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=float)
             rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
-            if self.flip_roll_sign:
-                # roll ↦ −roll with pitch and yaw kept is q ↦ (w, −x, y, −z)·… only for small angles; do it
-                # exactly through the Euler angles of the attitude.
-                rpy = np.asarray(rot.quat_to_euler(q), dtype=float)
-                q = np.asarray(rot.euler_to_quat(rpy * np.array([-1.0, 1.0, 1.0])), dtype=float)
-                rates = rates * np.array([-1.0, 1.0, 1.0])
             with self.new_attitude:
                 d.att_quat.append((t_recv, msg.time_boot_ms, *q, *rates))
                 self._latest = (t_recv, q, rates, self.sim_time_s)
                 self.new_attitude.notify_all()
         elif kind == "ATTITUDE":
-            sign = -1.0 if self.flip_roll_sign else 1.0
             d.att_euler.append(
-                (t_recv, msg.time_boot_ms, sign * msg.roll, msg.pitch, msg.yaw,
-                 sign * msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+                (t_recv, msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
             )
         elif kind == "HEARTBEAT":
             d.heartbeats.append((t_recv, msg.system_status, msg.type, msg.autopilot))

@@ -11,8 +11,9 @@
    receiver; the work directory (pty link, daemon log, state file) is removed.
 
 Fault injection (``Faults``) goes through the real chain: a wrong mounting is what the daemon is started with;
-stalls, drops, corruption and a vanishing port are the emulator's; a roll sign error is the receiver's reading
-of the real messages; stopping the daemon kills the real process.
+stalls, drops, corruption, a vanishing port and a sign error in the sensor data (one axis of the gyroscope,
+accelerometer or magnetometer negated in every frame the emulated MTi sends, as a miswired sensor would) are
+the emulator's; stopping the daemon kills the real process.
 """
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ class HarnessError(RuntimeError):
 @dataclass(frozen=True)
 class Faults:
     mounting: str | None = None  # the daemon is given this mounting instead of the recording's
-    roll_sign: bool = False  # the receiver reads roll with the wrong sign
+    sign: tuple = ()  # e.g. ("gyr_y",): the emulated MTi sends that axis of that sensor negated
     stall: tuple[float, float] | None = None  # (at_s, for_s): the emulator stops sending
     vanish: tuple[float, float] | None = None  # (at_s, for_s): the emulator's port disappears
     drop: float | None = None  # probability of dropping each frame
@@ -54,7 +55,7 @@ class Faults:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "Faults":
-        return cls(mounting=args.inject_mounting, roll_sign=args.inject_roll_sign, stall=args.inject_stall,
+        return cls(mounting=args.inject_mounting, sign=tuple(args.inject_sign or ()), stall=args.inject_stall,
                    vanish=args.inject_vanish, drop=args.inject_drop, corrupt=args.inject_corrupt,
                    stop_daemon_at_s=args.stop_daemon_at)
 
@@ -99,8 +100,9 @@ class Chain:
 
         self._workdir = Path(tempfile.mkdtemp(prefix="acf-sitl-"))
         f = self.faults
-        self.receiver = Receiver(flip_roll_sign=f.roll_sign).start()
+        self.receiver = Receiver().start()
         emu_faults = EmulatorFaults(
+            flip_axes=tuple(f.sign),
             drop_prob=f.drop or 0.0, corrupt_prob=f.corrupt or 0.0,
             stall_at_s=f.stall[0] if f.stall else None, stall_s=f.stall[1] if f.stall else 0.0,
             vanish_at_s=f.vanish[0] if f.vanish else None, vanish_s=f.vanish[1] if f.vanish else 0.0,

@@ -167,6 +167,44 @@ def test_faults_drop_corrupt_and_stall_frames(link):
     assert c.parser.bad_checksums >= 1
 
 
+def test_sign_fault_negates_one_axis_of_one_sensor_in_every_frame(link):
+    rec = _recording(n=100)
+    with Emulator(rec, link, speed=4.0, faults=Faults(flip_axes=("gyr_y", "acc_x"))) as emu:
+        c = Client(link)
+        assert emu.finished.wait(10)
+        c.read(0.3)
+        c.close()
+    data = [mtdata2.decode(f.data) for f in c.frames if f.mid == xm.MTDATA2]
+    assert len(data) >= 90
+    gyr = np.array([d["RateOfTurn"] for d in data])
+    acc = np.array([d["Acceleration"] for d in data])
+    mag = np.array([d["MagneticField"] for d in data])
+    np.testing.assert_allclose(gyr[:, 1], 0.2, atol=1e-6)  # recorded −0.2
+    np.testing.assert_allclose(gyr[:, 2], 0.3, atol=1e-6)  # other axes untouched
+    np.testing.assert_allclose(acc, np.tile([-0.5, -0.25, 9.81], (len(data), 1)), atol=1e-5)
+    np.testing.assert_allclose(mag, np.tile([0.4, 0.1, -0.9], (len(data), 1)), atol=1e-6)
+
+
+def test_sign_fault_is_put_into_a_recorded_mtdata2_stream_and_refuses_a_bad_axis(link):
+    from sitl.loaders import load
+
+    with pytest.raises(ValueError, match="gyr, acc, mag"):
+        Faults(flip_axes=("gyro_q",))
+    rec = load(str(RECORDING_1))
+    with Emulator(rec, link, speed=4.0, faults=Faults(flip_axes="gyr_z")) as emu:
+        client = Client(link)
+        assert emu.finished.wait(10)
+        client.read(0.3)
+        client.close()
+    recorded = [mtdata2.decode(f.data) for f in codec.FrameParser().feed(RECORDING_1.read_bytes())
+                if f.mid == xm.MTDATA2 and "RateOfTurn" in mtdata2.decode(f.data)]
+    got = [mtdata2.decode(f.data) for f in client.frames if f.mid == xm.MTDATA2 and "RateOfTurn" in mtdata2.decode(f.data)]
+    assert len(got) == len(recorded) > 0
+    want = np.array([r["RateOfTurn"] for r in recorded]) * [1, 1, -1]
+    np.testing.assert_allclose(np.array([g["RateOfTurn"] for g in got]), want, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose([g["Acceleration"] for g in got], [r["Acceleration"] for r in recorded])
+
+
 def test_vanished_port_comes_back_with_a_wakeup(link):
     with Emulator(_recording(), link) as emu:
         first_target = os.readlink(link)

@@ -31,10 +31,21 @@ def test_an_axis_swap_in_the_mounting_fails(recording):
     assert any("roll/pitch" in f or "heading" in f for f in result.failures)
 
 
-def test_a_roll_sign_error_in_the_autopilot_reading_of_the_messages_fails(recording):
-    result = _run(recording, roll_sign=True)
+def test_a_gyro_sign_error_in_the_sensor_data_fails(recording):
+    # the emulated MTi sends the x rate of turn negated (a miswired or misconfigured axis); the excerpt
+    # rotates fast about the sensor's x (RMS 5.4 rad/s), so the daemon's attitude turns the wrong way
+    result = _run(recording, sign=("gyr_x",))
     assert not result.passed
-    assert result.attitude_error_deg["max"]["roll_pitch"] > 10
+    assert result.attitude_error_deg["max"]["roll_pitch"] > 90
+    assert result.attitude_error_deg["rmse"]["roll_pitch"] > 20
+    assert any("roll/pitch RMSE" in f for f in result.failures)
+
+
+def test_a_sign_error_on_a_less_exercised_gyro_axis_still_fails(recording):
+    # z carries only 0.75 rad/s RMS here: the error is smaller, still well out of the thresholds
+    result = _run(recording, sign=("gyr_z",))
+    assert not result.passed
+    assert result.attitude_error_deg["max"]["roll_pitch"] > 20
     assert any("roll/pitch" in f for f in result.failures)
 
 
