@@ -21,6 +21,14 @@ no delay): the report puts the two side by side. The verdict:
 - the attitude stream never goes stale (the controller flags it lost after ``stale_after_s``); a daemon
   stopped mid-flight therefore fails with the time it went silent and how far the vehicle then drifted;
 - the daemon's estimate agrees with the truth (the replay comparison's thresholds, same code).
+
+With an INPUT (``reference_trajectory``), the setpoint is not the plan of steps but the attitude of the
+recording's reference, for the vehicle's body (``q_ref ⊗ q_body_from_sensor⁻¹``, the loader's mounting),
+resampled to the control rate (normalised linear interpolation of the quaternions); the vehicle starts at its
+first sample, without gusts. The verdict then is the tracking error (true attitude against the setpoint, RMSE
+and max after ``tracking_warmup_s``) of the flight on the daemon against the flight on the truth: it may
+exceed the truth's by at most ``tracking_rmse_margin_deg`` (RMSE) and ``tracking_max_margin_deg`` (max), the
+bound the report prints; the stream and estimate-vs-truth checks are as above.
 """
 from __future__ import annotations
 
@@ -65,6 +73,55 @@ class ClosedLoopConfig:
     """Fault injection: stop the daemon at this simulated time, s."""
     seed: int = 1
     """Seed of the IMU model's noise."""
+    tracking_rmse_margin_deg: float = 1.0
+    """Trajectory (INPUT) flights: how much the daemon flight's tracking RMSE may exceed the truth flight's, °."""
+    tracking_max_margin_deg: float = 3.0
+    """Trajectory (INPUT) flights: how much the daemon flight's largest tracking error may exceed the truth's, °."""
+    tracking_warmup_s: float = 1.0
+    """Trajectory (INPUT) flights: seconds left out of the tracking error (the estimator's start-up)."""
+
+
+class TrajectoryError(ValueError):
+    """The INPUT cannot be flown as a setpoint trajectory (no reference attitude)."""
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A setpoint attitude per control step: ``t_s`` (from 0, ``1/rate``) and ``quat_wxyz`` (NED from body)."""
+
+    name: str
+    t_s: np.ndarray
+    quat_wxyz: np.ndarray
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1]) if self.t_s.size else 0.0
+
+
+def reference_trajectory(recording, rate_hz: float, duration_s: float | None = None) -> Trajectory:
+    """The recording's reference attitude, for the vehicle body, at ``rate_hz`` (see the module docstring)."""
+    ref = getattr(recording, "ref_quat_wxyz", None)
+    name = getattr(recording, "name", "input")
+    if ref is None:
+        raise TrajectoryError(f"{name}: the recording has no reference attitude to fly as a setpoint trajectory; "
+                              "give an input with one (e.g. scenario:steps, scenario:sine?axis=x, a BROAD trial) "
+                              "or no INPUT for the default plan of steps and gusts")
+    t = np.asarray(recording.t_s, dtype=float)
+    t = t - t[0]
+    q = rot.quat_mul(np.asarray(ref, dtype=float), rot.quat_conj(recording.q_body_from_sensor))
+    good = np.all(np.isfinite(q), axis=1)
+    if good.sum() < 2:
+        raise TrajectoryError(f"{name}: the reference attitude has fewer than two finite samples")
+    t, q = t[good], q[good]
+    # one hemisphere along the path, so that interpolating between neighbours never takes the long way
+    flips = np.cumprod(np.where(np.sum(q[1:] * q[:-1], axis=1) < 0, -1.0, 1.0))
+    q[1:] *= flips[:, None]
+    end = t[-1] if duration_s is None else min(t[-1], duration_s)
+    tg = np.arange(int(math.floor(end * rate_hz + 1e-9)) + 1) / rate_hz
+    k = np.clip(np.searchsorted(t, tg, side="right") - 1, 0, len(t) - 2)
+    w = np.clip((tg - t[k]) / np.maximum(t[k + 1] - t[k], 1e-12), 0.0, 1.0)[:, None]
+    qg = rot.quat_normalize((1.0 - w) * q[k] + w * q[k + 1])
+    return Trajectory(name, tg, qg)
 
 
 @dataclass
@@ -77,6 +134,7 @@ class Flight:
     error_deg: list = field(default_factory=list)
     stream_lost: list = field(default_factory=list)
     gyr_sensor: list = field(default_factory=list)  # what was fed to the emulator (chain flights)
+    overruns: int = 0
 
     def arrays(self) -> SimpleNamespace:
         return SimpleNamespace(t_s=np.asarray(self.t_s), q_true=np.asarray(self.q_true).reshape(-1, 4),
@@ -98,6 +156,7 @@ class ClosedLoopResult:
     chain: SimpleNamespace | None = None
     truth: SimpleNamespace | None = None
     comparison: object = None
+    tracking: dict = field(default_factory=dict)  # trajectory (INPUT) flights only
 
     def to_json(self) -> dict:
         from sitl.harness.compare import _plain
@@ -117,6 +176,7 @@ class ClosedLoopResult:
             "steps": self.steps,
             "hold_max_deg": self.hold_max_deg,
             "events": self.events,
+            **({"tracking": self.tracking} if self.tracking else {}),
             **stream,
         })
 
@@ -144,11 +204,14 @@ def _imu_model(seed: int, rate_hz: float, n: int):
 
 
 def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, config: ClosedLoopConfig,
-        controller_params: ControllerParams | None = None, chain=None, imu=None) -> Flight:
+        controller_params: ControllerParams | None = None, chain=None, imu=None,
+        trajectory: Trajectory | None = None) -> Flight:
     """Fly the plan: on the chain's attitude when ``chain`` is given (real time at ``config.speed``, the IMU
-    samples through ``imu``, see ``_imu_model``), else on the true attitude (as fast as it computes)."""
+    samples through ``imu``, see ``_imu_model``), else on the true attitude (as fast as it computes).
+    With ``trajectory`` (sampled at ``config.imu_rate_hz``), its attitude is the setpoint at every step
+    instead, and the vehicle starts at its first sample."""
     dt = 1.0 / config.imu_rate_hz
-    vehicle = Vehicle(vehicle_params)
+    vehicle = Vehicle(vehicle_params, quat_wxyz=None if trajectory is None else trajectory.quat_wxyz[0])
     ctrl = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
     flight = Flight()
     q_sensor_from_body = rot.quat_conj(rot.MOUNTING_Z_UP)
@@ -159,7 +222,9 @@ def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, 
     overruns = 0
     for n in range(n_steps):
         t = n * dt
-        while k_set < len(plan) and plan[k_set].t_s <= t + 1e-9:
+        if trajectory is not None:
+            ctrl.track(trajectory.quat_wxyz[min(n, len(trajectory.quat_wxyz) - 1)])
+        while trajectory is None and k_set < len(plan) and plan[k_set].t_s <= t + 1e-9:
             ctrl.set_setpoint(plan[k_set].quat_wxyz)
             k_set += 1
         if chain is None:
@@ -221,8 +286,15 @@ def _settling(flight: SimpleNamespace, plan: list[Setpoint], ends: list[float], 
     return out
 
 
+def _tracking(flight: SimpleNamespace, warmup_s: float) -> dict:
+    w = flight.t_s >= warmup_s
+    e = flight.error_deg[w]
+    return {"rmse_deg": float(np.sqrt(np.mean(e**2))) if e.size else math.nan,
+            "max_deg": float(e.max()) if e.size else math.nan}
+
+
 def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, truth_flight: Flight,
-             controller: AttitudeController, chain=None) -> ClosedLoopResult:
+             controller: AttitudeController, chain=None, trajectory: Trajectory | None = None) -> ClosedLoopResult:
     c, tr = chain_flight.arrays(), truth_flight.arrays()
     band = controller.params.settle_band_deg
     bound = controller.settling_bound_s(20.0)
@@ -245,6 +317,18 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
                     if out.size:
                         what = f"reached the ±{band:g}° band at {t_in:.2f} s, then left it at {c.t_s[out[0]]:.2f} s"
             failures.append(f"step at {sp.t_s:g} s to {sp.euler_rpy_deg}: {what} (bound {bound:.2f} s)")
+    tracking: dict = {}
+    if trajectory is not None:
+        on_chain, on_truth = _tracking(c, config.tracking_warmup_s), _tracking(tr, config.tracking_warmup_s)
+        tracking = {
+            "input": trajectory.name, "warmup_s": config.tracking_warmup_s, "chain": on_chain, "truth": on_truth,
+            "bound_rmse_deg": on_truth["rmse_deg"] + config.tracking_rmse_margin_deg,
+            "bound_max_deg": on_truth["max_deg"] + config.tracking_max_margin_deg,
+        }
+        for what, key, bound_key in (("RMSE", "rmse_deg", "bound_rmse_deg"), ("max", "max_deg", "bound_max_deg")):
+            if not on_chain[key] <= tracking[bound_key]:
+                failures.append(f"tracking error {what} {on_chain[key]:.2f}° on the daemon exceeds the bound "
+                                f"{tracking[bound_key]:.2f}° (the truth flight's {on_truth[key]:.2f}° + margin)")
     hold = {"chain": 0.0, "truth": 0.0}
     for d in disturbances:
         w_c = (c.t_s >= d.start_s) & (c.t_s <= d.end_s + 0.5)
@@ -282,21 +366,28 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
             failures += [f"estimate vs truth: {f}" for f in cmp.failures]
         events += chain.events()
     return ClosedLoopResult(bound, config.hold_bound_deg, steps, hold, stream, events, not failures, failures,
-                            c, tr, cmp)
+                            c, tr, cmp, tracking)
 
 
 def run_closed_loop(config: ClosedLoopConfig, chain_factory, controller_params: ControllerParams | None = None,
                     plan: list[Setpoint] | None = None, duration_s: float | None = None,
-                    vehicle_params: VehicleParams | None = None) -> ClosedLoopResult:
-    """Fly on the truth, then on the chain that ``chain_factory(config)`` starts (a context manager)."""
+                    vehicle_params: VehicleParams | None = None,
+                    trajectory: Trajectory | None = None) -> ClosedLoopResult:
+    """Fly on the truth, then on the chain that ``chain_factory(config)`` starts (a context manager).
+    With ``trajectory`` (at ``config.imu_rate_hz``) the setpoint follows it for its duration, without gusts."""
+    if trajectory is not None:
+        plan = [Setpoint(0.0, (0.0, 0.0, 0.0))]  # no steps to settle: the trajectory is the setpoint
+        duration_s = trajectory.duration_s
+        vehicle_params = vehicle_params or VehicleParams()
     if plan is None:
         plan, default_duration = default_plan(config.short)
         duration_s = duration_s or default_duration
     vehicle_params = vehicle_params or default_disturbances(config.short)
-    truth = fly(plan, duration_s, vehicle_params, config, controller_params)
+    truth = fly(plan, duration_s, vehicle_params, config, controller_params, trajectory=trajectory)
     imu = _imu_model(config.seed, config.imu_rate_hz, int(round(duration_s * config.imu_rate_hz)))
     with chain_factory(config) as chain:
-        flown = fly(plan, duration_s, vehicle_params, config, controller_params, chain=chain, imu=imu)
+        flown = fly(plan, duration_s, vehicle_params, config, controller_params, chain=chain, imu=imu,
+                    trajectory=trajectory)
         chain.settle()
         controller = AttitudeController(vehicle_params.inertia_kg_m2, vehicle_params.torque_limit_n_m, controller_params)
-        return evaluate(plan, duration_s, vehicle_params, config, flown, truth, controller, chain)
+        return evaluate(plan, duration_s, vehicle_params, config, flown, truth, controller, chain, trajectory)

@@ -88,6 +88,10 @@ class AttitudeController:
         self._setpoint_q = rot.quat_normalize(np.asarray(quat_wxyz, dtype=float))
         self._integral = np.zeros(3)
 
+    def track(self, quat_wxyz) -> None:
+        """Move the setpoint along a trajectory: like ``set_setpoint`` but the integral is kept."""
+        self._setpoint_q = rot.quat_normalize(np.asarray(quat_wxyz, dtype=float))
+
     def error_rotvec(self, quat_wxyz) -> np.ndarray:
         """The body-frame rotation vector from the setpoint to ``quat_wxyz``, rad."""
         q_e = rot.quat_mul(rot.quat_conj(self._setpoint_q), np.asarray(quat_wxyz, dtype=float))

@@ -3,6 +3,7 @@
     acf-bridge sitl default                      the bundled BROAD excerpt, the README's demo
     acf-bridge sitl PATH|scenario:NAME [--speed X] [--json OUT] [--report DIR]
     acf-bridge sitl --closed-loop [--short]      fly 20° steps and gusts on the daemon's attitude
+    acf-bridge sitl --closed-loop INPUT          fly INPUT's reference attitude (e.g. scenario:steps) as setpoint
 
 The ``--inject-*`` options break the chain on purpose, through the real processes, so that a test (or a
 sceptical reader) can see the verdict turn to FAIL: a wrong mounting handed to the daemon (a frame mix-up),
@@ -44,7 +45,9 @@ def _axes(text: str) -> tuple[str, ...]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", nargs="?", default=None,
                         help="'default' (the bundled BROAD excerpt), a recording path (.npz .hdf5 .mat .ulg .bin .csv) "
-                             "or scenario:NAME[?k=v]; optional with --closed-loop")
+                             "or scenario:NAME[?k=v]; with --closed-loop optional: the vehicle then flies INPUT's "
+                             "reference attitude as its setpoint (INPUT must have one), without INPUT the default "
+                             "plan of 20° steps and gusts")
     parser.add_argument("--speed", type=float, default=None,
                         help="recording (or simulated) seconds per wall-clock second (replay default 2, closed loop 1)")
     parser.add_argument("--closed-loop", action="store_true", help="fly a simulated vehicle on the daemon's attitude")
@@ -54,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",
                         help="the daemon's ATTITUDE rate (replay default 50, closed loop 100)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="replay only the first S seconds of the recording")
+                        help="replay (or, closed loop, fly) only the first S seconds of the recording")
     parser.add_argument("--warmup", type=float, default=2.0, metavar="S",
                         help="seconds of recording time left out of the attitude error (estimator start-up)")
     faults = parser.add_argument_group("fault injection (through the real chain)")
@@ -87,15 +90,26 @@ def _run(args: argparse.Namespace) -> int:
     from sitl.harness import report, runner
 
     if args.closed_loop:
-        from sitl.closed_loop import ClosedLoopConfig
+        from sitl.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
 
-        if args.input:
-            log.info("closed loop: the input %r is not used; the vehicle flies the default plan", args.input)
         config = ClosedLoopConfig(
             speed=args.speed or 1.0, output_rate_hz=args.rate or 100.0, short=args.short,
             stop_daemon_at_s=args.stop_daemon_at,
         )
-        result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args))
+        trajectory = None
+        if args.input:
+            from sitl.loaders import RecordingError, load
+
+            if args.short:
+                print("acf-bridge sitl: --short is the default plan's; with an INPUT use --duration S",
+                      file=sys.stderr)
+                return 2
+            try:
+                trajectory = reference_trajectory(load(args.input), config.imu_rate_hz, args.duration)
+            except (RecordingError, TrajectoryError) as exc:
+                print(f"acf-bridge sitl: {exc}", file=sys.stderr)
+                return 2
+        result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args), trajectory=trajectory)
         print(report.closed_loop_table(result, config))
         if args.json:
             report.write_json(args.json, result.to_json())

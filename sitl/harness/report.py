@@ -127,21 +127,38 @@ def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:
 
 def closed_loop_table(result, config) -> str:
     s = result.stream
+    tr = result.tracking
+    what = f"trajectory {tr['input']}" if tr else f"{'short' if config.short else 'full'} plan"
     lines = [
-        f"acf-bridge sitl --closed-loop  ({'short' if config.short else 'full'} plan, speed ×{config.speed:g}, "
+        f"acf-bridge sitl --closed-loop  ({what}, speed ×{config.speed:g}, "
         f"IMU {config.imu_rate_hz:g} Hz, daemon {config.output_rate_hz:g} Hz)",
         "",
-        f"  20° steps: settle into ±2° within the bound {result.settling_bound_s:.2f} s (from the controller design)",
-        f"    {'t (s)':>7}  {'target r,p,y (°)':<18}{'on the daemon':>14}{'on the truth':>14}",
     ]
-    for st in result.steps:
-        target = ",".join(f"{v:g}" for v in st["target_rpy_deg"])
-        lines.append(f"    {st['t_s']:>7.2f}  {target:<18}{_fmt(st['settle_s'], ' s'):>14}{_fmt(st['truth_settle_s'], ' s'):>14}")
-    lines += [
-        "",
-        f"  {'hold under gusts (max error)':<34}{_fmt(result.hold_max_deg['chain'], '°')} on the daemon, "
-        f"{_fmt(result.hold_max_deg['truth'], '°')} on the truth (bound {result.hold_bound_deg:g}°)",
-    ]
+    if tr:
+        lines += [
+            f"  tracking the input's reference attitude (true attitude vs setpoint, after {tr['warmup_s']:g} s)",
+            f"    {'':<10}{'on the daemon':>14}{'on the truth':>14}{'bound':>10}",
+            f"    {'RMSE':<10}{_fmt(tr['chain']['rmse_deg'], '°'):>14}{_fmt(tr['truth']['rmse_deg'], '°'):>14}"
+            f"{_fmt(tr['bound_rmse_deg'], '°'):>10}",
+            f"    {'max':<10}{_fmt(tr['chain']['max_deg'], '°'):>14}{_fmt(tr['truth']['max_deg'], '°'):>14}"
+            f"{_fmt(tr['bound_max_deg'], '°'):>10}",
+            f"    (bound: the truth flight's figure + {config.tracking_rmse_margin_deg:g}° RMSE, "
+            f"+ {config.tracking_max_margin_deg:g}° max)",
+            "",
+        ]
+    else:
+        lines += [
+            f"  20° steps: settle into ±2° within the bound {result.settling_bound_s:.2f} s (from the controller design)",
+            f"    {'t (s)':>7}  {'target r,p,y (°)':<18}{'on the daemon':>14}{'on the truth':>14}",
+        ]
+        for st in result.steps:
+            target = ",".join(f"{v:g}" for v in st["target_rpy_deg"])
+            lines.append(f"    {st['t_s']:>7.2f}  {target:<18}{_fmt(st['settle_s'], ' s'):>14}{_fmt(st['truth_settle_s'], ' s'):>14}")
+        lines += [
+            "",
+            f"  {'hold under gusts (max error)':<34}{_fmt(result.hold_max_deg['chain'], '°')} on the daemon, "
+            f"{_fmt(result.hold_max_deg['truth'], '°')} on the truth (bound {result.hold_bound_deg:g}°)",
+        ]
     if s:
         err = s.get("attitude_error_deg", {})
         lines += [

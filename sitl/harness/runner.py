@@ -250,8 +250,9 @@ def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s
     return result
 
 
-def run_closed_loop(config, faults: Faults | None = None):
-    """``sitl.closed_loop`` flown on a chain started here (the sensor mounted z-up, as an MTi)."""
+def run_closed_loop(config, faults: Faults | None = None, trajectory=None):
+    """``sitl.closed_loop`` flown on a chain started here (the sensor mounted z-up, as an MTi); with
+    ``trajectory`` (``sitl.closed_loop.reference_trajectory``) the vehicle flies it as its setpoint."""
     from estimators.rotations import MOUNTING_Z_UP
     from sitl.closed_loop import run_closed_loop as fly_closed_loop
 
@@ -261,4 +262,4 @@ def run_closed_loop(config, faults: Faults | None = None):
         return Chain(rate_hz=cfg.output_rate_hz, mounting=mounting_text(MOUNTING_Z_UP), recording=None,
                      speed=cfg.speed, faults=faults, emulator_rate_hz=cfg.imu_rate_hz)
 
-    return fly_closed_loop(config, chain_factory)
+    return fly_closed_loop(config, chain_factory, trajectory=trajectory)

@@ -2,6 +2,7 @@
 daemon, against the same vehicle flown on its true attitude."""
 import json
 
+import numpy as np
 import pytest
 
 from bridge import cli
@@ -43,3 +44,39 @@ def test_the_loop_fails_visibly_when_the_daemon_is_stopped_mid_flight(tmp_path, 
     assert figures["passed"] is False
     assert any("stream lost" in f for f in figures["failures"])
     assert figures["steps"][-1]["settle_s"] is None  # the step after the stop never settled (inf: JSON null)
+
+
+def test_a_scenario_input_is_flown_as_the_setpoint_trajectory(tmp_path, capsys):
+    # 20° steps about the sensor's y (the body's pitch) of the steps scenario, 6 s: its reference is the setpoint
+    out = tmp_path / "traj.json"
+    code = cli.main(["sitl", "--closed-loop", "scenario:steps?amps_deg=20&hold_s=1.5&duration_s=6&rest_s=1",
+                     "--json", str(out)])
+    table = capsys.readouterr().out
+    figures = json.loads(out.read_text())
+    assert code == 0, table
+    assert "tracking the input's reference attitude" in table and "PASS" in table
+    tr = figures["tracking"]
+    assert tr["input"] == "scenario-steps"
+    # the setpoint moved: the vehicle really flew the steps (not a level hover with a zero error)
+    from estimators import rotations as rot
+    from sitl.closed_loop import reference_trajectory
+    from sitl.loaders import load
+
+    traj = reference_trajectory(load("scenario:steps?amps_deg=20&hold_s=1.5&duration_s=6&rest_s=1"), 200.0)
+    pitch = np.degrees(rot.quat_to_euler(traj.quat_wxyz)[:, 1])
+    assert np.ptp(pitch) == pytest.approx(20.0, abs=0.5) and traj.duration_s == pytest.approx(5.99, abs=0.02)
+    assert tr["chain"]["rmse_deg"] <= tr["bound_rmse_deg"] and tr["chain"]["max_deg"] <= tr["bound_max_deg"]
+    assert tr["chain"]["rmse_deg"] <= tr["truth"]["rmse_deg"] + 1.0
+    assert figures["attitude_error_deg"]["rmse"]["roll_pitch"] < 2.0
+    assert figures["steps"] == []
+
+
+def test_an_input_without_a_reference_stops_with_a_clear_error(tmp_path, capsys):
+    csv = tmp_path / "noref.csv"
+    rows = ["t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,mag_x,mag_y,mag_z"]
+    rows += [f"{k / 100:.2f},0,0,0,0,0,9.81,0.2,0,0.4" for k in range(50)]
+    csv.write_text("\n".join(rows) + "\n")
+    code = cli.main(["sitl", "--closed-loop", str(csv)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "no reference attitude" in err and "scenario:steps" in err and "no INPUT" in err
