@@ -61,16 +61,19 @@ def test_first_field_after_a_6d_alignment_sets_the_heading():
     assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 1e-6
 
 
-def test_translation_moves_the_pcf_less_than_the_raw_accelerometer():
-    """The thesis's finding: the PCF is good under translation (a 2.5 Hz, ±2 m/s² rail shake here)."""
+@pytest.mark.parametrize("name", ["pcf", "tsekf"])
+def test_rail_shake_moves_the_tilt_less_than_the_raw_accelerometer(name):
+    """The thesis's finding for Mahony's PCF and Suh's filter: good under translation (a 2.5 Hz, ±2 m/s² rail
+    shake here)."""
+    import estimators
+    from estimators.accmag import AccMag
     n = 2000
     t = np.arange(n) * 0.01
     q = np.tile(Q_TRUE, (n, 1))
     a = np.zeros((n, 3))
     a[:, 0] = 2.0 * np.sin(2 * np.pi * 2.5 * t)
     gyr, acc, mag = imu_from_quats(q, 0.01, acc_ned=a)
-    out = PCF().batch(gyr, acc, mag, 0.01)
-    from estimators.accmag import AccMag
+    out = estimators.make(name).batch(gyr, acc, mag, 0.01)
     raw = AccMag().batch(gyr, acc, mag, 0.01)
     assert np.mean(tilt_error_rad(out.quat_wxyz, q)) < 0.2 * np.mean(tilt_error_rad(raw.quat_wxyz, q))
 

@@ -70,16 +70,3 @@ def test_sustained_acceleration_moves_the_tilt_less_than_the_raw_accelerometer()
     raw = AccMag().batch(gyr, acc, mag, 0.01)
     assert np.max(tilt_error_rad(out.quat_wxyz[100:300], q[100:300])) < 0.3 * np.max(
         tilt_error_rad(raw.quat_wxyz[100:300], q[100:300]))
-
-
-def test_rail_shake_moves_the_tilt_less_than_the_raw_accelerometer():
-    """The thesis's finding for Suh's filter: good under translation (a 2.5 Hz, ±2 m/s² rail shake here)."""
-    n = 2000
-    t = np.arange(n) * 0.01
-    q = np.tile(Q_TRUE, (n, 1))
-    a = np.zeros((n, 3))
-    a[:, 0] = 2.0 * np.sin(2 * np.pi * 2.5 * t)
-    gyr, acc, mag = imu_from_quats(q, 0.01, acc_ned=a)
-    out = TSEKF().batch(gyr, acc, mag, 0.01)
-    raw = AccMag().batch(gyr, acc, mag, 0.01)
-    assert np.mean(tilt_error_rad(out.quat_wxyz, q)) < 0.2 * np.mean(tilt_error_rad(raw.quat_wxyz, q))
