@@ -205,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         "![BROAD groups](results/broad/broad_groups.png)",
         "",
     ]
-    if args.grid and (assets / "broad_tagp.json").is_file():
-        tagp = json.loads((assets / "broad_tagp.json").read_text())
+    tagp_path = assets / "broad_tagp.json"
+    tagp = json.loads(tagp_path.read_text()) if args.grid and tagp_path.is_file() else None
+    if tagp is not None:
         md += [
             f"## BROAD, best common parameters over the grid `{rel(args.grid)}` (TAGP)",
             "",
@@ -247,7 +248,6 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(md) + "\n")
     print(f"wrote {args.out}")
-    tagp = json.loads((assets / "broad_tagp.json").read_text()) if (assets / "broad_tagp.json").is_file() else None
     write_readme_section(ROOT / "README.md", readme_summary(broad_doc, tagp, thesis_doc, cond_doc, started, n_trials))
     return 0
 
