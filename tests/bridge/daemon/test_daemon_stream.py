@@ -166,8 +166,12 @@ outputs = ["udpout:127.0.0.1:{port}"]
         assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
         assert _rate_hz([t for t, _ in atts]) == pytest.approx(50.0, rel=0.05)
         # as MAVSDK decodes them, the two messages of one sample agree
-        by_time = {a["time_boot_ms"]: a for _, a in atts}
-        pairs = [(q, by_time[q["time_boot_ms"]]) for _, q in quats if q["time_boot_ms"] in by_time]
+        # time_boot_ms is the read time: samples read in one burst share it, so pair the k-th ATTITUDE of a
+        # stamp with the k-th ATTITUDE_QUATERNION of that stamp (the daemon sends a sample's two back to back)
+        by_time: dict[int, list] = {}
+        for _, a in atts:
+            by_time.setdefault(a["time_boot_ms"], []).append(a)
+        pairs = [(q, by_time[q["time_boot_ms"]].pop(0)) for _, q in quats if by_time.get(q["time_boot_ms"])]
         assert len(pairs) >= 100
         for q, a in pairs[-100:]:
             rpy = rot.quat_to_euler(np.array([q["q1"], q["q2"], q["q3"], q["q4"]]))
