@@ -50,6 +50,7 @@ _drop_stale_kernel_cache()
 # name -> module that defines the Estimator subclass whose ``name`` attribute is that name
 _MODULES = {
     "acf": "estimators.acf",
+    "acf-plus": "estimators.acf_plus",
     "acf-euler": "estimators.acf_euler",
     "pcf": "estimators.pcf",
     "tsekf": "estimators.tsekf",

@@ -1,0 +1,698 @@
+"""``acf-plus``: the thesis's ACF with its future work built in (chapters 7–8): bias at rest, external
+acceleration, magnetic disturbances, free acceleration.
+
+The thesis's ACF is a complementary filter in error form: the gyro carries the attitude, the accelerometer
+and the magnetometer pull it back slowly through a low-pass on the *difference* (``O = G + F (A − G)``, (4.1)
+–(4.7), system.md), and Suh's observer ((5.3)–(5.5)) cuts the accelerometer's share when the specific force
+is not gravity. Its conclusion (seed lines ~1540–1562) names what it lacks: a mechanism against the gyro's
+accumulated error under external forces, one against magnetic disturbances, and the separation of gravity
+from linear acceleration. ``acf-plus`` keeps the complementary structure and adds those, each for a stated
+reason (../shared/docs/estimator-findings.md measured which mattered on a prototype). The output is
+
+    q = Rz(ψ_c) ⊗ δ_inc ⊗ q_G
+
+with ``q_G`` the gyro-propagated attitude (the *quasi-inertial* frame I: body → I), ``δ_inc`` an inclination
+correction (horizontal rotations only) and ``Rz(ψ_c)`` a heading correction about the earth's vertical. Per
+sample:
+
+1. **Gyro** (G of (4.1)): ``q_G ← q_G ⊗ Exp((ω − b̂) Δt)``, exact for a rate constant over the interval.
+2. **Accelerometer low-passed in the quasi-inertial frame** (issue 10, item 2). ``a_I = R(q_G) a`` is the
+   specific force in a frame that does not rotate with the body, so gravity is (nearly) constant there and a
+   translational acceleration of zero mean over the filter's time averages out instead of tilting the
+   estimate. Two first-order stages in cascade (``τ/2`` each: critically damped, no overshoot, α = exp(−Δt/
+   (τ/2)), independent of the sample rate) give ``ā_I``. This is the complementary filter F = G_L of (4.2)
+   applied where it belongs: the low-passed *direction of gravity* in a frame where only the gyro's error
+   moves it. The prototype measured it as the mechanism that matters (inclination 5.6° → 0.9°).
+3. **Inclination** (A − G of (4.3), in error form): ``δ_inc`` is rotated by the shortest (horizontal)
+   rotation ``c`` taking ``R(δ_inc) ā_I`` onto the upward specific force ``−e_z``, weighted by the thesis's
+   observer: ``δ_inc ← Exp(w c) ⊗ δ_inc``. The low-pass already is the filter, so with ``w = 1`` the whole
+   remaining difference is taken each sample (it is one sample's change of the filtered direction).
+4. **Observer on what remains** ((5.3)–(5.5)). The prototype found that gating the low-pass's *input* by the
+   accelerometer norm biases the averaged direction (6–24°: dropping samples asymmetrically). So Suh's test
+   runs on the *output*: ``f = |‖ā‖²/g² − 1| > δ`` flags a sustained acceleration the low-pass did not
+   cancel (a long push, a centripetal acceleration, a tap's aftermath); while flagged the noise ratio grows,
+   ``r ← max(α₁ r + α₂ Δt ε/g, 1)`` (5.4), with ``ε = ‖R(δ_inc) ā_I + g e_z‖``; unflagged it decays,
+   ``r ← 1 + α₁ (r − 1)`` (5.5, as in ``acf``), ``α₁ = exp(−Δt/τ_decay)``, and ``w = 1/r``.
+5. **Gyro bias** (item 1), a per-body-axis Kalman filter on ``b`` with covariance ``P`` (3 × 3), random walk
+   ``P += σ₀²/T_forget Δt I`` (the bias is forgotten over ``T_forget``):
+
+   - *rest detection*: the gyro and the accelerometer low-passed (time ``τ_rest``); at rest when for at least
+     ``T_rest`` both deviations ``‖ω − ω̄‖``, ``‖a − ā‖`` and the low-passed rate itself ``‖ω̄ − b̂‖`` stay
+     below their thresholds. At rest ``ω̄`` measures the bias directly: three scalar updates with variance
+     ``σ_rest² τ_rest/Δt`` (a low-passed signal carries one independent value per ``τ_rest``, not per
+     sample), so the bias converges within a second or two of rest;
+   - *in motion*, conservatively: the inclination correction's rate ``ρ = lp(w c/Δt)`` (earth frame,
+     horizontal, low-passed over ``τ``) is the drift the accelerometer keeps taking out; a bias error δb
+     drifts the gyro frame at ``R δb`` in the earth frame, which step 3 removes at ``−(R δb)_h`` as seen
+     through the accelerometer's low-pass, so ``ρ = −H δb`` with ``H`` the north and east rows of ``R(q_6D)``
+     passed through the same three low-pass stages as ρ (a body turning faster than τ would otherwise be read
+     as a bias about the wrong axis: tried, it drove the vertical bias the wrong way), and ``H b = H b̂ − ρ``
+     is a measurement of the bias along those two directions, with variance
+     ``(σ² + 4 hPhᵀ) τ/Δt``: the ``τ/Δt`` again for correlated samples, the ``4 hPhᵀ`` keeping the loop
+     closed through the ``τ``-lagged ``ρ`` damped (its gain times τ stays below ¼), and
+     ``σ² = σ_motion² + s² lp(‖ω‖²) + (ε/(g τ))²`` the measurement's noise model: the bias's plausible
+     change, the gyro's scale-factor error ``s`` at the present rates (at 200 °/s a 1 % error looks like a
+     2 °/s bias: fast motion teaches nothing about the bias, and without this term the estimate wandered to
+     1.8 °/s on BROAD's fast combined trial) and the sustained acceleration ε the low-pass still holds. Skipped
+     while the observer flags external acceleration. With ``σ_motion`` the size of the bias's plausible change the gain
+     is a few hundredths per second: the prototype's motion learning wandered (to 1.3 °/s) because it was not;
+   - the estimate is bounded by ``bias_max_rad_s``; ``√(tr P/3)`` is reported as its 1σ.
+6. **Magnetic disturbances** (item 3). The field's norm ``‖m‖`` and dip ``∠(m_E, horizontal)`` (in the
+   corrected 6D earth frame, so the dip needs no heading) are compared with a learnt reference by a χ² test
+   with two degrees of freedom from a noise model: ``(Δ‖m‖/(σ_n‖m‖_ref))² + (Δdip/σ_dip)² > −2 ln p_fa``, with
+   ``σ_n``, ``σ_dip`` the 1σ spread of an undisturbed, calibrated field over orientations and ``p_fa`` the
+   false-alarm probability, not tuned percentages (the prototype's 2.5 % threshold overfitted: 1.87° in
+   sample, 3.77° held out). Undisturbed samples refine the reference (time ``T_ref``). While disturbed the
+   heading correction stops and the heading runs on the gyro. A *candidate* field (the same statistics,
+   restarted on every inconsistent sample) that stays consistent for ``T_new`` while the body moves (only
+   motion shows that the field is homogeneous; at rest the gyro holds the heading anyway) becomes the
+   reference; after ``T_reject_max`` of rejection the candidate is accepted anyway (re-acquire, bounded
+   time on the gyro). The magnetometer corrects the heading only (``Rz``): never the inclination.
+7. **Heading** ((4.4) G_LM in error form): with the field in the output frame ``m_O = Rz(ψ_c) R(q_6D) m``
+   the heading error is ``e = atan2(m_Oy, m_Ox) − declination`` and ``ψ_c ← ψ_c − k e``, ``k = 1 −
+   exp(−Δt/τ_mag)``. **Recovery** (item 5): ``e`` low-passed over ``τ_fast``; while that mean error exceeds
+   ``heading_fast_rad`` in a field that has passed the test for ``heading_fast_wait_s`` without a break
+   (norm and dip as learnt: the error is the estimate's, not the field's; a disturbed field that passes the
+   test at a few orientations does not last that long) the correction runs with ``τ_fast`` instead. No field (6D): the heading runs on the gyro;
+   the first usable field aligns it at once.
+8. **Free acceleration** (item 4, chapter 8): ``a_free = R(q) a + g e_z`` in NED, m/s², gravity removed,
+   in ``diagnostics()["free_acc_earth_m_s2"]`` and, for a whole recording, ``batch_free_acc``.
+9. **Attitude variance** (a documented error model, not a Kalman covariance): per channel (tilt, heading)
+   the gyro adds ``(N² + 2√(v P_b)) Δt`` (angle random walk of density N, and the bias's 1σ integrated
+   over time, ``P_b = tr P/3``), and each correction pulls ``v`` towards the measurement's variance with
+   the correction's gain (tilt ``w Δt/τ``, heading ``k`` while the field is undisturbed). ``v`` grows while
+   the filter runs on the gyro alone.
+
+Bad input: ``Δt`` ≤ 0 or not finite skips the sample (output held); a non-finite or implausible gyro sample
+skips propagation; a zero or non-finite accelerometer skips steps 2–5's accelerometer parts; a zero or
+non-finite magnetometer (or None: 6D) skips 6–7.
+
+State and coefficients are declared once by name (``STATE``, ``COEF`` below); ``estimators.reference.
+acf_plus`` is the same step in plain numpy, rotation matrices instead of quaternions, and
+tests/estimators/test_acf_plus_reference.py holds the two to 1e-12 sample by sample.
+"""
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels as K
+from .base import AttitudeSeries, Estimator, param
+
+kernel = K.kernel
+inline_kernel = K.inline_kernel
+
+__all__ = ["ACFPlus", "STATE", "COEF", "slot_view"]
+
+
+# --- named slots -----------------------------------------------------------------------------------------
+
+def _slots(name: str, start: int, declaration: tuple[tuple[str, int], ...]):
+    """A namedtuple of the offsets of ``declaration`` ((slot, length) pairs) laid out from ``start``, plus
+    ``SIZE`` (the index after the last slot). numba reads a global namedtuple as constants."""
+    offsets, at = [], start
+    for _, size in declaration:
+        offsets.append(at)
+        at += size
+    layout = namedtuple(name, [n for n, _ in declaration] + ["SIZE"])(*offsets, at)
+    _LENGTHS[name] = declaration
+    return layout
+
+
+_LENGTHS: dict[str, tuple[tuple[str, int], ...]] = {}
+
+
+def slot_view(layout, array: np.ndarray) -> dict:
+    """Every slot of ``layout`` read from ``array``: floats for one-long slots, array copies otherwise."""
+    out = {}
+    for name, size in _LENGTHS[type(layout).__name__]:
+        at = getattr(layout, name)
+        out[name] = float(array[at]) if size == 1 else np.array(array[at:at + size])
+    return out
+
+
+STATE = _slots("State", K.S_HEADER, (
+    ("q_g", 4),         # gyro-propagated attitude q_G (body → quasi-inertial frame I)
+    ("q_inc", 4),       # inclination correction δ_inc (I → 6D earth), horizontal rotations
+    ("psi_c", 1),       # heading correction ψ_c about the earth vertical, rad
+    ("acc_lp1", 3),     # first low-pass stage of a_I, m/s²
+    ("acc_lp2", 3),     # second stage: ā_I, m/s²
+    ("obs_r", 1),       # observer noise ratio r ≥ 1 ((5.4), (5.5))
+    ("obs_dist", 1),    # 1 while (5.3) flags ā
+    ("ext_m_s2", 1),    # ‖free acceleration‖ of this sample, m/s²
+    ("rho", 2),         # low-passed inclination-correction rate (earth north, east), rad/s
+    ("h_lp1", 6),       # rows north, east of R(q_6D) through the first accelerometer stage
+    ("h_lp2", 6),       # ... the second
+    ("h_eff", 6),       # ... and ρ's low-pass: the motion measurement's rows H
+    ("w2_lp", 1),       # ‖ω − b̂‖² low-passed over τ (the scale-factor term of the motion noise), rad²/s²
+    ("bias_p", 9),      # bias covariance P, (rad/s)², row-major
+    ("rest_gyr", 3),    # low-passed gyro for rest detection, rad/s
+    ("rest_acc", 3),    # low-passed accelerometer for rest detection, m/s²
+    ("rest_t", 1),      # time the rest conditions have held, s
+    ("at_rest", 1),     # 1 while at rest
+    ("mag_ref", 3),     # 1 once set; reference field norm (any unit) and dip (rad)
+    ("mag_cand", 3),    # candidate: time consistent (s), norm, dip
+    ("mag_dist", 1),    # 1 while the field is rejected
+    ("mag_dist_t", 1),  # time rejected so far, s
+    ("head_ok", 1),     # 1 once the heading is aligned from a field
+    ("head_elp", 1),    # low-passed heading error, rad
+    ("head_fast", 1),   # 1 while the fast recovery runs
+    ("mag_ok_t", 1),    # time the field has passed the test without a break, s
+    ("var", 2),         # error-model variances, tilt and heading, rad²
+    ("free_acc", 3),    # free acceleration, NED, m/s²
+    ("resets", 1),      # reset counter
+))
+
+# Coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache the
+# kernel refills when Δt changes; NaN in ``dt`` forces it).
+COEF = _slots("Coef", 0, (
+    ("g", 1), ("tau_acc", 1), ("delta", 1), ("grow", 1), ("bias_max", 1), ("bias_q", 1),
+    ("bias_r_rest", 1), ("bias_r_motion", 1), ("gyro_scale2", 1), ("rest_gyr", 1), ("rest_acc", 1), ("rest_time", 1),
+    ("tau_rest", 1), ("mag_sn", 1), ("mag_sd", 1), ("mag_chi2", 1), ("mag_new", 1), ("mag_max", 1),
+    ("fast_rad", 1), ("fast_wait", 1), ("decl", 1), ("arw2", 1), ("var_incl", 1), ("var_head", 1), ("p0", 1),
+    ("tau_decay", 1), ("tau_mag", 1), ("tau_fast", 1), ("tau_ref", 1),
+    # derived from Δt:
+    ("dt", 1), ("a_acc", 1), ("a_rho", 1), ("a_rest", 1), ("a_obs", 1), ("k_mag", 1), ("k_fast", 1),
+    ("a_fast", 1), ("k_ref", 1),
+))
+
+
+@dataclass(frozen=True)
+class ACFPlusParams:
+    """acf-plus's parameters: every one a physical quantity or a noise-model figure (module docstring)."""
+
+    tau_acc_s: float = param(3.0, "Time constant of the accelerometer low-pass in the quasi-inertial frame, s: "
+                                  "translational accelerations averaging to zero over it do not tilt the "
+                                  "estimate.", lo_open=True, lo=0.0, hi=100.0)
+    tau_mag_s: float = param(6.0, "Time constant of the heading correction from the magnetometer, s.",
+                             lo_open=True, lo=0.0, hi=1000.0)
+    acc_norm_threshold: float = param(0.05, "δ of Suh's test (5.3) on the low-passed accelerometer: external "
+                                            "acceleration flagged while |‖ā‖²/g² − 1| > δ (dimensionless).",
+                                      lo=0.0, hi=10.0)
+    observer_growth_1_s: float = param(150.0, "α₂ of (5.4): growth of the noise ratio r per second per g of "
+                                              "unexplained low-passed specific force, while flagged.",
+                                       lo=0.0, hi=1e6)
+    observer_decay_s: float = param(0.5, "Time constant of r's decay to nominal ((5.5)), s.",
+                                    lo_open=True, lo=0.0, hi=1e3)
+    gravity_m_s2: float = param(9.81, "Magnitude of gravity, m/s².", lo=1.0, hi=20.0)
+    rest_gyr_rad_s: float = param(0.035, "Rest detection: largest gyro deviation from its low-pass (and "
+                                         "low-passed rate) at rest, rad/s (2 °/s).", lo_open=True, lo=0.0,
+                                  hi=10.0)
+    rest_acc_m_s2: float = param(0.5, "Rest detection: largest accelerometer deviation from its low-pass at "
+                                      "rest, m/s².", lo_open=True, lo=0.0, hi=100.0)
+    rest_time_s: float = param(1.5, "Rest detection: how long the conditions must hold, s.", lo=0.0, hi=100.0)
+    rest_filter_s: float = param(0.5, "Rest detection: time constant of its low-passes, s.",
+                                 lo_open=True, lo=0.0, hi=100.0)
+    bias_sd_init_rad_s: float = param(0.0087, "1σ of the gyro bias before any learning, rad/s (0.5 °/s).",
+                                      lo_open=True, lo=0.0, hi=1.0)
+    bias_forget_s: float = param(100.0, "Time over which the bias is forgotten (its random walk reaches the "
+                                        "initial 1σ), s.", lo_open=True, lo=0.0, hi=1e6)
+    bias_sd_rest_rad_s: float = param(0.0005, "1σ of the rest measurement of the bias (low-passed gyro), rad/s "
+                                              "(0.03 °/s).", lo_open=True, lo=0.0, hi=1.0)
+    bias_sd_motion_rad_s: float = param(0.0017, "1σ of the in-motion measurement of the bias from the "
+                                                "inclination correction, rad/s (0.1 °/s); larger is more "
+                                                "conservative.", lo_open=True, lo=0.0, hi=10.0)
+    gyro_scale_sd: float = param(0.01, "1σ of the gyro's scale-factor and axis-misalignment error "
+                                       "(dimensionless): an apparent bias of this fraction of the rate "
+                                       "enters the in-motion bias measurement's noise.", lo=0.0, hi=1.0)
+    bias_max_rad_s: float = param(0.05, "Bound on each axis of the bias estimate, rad/s.", lo=0.0, hi=10.0)
+    mag_norm_sd: float = param(0.02, "1σ spread of an undisturbed field's norm over orientations, relative "
+                                     "(a calibration figure).", lo_open=True, lo=0.0, hi=1.0)
+    mag_dip_sd_rad: float = param(0.035, "1σ spread of an undisturbed field's dip over orientations, rad.",
+                                  lo_open=True, lo=0.0, hi=1.0)
+    mag_false_alarm: float = param(1e-3, "False-alarm probability of the field's χ² test per sample "
+                                         "(dimensionless).", lo_open=True, lo=0.0, hi=0.5)
+    mag_ref_tau_s: float = param(20.0, "Time constant with which undisturbed samples refine the reference "
+                                       "field (and a candidate field is averaged), s.", lo_open=True, lo=0.0,
+                                 hi=1e5)
+    mag_new_s: float = param(20.0, "A steady new field seen this long in motion becomes the reference, s.",
+                             lo=0.0, hi=1e5)
+    mag_reject_max_s: float = param(60.0, "Longest time the heading runs on the gyro before the field is "
+                                          "re-acquired, s.", lo=0.0, hi=1e5)
+    heading_fast_rad: float = param(0.35, "Mean heading error (over heading_fast_tau_s) in an undisturbed "
+                                          "field beyond which the fast recovery runs, rad.", lo_open=True,
+                                    lo=0.0, hi=math.pi)
+    heading_fast_wait_s: float = param(3.0, "How long the field must pass the test without a break before the "
+                                            "fast heading recovery may run, s (a disturbed field that passes "
+                                            "the test at a few orientations must not be taken fast).",
+                                       lo=0.0, hi=100.0)
+    heading_fast_tau_s: float = param(1.0, "Time constant of the fast heading recovery, and of the error mean "
+                                           "that starts it, s.", lo_open=True, lo=0.0, hi=100.0)
+    gyro_noise_rad_s: float = param(2e-4, "Gyro noise density N (rad/s per √Hz) of the error model.",
+                                    lo=0.0, hi=1.0)
+    incl_sd_rad: float = param(0.01, "1σ of the low-passed accelerometer's inclination, rad (error model).",
+                               lo_open=True, lo=0.0, hi=1.0)
+    head_sd_rad: float = param(0.05, "1σ of the magnetometer's heading, rad (error model).",
+                               lo_open=True, lo=0.0, hi=3.2)
+    declination_rad: float = param(0.0, "Magnetic declination, rad (east positive).", lo=-math.pi, hi=math.pi)
+
+
+def coefficients(p: ACFPlusParams) -> np.ndarray:
+    """The kernel's coefficient array for ``p`` (the Δt cache empty)."""
+    c = np.full(COEF.SIZE, np.nan)
+    c[COEF.g] = p.gravity_m_s2
+    c[COEF.tau_acc] = p.tau_acc_s
+    c[COEF.delta] = p.acc_norm_threshold
+    c[COEF.grow] = p.observer_growth_1_s
+    c[COEF.bias_max] = p.bias_max_rad_s
+    c[COEF.bias_q] = p.bias_sd_init_rad_s ** 2 / p.bias_forget_s   # random walk: σ₀² reached after T_forget
+    c[COEF.bias_r_rest] = p.bias_sd_rest_rad_s ** 2 * p.rest_filter_s  # × 1/Δt: one value per τ_rest
+    c[COEF.bias_r_motion] = p.bias_sd_motion_rad_s ** 2
+    c[COEF.gyro_scale2] = p.gyro_scale_sd ** 2
+    c[COEF.rest_gyr] = p.rest_gyr_rad_s
+    c[COEF.rest_acc] = p.rest_acc_m_s2
+    c[COEF.rest_time] = p.rest_time_s
+    c[COEF.tau_rest] = p.rest_filter_s
+    c[COEF.mag_sn] = p.mag_norm_sd
+    c[COEF.mag_sd] = p.mag_dip_sd_rad
+    c[COEF.mag_chi2] = -2.0 * math.log(p.mag_false_alarm)  # χ² (2 degrees of freedom) quantile at 1 − p_fa
+    c[COEF.mag_new] = p.mag_new_s
+    c[COEF.mag_max] = p.mag_reject_max_s
+    c[COEF.fast_rad] = p.heading_fast_rad
+    c[COEF.fast_wait] = p.heading_fast_wait_s
+    c[COEF.decl] = p.declination_rad
+    c[COEF.arw2] = p.gyro_noise_rad_s ** 2
+    c[COEF.var_incl] = p.incl_sd_rad ** 2
+    c[COEF.var_head] = p.head_sd_rad ** 2
+    c[COEF.p0] = p.bias_sd_init_rad_s ** 2
+    c[COEF.tau_decay] = p.observer_decay_s
+    c[COEF.tau_mag] = p.tau_mag_s
+    c[COEF.tau_fast] = p.heading_fast_tau_s
+    c[COEF.tau_ref] = p.mag_ref_tau_s
+    return c
+
+
+# --- the step --------------------------------------------------------------------------------------------
+
+@inline_kernel
+def _refresh_dt(c, dt):
+    """Every exp of the step, for this Δt (recomputed only when Δt changes)."""
+    if dt == c[COEF.dt]:
+        return
+    c[COEF.dt] = dt
+    c[COEF.a_acc] = math.exp(-dt / (0.5 * c[COEF.tau_acc]))   # two stages of τ/2
+    c[COEF.a_rho] = math.exp(-dt / c[COEF.tau_acc])
+    c[COEF.a_rest] = math.exp(-dt / c[COEF.tau_rest])
+    c[COEF.a_obs] = math.exp(-dt / c[COEF.tau_decay])         # α₁ of (5.4), (5.5)
+    c[COEF.k_mag] = 1.0 - math.exp(-dt / c[COEF.tau_mag])
+    c[COEF.k_fast] = 1.0 - math.exp(-dt / c[COEF.tau_fast])
+    c[COEF.a_fast] = math.exp(-dt / c[COEF.tau_fast])
+    c[COEF.k_ref] = 1.0 - math.exp(-dt / c[COEF.tau_ref])
+
+
+@inline_kernel
+def _bias_update(state, c, h, z, r_base, r_hph, r_scale):
+    """One scalar measurement ``z = h·b`` of the bias with variance ``(r_base + r_hph·hPhᵀ)·r_scale``."""
+    p = STATE.bias_p
+    ph0 = state[p] * h[0] + state[p + 1] * h[1] + state[p + 2] * h[2]
+    ph1 = state[p + 3] * h[0] + state[p + 4] * h[1] + state[p + 5] * h[2]
+    ph2 = state[p + 6] * h[0] + state[p + 7] * h[1] + state[p + 8] * h[2]
+    hph = h[0] * ph0 + h[1] * ph1 + h[2] * ph2
+    s = hph + (r_base + r_hph * hph) * r_scale
+    if not (s > 0.0) or not math.isfinite(s) or not math.isfinite(z):
+        return
+    b = K.S_BIAS
+    y = z - (h[0] * state[b] + h[1] * state[b + 1] + h[2] * state[b + 2])
+    k0, k1, k2 = ph0 / s, ph1 / s, ph2 / s
+    bmax = c[COEF.bias_max]
+    state[b] = min(max(state[b] + k0 * y, -bmax), bmax)
+    state[b + 1] = min(max(state[b + 1] + k1 * y, -bmax), bmax)
+    state[b + 2] = min(max(state[b + 2] + k2 * y, -bmax), bmax)
+    ks = (k0, k1, k2)
+    phs = (ph0, ph1, ph2)
+    for i in range(3):
+        for j in range(3):
+            state[p + 3 * i + j] -= ks[i] * phs[j]
+
+
+@inline_kernel
+def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
+    """Alignment from one sample ((2.10), (2.11), (2.5) via ``accmag_quat``): I = earth at this instant."""
+    q0, _, ok_mag = K.accmag_quat_norms(acc, an, mag, mn, c[COEF.decl])
+    K.set_state_quat(state, q0)
+    state[K.S_INIT] = 1.0
+    s = STATE
+    for i in range(4):
+        state[s.q_g + i] = q0[i]
+        state[s.q_inc + i] = 1.0 if i == 0 else 0.0
+    state[s.psi_c] = 0.0
+    a_i = K.quat_rotate(q0, acc)
+    for i in range(3):
+        state[s.acc_lp1 + i] = a_i[i]
+        state[s.acc_lp2 + i] = a_i[i]
+        state[s.rest_gyr + i] = gyr[i] if gyr_ok else 0.0
+        state[s.rest_acc + i] = acc[i]
+    for i in range(9):
+        state[s.bias_p + i] = c[COEF.p0] if i % 4 == 0 else 0.0
+    state[s.obs_r] = 1.0
+    state[s.obs_dist] = 0.0
+    state[s.rho] = 0.0
+    state[s.rho + 1] = 0.0
+    h0 = K.quat_rotate_inv(q0, (1.0, 0.0, 0.0))
+    h1 = K.quat_rotate_inv(q0, (0.0, 1.0, 0.0))
+    rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
+    for i in range(6):
+        state[s.h_lp1 + i] = rows[i]
+        state[s.h_lp2 + i] = rows[i]
+        state[s.h_eff + i] = rows[i]
+    state[s.w2_lp] = 0.0
+    state[s.rest_t] = 0.0
+    state[s.at_rest] = 0.0
+    state[s.mag_ref] = 0.0
+    state[s.mag_dist] = 0.0
+    state[s.mag_dist_t] = 0.0
+    state[s.head_ok] = 1.0 if ok_mag else 0.0
+    state[s.head_elp] = 0.0
+    state[s.head_fast] = 0.0
+    state[s.mag_ok_t] = 0.0
+    state[s.var] = c[COEF.var_incl]
+    state[s.var + 1] = c[COEF.var_head] if ok_mag else math.pi * math.pi
+    fa = K.quat_rotate(q0, acc)
+    state[s.free_acc] = fa[0]
+    state[s.free_acc + 1] = fa[1]
+    state[s.free_acc + 2] = fa[2] + c[COEF.g]
+    state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + c[COEF.g]))
+
+
+@inline_kernel
+def _advance(state, c, gyr, acc, mag, dt):
+    """One sample (module docstring, steps 1–9); the attitude lands in the state's header."""
+    s = STATE
+    an = K.vec3_ok(acc)
+    mn = K.vec3_ok(mag)
+    if state[K.S_INIT] == 0.0:
+        if an > 0.0:
+            _initialise(state, c, gyr, K.gyro_ok(gyr, 1.0), acc, an, mag, mn)
+        if K.gyro_ok(gyr, 1.0):
+            K.corrected_rates(state, gyr)
+        return
+    if not (dt > 0.0 and math.isfinite(dt)):
+        return
+    _refresh_dt(c, dt)
+    gok = K.gyro_ok(gyr, dt)
+    # 1. gyro: q_G ← q_G ⊗ Exp((ω − b̂) Δt)
+    qg = (state[s.q_g], state[s.q_g + 1], state[s.q_g + 2], state[s.q_g + 3])
+    if gok:
+        w = K.corrected_rates(state, gyr)
+        qg = K.quat_integrate(qg, w, dt)
+        for i in range(4):
+            state[s.q_g + i] = qg[i]
+        ar = c[COEF.a_rho]
+        state[s.w2_lp] = ar * state[s.w2_lp] + (1.0 - ar) * K.dot3(w, w)
+    # 5. bias: random walk, rest detection, rest update
+    for i in range(3):
+        state[s.bias_p + 4 * i] += c[COEF.bias_q] * dt
+    if gok and an > 0.0:
+        a = c[COEF.a_rest]
+        for i in range(3):
+            state[s.rest_gyr + i] = a * state[s.rest_gyr + i] + (1.0 - a) * gyr[i]
+            state[s.rest_acc + i] = a * state[s.rest_acc + i] + (1.0 - a) * acc[i]
+        b = K.S_BIAS
+        rg = (state[s.rest_gyr], state[s.rest_gyr + 1], state[s.rest_gyr + 2])
+        ra = (state[s.rest_acc], state[s.rest_acc + 1], state[s.rest_acc + 2])
+        dg = K.norm3((gyr[0] - rg[0], gyr[1] - rg[1], gyr[2] - rg[2]))
+        dr = K.norm3((rg[0] - state[b], rg[1] - state[b + 1], rg[2] - state[b + 2]))
+        da = K.norm3((acc[0] - ra[0], acc[1] - ra[1], acc[2] - ra[2]))
+        if dg < c[COEF.rest_gyr] and dr < c[COEF.rest_gyr] and da < c[COEF.rest_acc]:
+            state[s.rest_t] += dt
+        else:
+            state[s.rest_t] = 0.0
+        state[s.at_rest] = 1.0 if state[s.rest_t] >= c[COEF.rest_time] else 0.0
+    else:
+        state[s.rest_t] = 0.0
+        state[s.at_rest] = 0.0
+    if state[s.at_rest] != 0.0:
+        for i in range(3):
+            h = (1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0)
+            _bias_update(state, c, h, state[s.rest_gyr + i], c[COEF.bias_r_rest], 0.0, 1.0 / dt)
+    # 2.–4. accelerometer low-passed in I, observer on the result, inclination correction
+    qinc = (state[s.q_inc], state[s.q_inc + 1], state[s.q_inc + 2], state[s.q_inc + 3])
+    k_tilt = 0.0
+    if an > 0.0:
+        a_i = K.quat_rotate(qg, acc)
+        a = c[COEF.a_acc]
+        for i in range(3):
+            state[s.acc_lp1 + i] = a * state[s.acc_lp1 + i] + (1.0 - a) * a_i[i]
+            state[s.acc_lp2 + i] = a * state[s.acc_lp2 + i] + (1.0 - a) * state[s.acc_lp1 + i]
+        a_e = K.quat_rotate(qinc, (state[s.acc_lp2], state[s.acc_lp2 + 1], state[s.acc_lp2 + 2]))
+        na = K.norm3(a_e)
+        if na > K.TINY and math.isfinite(na):
+            g = c[COEF.g]
+            f = abs(na * na / (g * g) - 1.0)                                   # (5.3) on ā
+            ext = K.norm3((a_e[0], a_e[1], a_e[2] + g))
+            a1 = c[COEF.a_obs]
+            r = state[s.obs_r]
+            if f > c[COEF.delta]:
+                r = max(a1 * r + c[COEF.grow] * dt * ext / g, 1.0)              # (5.4)
+                state[s.obs_dist] = 1.0
+            else:
+                r = 1.0 + a1 * (r - 1.0)                                       # (5.5)
+                state[s.obs_dist] = 0.0
+            state[s.obs_r] = r
+            w_acc = 1.0 / r
+            # c: the shortest rotation taking ā's direction u onto −e_z, axis u × (−e_z) = (−u_y, u_x, 0)
+            ux, uy, uz = a_e[0] / na, a_e[1] / na, a_e[2] / na
+            sn = math.sqrt(ux * ux + uy * uy)
+            ang = math.atan2(sn, -uz)
+            if sn > 1e-12:
+                cx, cy = -uy / sn * ang, ux / sn * ang
+            elif uz > 0.0:
+                cx, cy = math.pi, 0.0                                          # upside down: any horizontal axis
+            else:
+                cx, cy = 0.0, 0.0
+            cx *= w_acc
+            cy *= w_acc
+            qinc = K.quat_normalize(K.quat_mul(K.quat_exp((cx, cy, 0.0)), qinc))
+            for i in range(4):
+                state[s.q_inc + i] = qinc[i]
+            ar = c[COEF.a_rho]
+            state[s.rho] = ar * state[s.rho] + (1.0 - ar) * cx / dt
+            state[s.rho + 1] = ar * state[s.rho + 1] + (1.0 - ar) * cy / dt
+            k_tilt = w_acc * dt / c[COEF.tau_acc]
+            # 5. bias in motion: ρ = −H (b − b̂) with H the rows north, east of R(q_6D) through the same
+            #    low-passes as ρ (two accelerometer stages, then ρ's own), so a body that turns faster than
+            #    τ is not read as a bias
+            q6 = K.quat_mul(qinc, qg)
+            h0 = K.quat_rotate_inv(q6, (1.0, 0.0, 0.0))
+            h1 = K.quat_rotate_inv(q6, (0.0, 1.0, 0.0))
+            rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
+            for i in range(6):
+                state[s.h_lp1 + i] = a * state[s.h_lp1 + i] + (1.0 - a) * rows[i]
+                state[s.h_lp2 + i] = a * state[s.h_lp2 + i] + (1.0 - a) * state[s.h_lp1 + i]
+                state[s.h_eff + i] = ar * state[s.h_eff + i] + (1.0 - ar) * state[s.h_lp2 + i]
+            if state[s.at_rest] == 0.0 and state[s.obs_dist] == 0.0 and gok:
+                he0 = (state[s.h_eff], state[s.h_eff + 1], state[s.h_eff + 2])
+                he1 = (state[s.h_eff + 3], state[s.h_eff + 4], state[s.h_eff + 5])
+                b = K.S_BIAS
+                bb = (state[b], state[b + 1], state[b + 2])
+                z0 = K.dot3(he0, bb) - state[s.rho]
+                z1 = K.dot3(he1, bb) - state[s.rho + 1]
+                # noise: the bias's plausible change, the scale-factor error at the present rates, and the
+                # sustained acceleration the low-pass still holds (its tilt ext/g spread over τ)
+                ta = c[COEF.tau_acc]
+                r_m = (c[COEF.bias_r_motion] + c[COEF.gyro_scale2] * state[s.w2_lp]
+                       + (ext / (g * ta)) ** 2)
+                _bias_update(state, c, he0, z0, r_m, 4.0, ta / dt)
+                _bias_update(state, c, he1, z1, r_m, 4.0, ta / dt)
+    # 6.–7. magnetic disturbance test and heading
+    q6 = K.quat_mul(qinc, qg)
+    k_head = 0.0
+    if mn > 0.0:
+        m_e = K.quat_rotate(q6, mag)
+        he = math.sqrt(m_e[0] * m_e[0] + m_e[1] * m_e[1])
+        dip = math.atan2(m_e[2], he)
+        if state[s.mag_ref] == 0.0:
+            state[s.mag_ref] = 1.0
+            state[s.mag_ref + 1] = mn
+            state[s.mag_ref + 2] = dip
+            state[s.mag_cand] = 0.0
+            state[s.mag_cand + 1] = mn
+            state[s.mag_cand + 2] = dip
+        sn_, sd_, thr = c[COEF.mag_sn], c[COEF.mag_sd], c[COEF.mag_chi2]
+        kr = c[COEF.k_ref]
+        xn = (mn / state[s.mag_ref + 1] - 1.0) / sn_
+        xd = (dip - state[s.mag_ref + 2]) / sd_
+        undisturbed = xn * xn + xd * xd <= thr
+        yn = (mn / state[s.mag_cand + 1] - 1.0) / sn_
+        yd = (dip - state[s.mag_cand + 2]) / sd_
+        if yn * yn + yd * yd <= thr:
+            state[s.mag_cand + 1] += kr * (mn - state[s.mag_cand + 1])
+            state[s.mag_cand + 2] += kr * (dip - state[s.mag_cand + 2])
+            if state[s.at_rest] == 0.0:
+                state[s.mag_cand] += dt
+        else:
+            state[s.mag_cand] = 0.0
+            state[s.mag_cand + 1] = mn
+            state[s.mag_cand + 2] = dip
+        if undisturbed:
+            state[s.mag_ok_t] += dt
+            state[s.mag_ref + 1] += kr * (mn - state[s.mag_ref + 1])
+            state[s.mag_ref + 2] += kr * (dip - state[s.mag_ref + 2])
+            state[s.mag_dist] = 0.0
+            state[s.mag_dist_t] = 0.0
+        else:
+            state[s.mag_ok_t] = 0.0
+            state[s.head_elp] = 0.0
+            state[s.head_fast] = 0.0
+            state[s.mag_dist_t] += dt
+            if state[s.mag_cand] >= c[COEF.mag_new] or state[s.mag_dist_t] >= c[COEF.mag_max]:
+                state[s.mag_ref + 1] = state[s.mag_cand + 1]                   # a new field accepted
+                state[s.mag_ref + 2] = state[s.mag_cand + 2]
+                state[s.mag_dist] = 0.0
+                state[s.mag_dist_t] = 0.0
+                state[s.resets] += 1.0
+                undisturbed = True
+            else:
+                state[s.mag_dist] = 1.0
+        if undisturbed and he > 0.05 * mn:
+            psi = state[s.psi_c]
+            cp, sp = math.cos(psi), math.sin(psi)
+            e = K.wrap_pi(math.atan2(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[COEF.decl])
+            if state[s.head_ok] == 0.0:
+                psi = K.wrap_pi(psi - e)                                      # first field: aligned at once
+                state[s.head_ok] = 1.0
+                state[s.head_elp] = 0.0
+                state[s.var + 1] = c[COEF.var_head]
+                state[s.resets] += 1.0
+            else:
+                af = c[COEF.a_fast]
+                state[s.head_elp] = af * state[s.head_elp] + (1.0 - af) * e
+                fast = abs(state[s.head_elp]) > c[COEF.fast_rad] and state[s.mag_ok_t] >= c[COEF.fast_wait]
+                state[s.head_fast] = 1.0 if fast else 0.0
+                k_head = c[COEF.k_fast] if fast else c[COEF.k_mag]
+                psi = K.wrap_pi(psi - k_head * e)
+            state[s.psi_c] = psi
+    # output q = Rz(ψ_c) ⊗ δ_inc ⊗ q_G
+    half = 0.5 * state[s.psi_c]
+    q = K.quat_normalize(K.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q6))
+    K.set_state_quat(state, q)
+    # 8. free acceleration
+    if an > 0.0:
+        fa = K.quat_rotate(q, acc)
+        g = c[COEF.g]
+        state[s.free_acc] = fa[0]
+        state[s.free_acc + 1] = fa[1]
+        state[s.free_acc + 2] = fa[2] + g
+        state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + g))
+    else:
+        for i in range(3):
+            state[s.free_acc + i] = math.nan
+        state[s.ext_m_s2] = math.nan
+    # 9. error-model variances: the gyro adds, each correction pulls towards the measurement's variance
+    pb = (state[s.bias_p] + state[s.bias_p + 4] + state[s.bias_p + 8]) / 3.0
+    vt = state[s.var]
+    vt += (c[COEF.arw2] + 2.0 * math.sqrt(max(vt * pb, 0.0))) * dt
+    state[s.var] = vt + min(k_tilt, 1.0) * (c[COEF.var_incl] - vt)
+    vh = state[s.var + 1]
+    vh += (c[COEF.arw2] + 2.0 * math.sqrt(max(vh * pb, 0.0))) * dt
+    state[s.var + 1] = vh + k_head * (c[COEF.var_head] - vh)
+
+
+@kernel
+def _step(state, c, gyr, acc, mag, dt, out):
+    _advance(state, c, (gyr[0], gyr[1], gyr[2]), (acc[0], acc[1], acc[2]), (mag[0], mag[1], mag[2]), dt)
+    K.write_output(state, out)
+
+
+@kernel
+def _batch(state, c, gyr, acc, mag, dt, out):
+    for i in range(gyr.shape[0]):
+        _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
+                 (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
+        K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
+
+
+@kernel
+def _batch_free(state, c, gyr, acc, mag, dt, out, free):
+    for i in range(gyr.shape[0]):
+        _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
+                 (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
+        K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
+        for j in range(3):
+            free[i, j] = state[STATE.free_acc + j]
+
+
+class ACFPlus(Estimator):
+    """The thesis's ACF with rest bias, quasi-inertial accelerometer low-pass, magnetic rejection and free
+    acceleration (module docstring)."""
+
+    name = "acf-plus"
+    Params = ACFPlusParams
+    STATE_SIZE = STATE.SIZE
+    step_kernel = staticmethod(_step)
+    batch_kernel = staticmethod(_batch)
+
+    def _coefficients(self, params: ACFPlusParams) -> np.ndarray:
+        return coefficients(params)
+
+    def reset(self) -> None:
+        """Back to the state before the first sample; the reset counter goes on counting (one more)."""
+        resets = self._state[STATE.resets]
+        super().reset()
+        self._state[STATE.resets] = resets + 1.0
+
+    def _on_set_attitude(self, state: np.ndarray) -> None:
+        # The forced attitude becomes the gyro frame's; the accelerometer history moves with it (re-expressed
+        # from the old I frame to the new one), so the tilt and heading recover through the filters.
+        s = STATE
+        q = K.state_quat(state)
+        q_old = (state[s.q_g], state[s.q_g + 1], state[s.q_g + 2], state[s.q_g + 3])
+        if state[s.obs_r] == 0.0:  # never aligned: the filters start from this attitude
+            state[s.obs_r] = 1.0
+            state[s.bias_p:s.bias_p + 9] = np.eye(3).reshape(-1) * self._params.bias_sd_init_rad_s ** 2
+            state[s.var:s.var + 2] = (self._params.incl_sd_rad ** 2, self._params.head_sd_rad ** 2)
+            g = self._params.gravity_m_s2
+            state[s.acc_lp1:s.acc_lp1 + 3] = (0.0, 0.0, -g)
+            state[s.acc_lp2:s.acc_lp2 + 3] = (0.0, 0.0, -g)
+            state[s.head_ok] = 1.0
+        else:
+            move = K.quat_mul(q, K.quat_conj(q_old))
+            for slot in (s.acc_lp1, s.acc_lp2):
+                state[slot:slot + 3] = K.quat_rotate(move, K.row3(state[slot:slot + 3]))
+        state[s.q_g:s.q_g + 4] = q
+        state[s.q_inc:s.q_inc + 4] = (1.0, 0.0, 0.0, 0.0)
+        state[s.psi_c] = 0.0
+        state[s.rho:s.rho + 2] = 0.0
+        rows = np.concatenate([K.quat_rotate_inv(q, (1.0, 0.0, 0.0)), K.quat_rotate_inv(q, (0.0, 1.0, 0.0))])
+        for slot in (s.h_lp1, s.h_lp2, s.h_eff):
+            state[slot:slot + 6] = rows
+        state[s.resets] += 1.0
+
+    def batch_free_acc(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> tuple[AttitudeSeries, np.ndarray]:
+        """``batch`` that also returns the free acceleration of every sample, (N, 3) NED m/s², gravity
+        removed (NaN where the accelerometer sample was unusable)."""
+        saved = self._batch
+        free_rows: list[np.ndarray] = []
+
+        def with_free(state, c, gyr, acc, mag_, dt, out):
+            free = np.empty((gyr.shape[0], 3))
+            _batch_free(state, c, gyr, acc, mag_, dt, out, free)
+            free_rows.append(free)
+
+        self._batch = with_free
+        try:
+            series = self.batch(gyr_rad_s, acc_m_s2, mag, dt_s)
+        finally:
+            self._batch = saved
+        return series, (free_rows[0] if free_rows else np.empty((0, 3)))
+
+    def _diagnostics(self, state: np.ndarray) -> dict:
+        s = STATE
+        p = state[s.bias_p:s.bias_p + 9]
+        vt, vh = float(state[s.var]), float(state[s.var + 1])
+        return {
+            "observer_disturbed": bool(state[s.obs_dist]),
+            "external_acceleration": float(state[s.ext_m_s2]),
+            "observer_ratio": float(state[s.obs_r]),
+            "at_rest": bool(state[s.at_rest]),
+            "mag_disturbed": bool(state[s.mag_dist]),
+            "heading_recovery": bool(state[s.head_fast]),
+            "gyro_bias_sd_rad_s": float(math.sqrt(max((p[0] + p[4] + p[8]) / 3.0, 0.0))),
+            "attitude_var_rad2": (vt, vt, vh),
+            "reset_counter": int(state[s.resets]),
+            "free_acc_earth_m_s2": tuple(float(x) for x in state[s.free_acc:s.free_acc + 3]),
+            "gimbal_branch": 0,
+        }

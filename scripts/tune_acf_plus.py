@@ -1,0 +1,159 @@
+"""Choose acf-plus's parameters by cross-validation over the BROAD trials, and print in-sample and held-out
+figures beside VQF's (defaults) from the same run.
+
+The trials are split by *group* into two folds (never a trial of one group in both):
+
+- fold A: rotation (02, 05, 07), tapping (24), attached magnet (33, 35);
+- fold B: translation (10, 15, 18), combined (21), vibration (27), stationary magnet (30).
+
+For every point of a small grid each trial is run once. *In-sample*: the point with the lowest mean total RMSE
+over all trials, scored on all of them (what ``evaluate broad --grid`` would report). *Held out*: the point
+chosen on fold A scored on fold B's trials and the point chosen on fold B scored on fold A's; the 12 held-out
+trial scores together give the held-out means. The selection criterion on a fold is its mean total RMSE.
+
+Usage (about a minute per 30 grid points on one core here, plus numba's first compile)::
+
+    .venv/bin/python scripts/tune_acf_plus.py [--data ../shared/data/broad] [--grid small|wide] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from estimators import metrics  # noqa: E402
+from sitl.evaluation import broad  # noqa: E402
+
+FOLD_GROUPS = {
+    "A": ("rotation", "tapping", "attached_magnet"),
+    "B": ("translation", "combined", "vibration", "stationary_magnet"),
+}
+
+GRIDS = {
+    # the mechanisms' time constants and the two noise-model figures the prototype found sensitive
+    "small": {
+        "tau_acc_s": [2.0, 3.0, 4.5],
+        "tau_mag_s": [4.0, 6.0, 9.0],
+        "bias_sd_motion_rad_s": [0.0017, 0.005],
+        "mag_norm_sd": [0.02, 0.04],
+    },
+    "wide": {
+        "tau_acc_s": [1.5, 2.0, 3.0, 4.5, 6.0],
+        "tau_mag_s": [3.0, 4.0, 6.0, 9.0, 13.0],
+        "bias_sd_motion_rad_s": [0.0005, 0.0017, 0.005],
+        "mag_norm_sd": [0.01, 0.02, 0.04],
+        "mag_dip_sd_rad": [0.02, 0.035, 0.07],
+    },
+}
+
+
+def fold_of(name: str, info) -> str:
+    groups = set(broad.groups_of(name, info))
+    folds = [f for f, gs in FOLD_GROUPS.items() if groups & set(gs)]
+    if len(folds) != 1:
+        raise ValueError(f"trial {name}: groups {sorted(groups)} put it in folds {folds}; extend FOLD_GROUPS")
+    return folds[0]
+
+
+def score(recording, estimator: str, params: dict) -> dict:
+    q, _ = broad.run_on_recording(recording, estimator, params)
+    mov = recording.movement if recording.movement is not None else np.ones(len(recording), bool)
+    r = metrics.broad_rmse_deg(q, recording.ref_quat_wxyz, mov)
+    return {k: float(r[k]) for k in broad.METRICS}
+
+
+def summary(rows: dict[str, dict], names: list[str]) -> dict:
+    out = {k: float(np.mean([rows[n][k] for n in names])) for k in broad.METRICS}
+    worst = max(names, key=lambda n: rows[n]["total_rmse_deg"])
+    out["worst_trial"] = worst
+    out["worst_total_rmse_deg"] = rows[worst]["total_rmse_deg"]
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "broad")
+    ap.add_argument("--grid", choices=sorted(GRIDS), default="small")
+    ap.add_argument("--json", type=Path, help="write every figure to this file too")
+    args = ap.parse_args(argv)
+
+    paths = broad.list_trials(args.data)
+    info = broad.load_trial_info(args.data)
+    from sitl.loaders import load
+
+    recs = {broad.trial_name(p): load(str(p)) for p in paths}
+    names = list(recs)
+    folds = {n: fold_of(n, info) for n in names}
+    grid = GRIDS[args.grid]
+    points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())]
+    t0 = time.perf_counter()
+    vqf = {n: score(recs[n], "vqf", {}) for n in names}
+    results = []
+    for i, point in enumerate(points):
+        results.append({n: score(recs[n], "acf-plus", point) for n in names})
+        if i == 0:
+            print(f"first point {time.perf_counter() - t0:.0f} s (includes compilation)", file=sys.stderr)
+    print(f"{len(points)} points x {len(names)} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+
+    def best(on: list[str]) -> int:
+        means = [np.mean([r[n]["total_rmse_deg"] for n in on]) for r in results]
+        return int(np.nanargmin([m if math.isfinite(m) else math.inf for m in means]))
+
+    i_all = best(names)
+    chosen = {f: best([n for n in names if folds[n] == f]) for f in FOLD_GROUPS}
+    held = {n: results[chosen["B" if folds[n] == "A" else "A"]][n] for n in names}
+    in_sample = results[i_all]
+
+    def line(label, rows, on):
+        s = summary(rows, on)
+        return (f"{label:<34} {s['total_rmse_deg']:6.2f} {s['heading_rmse_deg']:7.2f} {s['inclination_rmse_deg']:7.2f}"
+                f"   worst {s['worst_trial']} {s['worst_total_rmse_deg']:.2f}")
+
+    print(f"BROAD, {len(names)} trials in {args.data}, mean RMSE over movement samples, deg "
+          f"(grid '{args.grid}', {len(points)} points)")
+    print(f"{'':<34} {'total':>6} {'heading':>7} {'incl.':>7}")
+    print(line("VQF defaults", vqf, names))
+    print(line("acf-plus defaults", results[points.index(_defaults(points))] if _defaults(points) in points
+               else {n: score(recs[n], "acf-plus", {}) for n in names}, names))
+    print(line("acf-plus in-sample (tuned on 12)", in_sample, names))
+    print(line("acf-plus held out (A->B, B->A)", held, names))
+    for f in FOLD_GROUPS:
+        on = [n for n in names if folds[n] == f]
+        other = "B" if f == "A" else "A"
+        print(line(f"  fold {f}: VQF", vqf, on))
+        print(line(f"  fold {f}: held out (tuned on {other})", held, on))
+        print(line(f"  fold {f}: in-sample (tuned on {f})", results[chosen[f]], on))
+    print(f"chosen on all: {points[i_all]}")
+    for f in FOLD_GROUPS:
+        print(f"chosen on fold {f}: {points[chosen[f]]}")
+    print()
+    print(f"{'trial':<44} {'fold':>4} {'VQF':>6} {'in-s.':>6} {'held':>6} {'held−VQF':>8}")
+    for n in names:
+        v, a, h = vqf[n]["total_rmse_deg"], in_sample[n]["total_rmse_deg"], held[n]["total_rmse_deg"]
+        print(f"{n:<44} {folds[n]:>4} {v:6.2f} {a:6.2f} {h:6.2f} {h - v:8.2f}")
+    if args.json:
+        args.json.write_text(json.dumps({"points": points, "results": results, "vqf": vqf, "folds": folds,
+                                         "chosen_all": points[i_all],
+                                         "chosen_fold": {f: points[i] for f, i in chosen.items()}}, indent=1))
+    return 0
+
+
+def _defaults(points):
+    """The grid point equal to acf-plus's defaults on the grid's parameters, if the grid holds it."""
+    from estimators.acf_plus import ACFPlusParams
+
+    d = ACFPlusParams()
+    return {k: getattr(d, k) for k in points[0]}
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
