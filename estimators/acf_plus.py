@@ -19,8 +19,11 @@ sample:
 2. **Accelerometer low-passed in the quasi-inertial frame** (issue 10, item 2). ``a_I = R(q_G) a`` is the
    specific force in a frame that does not rotate with the body, so gravity is (nearly) constant there and a
    translational acceleration of zero mean over the filter's time averages out instead of tilting the
-   estimate. Two first-order stages in cascade (``τ/2`` each: critically damped, no overshoot, α = exp(−Δt/
-   (τ/2)), independent of the sample rate) give ``ā_I``. This is the complementary filter F = G_L of (4.2)
+   estimate. A second-order Butterworth low-pass (``ω = √2/τ``, ``ζ = 1/√2``: a group delay of τ at low
+   frequency like a first-order filter of time τ, but −40 dB/decade above; discretised exactly for each Δt,
+   so independent of the sample rate) gives ``ā_I``. (Tried first: two first-order stages of τ/2, the same
+   delay; they pass twice as much of a 0.5 Hz translation and scored 0.15° worse in inclination on BROAD's
+   slow translation.) This is the complementary filter F = G_L of (4.2)
    applied where it belongs: the low-passed *direction of gravity* in a frame where only the gyro's error
    moves it. The prototype measured it as the mechanism that matters (inclination 5.6° → 0.9°).
 3. **Inclination** (A − G of (4.3), in error form): ``δ_inc`` is rotated by the shortest (horizontal)
@@ -45,7 +48,7 @@ sample:
      horizontal, low-passed over ``τ``) is the drift the accelerometer keeps taking out; a bias error δb
      drifts the gyro frame at ``R δb`` in the earth frame, which step 3 removes at ``−(R δb)_h`` as seen
      through the accelerometer's low-pass, so ``ρ = −H δb`` with ``H`` the north and east rows of ``R(q_6D)``
-     passed through the same three low-pass stages as ρ (a body turning faster than τ would otherwise be read
+     passed through the same low-passes as ρ (the Butterworth, then ρ's own) (a body turning faster than τ would otherwise be read
      as a bias about the wrong axis: tried, it drove the vertical bias the wrong way), and ``H b = H b̂ − ρ``
      is a measurement of the bias along those two directions, with variance
      ``(σ² + 4 hPhᵀ) τ/Δt``: the ``τ/Δt`` again for correlated samples, the ``4 hPhᵀ`` keeping the loop
@@ -54,26 +57,33 @@ sample:
      change, the gyro's scale-factor error ``s`` at the present rates (at 200 °/s a 1 % error looks like a
      2 °/s bias: fast motion teaches nothing about the bias, and without this term the estimate wandered to
      1.8 °/s on BROAD's fast combined trial) and the sustained acceleration ε the low-pass still holds. Skipped
-     while the observer flags external acceleration. With ``σ_motion`` the size of the bias's plausible change the gain
+     while the observer flags external acceleration, and for the first 3τ after an alignment (or
+     ``set_attitude``), when ρ is the alignment error settling, not a drift; With ``σ_motion`` the size of the bias's plausible change the gain
      is a few hundredths per second: the prototype's motion learning wandered (to 1.3 °/s) because it was not;
    - the estimate is bounded by ``bias_max_rad_s``; ``√(tr P/3)`` is reported as its 1σ.
 6. **Magnetic disturbances** (item 3). The field's norm ``‖m‖`` and dip ``∠(m_E, horizontal)`` (in the
    corrected 6D earth frame, so the dip needs no heading) are compared with a learnt reference by a χ² test
    with two degrees of freedom from a noise model: ``(Δ‖m‖/(σ_n‖m‖_ref))² + (Δdip/σ_dip)² > −2 ln p_fa``, with
    ``σ_n``, ``σ_dip`` the 1σ spread of an undisturbed, calibrated field over orientations and ``p_fa`` the
-   false-alarm probability, not tuned percentages (the prototype's 2.5 % threshold overfitted: 1.87° in
+   false-alarm probability (the reference is the field itself during the first 2τ after the alignment,
+   while the tilt, and with it the dip, settles), not tuned percentages (the prototype's 2.5 % threshold overfitted: 1.87° in
    sample, 3.77° held out). Undisturbed samples refine the reference (time ``T_ref``). While disturbed the
-   heading correction stops and the heading runs on the gyro. A *candidate* field (the same statistics,
+   heading correction is weighted by ``(χ²_thr/χ²)²``, a redescending weight: a field just outside the test
+   (a magnet a few cm away, a slightly off calibration) still corrects a little, a strongly disturbed one
+   practically not at all, and the heading runs on the gyro. (A hard cut scored 2.75° on BROAD's 4 cm
+   attached magnet against VQF's 1.09°: the gyro drifted over a minute of rejection.) A *candidate* field (the same statistics,
    restarted on every inconsistent sample) that stays consistent for ``T_new`` while the body moves (only
    motion shows that the field is homogeneous; at rest the gyro holds the heading anyway) becomes the
    reference; after ``T_reject_max`` of rejection the candidate is accepted anyway (re-acquire, bounded
-   time on the gyro). The magnetometer corrects the heading only (``Rz``): never the inclination.
+   time on the gyro). After a rejection the field must pass the test for ``mag_min_ok_s`` without a break
+   before it corrects the heading again. The magnetometer corrects the heading only (``Rz``): never the inclination.
 7. **Heading** ((4.4) G_LM in error form): with the field in the output frame ``m_O = Rz(ψ_c) R(q_6D) m``
    the heading error is ``e = atan2(m_Oy, m_Ox) − declination`` and ``ψ_c ← ψ_c − k e``, ``k = 1 −
    exp(−Δt/τ_mag)``. **Recovery** (item 5): ``e`` low-passed over ``τ_fast``; while that mean error exceeds
    ``heading_fast_rad`` in a field that has passed the test for ``heading_fast_wait_s`` without a break
    (norm and dip as learnt: the error is the estimate's, not the field's; a disturbed field that passes the
-   test at a few orientations does not last that long) the correction runs with ``τ_fast`` instead. No field (6D): the heading runs on the gyro;
+   test at a few orientations does not last that long) the correction runs with ``τ_fast`` instead, until
+   the mean error is below a quarter of ``heading_fast_rad`` (hysteresis, so that the recovery finishes). No field (6D): the heading runs on the gyro;
    the first usable field aligns it at once.
 8. **Free acceleration** (item 4, chapter 8): ``a_free = R(q) a + g e_z`` in NED, m/s², gravity removed,
    in ``diagnostics()["free_acc_earth_m_s2"]`` and, for a whole recording, ``batch_free_acc``.
@@ -138,15 +148,15 @@ STATE = _slots("State", K.S_HEADER, (
     ("q_g", 4),         # gyro-propagated attitude q_G (body → quasi-inertial frame I)
     ("q_inc", 4),       # inclination correction δ_inc (I → 6D earth), horizontal rotations
     ("psi_c", 1),       # heading correction ψ_c about the earth vertical, rad
-    ("acc_lp1", 3),     # first low-pass stage of a_I, m/s²
-    ("acc_lp2", 3),     # second stage: ā_I, m/s²
+    ("acc_lp", 3),      # ā_I, the low-passed a_I, m/s²
+    ("acc_lp_d", 3),    # its rate of change (the second-order filter's other state), m/s³
     ("obs_r", 1),       # observer noise ratio r ≥ 1 ((5.4), (5.5))
     ("obs_dist", 1),    # 1 while (5.3) flags ā
     ("ext_m_s2", 1),    # ‖free acceleration‖ of this sample, m/s²
     ("rho", 2),         # low-passed inclination-correction rate (earth north, east), rad/s
-    ("h_lp1", 6),       # rows north, east of R(q_6D) through the first accelerometer stage
-    ("h_lp2", 6),       # ... the second
-    ("h_eff", 6),       # ... and ρ's low-pass: the motion measurement's rows H
+    ("h_lp", 6),        # rows north, east of R(q_6D) through the accelerometer's low-pass
+    ("h_lp_d", 6),      # ... its rates (the filter's other state), 1/s
+    ("h_eff", 6),       # ... and then through ρ's low-pass: the motion measurement's rows H
     ("w2_lp", 1),       # ‖ω − b̂‖² low-passed over τ (the scale-factor term of the motion noise), rad²/s²
     ("bias_p", 9),      # bias covariance P, (rad/s)², row-major
     ("rest_gyr", 3),    # low-passed gyro for rest detection, rad/s
@@ -164,6 +174,7 @@ STATE = _slots("State", K.S_HEADER, (
     ("var", 2),         # error-model variances, tilt and heading, rad²
     ("free_acc", 3),    # free acceleration, NED, m/s²
     ("resets", 1),      # reset counter
+    ("age", 1),         # time since the alignment, s
 ))
 
 # Coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache the
@@ -172,10 +183,10 @@ COEF = _slots("Coef", 0, (
     ("g", 1), ("tau_acc", 1), ("delta", 1), ("grow", 1), ("bias_max", 1), ("bias_q", 1),
     ("bias_r_rest", 1), ("bias_r_motion", 1), ("gyro_scale2", 1), ("rest_gyr", 1), ("rest_acc", 1), ("rest_time", 1),
     ("tau_rest", 1), ("mag_sn", 1), ("mag_sd", 1), ("mag_chi2", 1), ("mag_new", 1), ("mag_max", 1),
-    ("fast_rad", 1), ("fast_wait", 1), ("decl", 1), ("arw2", 1), ("var_incl", 1), ("var_head", 1), ("p0", 1),
+    ("fast_rad", 1), ("fast_wait", 1), ("mag_min_ok", 1), ("decl", 1), ("arw2", 1), ("var_incl", 1), ("var_head", 1), ("p0", 1),
     ("tau_decay", 1), ("tau_mag", 1), ("tau_fast", 1), ("tau_ref", 1),
     # derived from Δt:
-    ("dt", 1), ("a_acc", 1), ("a_rho", 1), ("a_rest", 1), ("a_obs", 1), ("k_mag", 1), ("k_fast", 1),
+    ("dt", 1), ("f00", 1), ("f01", 1), ("f10", 1), ("f11", 1), ("a_rho", 1), ("a_rest", 1), ("a_obs", 1), ("k_mag", 1), ("k_fast", 1),
     ("a_fast", 1), ("k_ref", 1),
 ))
 
@@ -187,7 +198,7 @@ class ACFPlusParams:
     tau_acc_s: float = param(3.0, "Time constant of the accelerometer low-pass in the quasi-inertial frame, s: "
                                   "translational accelerations averaging to zero over it do not tilt the "
                                   "estimate.", lo_open=True, lo=0.0, hi=100.0)
-    tau_mag_s: float = param(6.0, "Time constant of the heading correction from the magnetometer, s.",
+    tau_mag_s: float = param(9.0, "Time constant of the heading correction from the magnetometer, s.",
                              lo_open=True, lo=0.0, hi=1000.0)
     acc_norm_threshold: float = param(0.05, "δ of Suh's test (5.3) on the low-passed accelerometer: external "
                                             "acceleration flagged while |‖ā‖²/g² − 1| > δ (dimensionless).",
@@ -219,12 +230,18 @@ class ACFPlusParams:
                                        "(dimensionless): an apparent bias of this fraction of the rate "
                                        "enters the in-motion bias measurement's noise.", lo=0.0, hi=1.0)
     bias_max_rad_s: float = param(0.05, "Bound on each axis of the bias estimate, rad/s.", lo=0.0, hi=10.0)
-    mag_norm_sd: float = param(0.02, "1σ spread of an undisturbed field's norm over orientations, relative "
-                                     "(a calibration figure).", lo_open=True, lo=0.0, hi=1.0)
-    mag_dip_sd_rad: float = param(0.035, "1σ spread of an undisturbed field's dip over orientations, rad.",
+    mag_norm_sd: float = param(0.027, "1σ spread of an undisturbed field's norm over orientations, relative "
+                                      "(a calibration figure; 2.7 %: with the default false-alarm probability "
+                                      "the test rejects beyond 3.7σ, 10 %, the threshold VQF publishes).",
+                               lo_open=True, lo=0.0, hi=1.0)
+    mag_dip_sd_rad: float = param(0.047, "1σ spread of an undisturbed field's dip over orientations, rad "
+                                         "(2.7°: rejection beyond 10°, as VQF's).",
                                   lo_open=True, lo=0.0, hi=1.0)
     mag_false_alarm: float = param(1e-3, "False-alarm probability of the field's χ² test per sample "
                                          "(dimensionless).", lo_open=True, lo=0.0, hi=0.5)
+    mag_min_ok_s: float = param(0.5, "After a rejection, how long the field must pass the test without a break "
+                                     "before it corrects the heading again, s (a disturbed field crossing the "
+                                     "test's region for a moment is not taken).", lo=0.0, hi=100.0)
     mag_ref_tau_s: float = param(20.0, "Time constant with which undisturbed samples refine the reference "
                                        "field (and a candidate field is averaged), s.", lo_open=True, lo=0.0,
                                  hi=1e5)
@@ -273,6 +290,7 @@ def coefficients(p: ACFPlusParams) -> np.ndarray:
     c[COEF.mag_max] = p.mag_reject_max_s
     c[COEF.fast_rad] = p.heading_fast_rad
     c[COEF.fast_wait] = p.heading_fast_wait_s
+    c[COEF.mag_min_ok] = p.mag_min_ok_s
     c[COEF.decl] = p.declination_rad
     c[COEF.arw2] = p.gyro_noise_rad_s ** 2
     c[COEF.var_incl] = p.incl_sd_rad ** 2
@@ -293,7 +311,17 @@ def _refresh_dt(c, dt):
     if dt == c[COEF.dt]:
         return
     c[COEF.dt] = dt
-    c[COEF.a_acc] = math.exp(-dt / (0.5 * c[COEF.tau_acc]))   # two stages of τ/2
+    # the second-order Butterworth low-pass of step 2, ω = √2/τ, ζ = 1/√2, discretised exactly (zero-order
+    # hold): Φ = exp(A Δt) for A = [[0, 1], [−ω², −2ζω]], e^{At} = e^{−σt}(cos(ω_d t) I + sin(ω_d t)/ω_d (A + σI))
+    w = math.sqrt(2.0) / c[COEF.tau_acc]
+    sig = w / math.sqrt(2.0)
+    wd = w / math.sqrt(2.0)
+    e = math.exp(-sig * dt)
+    co, si = math.cos(wd * dt), math.sin(wd * dt) / wd
+    c[COEF.f00] = e * (co + sig * si)
+    c[COEF.f01] = e * si
+    c[COEF.f10] = -e * w * w * si
+    c[COEF.f11] = e * (co + (sig - 2.0 * sig) * si)
     c[COEF.a_rho] = math.exp(-dt / c[COEF.tau_acc])
     c[COEF.a_rest] = math.exp(-dt / c[COEF.tau_rest])
     c[COEF.a_obs] = math.exp(-dt / c[COEF.tau_decay])         # α₁ of (5.4), (5.5)
@@ -341,8 +369,8 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     state[s.psi_c] = 0.0
     a_i = K.quat_rotate(q0, acc)
     for i in range(3):
-        state[s.acc_lp1 + i] = a_i[i]
-        state[s.acc_lp2 + i] = a_i[i]
+        state[s.acc_lp + i] = a_i[i]
+        state[s.acc_lp_d + i] = 0.0
         state[s.rest_gyr + i] = gyr[i] if gyr_ok else 0.0
         state[s.rest_acc + i] = acc[i]
     for i in range(9):
@@ -355,10 +383,11 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     h1 = K.quat_rotate_inv(q0, (0.0, 1.0, 0.0))
     rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
     for i in range(6):
-        state[s.h_lp1 + i] = rows[i]
-        state[s.h_lp2 + i] = rows[i]
+        state[s.h_lp + i] = rows[i]
+        state[s.h_lp_d + i] = 0.0
         state[s.h_eff + i] = rows[i]
     state[s.w2_lp] = 0.0
+    state[s.age] = 0.0
     state[s.rest_t] = 0.0
     state[s.at_rest] = 0.0
     state[s.mag_ref] = 0.0
@@ -392,6 +421,7 @@ def _advance(state, c, gyr, acc, mag, dt):
     if not (dt > 0.0 and math.isfinite(dt)):
         return
     _refresh_dt(c, dt)
+    state[s.age] += dt
     gok = K.gyro_ok(gyr, dt)
     # 1. gyro: q_G ← q_G ⊗ Exp((ω − b̂) Δt)
     qg = (state[s.q_g], state[s.q_g + 1], state[s.q_g + 2], state[s.q_g + 3])
@@ -433,11 +463,12 @@ def _advance(state, c, gyr, acc, mag, dt):
     k_tilt = 0.0
     if an > 0.0:
         a_i = K.quat_rotate(qg, acc)
-        a = c[COEF.a_acc]
+        f00, f01, f10, f11 = c[COEF.f00], c[COEF.f01], c[COEF.f10], c[COEF.f11]
         for i in range(3):
-            state[s.acc_lp1 + i] = a * state[s.acc_lp1 + i] + (1.0 - a) * a_i[i]
-            state[s.acc_lp2 + i] = a * state[s.acc_lp2 + i] + (1.0 - a) * state[s.acc_lp1 + i]
-        a_e = K.quat_rotate(qinc, (state[s.acc_lp2], state[s.acc_lp2 + 1], state[s.acc_lp2 + 2]))
+            y, v = state[s.acc_lp + i], state[s.acc_lp_d + i]
+            state[s.acc_lp + i] = f00 * y + f01 * v + (1.0 - f00) * a_i[i]
+            state[s.acc_lp_d + i] = f10 * y + f11 * v - f10 * a_i[i]
+        a_e = K.quat_rotate(qinc, (state[s.acc_lp], state[s.acc_lp + 1], state[s.acc_lp + 2]))
         na = K.norm3(a_e)
         if na > K.TINY and math.isfinite(na):
             g = c[COEF.g]
@@ -473,17 +504,19 @@ def _advance(state, c, gyr, acc, mag, dt):
             state[s.rho + 1] = ar * state[s.rho + 1] + (1.0 - ar) * cy / dt
             k_tilt = w_acc * dt / c[COEF.tau_acc]
             # 5. bias in motion: ρ = −H (b − b̂) with H the rows north, east of R(q_6D) through the same
-            #    low-passes as ρ (two accelerometer stages, then ρ's own), so a body that turns faster than
+            #    low-passes as ρ (the Butterworth, then ρ's own), so a body that turns faster than
             #    τ is not read as a bias
             q6 = K.quat_mul(qinc, qg)
             h0 = K.quat_rotate_inv(q6, (1.0, 0.0, 0.0))
             h1 = K.quat_rotate_inv(q6, (0.0, 1.0, 0.0))
             rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
             for i in range(6):
-                state[s.h_lp1 + i] = a * state[s.h_lp1 + i] + (1.0 - a) * rows[i]
-                state[s.h_lp2 + i] = a * state[s.h_lp2 + i] + (1.0 - a) * state[s.h_lp1 + i]
-                state[s.h_eff + i] = ar * state[s.h_eff + i] + (1.0 - ar) * state[s.h_lp2 + i]
-            if state[s.at_rest] == 0.0 and state[s.obs_dist] == 0.0 and gok:
+                y, v = state[s.h_lp + i], state[s.h_lp_d + i]
+                state[s.h_lp + i] = f00 * y + f01 * v + (1.0 - f00) * rows[i]
+                state[s.h_lp_d + i] = f10 * y + f11 * v - f10 * rows[i]
+                state[s.h_eff + i] = ar * state[s.h_eff + i] + (1.0 - ar) * state[s.h_lp + i]
+            if (state[s.at_rest] == 0.0 and state[s.obs_dist] == 0.0 and gok
+                    and state[s.age] >= 3.0 * c[COEF.tau_acc]):
                 he0 = (state[s.h_eff], state[s.h_eff + 1], state[s.h_eff + 2])
                 he1 = (state[s.h_eff + 3], state[s.h_eff + 4], state[s.h_eff + 5])
                 b = K.S_BIAS
@@ -504,18 +537,22 @@ def _advance(state, c, gyr, acc, mag, dt):
         m_e = K.quat_rotate(q6, mag)
         he = math.sqrt(m_e[0] * m_e[0] + m_e[1] * m_e[1])
         dip = math.atan2(m_e[2], he)
-        if state[s.mag_ref] == 0.0:
+        if state[s.mag_ref] == 0.0 or state[s.age] < 2.0 * c[COEF.tau_acc]:
+            # no reference yet, or the tilt still settling from a one-sample alignment (its dip is not yet
+            # the field's): the field as it is now
             state[s.mag_ref] = 1.0
             state[s.mag_ref + 1] = mn
             state[s.mag_ref + 2] = dip
             state[s.mag_cand] = 0.0
             state[s.mag_cand + 1] = mn
             state[s.mag_cand + 2] = dip
+            state[s.mag_ok_t] = max(state[s.mag_ok_t], c[COEF.mag_min_ok])
         sn_, sd_, thr = c[COEF.mag_sn], c[COEF.mag_sd], c[COEF.mag_chi2]
         kr = c[COEF.k_ref]
         xn = (mn / state[s.mag_ref + 1] - 1.0) / sn_
         xd = (dip - state[s.mag_ref + 2]) / sd_
-        undisturbed = xn * xn + xd * xd <= thr
+        chi2 = xn * xn + xd * xd
+        undisturbed = chi2 <= thr
         yn = (mn / state[s.mag_cand + 1] - 1.0) / sn_
         yd = (dip - state[s.mag_cand + 2]) / sd_
         if yn * yn + yd * yd <= thr:
@@ -543,15 +580,28 @@ def _advance(state, c, gyr, acc, mag, dt):
                 state[s.mag_ref + 2] = state[s.mag_cand + 2]
                 state[s.mag_dist] = 0.0
                 state[s.mag_dist_t] = 0.0
+                state[s.mag_ok_t] = c[COEF.mag_min_ok]
                 state[s.resets] += 1.0
                 undisturbed = True
             else:
                 state[s.mag_dist] = 1.0
-        if undisturbed and he > 0.05 * mn:
+        # weight of this sample's heading correction: 1 in a field that passes the test (for mag_min_ok_s),
+        # (χ²_thr/χ²)² beyond it (a redescending weight: a field just outside the test still corrects a little,
+        # a strongly disturbed one not at all)
+        w_mag = 0.0
+        if undisturbed:
+            if state[s.mag_ok_t] >= c[COEF.mag_min_ok]:
+                w_mag = 1.0
+        elif state[s.head_ok] != 0.0:
+            w_mag = (thr / chi2) ** 2
+        if w_mag > 0.0 and he > 0.05 * mn:
             psi = state[s.psi_c]
             cp, sp = math.cos(psi), math.sin(psi)
             e = K.wrap_pi(math.atan2(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[COEF.decl])
-            if state[s.head_ok] == 0.0:
+            if not undisturbed:
+                k_head = w_mag * c[COEF.k_mag]
+                psi = K.wrap_pi(psi - k_head * e)
+            elif state[s.head_ok] == 0.0:
                 psi = K.wrap_pi(psi - e)                                      # first field: aligned at once
                 state[s.head_ok] = 1.0
                 state[s.head_elp] = 0.0
@@ -560,7 +610,9 @@ def _advance(state, c, gyr, acc, mag, dt):
             else:
                 af = c[COEF.a_fast]
                 state[s.head_elp] = af * state[s.head_elp] + (1.0 - af) * e
-                fast = abs(state[s.head_elp]) > c[COEF.fast_rad] and state[s.mag_ok_t] >= c[COEF.fast_wait]
+                # on beyond heading_fast_rad, off below a quarter of it (hysteresis: the recovery finishes)
+                lim = c[COEF.fast_rad] * (0.25 if state[s.head_fast] != 0.0 else 1.0)
+                fast = abs(state[s.head_elp]) > lim and state[s.mag_ok_t] >= c[COEF.fast_wait]
                 state[s.head_fast] = 1.0 if fast else 0.0
                 k_head = c[COEF.k_fast] if fast else c[COEF.k_mag]
                 psi = K.wrap_pi(psi - k_head * e)
@@ -645,20 +697,22 @@ class ACFPlus(Estimator):
             state[s.bias_p:s.bias_p + 9] = np.eye(3).reshape(-1) * self._params.bias_sd_init_rad_s ** 2
             state[s.var:s.var + 2] = (self._params.incl_sd_rad ** 2, self._params.head_sd_rad ** 2)
             g = self._params.gravity_m_s2
-            state[s.acc_lp1:s.acc_lp1 + 3] = (0.0, 0.0, -g)
-            state[s.acc_lp2:s.acc_lp2 + 3] = (0.0, 0.0, -g)
+            state[s.acc_lp:s.acc_lp + 3] = (0.0, 0.0, -g)
+            state[s.acc_lp_d:s.acc_lp_d + 3] = 0.0
             state[s.head_ok] = 1.0
         else:
             move = K.quat_mul(q, K.quat_conj(q_old))
-            for slot in (s.acc_lp1, s.acc_lp2):
+            for slot in (s.acc_lp, s.acc_lp_d):
                 state[slot:slot + 3] = K.quat_rotate(move, K.row3(state[slot:slot + 3]))
         state[s.q_g:s.q_g + 4] = q
         state[s.q_inc:s.q_inc + 4] = (1.0, 0.0, 0.0, 0.0)
         state[s.psi_c] = 0.0
         state[s.rho:s.rho + 2] = 0.0
+        state[s.age] = 0.0  # the forced attitude's transient is not a bias (step 5)
         rows = np.concatenate([K.quat_rotate_inv(q, (1.0, 0.0, 0.0)), K.quat_rotate_inv(q, (0.0, 1.0, 0.0))])
-        for slot in (s.h_lp1, s.h_lp2, s.h_eff):
+        for slot in (s.h_lp, s.h_eff):
             state[slot:slot + 6] = rows
+        state[s.h_lp_d:s.h_lp_d + 6] = 0.0
         state[s.resets] += 1.0
 
     def batch_free_acc(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> tuple[AttitudeSeries, np.ndarray]:

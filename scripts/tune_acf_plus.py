@@ -11,7 +11,7 @@ over all trials, scored on all of them (what ``evaluate broad --grid`` would rep
 chosen on fold A scored on fold B's trials and the point chosen on fold B scored on fold A's; the 12 held-out
 trial scores together give the held-out means. The selection criterion on a fold is its mean total RMSE.
 
-Usage (about a minute per 30 grid points on one core here, plus numba's first compile)::
+Usage (the small grid, 27 points: 6–12 min here on 2 shared cores, plus numba's first compile)::
 
     .venv/bin/python scripts/tune_acf_plus.py [--data ../shared/data/broad] [--grid small|wide] [--json out.json]
 """
@@ -42,9 +42,8 @@ GRIDS = {
     # the mechanisms' time constants and the two noise-model figures the prototype found sensitive
     "small": {
         "tau_acc_s": [2.0, 3.0, 4.5],
-        "tau_mag_s": [4.0, 6.0, 9.0],
-        "bias_sd_motion_rad_s": [0.0017, 0.005],
-        "mag_norm_sd": [0.02, 0.04],
+        "tau_mag_s": [6.0, 9.0, 13.0],
+        "mag_norm_sd": [0.02, 0.027, 0.04],
     },
     "wide": {
         "tau_acc_s": [1.5, 2.0, 3.0, 4.5, 6.0],

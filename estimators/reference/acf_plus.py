@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from estimators.acf_plus import ACFPlusParams
 
@@ -83,13 +84,11 @@ class RefState:
     bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rates: np.ndarray = field(default_factory=lambda: np.zeros(3))
     P: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    acc_lp1: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    acc_lp2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acc_lp: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))   # ā_I and its rate
     obs_r: float = 1.0
     obs_dist: bool = False
     rho: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    H1: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
-    H2: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+    H_lp: np.ndarray = field(default_factory=lambda: np.zeros((2, 6)))    # rows through the Butterworth
     H: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
     w2_lp: float = 0.0
     rest_gyr: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -108,6 +107,7 @@ class RefState:
     free_acc: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     ext: float = math.nan
     resets: int = 0
+    age: float = 0.0                    # time since the alignment, s
 
 
 class AcfPlusReference:
@@ -134,6 +134,7 @@ class AcfPlusReference:
             return s.R_out
         if not (dt > 0.0 and math.isfinite(dt)):
             return s.R_out
+        s.age += dt
         gok = gyr_finite
         if gok:                                            # 1. gyro
             w = gyr - s.bias
@@ -160,18 +161,24 @@ class AcfPlusReference:
         a = math.exp(-dt / tau)
         return a * x + (1.0 - a) * u
 
+    def _butterworth(self, x, u, dt):
+        """One zero-order-hold step of ÿ = ω²(u − y) − 2ζω ẏ, ω = √2/τ, ζ = 1/√2; x = [y, ẏ] (rows)."""
+        w = math.sqrt(2.0) / self.p.tau_acc_s
+        A = np.array([[0.0, 1.0], [-w * w, -math.sqrt(2.0) * w]])
+        phi = scipy.linalg.expm(A * dt)
+        gamma = (np.eye(2) - phi) @ np.array([1.0, 0.0])   # unit DC gain: x = [u, 0] is a fixed point
+        return phi @ x + np.outer(gamma, u)
+
     def _initialise(self, gyr, gyr_ok, acc, mag, mn):
         p, s = self.p, self.s
         R0, ok_mag = align_matrix(acc, mag, mn, p.declination_rad)
         s.initialised = True
         s.R_out, s.R_g, s.R_inc, s.psi_c = R0, R0.copy(), np.eye(3), 0.0
-        s.acc_lp1 = R0 @ acc
-        s.acc_lp2 = s.acc_lp1.copy()
+        s.acc_lp = np.vstack([R0 @ acc, np.zeros(3)])
         s.rest_gyr = gyr.copy() if gyr_ok else np.zeros(3)
         s.rest_acc = acc.copy()
         s.P = np.eye(3) * p.bias_sd_init_rad_s ** 2
-        s.H1 = R0[0:2].copy()
-        s.H2 = R0[0:2].copy()
+        s.H_lp = np.vstack([R0[0:2].reshape(-1), np.zeros(6)])
         s.H = R0[0:2].copy()
         s.head_ok = ok_mag
         s.var = np.array([p.incl_sd_rad ** 2, p.head_sd_rad ** 2 if ok_mag else math.pi ** 2])
@@ -210,9 +217,8 @@ class AcfPlusReference:
 
     def _inclination(self, acc, gok, dt) -> float:
         p, s = self.p, self.s
-        s.acc_lp1 = self._lp(s.acc_lp1, s.R_g @ acc, 0.5 * p.tau_acc_s, dt)
-        s.acc_lp2 = self._lp(s.acc_lp2, s.acc_lp1, 0.5 * p.tau_acc_s, dt)
-        a_e = s.R_inc @ s.acc_lp2
+        s.acc_lp = self._butterworth(s.acc_lp, s.R_g @ acc, dt)
+        a_e = s.R_inc @ s.acc_lp[0]
         na = float(np.linalg.norm(a_e))
         if not (na > TINY and math.isfinite(na)):
             return 0.0
@@ -236,10 +242,9 @@ class AcfPlusReference:
         s.R_inc = exp_so3(np.array([c[0], c[1], 0.0])) @ s.R_inc
         s.rho = self._lp(s.rho, c / dt, p.tau_acc_s, dt)
         R6 = s.R_inc @ s.R_g
-        s.H1 = self._lp(s.H1, R6[0:2], 0.5 * p.tau_acc_s, dt)
-        s.H2 = self._lp(s.H2, s.H1, 0.5 * p.tau_acc_s, dt)
-        s.H = self._lp(s.H, s.H2, p.tau_acc_s, dt)
-        if not s.at_rest and not s.obs_dist and gok:
+        s.H_lp = self._butterworth(s.H_lp, R6[0:2].reshape(-1), dt)
+        s.H = self._lp(s.H, s.H_lp[0].reshape(2, 3), p.tau_acc_s, dt)
+        if not s.at_rest and not s.obs_dist and gok and s.age >= 3.0 * p.tau_acc_s:
             z = s.H @ s.bias - s.rho
             r_m = (p.bias_sd_motion_rad_s ** 2 + p.gyro_scale_sd ** 2 * s.w2_lp + (ext / (g * p.tau_acc_s)) ** 2)
             for j in range(2):
@@ -251,15 +256,16 @@ class AcfPlusReference:
         m_e = s.R_inc @ s.R_g @ mag
         he = math.hypot(m_e[0], m_e[1])
         dip = math.atan2(m_e[2], he)
-        if s.mag_ref is None:
-            s.mag_ref, s.cand = (mn, dip), [0.0, mn, dip]
+        if s.mag_ref is None or s.age < 2.0 * p.tau_acc_s:
+            s.mag_ref, s.cand, s.mag_ok_t = (mn, dip), [0.0, mn, dip], max(s.mag_ok_t, p.mag_min_ok_s)
         thr = -2.0 * math.log(p.mag_false_alarm)
         kr = 1.0 - math.exp(-dt / p.mag_ref_tau_s)
 
         def chi2(norm, d):
             return ((mn / norm - 1.0) / p.mag_norm_sd) ** 2 + ((dip - d) / p.mag_dip_sd_rad) ** 2
 
-        undisturbed = chi2(*s.mag_ref) <= thr
+        chi2_ref = chi2(*s.mag_ref)
+        undisturbed = chi2_ref <= thr
         if chi2(s.cand[1], s.cand[2]) <= thr:
             s.cand = [s.cand[0] + (0.0 if s.at_rest else dt), s.cand[1] + kr * (mn - s.cand[1]),
                       s.cand[2] + kr * (dip - s.cand[2])]
@@ -275,20 +281,29 @@ class AcfPlusReference:
             if s.cand[0] >= p.mag_new_s or s.mag_dist_t >= p.mag_reject_max_s:
                 s.mag_ref = (s.cand[1], s.cand[2])
                 s.mag_dist, s.mag_dist_t, undisturbed = False, 0.0, True
+                s.mag_ok_t = p.mag_min_ok_s
                 s.resets += 1
             else:
                 s.mag_dist = True
         k_head = 0.0
-        if undisturbed and he > 0.05 * mn:
+        if undisturbed:
+            w_mag = 1.0 if s.mag_ok_t >= p.mag_min_ok_s else 0.0
+        else:
+            w_mag = (thr / chi2_ref) ** 2 if s.head_ok else 0.0
+        if w_mag > 0.0 and he > 0.05 * mn:
             m_o = rot_z(s.psi_c) @ m_e
             e = wrap_pi(math.atan2(m_o[1], m_o[0]) - p.declination_rad)
-            if not s.head_ok:
+            if not undisturbed:
+                k_head = w_mag * (1.0 - math.exp(-dt / p.tau_mag_s))
+                s.psi_c = wrap_pi(s.psi_c - k_head * e)
+            elif not s.head_ok:
                 s.psi_c = wrap_pi(s.psi_c - e)
                 s.head_ok, s.head_elp, s.resets = True, 0.0, s.resets + 1
                 s.var[1] = p.head_sd_rad ** 2
             else:
                 s.head_elp = self._lp(s.head_elp, e, p.heading_fast_tau_s, dt)
-                s.head_fast = abs(s.head_elp) > p.heading_fast_rad and s.mag_ok_t >= p.heading_fast_wait_s
+                lim = p.heading_fast_rad * (0.25 if s.head_fast else 1.0)
+                s.head_fast = abs(s.head_elp) > lim and s.mag_ok_t >= p.heading_fast_wait_s
                 tau = p.heading_fast_tau_s if s.head_fast else p.tau_mag_s
                 k_head = 1.0 - math.exp(-dt / tau)
                 s.psi_c = wrap_pi(s.psi_c - k_head * e)
