@@ -11,9 +11,9 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
     mounting = "z-up"            # sensor -> FRD body: "z-up", "identity", "roll,pitch,yaw deg" or "w,x,y,z"
 
     [estimator]
-    name = "acf"                 # one of estimators.NAMES
+    name = "acf-plus"            # one of estimators.NAMES
     [estimator.params]           # the estimator's Params fields, by name
-    # kp_1_s = 0.5              (MAVLink: KP_1_S; `acf-bridge replay --list-params` lists them)
+    # tau_acc_s = 3.0           (MAVLink: TAU_ACC_S; `acf-bridge replay --list-params` lists them)
 
     [mavlink]
     outputs = ["udpout:127.0.0.1:14550"]   # pymavlink connection strings, several at once
@@ -67,7 +67,7 @@ class Config:
     device_rate_hz: float = 100.0
     device_configure: bool = True
     mounting: str = "z-up"
-    estimator: str = "acf"
+    estimator: str = "acf-plus"
     estimator_params: dict[str, Any] = field(default_factory=dict)
     outputs: list[str] = field(default_factory=lambda: ["udpout:127.0.0.1:14550"])
     serial_baud: int = 57600
