@@ -2,26 +2,43 @@
 acceptance, measured. Skipped without ../shared or without the ``vqf`` package (pip install 'acf-bridge[bench]')."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
 pytestmark = pytest.mark.shared
 
 
-def test_acf_plus_beats_vqf_on_broad(shared_dir):
-    pytest.importorskip("vqf")
+@functools.lru_cache(maxsize=1)
+def _scores(data_dir: str):
     from sitl.evaluation import broad
 
-    paths = broad.list_trials(shared_dir / "data" / "broad")
     rows = {}
-    for path in paths:
+    for path in broad.list_trials(data_dir):
         rows[broad.trial_name(path)] = {est: broad.run_trial(broad.TrialTask(str(path), est))
                                         for est in ("acf-plus", "vqf")}
-    mean = {est: {k: np.mean([r[est][k] for r in rows.values()]) for k in broad.METRICS}
+    mean = {est: {k: float(np.mean([r[est][k] for r in rows.values()])) for k in broad.METRICS}
             for est in ("acf-plus", "vqf")}
-    report = "\n".join(f"{n}: acf-plus {r['acf-plus']['total_rmse_deg']:.2f}° vqf {r['vqf']['total_rmse_deg']:.2f}°"
-                       for n, r in rows.items()) + f"\nmeans {mean}"
-    assert mean["acf-plus"]["total_rmse_deg"] < mean["vqf"]["total_rmse_deg"], report
-    assert mean["acf-plus"]["inclination_rmse_deg"] <= mean["vqf"]["inclination_rmse_deg"] + 0.01, report
-    for name, r in rows.items():
-        assert r["acf-plus"]["total_rmse_deg"] <= r["vqf"]["total_rmse_deg"] + 1.5, report
+    return rows, mean
+
+
+def _report(rows, mean):
+    return "\n".join(f"{n}: acf-plus {r['acf-plus']['total_rmse_deg']:.2f}° vqf {r['vqf']['total_rmse_deg']:.2f}°"
+                     for n, r in rows.items()) + f"\nmeans {mean}"
+
+
+def test_acf_plus_total_below_vqf_and_no_trial_1_5_deg_worse(shared_dir):
+    pytest.importorskip("vqf")
+    rows, mean = _scores(str(shared_dir / "data" / "broad"))
+    assert mean["acf-plus"]["total_rmse_deg"] < mean["vqf"]["total_rmse_deg"], _report(rows, mean)
+    for r in rows.values():
+        assert r["acf-plus"]["total_rmse_deg"] <= r["vqf"]["total_rmse_deg"] + 1.5, _report(rows, mean)
+
+
+@pytest.mark.xfail(strict=True, reason="measured 2026-12-16: mean inclination 0.6993° against VQF's 0.6992° "
+                                       "(a tie to 1e-4°, not below)")
+def test_acf_plus_inclination_below_vqf(shared_dir):
+    pytest.importorskip("vqf")
+    rows, mean = _scores(str(shared_dir / "data" / "broad"))
+    assert mean["acf-plus"]["inclination_rmse_deg"] < mean["vqf"]["inclination_rmse_deg"], _report(rows, mean)
