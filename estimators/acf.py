@@ -24,12 +24,22 @@ How the blocks are wired (Fig. 5.7 is not in the text; this is the reading of 5.
    ``F_AG = C'_AG·G_LA``, down (heading) with ``F_MG = C_MG·G_LM``; the output is ``Exp(F e + H ω_e) ⊗ q_G``.
    For one axis this is exactly ``O' = C'(G_L A + G_H G) = G + F (A − G) + H Ġ`` (estimators.design), the
    thesis's transfer functions; with ideal models ``H = 0`` and this is system.md's ``G + F (A − G)``.
-   **Non-ideal sensor models** (``sensor_models="thesis-mti"`` or a file) are honoured through ``H =
-   (C'(G_L + G_H) − 1)/s``, applied to the earth-frame rate ``ω_e = R(q_G) (ω − b̂)`` — the one term of the
-   per-angle chain that acts on G itself rather than on ``A − G``; it is exact for small errors about one
-   axis and an approximation (rates in the earth frame instead of Euler rates) when several axes move.
-   Note that the models describe the sensor-derived angles; A here is the PCF's attitude, which is already a
-   blend, so the models' correction is applied as the thesis did, on its assumption that A behaves like G_A.
+   **Non-ideal sensor models** (``sensor_models="thesis-mti"``, ``"thesis-mti-rig"`` or a file) are honoured
+   through ``H = (C'(G_L + G_H) − 1)/s``, applied to the earth-frame rate ``ω_e = R(q_G) (ω − b̂)`` — the one
+   term of the per-angle chain that acts on G itself rather than on ``A − G``; it is exact for small errors
+   about one axis and an approximation (rates in the earth frame instead of Euler rates) when several axes move.
+   **Which path C' inverts** (issue 9): the filter is fed the PCF's attitude as A and the PCF-bias-corrected
+   gyro as G, not the raw sensor angles the thesis's (4.3) assumes; per axis those are
+   ``A = [s²G_G + (k_P s + k_I)G_A]/Δ·θ`` and ``G = [(s² + k_P s)G_G + k_I G_A]/Δ·θ``, ``Δ = s² + k_P s + k_I``.
+   We keep this wiring and design C for it (``Design.path_models``, ``ACF.design``: P = G_L·A/θ + G_H·G/θ,
+   C' = D/P), rather than feeding C' the accelerometer/magnetometer attitude. Why: the observer's attitude is
+   what makes the ACF adaptive (while the observer flags external acceleration, A follows the gyro, at every
+   orientation), and the raw accelerometer attitude would carry the external acceleration straight into the
+   compensator, whose C' amplifies exactly the band the accelerometer's G_A lags in; with ideal models A and G
+   are θ for both wirings, so the filters (and BROAD's figures) are unchanged to the bit, and with the
+   thesis's models the chain ``C'·P`` is again exactly 1 (0 dB, 0°) for the sensor it is designed for, as
+   ``Design.chain_response`` computes and tests/estimators/test_chain_response.py measures on a pitch sine.
+   ``acf-euler`` shares the design.
 4. **Re-anchoring** every sample: ``q_G`` is moved onto the output and the F filters' input history is shifted
    by the same rotation vector (``filters.bank_shift``). For one axis this leaves the output exactly unchanged
    (superposition), and it keeps ``e`` at the size of one step's difference, so the per-axis linear filtering
@@ -68,7 +78,7 @@ import numpy as np
 from . import _kernels as K
 from .base import param
 from .cf import CFParams, DesignedEstimator
-from .design import design_from_params
+from .design import Design, design_from_params
 from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_shift, bank_size, bank_step
 from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
 
@@ -308,11 +318,17 @@ class ACF(DesignedEstimator):
                 p.switch_pitch_rad, DT_REL_TOL, p.max_tilt_error_rad, p.max_heading_error_rad]
 
     def _coefficients(self, p) -> np.ndarray:
-        self._bank_cache = error_form_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
-                                                              p.lowpass_corner_mag_rad_s, p.highpass_corner_rad_s))
+        self._bank_cache = error_form_bank(self.design(p))
         head = self._head_coefficients(p)
         assert len(head) == C_BANK
         return np.concatenate([head, self._bank_cache.coeff_block()])
+
+    @staticmethod
+    def design(p) -> "Design":
+        """The chapter-4 design for the path this filter runs: the PCF with ``p``'s k_P, k_I feeds A and G
+        (module docstring, 3), so ``C' = D/P`` inverts that path (``Design.path_models``)."""
+        return design_from_params(p.sensor_models, p.lowpass_corner_rad_s, p.lowpass_corner_mag_rad_s,
+                                  p.highpass_corner_rad_s, observer_kp_1_s=p.kp_1_s, observer_ki_1_s2=p.ki_1_s2)
 
     def set_param(self, name, value) -> None:
         super().set_param(name, value)

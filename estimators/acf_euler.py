@@ -29,7 +29,7 @@ from .acf import (C_BMAX, C_DECL, C_DTTOL, C_MAXHEAD, C_KI, C_KP, C_SWITCH, C_WI
                   S_A1, S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
 from .cf import CH_BANK, CH_O, DesignedEstimator, chain_reinit, chain_reset, chain_step, euler_chain_bank
 from .base import param
-from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S, design_from_params
+from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S
 from .pcf import P_HEAD, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
@@ -121,9 +121,7 @@ class ACFEuler(DesignedEstimator):
     batch_kernel = staticmethod(_batch)
 
     def _coefficients(self, p) -> np.ndarray:
-        self._bank_cache = euler_chain_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
-                                                               p.lowpass_corner_mag_rad_s,
-                                                               p.highpass_corner_rad_s))
+        self._bank_cache = euler_chain_bank(ACF.design(p))  # C' for the PCF-fed path, as acf
         head = ACF._head_coefficients(p) + [p.cos_pitch_min]
         assert len(head) == C_BANK
         return np.concatenate([head, self._bank_cache.coeff_block()])

@@ -252,14 +252,28 @@ class SensorModels:
     def preset(cls, name: str) -> "SensorModels":
         if name == "ideal":
             return cls()
-        if name == "thesis-mti":
+        if name in ("thesis-mti", "thesis-mti-rig"):
+            # thesis-mti: the identified models (3.1)–(3.3), nothing else. thesis-mti-rig: the same sensor on
+            # the thesis's rig, whose residual (the part of the measured chain that (3.1)–(3.3) leave out,
+            # seed ~815–825) is 1/D_AG on the attitude path; the design applies D_AG (6.1) against it.
             return cls(acc=TF(np.polymul([0.1, 1.0], [0.05, 1.0]), [1.0]),   # (3.1)
                        mag=TF([50.265], [1.0, 50.265]),                       # (3.2)
                        gyro=TF([1.0, 0.0185], [1.0, 0.0]),                    # (3.3)
-                       correction=PRINTED["D_AG"],                            # (6.1)
-                       name="thesis-mti")
+                       correction=PRINTED["D_AG"] if name == "thesis-mti-rig" else TF.one(),  # (6.1)
+                       name=name)
         raise ValueError(f"sensor models {name!r}: give one of {PRESETS} or a path to a sensor-models file "
                          f"(.toml/.json, see estimators.design)")
+
+    @property
+    def has_correction(self) -> bool:
+        """True when the models carry a rig residual 1/D on the attitude path (and the design applies D)."""
+        c = self.correction
+        return not (c.num.size == 1 and c.den.size == 1 and c.num[0] == c.den[0])
+
+    def attitude_residual(self) -> "TF":
+        """1/D: what a sensor described by these models carries on its attitude (tilt) path besides G_A and
+        G_G (the simulated IMU applies it; the design's D cancels it)."""
+        return self.correction.inv()
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "file") -> "SensorModels":
@@ -280,16 +294,19 @@ class SensorModels:
         return cls(name=str(d.get("name", name)), **parts)
 
     def as_dict(self) -> dict:
-        return {"format": FILE_FORMAT, "version": FILE_VERSION, "name": self.name,
-                "acc": self.acc.as_dict(), "mag": self.mag.as_dict(), "gyro": self.gyro.as_dict(),
-                "correction": self.correction.as_dict()}
+        """The file's content; ``correction`` only when there is one (a file without it means no D_AG)."""
+        d = {"format": FILE_FORMAT, "version": FILE_VERSION, "name": self.name,
+             "acc": self.acc.as_dict(), "mag": self.mag.as_dict(), "gyro": self.gyro.as_dict()}
+        if self.has_correction:
+            d["correction"] = self.correction.as_dict()
+        return d
 
 
-PRESETS = ("ideal", "thesis-mti")
+PRESETS = ("ideal", "thesis-mti", "thesis-mti-rig")
 
 
 def load_sensor_models(spec: str | Path) -> SensorModels:
-    """A preset name (``"ideal"``, ``"thesis-mti"``) or a path to a ``.toml`` / ``.json`` sensor-models file."""
+    """A preset name (``"ideal"``, ``"thesis-mti"``, ``"thesis-mti-rig"``) or a path to a ``.toml`` / ``.json`` sensor-models file."""
     text = str(spec)
     if text in PRESETS:
         return SensorModels.preset(text)
@@ -315,7 +332,8 @@ def save_sensor_models(models: SensorModels, path: str | Path) -> None:
     if path.suffix.lower() == ".toml":
         lines = [f'format = "{FILE_FORMAT}"', f"version = {FILE_VERSION}", f'name = "{models.name}"']
         for key in ("acc", "mag", "gyro", "correction"):
-            lines += ["", f"[{key}]", f"num = {d[key]['num']!r}", f"den = {d[key]['den']!r}"]
+            if key in d:
+                lines += ["", f"[{key}]", f"num = {d[key]['num']!r}", f"den = {d[key]['den']!r}"]
         path.write_text("\n".join(lines) + "\n")
     else:
         path.write_text(json.dumps(d, indent=2) + "\n")
@@ -332,7 +350,11 @@ class ChainFilters:
 
 @dataclass(frozen=True)
 class Design:
-    """Chapter 4's design for given sensor models and corner frequencies (defaults: the thesis's corners)."""
+    """Chapter 4's design for given sensor models and corner frequencies (defaults: the thesis's corners).
+
+    ``observer_kp_1_s`` / ``observer_ki_1_s2``: the gains of the PCF whose attitude is the low-frequency input
+    (``acf``, ``acf-euler``); None for ``cf``, whose low-frequency input is the raw sensor angle. They set the
+    paths the compensator inverts (:meth:`path_models`); ``C = 1/P`` is then exact for the filter that runs."""
 
     models: SensorModels = field(default_factory=SensorModels)
     lowpass_corner_rad_s: float = THESIS_LOWPASS_CORNER_RAD_S          # (4.1)
@@ -341,12 +363,17 @@ class Design:
     lowpass_order_mag: int = 1                                         # (4.4)
     highpass_corner_rad_s: float = THESIS_HIGHPASS_CORNER_RAD_S        # (4.2)
     highpass_order: int = 2                                            # (4.2)
+    observer_kp_1_s: float | None = None                               # (5.1) k_P of the PCF feeding A
+    observer_ki_1_s2: float = 0.0                                      # (5.1) k_I of its bias integrator
 
     def __post_init__(self):
         for w, what in ((self.lowpass_corner_rad_s, "low-pass corner"),
                         (self.lowpass_corner_mag_rad_s, "magnetometer low-pass corner"),
                         (self.highpass_corner_rad_s, "high-pass corner")):
             _check_corner(w, what)
+        if self.observer_kp_1_s is not None and not (self.observer_kp_1_s >= 0 and self.observer_ki_1_s2 >= 0):
+            raise ValueError(f"observer gains k_P {self.observer_kp_1_s!r}, k_I {self.observer_ki_1_s2!r}: give "
+                             f"non-negative gains")
         m = self.models
         for tf, what in ((m.acc, "G_A (accelerometer)"), (m.mag, "G_M (magnetometer)"),
                          (m.correction, "D_AG (correction)")):
@@ -377,13 +404,45 @@ class Design:
     def g_h(self) -> TF:
         return highpass(self.highpass_corner_rad_s, self.highpass_order)              # (4.2)
 
+    def path_models(self, g_sensor: TF) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The low- and high-frequency inputs the filter is fed, as ``(nA, nG, d)``: ``A/θ = nA/d``, ``G/θ = nG/d``.
+
+        Without an observer (``cf``): ``A = G_sensor·θ`` and ``G = G_G·θ``. With the PCF (5.1) in front
+        (``acf``, ``acf-euler``), per axis and for small errors its attitude and its bias-corrected gyro integral
+        are, with ``a = G_sensor``, ``g = G_G`` and ``Δ = s² + k_P s + k_I``,
+
+            A = [s²·g + (k_P s + k_I)·a] / Δ · θ,      G = [(s² + k_P s)·g + k_I·a] / Δ · θ
+
+        (from ``sθ_P = s·gθ − b + k_P(aθ − θ_P)``, ``s·b = −k_I(aθ − θ_P)``). When ``a ≡ g`` (ideal models) both
+        are ``g·θ`` and the observer changes nothing, so the plain form is used (the same filters to the bit)."""
+        pm = np.polymul
+        nS, dS, nG, dG = g_sensor.num, g_sensor.den, self.models.gyro.num, self.models.gyro.den
+        same = nS.size == nG.size and dS.size == dG.size and np.allclose(nS * dG[0], nG * dS[0], rtol=0, atol=0) \
+            and np.allclose(dS * dG[0], dG * dS[0], rtol=0, atol=0)
+        if self.observer_kp_1_s is None or same:
+            return pm(nS, dG), pm(nG, dS), pm(dS, dG)
+        kp, ki = float(self.observer_kp_1_s), float(self.observer_ki_1_s2)
+        delta = np.array([1.0, kp, ki])
+        n_a = np.polyadd(pm([1.0, 0.0, 0.0], pm(nG, dS)), pm([kp, ki], pm(nS, dG)))
+        n_g = np.polyadd(pm([1.0, kp, 0.0], pm(nG, dS)), pm([ki], pm(nS, dG)))
+        return _poly(n_a), _poly(n_g), pm(delta, pm(dS, dG))
+
+    def _plant(self, g_l: TF, g_sensor: TF) -> TF:
+        n_a, n_g, d_e = self.path_models(g_sensor)
+        pm = np.polymul
+        nL, dL, nH, dH = g_l.num, g_l.den, self.g_h.num, self.g_h.den
+        q = np.polyadd(pm(pm(nL, n_a), dH), pm(pm(nH, n_g), dL))
+        return TF(*_strip_common_s(_poly(q), pm(pm(dL, dH), d_e))).minreal()
+
     @property
     def p_ag(self) -> TF:
-        return self.g_la * self.models.acc + self.g_h * self.models.gyro              # (4.3)
+        """(4.3) ``P_AG = G_LA·A/θ + G_H·G/θ``: ``G_LA·G_A + G_H·G_G`` without an observer."""
+        return self._plant(self.g_la, self.models.acc)
 
     @property
     def p_mg(self) -> TF:
-        return self.g_lm * self.models.mag + self.g_h * self.models.gyro              # (4.5)
+        """(4.5) ``P_MG``, the same for the heading path (``G_LM·G_M + G_H·G_G`` without an observer)."""
+        return self._plant(self.g_lm, self.models.mag)
 
     @property
     def c_ag(self) -> TF:
@@ -403,21 +462,21 @@ class Design:
 
     # kernel-ready filters -------------------------------------------------------------------------------------
     def _chain(self, g_l: TF, g_sensor: TF, correction: TF) -> ChainFilters:
-        # With G_L = nL/dL, G_sensor = nA/dA, G_H = nH/dH, G_G = nG/dG, D = nD/dD and
-        # Q = nL·nA·dH·dG + nH·nG·dL·dA (the numerator of P, whose denominator is dL·dA·dH·dG):
-        #   F_low  = C'·G_L        = nD·nL·dA·dH·dG / (dD·Q)
-        #   F_high = C'·G_H        = nD·nH·dL·dA·dG / (dD·Q)
-        #   M      = C'·(G_L+G_H)  = nD·dA·dG·(nL·dH + nH·dL) / (dD·Q)
+        # With G_L = nL/dL, G_H = nH/dH, D = nD/dD, the inputs A/θ = nA/d and G/θ = nG/d (path_models) and
+        # Q = nL·nA·dH + nH·nG·dL (the numerator of P, whose denominator is dL·dH·d):
+        #   F_low  = C'·G_L        = nD·nL·dH·d / (dD·Q)
+        #   F_high = C'·G_H        = nD·nH·dL·d / (dD·Q)
+        #   M      = C'·(G_L+G_H)  = nD·d·(nL·dH + nH·dL) / (dD·Q)
         # written out so that dL (a repeated root, which numeric cancellation handles badly) cancels exactly.
         pm = np.polymul
-        nL, dL, nA, dA = g_l.num, g_l.den, g_sensor.num, g_sensor.den
-        nH, dH, nG, dG = self.g_h.num, self.g_h.den, self.models.gyro.num, self.models.gyro.den
+        nL, dL, nH, dH = g_l.num, g_l.den, self.g_h.num, self.g_h.den
+        n_a, n_g, d_e = self.path_models(g_sensor)
         nD, dD = correction.num, correction.den
-        q = np.polyadd(pm(pm(nL, nA), pm(dH, dG)), pm(pm(nH, nG), pm(dL, dA)))
+        q = np.polyadd(pm(pm(nL, n_a), dH), pm(pm(nH, n_g), dL))
         den = pm(dD, q)
-        f_low = TF(*_strip_common_s(pm(pm(nD, nL), pm(dA, pm(dH, dG))), den)).minreal()
-        f_high = TF(*_strip_common_s(pm(pm(nD, nH), pm(dL, pm(dA, dG))), den)).minreal()
-        m_num = pm(pm(nD, dA), pm(dG, np.polyadd(pm(nL, dH), pm(nH, dL))))
+        f_low = TF(*_strip_common_s(pm(pm(nD, nL), pm(dH, d_e)), den)).minreal()
+        f_high = TF(*_strip_common_s(pm(pm(nD, nH), pm(dL, d_e)), den)).minreal()
+        m_num = pm(pm(nD, d_e), np.polyadd(pm(nL, dH), pm(nH, dL)))
         m_num, m_den = _strip_common_s(_poly(m_num), den)
         diff = _poly(np.polysub(m_num, m_den))
         scale = max(np.max(np.abs(m_num)), np.max(np.abs(m_den)))
@@ -437,6 +496,71 @@ class Design:
         """(attitude path with C'_AG, heading path with C_MG)."""
         return (self._chain(self.g_la, self.models.acc, self.models.correction),
                 self._chain(self.g_lm, self.models.mag, TF.one()))
+
+    # the chain's response ------------------------------------------------------------------------------------
+    def chain_response(self, w_rad_s: np.ndarray, path: str = "attitude", dt_s: float | None = None,
+                       sensor: SensorModels | None = None, form: str = "error") -> np.ndarray:
+        """The estimate over the true angle, ``O'/θ``, of the running filter at ``ω`` (0 dB and 0° is exact).
+
+        ``sensor``: the sensor the filter is fed (default: the one these models describe, including the rig
+        residual 1/D on the attitude path, so that a design matched to its sensor gives 1). ``dt_s``: None for
+        the continuous design, else the filter as the kernels run it at that interval: sensor angles sampled at
+        t_k, gyro samples the mean rate over (t_{k−1}, t_k], the PCF's propagate-then-correct step (Lie
+        splitting of (5.1)) with its bias used by the next propagation and (``acf``) by G's, and the chain
+        filters in their Tustin form. ``form``: ``"error"`` (``acf``: ``G + F·(A − G) + H·Ġ``) or ``"euler"``
+        (``cf``, ``acf-euler``: ``F_low·A + F_high·G``). The one definition behind ``acf-bridge design``'s
+        printed chain error and its plots, and what tests/estimators/test_chain_response.py measures."""
+        w = np.asarray(w_rad_s, dtype=np.float64)
+        sensor = self.models if sensor is None else sensor
+        if path == "attitude":
+            chain = self.chain_filters()[0]
+            residual = sensor.attitude_residual().freqresp(w)
+            a, g = sensor.acc.freqresp(w) * residual, sensor.gyro.freqresp(w) * residual
+        elif path == "heading":
+            chain = self.chain_filters()[1]
+            a, g = sensor.mag.freqresp(w), sensor.gyro.freqresp(w)
+        else:
+            raise ValueError(f"path {path!r}: give 'attitude' or 'heading'")
+        if form not in ("error", "euler"):
+            raise ValueError(f"form {form!r}: give 'error' (acf) or 'euler' (cf, acf-euler)")
+        kp = self.observer_kp_1_s
+        ki = self.observer_ki_1_s2
+        if dt_s is None:
+            s = 1j * w
+            if kp is None:
+                x, gp = a, g
+            else:
+                delta = s * s + kp * s + ki
+                x = (s * s * g + (kp * s + ki) * a) / delta
+                gp = ((s * s + kp * s) * g + ki * a) / delta
+            f_low, f_high = chain.f_low.freqresp(w), chain.f_high.freqresp(w)
+            h = chain.h_rate.freqresp(w) * s if chain.h_rate is not None else 0.0
+            if form == "euler":
+                return f_low * x + f_high * gp
+            return gp + f_low * (x - gp) + h * gp
+        t = float(dt_s)
+        u = np.exp(-1j * w * t)            # z⁻¹
+        inc = g * (1.0 - u)                # the gyro sample × T: (gθ)(t_k) − (gθ)(t_{k−1})
+        if kp is None:
+            x, gp = a, g
+        else:
+            c = min(kp * t, 1.0)
+            # Per axis, k-th sample: x⁻ = x_{k−1} + inc − T·b_{k−1}; x = (1 − c)·x⁻ + c·A; b = b_{k−1} − k_I·T·(A − x⁻).
+            # As phasors with unknowns X, B (x⁻ = uX + inc − uTB):
+            #   X·(1 − (1 − c)u) + (1 − c)uT·B = (1 − c)·inc + c·A
+            #   −k_I T u·X + (1 − u + k_I T² u)·B = −k_I T·(A − inc)
+            m11, m12 = 1.0 - (1.0 - c) * u, (1.0 - c) * u * t
+            m21, m22 = -ki * t * u, 1.0 - u + ki * t * t * u
+            r1, r2 = (1.0 - c) * inc + c * a, -ki * t * (a - inc)
+            det = m11 * m22 - m12 * m21
+            x = (r1 * m22 - m12 * r2) / det
+            b = (m11 * r2 - m21 * r1) / det
+            gp = (inc - t * b) / (1.0 - u)  # G integrates ω − b̂ with this sample's updated b̂
+        f_low = discrete_freqresp(chain.f_low, t, w)
+        if form == "euler":
+            return f_low * x + discrete_freqresp(chain.f_high, t, w) * gp
+        h = discrete_freqresp(chain.h_rate, t, w) * (1.0 - u) / t if chain.h_rate is not None else 0.0
+        return gp + f_low * (x - gp) + h * gp
 
 
 def realise(tf: TF) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
@@ -476,7 +600,10 @@ def discrete_freqresp(tf: TF, dt_s: float, w_rad_s: np.ndarray) -> np.ndarray:
 
 
 def design_from_params(sensor_models: str, lowpass_corner_rad_s: float, lowpass_corner_mag_rad_s: float,
-                       highpass_corner_rad_s: float) -> Design:
-    """The Design an estimator's parameters describe (a preset name or sensor-models file, and the corners)."""
+                       highpass_corner_rad_s: float, observer_kp_1_s: float | None = None,
+                       observer_ki_1_s2: float = 0.0) -> Design:
+    """The Design an estimator's parameters describe (a preset name or sensor-models file, the corners, and
+    for ``acf``/``acf-euler`` the gains of the PCF that feeds the low-frequency path)."""
     return Design(models=load_sensor_models(sensor_models), lowpass_corner_rad_s=lowpass_corner_rad_s,
-                  lowpass_corner_mag_rad_s=lowpass_corner_mag_rad_s, highpass_corner_rad_s=highpass_corner_rad_s)
+                  lowpass_corner_mag_rad_s=lowpass_corner_mag_rad_s, highpass_corner_rad_s=highpass_corner_rad_s,
+                  observer_kp_1_s=observer_kp_1_s, observer_ki_1_s2=observer_ki_1_s2)

@@ -131,7 +131,9 @@ def test_acf_stays_bounded_through_flips():
 
 def test_thesis_mti_models_and_changed_corners_run_and_track():
     """Other corners track ideal sensors as well; the thesis's MTi models (which compensate dynamics these
-    ideal simulated sensors do not have, and add D_AG's rig correction) stay bounded."""
+    ideal simulated sensors do not have) stay bounded: the tilt within 10°; the heading, whose 0.3 rad/s ramp
+    the design (expecting G_G's drift through the PCF's integrator) lags by about 0.0185/k_I ≈ 2.6 s, is held
+    within max_heading_error_rad of the observer by the large-error bound."""
     dt = 0.01
     n = 3000
     q_true = smooth_motion(n, dt)
@@ -142,7 +144,8 @@ def test_thesis_mti_models_and_changed_corners_run_and_track():
     out = ACF(sensor_models="thesis-mti", highpass_corner_rad_s=THESIS_HIGHPASS_CORNER_RAD_S,
               lowpass_corner_mag_rad_s=THESIS_LOWPASS_CORNER_RAD_S).batch(gyr, acc, mag, dt)
     assert np.all(np.isfinite(out.quat_wxyz))
-    assert np.max(angle_deg(out.quat_wxyz[500:], q_true[500:])) < 10.0
+    assert np.max(tilt_error_deg(out.quat_wxyz[500:], q_true[500:])) < 10.0
+    assert np.max(angle_deg(out.quat_wxyz[500:], q_true[500:])) < np.degrees(ACF().params.max_heading_error_rad) + 10.0
 
 
 def test_set_param_keeps_the_output_continuous(tmp_path):
