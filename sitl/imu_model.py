@@ -3,11 +3,13 @@
 Per sensor (gyroscope, accelerometer, magnetometer), in this order:
 
 1. sensor dynamics (optional): the chapter-3 models ``G_G`` (3.3), ``G_A`` (3.1), ``G_M`` (3.2) from
-   ``estimators.design`` (a preset name such as ``"thesis-mti"`` or a sensor-models file), applied per axis
-   as linear filters to the true signal on a fine time grid, then sampled. The thesis identified them on the
-   angle each sensor path gives, for small angles; applying them per axis to the vector signal is that model
-   in the small-angle regime. ``G_A`` is improper (two zeros, no pole): it is made proper with a double pole
-   far above the band (at a fifth of the fine grid's Nyquist rate) so it can run as a filter.
+   ``estimators.design`` (a preset name such as ``"thesis-mti"`` or a sensor-models file). The thesis
+   identified them on the angle each sensor path gives, so they are applied to the motion's angle
+   (:func:`angle_through`, exactly, without far poles), and each sensor measures the attitude its path's angle
+   gives (``sitl.scenarios``): the accelerometer gravity and the linear acceleration in the frame of
+   ``G_A·θ``, the magnetometer the field in that of ``G_M·θ``, the gyro the mean rate of ``G_G·θ`` over its
+   interval. A rig residual 1/D (the ``[correction]`` of a sensor-models file, ``thesis-mti-rig``'s D_AG
+   (6.1)) is applied to the angle of a tilt (horizontal-axis) motion before G_A and G_G;
 2. a bias: a constant initial value (drawn per axis with the given standard deviation, from the seed) plus a
    random walk (bias instability), ``b_k = b_0 + Σ N(0, σ_w² Δt)``;
 3. white noise with a density (per √Hz): per-sample standard deviation ``σ = N / √Δt``;
@@ -102,40 +104,46 @@ class ImuOutput:
     info: dict = field(default_factory=dict)
 
 
-def _discrete_filter(num: np.ndarray, den: np.ndarray, fine_rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear discretisation of num/den at fine_rate_hz, made proper first with far poles if needed."""
-    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=np.float64)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=np.float64)), "f")
-    excess = len(num) - len(den)
-    if excess > 0:
-        wc = 2.0 * math.pi * fine_rate_hz / 10.0  # a fifth of the fine grid's Nyquist rate
-        den = np.polymul(den, np.poly1d([1.0 / wc, 1.0]) ** excess)
-        den = np.asarray(den, dtype=np.float64)
-    b, a, _ = signal.cont2discrete((num, den), 1.0 / fine_rate_hz, method="bilinear")
-    return np.ravel(b), np.ravel(a)
+def angle_through(tf, theta_at, t_s: np.ndarray, oversample: int) -> np.ndarray:
+    """The angle θ(t) seen through the sensor model ``tf`` (an ``estimators.design.TF``), at the times ``t_s``.
 
-
-def _apply(tf, x: np.ndarray, fine_rate_hz: float) -> np.ndarray:
-    """Filter each column of x by tf, starting in the steady state of the first sample when one exists."""
-    b, a = _discrete_filter(tf.num, tf.den, fine_rate_hz)
-    integrating = abs(np.polyval(tf.den, 0.0)) < 1e-12  # a pole at s = 0 (G_G): no steady state; start at rest
-    out = np.empty_like(x)
-    for k in range(x.shape[1]):
-        zi = None if integrating else signal.lfilter_zi(b, a) * x[0, k]
-        out[:, k] = signal.lfilter(b, a, x[:, k], zi=zi)[0] if zi is not None else signal.lfilter(b, a, x[:, k])
+    Exact up to the integration of the model's strictly proper part: ``tf = Q(s) + R(s)/D(s)`` with a
+    polynomial Q (G_A's two zeros) applied analytically, ``Σ q_i·θ^(i)`` (θ̇ from the motion, θ̈ by a central
+    difference of θ̇ over ±1e-5 s), and R/D (G_M's pole, G_G's integrator, a rig residual) simulated with
+    ``scipy.signal.lsim`` on the grid ``t_s`` refined ``oversample`` times, exact for an input linear between
+    the points (no far poles, no bilinear warping). ``theta_at(t)`` returns ``(θ, θ̇)`` of the motion; ``t_s``
+    must be evenly spaced. The model starts at rest (θ = 0 at the first time, as every scenario does), or in
+    the steady state of θ(t_0) when R/D has one."""
+    t_s = np.asarray(t_s, dtype=np.float64)
+    q, r = np.polydiv(tf.num / tf.den[0], tf.den / tf.den[0])
+    q = np.atleast_1d(q)
+    th, th1 = theta_at(t_s)
+    out = np.zeros_like(th)
+    derivs = [th, th1]
+    if q.size > 3:
+        raise ValueError(f"sensor model {tf.num}/{tf.den}: numerator exceeds the denominator's degree by "
+                         f"{q.size - 1}; at most 2 (as G_A (3.1)) is supported")
+    if q.size == 3:
+        h = 1e-5
+        derivs.append((theta_at(t_s + h)[1] - theta_at(t_s - h)[1]) / (2 * h))
+    for i, c in enumerate(q[::-1]):
+        if c != 0.0:
+            out += c * derivs[i]
+    r = np.trim_zeros(np.atleast_1d(r), "f")
+    if r.size and np.any(r != 0.0):
+        den = tf.den / tf.den[0]
+        n = t_s.size
+        k = max(int(oversample), 1)
+        dt = (t_s[-1] - t_s[0]) / (n - 1) if n > 1 else 1.0
+        fine = t_s[0] + np.arange((n - 1) * k + 1) * (dt / k)
+        u = theta_at(fine)[0]
+        a, b, c_, d_ = signal.tf2ss(r, den)
+        x0 = np.zeros(a.shape[0])
+        if u[0] != 0.0 and abs(den[-1]) > 1e-12:
+            x0 = -np.linalg.solve(a, b[:, 0] * u[0])
+        _, y, _ = signal.lsim((a, b, c_, d_), u, fine - fine[0], X0=x0, interp=True)
+        out += np.atleast_1d(y)[::k]
     return out
-
-
-def apply_dynamics(models_spec: str, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, fine_rate_hz: float):
-    """The true signals on the fine grid through G_G, G_A, G_M (estimators.design.load_sensor_models)."""
-    from estimators.design import load_sensor_models
-
-    models = load_sensor_models(models_spec)
-    return (
-        _apply(models.gyro, gyr, fine_rate_hz),
-        _apply(models.acc, acc, fine_rate_hz),
-        _apply(models.mag, mag, fine_rate_hz),
-    )
 
 
 def _bias(rng: np.random.Generator, n: int, dt_s: float, sigma0: float, walk: float) -> np.ndarray:

@@ -15,14 +15,16 @@ sensor's body frame B is P tilted by a table-6.2 state (``tilt``, ``tilt_deg``, 
 sensor frame S is B through the mounting (``mounting``, default ``z-up``: an MTi, whose z points up, like
 the thesis's sensor). The IMU arrays are in S, ``q_body_from_sensor`` is the mounting, and the reference is
 the true ``q_ned_from_S``. Samples then go through ``sitl.imu_model`` (noise, bias, drift, saturation,
-optional sensor dynamics G_A, G_M, G_G, which are applied on a finer grid). Motion starts after ``rest_s`` at
+optional sensor dynamics G_A, G_M, G_G, applied to the motion's angle, see ``sampled_signals``; each gyro
+sample is the mean rate over the interval that ends at its time stamp). Motion starts after ``rest_s`` at
 rest, so estimators can align first; ``movement`` marks the samples after it. Every value comes from the seed:
 the same spec gives the same recording.
 
 Common parameters (any scenario): ``duration_s``, ``rate_hz`` (100), ``seed`` (0), ``imu`` (``mti`` or
 ``ideal``), ``sensor_models`` (``ideal``, ``thesis-mti`` or a sensor-models file), ``tilt`` (``001``),
 ``tilt_deg`` (0), ``yaw_deg`` (0), ``mounting`` (``z-up``), ``rest_s`` (2), ``field_ut`` (50),
-``inclination_deg`` (35), ``declination_deg`` (0), ``gravity_m_s2`` (9.81), ``oversample`` (10), and any
+``inclination_deg`` (35), ``declination_deg`` (0), ``gravity_m_s2`` (9.81), ``oversample`` (10: the
+refinement of the sample grid on which a sensor model's poles are integrated), and any
 ``sitl.imu_model.ImuModel`` field (e.g. ``gyr_bias_rad_s=0``) to override the IMU preset.
 """
 from __future__ import annotations
@@ -42,6 +44,7 @@ from estimators.rotations import (
     quat_conj,
     quat_exp,
     quat_from_axis_angle,
+    quat_log,
     quat_mul,
     quat_rotate,
 )
@@ -407,8 +410,23 @@ class Truth:
     acc_ned_m_s2: np.ndarray
 
 
+def _sensor_quats(p: dict, axis: np.ndarray, theta: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """``q_ned_from_S`` for the platform angle ``theta`` (the rig's constant rotations: yaw, tilt, mounting)."""
+    q_p = quat_mul(quat_exp(axis[None, :] * theta[:, None]), q0)
+    q_p = quat_mul(quat_from_axis_angle(AXES["z"], math.radians(p["yaw_deg"])), q_p)
+    q_b = quat_mul(q_p, tilt_quat(str(p["tilt"]), p["tilt_deg"]))
+    return quat_mul(q_b, _mounting(p))
+
+
+def _mounting(p: dict) -> np.ndarray:
+    try:
+        return parse_mounting(str(p["mounting"]))
+    except ValueError as exc:
+        raise RecordingError(f"mounting={p['mounting']!r}: {exc}") from exc
+
+
 def true_signals(sc: Scenario, p: dict, t: np.ndarray) -> Truth:
-    """The exact sensor signals (no IMU errors) of scenario sc with parameters p at times t."""
+    """The exact sensor signals (no IMU errors, instantaneous values) of scenario sc with parameters p at times t."""
     m = sc.motion(t, p)
     q_p = quat_mul(quat_exp(m.axis[None, :] * m.theta[:, None]), m.q0)
     w_p = quat_rotate(quat_conj(q_p), m.axis[None, :] * m.theta_dot[:, None])
@@ -419,10 +437,7 @@ def true_signals(sc: Scenario, p: dict, t: np.ndarray) -> Truth:
     q_tilt = tilt_quat(str(p["tilt"]), p["tilt_deg"])
     q_b = quat_mul(q_p, q_tilt)
     w_b = quat_rotate(quat_conj(q_tilt), w_p)
-    try:
-        q_bs = parse_mounting(str(p["mounting"]))
-    except ValueError as exc:
-        raise RecordingError(f"mounting={p['mounting']!r}: {exc}") from exc
+    q_bs = _mounting(p)
     q_s = quat_mul(q_b, q_bs)
     w_s = quat_rotate(quat_conj(q_bs), w_b)
     g = np.array([0.0, 0.0, p["gravity_m_s2"]])
@@ -430,6 +445,47 @@ def true_signals(sc: Scenario, p: dict, t: np.ndarray) -> Truth:
     m_ned = imu_model.field_ned(p["field_ut"], p["inclination_deg"], p["declination_deg"])
     m_s = quat_rotate(quat_conj(q_s), np.broadcast_to(m_ned, f_s.shape))
     return Truth(q_b, q_s, w_s, f_s, m_s, w_b, pos, acc)
+
+
+def sampled_signals(sc: Scenario, p: dict, models, rate_hz: float, n: int) -> tuple[Truth, np.ndarray, np.ndarray,
+                                                                                      np.ndarray]:
+    """The truth at ``t_k = k/rate`` and the error-free samples ``(gyr, acc, mag)`` a sensor with ``models``
+    (``estimators.design.SensorModels``) gives there.
+
+    Sample timing (docs/architecture.md): the accelerometer and magnetometer sample the instant ``t_k``; the gyro
+    sample ``k`` is the mean rate over ``(t_{k−1}, t_k]``, ``Log(q_{k−1}⁻¹ ⊗ q_k)/T`` of its path's attitude (exact
+    for these single-axis motions, whose rate keeps its body direction), which is what the estimators integrate
+    over the interval ending at sample k. Sensor dynamics act on the motion's angle θ (``imu_model.angle_through``):
+    each sensor measures the attitude of its path's angle; on a tilt (horizontal-axis) motion a rig residual 1/D
+    (the models' ``correction``) acts on θ before them. The reference stays the true θ."""
+    t_ext = np.arange(-1, n) / rate_hz  # t_{−1} … t_{n−1}
+    m = sc.motion(t_ext, p)
+    truth = true_signals(sc, p, t_ext[1:])
+    m_ned = imu_model.field_ned(p["field_ut"], p["inclination_deg"], p["declination_deg"])
+    g = np.array([0.0, 0.0, p["gravity_m_s2"]])
+
+    def theta_at(tt):
+        mm = sc.motion(tt, p)
+        return mm.theta, mm.theta_dot
+
+    tilt_motion = abs(m.axis[2]) < 0.5
+    residual = models.attitude_residual() if (tilt_motion and models.has_correction) else None
+
+    def path(tf):
+        tf = tf * residual if residual is not None else tf
+        if tf.num.size == 1 and tf.den.size == 1 and tf.num[0] == tf.den[0]:
+            return m.theta
+        if not np.any(m.theta):
+            return m.theta
+        return imu_model.angle_through(tf, theta_at, t_ext, int(p["oversample"]))
+
+    q_g = _sensor_quats(p, m.axis, path(models.gyro), m.q0)
+    q_a = _sensor_quats(p, m.axis, path(models.acc)[1:], m.q0)
+    q_m = _sensor_quats(p, m.axis, path(models.mag)[1:], m.q0)
+    gyr = quat_log(quat_mul(quat_conj(q_g[:-1]), q_g[1:])) * rate_hz
+    acc = quat_rotate(quat_conj(q_a), truth.acc_ned_m_s2 - g)
+    mag = quat_rotate(quat_conj(q_m), np.broadcast_to(m_ned, acc.shape))
+    return truth, gyr, acc, mag
 
 
 def generate(spec: str) -> Recording:
@@ -444,18 +500,13 @@ def generate(spec: str) -> Recording:
     if n < 2:
         raise RecordingError(f"scenario {sc.name}: duration_s × rate_hz gives {n} samples; give at least 2")
     t = np.arange(n) / rate
-    truth = true_signals(sc, p, t)
-    gyr, acc, mag = truth.gyr_sensor_rad_s, truth.acc_sensor_m_s2, truth.mag_sensor_ut
-    if model.has_dynamics:
-        k = int(p["oversample"])
-        fine = np.arange(n * k) / (rate * k)
-        tf = true_signals(sc, p, fine)
-        try:
-            g_f, a_f, m_f = imu_model.apply_dynamics(model.sensor_models, tf.gyr_sensor_rad_s, tf.acc_sensor_m_s2,
-                                                     tf.mag_sensor_ut, rate * k)
-        except ValueError as exc:
-            raise RecordingError(f"scenario {sc.name}: sensor_models={model.sensor_models!r}: {exc}") from exc
-        gyr, acc, mag = g_f[::k], a_f[::k], m_f[::k]
+    try:
+        from estimators.design import load_sensor_models
+
+        models = load_sensor_models(model.sensor_models)
+        truth, gyr, acc, mag = sampled_signals(sc, p, models, rate, n)
+    except ValueError as exc:
+        raise RecordingError(f"scenario {sc.name}: sensor_models={model.sensor_models!r}: {exc}") from exc
     out = imu_model.measure(model, gyr, acc, mag, rate, np.random.default_rng(int(p["seed"])))
     if out.clipped.any():
         log.info("scenario %s: %d sample(s) at the sensor range", sc.name, int(out.clipped.sum()))

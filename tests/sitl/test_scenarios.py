@@ -25,13 +25,14 @@ ALL = [name for name, _ in scenarios.list_scenarios()]
 
 
 def integrate_gyro(rec) -> np.ndarray:
-    """Attitude from the gyro alone, from the true initial attitude (trapezoidal rate, body-frame update)."""
+    """Attitude from the gyro alone, from the true initial attitude: sample k is the mean rate over
+    (t_{k−1}, t_k] (docs/architecture.md), so q_k = q_{k−1} ⊗ Exp(ω_k·Δt) with no integration error."""
     q = np.empty((len(rec), 4))
     q[0] = rec.ref_quat_wxyz[0]
     w = rec.gyr_rad_s
     dt = np.diff(rec.t_s)
     for k in range(len(rec) - 1):
-        q[k + 1] = quat_mul(q[k], quat_exp(0.5 * (w[k] + w[k + 1]) * dt[k]))
+        q[k + 1] = quat_mul(q[k], quat_exp(w[k + 1] * dt[k]))
     return q
 
 
@@ -48,8 +49,8 @@ def test_registry_has_every_chapter_6_experiment_with_a_description():
 def test_perfect_imu_gyro_integrates_to_the_true_attitude(name, tilt):
     rec = load(f"scenario:{name}?imu=ideal&tilt={tilt}&duration_s=15")
     q = integrate_gyro(rec)
-    # steps move 30° in 0.2 s: the trapezoid's error at 100 Hz is a few hundredths of a degree
-    assert np.degrees(quat_angle(q, rec.ref_quat_wxyz)).max() < 0.1
+    # interval means: exact up to rounding (the old instantaneous samples were 0.16° off on a 0.5 Hz sine)
+    assert np.degrees(quat_angle(q, rec.ref_quat_wxyz)).max() < 1e-6
 
 
 @pytest.mark.parametrize("name", ALL)
