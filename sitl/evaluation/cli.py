@@ -49,8 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     thesis.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="sample rate of the simulated MTi (default 100; the thesis's ran at 30)")
     thesis.add_argument("--imu", default="mti", choices=("mti", "ideal"), help="IMU errors (default mti: noise, bias)")
+    thesis.add_argument("--corners", default="defaults", choices=("defaults", "thesis"),
+                        help="filter corners: each estimator's defaults, or the thesis's (G_LA 2.513, G_H 0.3 rad/s)")
     thesis.add_argument("--sensor-models", default="ideal", metavar="FILE",
-                        help="sensor dynamics of the simulated IMU (ideal, thesis-mti or a file); estimators with "
+                        help="sensor dynamics of the simulated IMU (ideal, thesis-mti, thesis-mti-rig or a file); estimators with "
                         "a sensor_models parameter are designed for the same models")
     _common(thesis, "acf")
 
@@ -113,7 +115,7 @@ def _run_thesis(args: argparse.Namespace) -> int:
     estimators = broad.parse_estimators(args.estimators)
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
     doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
-                          jobs=args.jobs, scheduler=args.scheduler)
+                          corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))
     if args.json:
         write_json(doc, args.json)

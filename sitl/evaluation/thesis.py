@@ -36,7 +36,28 @@ from sitl.evaluation.runner import run_tasks
 
 log = logging.getLogger(__name__)
 
-SINE_FREQS_HZ = (0.1, 0.2, 0.5, 1.0, 2.0)
+SINE_FREQS_HZ = (0.1, 0.2, 0.3, 0.5, 1.0, 2.0)  # 0.3 Hz: the frequency the seed names (Figs. 6.5, 6.11)
+DUAL_FREQS_HZ = (0.1, 0.2, 0.3, 0.5, 1.0)      # Fig. 6.12: "±10° at different frequencies"
+#: Length of the motion of each external-acceleration row, s. Tables 6.3/6.4 imply at least 27–39 s: in their
+#: 0° rows (nominal angle 0) cumulative ÷ RMS error of the Xsens column (Σ|e|Δt ≤ T·RMS) is 27.3–38.9 s, and
+#: cumulative ÷ mean |e| of a normal error with that mean and SD about 40 s. The other tables are assumed alike.
+EXTACC_MOTION_S = 40.0
+#: The thesis's corners (4.1), (4.2), (4.4) as estimator parameters; "defaults" keeps each estimator's own
+#: (acf: BROAD-tuned G_H 0.05 rad/s, G_LM 0.1 rad/s).
+CORNERS = {
+    "thesis": {"lowpass_corner_rad_s": 1.0 / 0.3979, "highpass_corner_rad_s": 0.3, "lowpass_corner_mag_rad_s": 1.0 / 0.3979},
+    "defaults": {},
+}
+#: The definitions used, printed with the tables.
+DEFINITIONS = (
+    "definitions: e = estimate − truth (ZYX Euler angles of the FRD body, deg, wrapped to ±180°), over the moving "
+    "samples; cumulative = Σ|e|·Δt (deg·s); max = max|e|; mean = the mean estimated angle, to be compared with "
+    "the initial (true, constant) angle as the seed does (section 6.6: 平均值以初始狀態之角度來做比較), printed "
+    "beside it; SD = standard deviation of e. Amplitude response = 20·log10(A_est/A_true) of a least-squares sine "
+    "at the known frequency over whole cycles after the ramp; phase > 0 = lead. Steps: settling = from the start "
+    "of the move until the estimate stays within 5 % of the step of its final value; steady state = mean error "
+    "over the hold's last second."
+)
 SINE_AMP_DEG = 10.0
 SINE_CYCLES = 6  # after the one-cycle ramp; the fit uses the last four
 STEP_BAND = 0.05  # settling band, fraction of the step
@@ -94,8 +115,12 @@ def list_rows(rate_hz: float = 100.0, imu: str = "mti", sensor_models: str = "id
                 _spec("sine", common, axis=axis, freq_hz=f"{f:g}", amp_deg=f"{SINE_AMP_DEG:g}", duration_s=f"{duration:g}"),
                 {"axis": axis, "freq_hz": f},
             ))
-    rows.append(Row("dual-axis", "dual", "6.4", "dual-axis: tilted 20° about X, ±10° sine about Y at 0.3 Hz",
-                    _spec("dual-axis", common, duration_s="30"), {"axis": "y", "freq_hz": 0.3}))
+    for f in DUAL_FREQS_HZ:
+        duration = 2.0 + (1 + SINE_CYCLES) / f
+        rows.append(Row(f"dual-axis-{f:g}hz", "dual", "6.4",
+                        f"dual-axis: tilted 20° about X, ±10° sine about Y at {f:g} Hz",
+                        _spec("dual-axis", common, freq_hz=f"{f:g}", duration_s=f"{duration:g}"),
+                        {"axis": "y", "freq_hz": f}))
     for axis in ("y", "x"):
         rows.append(Row(f"steps-{axis}", "steps", "6.5", f"steps of 10°, 20°, 30° about {axis} and back",
                         _spec("steps", common, axis=axis), {"axis": axis}))
@@ -105,7 +130,8 @@ def list_rows(rate_hz: float = 100.0, imu: str = "mti", sensor_models: str = "id
                 rows.append(Row(
                     f"{name}/{state}/{angle:g}", "extacc", f"6.{3 + 2 * i}/6.{4 + 2 * i}",
                     f"{EXPERIMENT_TITLES.get(name, name)}, tilt {state} at {angle:g}°",
-                    _spec(name, common, tilt=state, tilt_deg=f"{angle:g}"),
+                    _spec(name, common, tilt=state, tilt_deg=f"{angle:g}",
+                          duration_s=f"{2.0 + EXTACC_MOTION_S:g}"),
                     {"experiment": name, "tilt": state, "tilt_deg": angle, "tables": (3 + 2 * i, 4 + 2 * i)},
                 ))
     return rows
@@ -239,6 +265,12 @@ def run_row(task: RowTask) -> dict[str, Any]:
             "pitch": error_stats(err[move, 1], dt[move]),
             "roll": error_stats(err[move, 0], dt[move]),
         }
+        for angle, i in (("pitch", 1), ("roll", 0)):
+            # the seed's "mean": the mean estimated angle, compared with the initial angle (section 6.6)
+            first = int(np.argmax(move)) if move.any() else 0
+            res[angle]["initial_deg"] = float(_wrap_deg(ref_deg[first, i]))
+            res[angle]["mean_angle_deg"] = float(_wrap_deg(ref_deg[first, i]) + res[angle]["mean_deg"]) \
+                if math.isfinite(res[angle]["mean_deg"]) else math.nan
         if task.kind in ("sine", "dual"):
             i = AXIS_ANGLE[info["axis"]]
             f = float(info["freq_hz"])
@@ -263,14 +295,68 @@ def run_row(task: RowTask) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------------------- the evaluation
 
-def _estimator_params(est: str, sensor_models: str) -> dict[str, Any]:
-    """Give the estimators that take sensor models the ones the experiment's IMU has."""
+def _estimator_params(est: str, sensor_models: str, corners: str = "defaults") -> dict[str, Any]:
+    """Give the estimators that take sensor models the ones the experiment's IMU has, and (``corners="thesis"``)
+    the thesis's corner frequencies to those that have them."""
     from sitl.evaluation.broad import make_estimator
 
-    if sensor_models == "ideal":
-        return {}
+    if corners not in CORNERS:
+        raise ValueError(f"corners {corners!r}: give one of {', '.join(CORNERS)}")
     names = [item[0] for item in make_estimator(est).param_items()]
-    return {"sensor_models": sensor_models} if "sensor_models" in names else {}
+    out = {"sensor_models": sensor_models} if ("sensor_models" in names and sensor_models != "ideal") else {}
+    out.update({k: v for k, v in CORNERS[corners].items() if k in names})
+    return out
+
+
+def conditions(doc: dict[str, Any]) -> list[str]:
+    """The run's conditions and assumptions, printed with its tables."""
+    m = doc["meta"]
+    lines = [f"conditions: simulated MTi at {m['rate_hz']:g} Hz, IMU errors {m['imu']!r} (noise and bias), sensor "
+             f"dynamics {m['sensor_models']!r}, corners {m.get('corners', 'defaults')!r}"
+             + (" (thesis: G_LA 2.513 rad/s, G_H 0.3 rad/s, G_LM 2.513 rad/s)" if m.get("corners") == "thesis"
+                else " (each estimator's own defaults; acf: BROAD-tuned)")]
+    if m["sensor_models"] == "ideal":
+        lines.append("  with ideal sensor models F_low + F_high ≡ 1: this run tests noise, bias and sample timing "
+                     "only, not the compensator (use --sensor-models thesis-mti for that)")
+    elif m["sensor_models"] == "thesis-mti-rig":
+        lines.append("  thesis-mti-rig: the simulated sensor carries (3.1)–(3.3) and the rig residual 1/D_AG on tilt "
+                     "motions; the estimators apply D_AG (6.1) against it")
+    else:
+        lines.append(f"  the simulated sensor applies {m['sensor_models']!r} exactly; the estimators are designed "
+                     f"for the same models")
+    lines.append(f"  assumptions: external-acceleration rows move {EXTACC_MOTION_S:g} s (tables 6.3/6.4 imply "
+                 f"≥ 27–39 s); the thesis's Xsens Kalman-filter column is not simulable: VQF (Laidig & Seel 2023), "
+                 f"a KF-class filter, stands in its place where it is run")
+    return lines
+
+
+def versus(doc: dict[str, Any], est: str = "acf", baseline: str = "vqf") -> dict[str, Any] | None:
+    """The tables' real claim, "the ACF beats the KF in most rows", measured row by row: per metric, in how
+    many external-acceleration rows (pitch and roll tables, gimbal-lock roll left out) ``est`` has the smaller
+    value than ``baseline`` (for the mean: the smaller |mean angle − initial angle|)."""
+    if est not in doc["estimators"] or baseline not in doc["estimators"]:
+        return None
+    counts: dict[str, list[int]] = {}
+    for r in doc["rows"].values():
+        if r["kind"] != "extacc":
+            continue
+        for angle in ("pitch", "roll"):
+            if angle == "roll" and r["reference"]["gimbal_lock"]:
+                continue
+            a, b = r["results"][est][angle], r["results"][baseline][angle]
+            for metric, key in (("cumulative", "cumulative_deg_s"), ("max", "max_deg"), ("mean", "mean_deg"),
+                                ("SD", "std_deg")):
+                va, vb = abs(a[key]), abs(b[key])
+                if not (math.isfinite(va) and math.isfinite(vb)):
+                    continue
+                c = counts.setdefault(metric, [0, 0])
+                c[0] += int(va < vb)
+                c[1] += 1
+    if not counts:
+        return None
+    total = [sum(c[0] for c in counts.values()), sum(c[1] for c in counts.values())]
+    return {"estimator": est, "baseline": baseline, "per_metric": counts, "all": total,
+            "holds": total[0] > total[1] / 2}
 
 
 def claims(doc: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
@@ -311,12 +397,14 @@ def evaluate(
     rate_hz: float = 100.0,
     imu: str = "mti",
     sensor_models: str = "ideal",
+    corners: str = "defaults",
     jobs: int | None = None,
     scheduler: str | None = None,
 ) -> dict[str, Any]:
     """The chapter-6 evaluation as the JSON document of ``acf-bridge evaluate thesis``."""
     selected = select_rows(list_rows(rate_hz, imu, sensor_models), rows)
-    est_params = tuple((e, tuple(sorted(_estimator_params(e, sensor_models).items()))) for e in estimator_names)
+    est_params = tuple((e, tuple(sorted(_estimator_params(e, sensor_models, corners).items())))
+                       for e in estimator_names)
     tasks = [RowTask(r.key, r.kind, r.spec, tuple(sorted(r.info.items())), tuple(estimator_names), est_params)
              for r in selected]
     log.info("thesis: %d rows x %d estimators", len(tasks), len(estimator_names))
@@ -329,10 +417,11 @@ def evaluate(
                     "reference": res["reference"], "results": res["results"]}
             for r, res in zip(selected, results)
         },
-        "meta": {"rate_hz": rate_hz, "imu": imu, "sensor_models": sensor_models,
+        "meta": {"rate_hz": rate_hz, "imu": imu, "sensor_models": sensor_models, "corners": corners,
                  "estimator_params": {e: dict(p) for e, p in est_params}},
     }
     doc["claims"] = claims(doc)
+    doc["versus"] = versus(doc)
     return doc
 
 
@@ -345,7 +434,7 @@ def _cells(values: Sequence[str], width: int) -> str:
 def format_tables(doc: dict[str, Any]) -> str:
     ests = doc["estimators"]
     rows = doc["rows"]
-    lines: list[str] = []
+    lines: list[str] = conditions(doc) + [DEFINITIONS, ""]
     w = max(max(len(e) for e in ests), 14)
 
     sine = {k: r for k, r in rows.items() if r["kind"] == "sine"}
@@ -358,10 +447,13 @@ def format_tables(doc: dict[str, Any]) -> str:
         lines.append("")
     dual = {k: r for k, r in rows.items() if r["kind"] == "dual"}
     for r in dual.values():
-        lines += ["6.4 dual-axis (20° about X, ±10° about Y): pitch amplitude error / roll std, deg",
-                  f"{'':<14}" + _cells(ests, w),
-                  f"{'':<14}" + _cells([f"{r['results'][e]['pitch_amplitude_error_deg']:+.2f} / "
-                                        f"{r['results'][e]['roll_std_deg']:.2f}" for e in ests], w), ""]
+        if r is next(iter(dual.values())):
+            lines += ["6.4 dual-axis (20° about X, ±10° about Y): pitch amplitude error / roll std, deg",
+                      f"{'f, Hz':<14}" + _cells(ests, w)]
+        lines.append(f"{r['info']['freq_hz']:<14g}" + _cells([f"{r['results'][e]['pitch_amplitude_error_deg']:+.2f} / "
+                                                             f"{r['results'][e]['roll_std_deg']:.2f}" for e in ests], w))
+    if dual:
+        lines.append("")
     steps = {k: r for k, r in rows.items() if r["kind"] == "steps"}
     for r in steps.values():
         lines += [f"6.5 steps about {r['info']['axis']}: settling time, s (5 % band) / steady-state error, deg",
@@ -383,18 +475,26 @@ def format_tables(doc: dict[str, Any]) -> str:
         for exp, group in by_exp.items():
             tables = group[0]["info"]["tables"]
             for angle, number in (("pitch", tables[0]), ("roll", tables[1])):
-                lines += [f"table 6.{number}: {EXPERIMENT_TITLES.get(exp, exp)}, {angle} error: "
-                          "cumulative deg·s / max / mean / std, deg",
-                          f"{'tilt':<10}" + _cells(ests, cw)]
+                lines += [f"table 6.{number}: {EXPERIMENT_TITLES.get(exp, exp)}, {angle}: "
+                          "cumulative deg·s / max / mean angle (initial) / SD, deg",
+                          f"{'tilt':<10}" + _cells(ests, cw + 8)]
                 for r in group:
                     cells = []
                     for e in ests:
                         m = r["results"][e][angle]
-                        cells.append(f"{m['cumulative_deg_s']:7.1f} {m['max_deg']:5.2f} {m['mean_deg']:+5.2f} {m['std_deg']:5.2f}")
+                        cells.append(f"{m['cumulative_deg_s']:7.1f} {m['max_deg']:5.2f} "
+                                     f"{m.get('mean_angle_deg', m['mean_deg']):+6.2f} ({m.get('initial_deg', 0.0):+4.0f}) "
+                                     f"{m['std_deg']:5.2f}")
                     mark = "*" if r["reference"]["gimbal_lock"] else " "
-                    lines.append(f"{r['info']['tilt']} {r['info']['tilt_deg']:>4g}°{mark} " + _cells(cells, cw))
+                    lines.append(f"{r['info']['tilt']} {r['info']['tilt_deg']:>4g}°{mark} " + _cells(cells, cw + 8))
                 lines.append("")
         lines += [f"* pitch beyond ±{GIMBAL_LOCK_PITCH_DEG:g}°: the ZYX roll is ill-defined there (gimbal lock)", ""]
+    vs = doc.get("versus")
+    if vs:
+        per = ", ".join(f"{k} {v[0]}/{v[1]}" for k, v in vs["per_metric"].items())
+        lines += [f"\"the ACF beats the KF in most rows\" ({vs['baseline']} in the Xsens KF's place): {vs['estimator']} "
+                  f"smaller in {vs['all'][0]} of {vs['all'][1]} row-metrics ({per}): "
+                  f"{'holds' if vs['holds'] else 'DOES NOT HOLD'}", ""]
     if doc.get("claims"):
         lines.append("the thesis's claims, worst case over the rows run")
         for e, items in doc["claims"].items():

@@ -1,8 +1,8 @@
 """`acf-bridge evaluate thesis` on the rotary-table rows: the thesis's claims for the ACF (section 6.3–6.5).
 
-The bounds are the thesis's own and are never widened. Where a claim does not hold in a configuration, the
-test is a strict xfail whose reason gives the measured number, so that it turns red the day it starts to hold
-(and the marker must go), and docs/results.md reports the same numbers.
+The bounds are the thesis's own and are never widened. They hold for ``acf`` in our standard experiment (100 Hz,
+ideal dynamics) and in the thesis's conditions (thesis-mti and thesis-mti-rig, 30 and 100 Hz, MTi noise, the
+thesis's corners); docs/results.md reports the same numbers from ``acf-bridge evaluate thesis``.
 """
 from __future__ import annotations
 
@@ -22,11 +22,18 @@ def default_run():
     return thesis.evaluate(["acf"], rows=ROTARY, jobs=1)
 
 
-@pytest.fixture(scope="module")
-def thesis_run():
-    """The thesis's conditions: 30 Hz, the identified MTi dynamics (3.1)–(3.3) in the simulated sensor, and the
-    ACF designed for the thesis-mti preset (which adds the rig correction D_AG (6.1))."""
-    return thesis.evaluate(["acf"], rows=ROTARY, rate_hz=30.0, sensor_models="thesis-mti", jobs=1)
+THESIS_CONDITIONS = [(rate, models) for models in ("thesis-mti", "thesis-mti-rig") for rate in (30.0, 100.0)]
+
+
+@pytest.fixture(scope="module", params=THESIS_CONDITIONS, ids=lambda c: f"{c[1]}-{c[0]:g}hz")
+def thesis_run(request):
+    """The thesis's conditions: the identified MTi dynamics (3.1)–(3.3) in the simulated sensor (thesis-mti-rig:
+    and the rig residual 1/D_AG, which the design's D_AG (6.1) corrects), MTi noise and bias, the thesis's corners,
+    at the thesis's 30 Hz and at 100 Hz; the ACF designed for the same models."""
+    rate, models = request.param
+    # every rotary row at the thesis's 30 Hz; at 100 Hz (to keep the suite fast) the pitch rows and 0.3 Hz dual
+    rows = ["rotary"] if rate == 30.0 else ["sine-y", "dual-axis-0.3hz", "steps-y"]
+    return thesis.evaluate(["acf"], rows=rows, rate_hz=rate, sensor_models=models, corners="thesis", jobs=1)
 
 
 def _amplitudes(doc):
@@ -52,19 +59,25 @@ def test_acf_steps_settle_within_a_second_and_half_a_degree(default_run):
         assert abs(s["steady_state_deg"]) <= 0.5, s
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: -1.65 dB at 0.5 Hz about y (30 Hz, thesis-mti); "
-                   "the preset also compensates D_AG (6.1), which the simulated sensor lacks; without D_AG in the "
-                   "design: -0.85 dB")
+def test_every_chapter_6_claim_holds_for_acf_in_the_thesis_conditions(thesis_run):
+    items = thesis.claims(thesis_run)["acf"]
+    assert len(items) == 5  # amplitude, dual pitch, dual roll SD, settling, steady state
+    axes = 2 if thesis_run["meta"]["rate_hz"] == 30.0 else 1
+    assert len([r for r in thesis_run["rows"].values() if r["kind"] == "sine"]) == axes * len(thesis.SINE_FREQS_HZ)
+    failing = [f"{c['claim']}: measured {c['measured']:+.3f}" for c in items if not c["holds"]]
+    assert not failing, failing
+
+
 def test_acf_amplitude_response_in_the_thesis_conditions(thesis_run):
     amps = _amplitudes(thesis_run)
     worst = max(amps.items(), key=lambda kv: abs(kv[1]))
     assert abs(worst[1]) <= 0.5, f"{worst[0]}: {worst[1]:+.2f} dB"
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-14 18:50: settling up to 1.87 s, steady-state error up to 0.51° "
-                   "(30 Hz, thesis-mti; without D_AG in the design: 1.40 s, 0.38°)")
 def test_acf_steps_in_the_thesis_conditions(thesis_run):
-    for s in _steps(thesis_run):
+    steps = _steps(thesis_run)
+    assert len(steps) == (12 if thesis_run["meta"]["rate_hz"] == 30.0 else 6)
+    for s in steps:
         assert s["settling_s"] < 1.0, s
         assert abs(s["steady_state_deg"]) <= 0.5, s
 
@@ -122,6 +135,6 @@ def test_cli_writes_json_tables_and_plots(tmp_path, capsys):
     for est in ("acf", "pcf"):
         for angle in ("pitch", "roll"):
             assert set(doc["rows"]["shake/010/90"]["results"][est][angle]) == {
-                "cumulative_deg_s", "max_deg", "mean_deg", "std_deg"}
+                "cumulative_deg_s", "max_deg", "mean_deg", "std_deg", "initial_deg", "mean_angle_deg"}
     assert {p.name for p in (tmp_path / "report").iterdir()} == {
         "thesis.md", "thesis_amplitude.png", "thesis_external_acceleration.png"}
