@@ -10,13 +10,18 @@ function from the true angle to the angle computed from that sensor alone:
 Here, from one recording of a single-axis sweep (roll, pitch or yaw) with a reference angle:
 
 1. the sensor angles are computed in the FRD body frame: A from the accelerometer, M from the magnetometer
-   (tilt-compensated with A's roll and pitch), G by integrating the body rate about the swept axis;
-2. each path's response ``H(jω) = S_ref,sensor / S_ref,ref`` is estimated with Welch's averaged
-   cross-spectra (segments detrended linearly, which also removes a gyro bias ramp), kept where the
-   coherence is high and the reference moves;
-3. the chapter-3 form is fitted by least squares on the complex response, relative error
-   ``Σ |H − G(jω)|² / |H|²``, with positive parameters; the gyro's ``c`` (visible only near DC, where the
-   detrended spectra see little) is fitted in time instead, ``G − ref = c·∫ref + bias ramp``.
+   (tilt-compensated with A's roll and pitch), G by summing the body rate about the swept axis (each gyro
+   sample is the mean rate over the interval before it: docs/architecture.md);
+2. each path's response ``H(jω)``: for a stepped sine (the ``sweep`` scenario, or ``freqs_hz`` given) by a
+   least-squares sine fit of the reference and of the sensor angle at each known frequency over the whole
+   cycles of its segment (offset and trend fitted away: a gyro bias ramp), so every frequency of the sweep is
+   seen whatever its place in the recording; otherwise (a chirp) Welch's averaged cross-spectra, kept where
+   the coherence is high and the reference moves;
+3. the chapter-3 forms are fitted by weighted *linear* least squares on their polynomial coefficients, relative
+   error ``Σ |H − G(jω)|² / |H|²``: ``G_A = a₂s² + a₁s + 1`` (``Re H − 1 = −a₂ω²``, ``Im H = a₁ω``), ``G_M = 1/(d₁s
+   + 1)`` (``1/H − 1 = d₁·jω``), ``G_G = 1 + c/s`` (``H − 1 = c/(jω)``), well conditioned where the time
+   constants of a product form are not (``τ₁, τ₂`` are reported from ``a₁, a₂`` when real). For the gyro without
+   known frequencies c is fitted in time instead, ``G − ref = c·∫ref + bias ramp``.
 
 The result is a ``SensorModels`` (``estimators.design``) written as a sensor-models file, which
 ``acf-bridge design`` and the daemon read. Paths the sweep does not excite (the magnetometer in a roll sweep,
@@ -69,8 +74,9 @@ def magnetometer_heading(mag_body: np.ndarray, roll: np.ndarray, pitch: np.ndarr
 
 
 def integrate_rate(rate_rad_s: np.ndarray, dt_s: np.ndarray, start_rad: float) -> np.ndarray:
-    """The gyro path: the body rate about the swept axis integrated (trapezoid), from the reference's start."""
-    inc = 0.5 * (rate_rad_s[1:] + rate_rad_s[:-1]) * dt_s[1:]
+    """The gyro path: the body rate about the swept axis summed over each sample's interval (sample k is the
+    mean rate over (t_{k−1}, t_k]), from the reference's start."""
+    inc = rate_rad_s[1:] * dt_s[1:]
     return start_rad + np.concatenate([[0.0], np.cumsum(inc)])
 
 
@@ -94,34 +100,93 @@ def frequency_response(
     return 2 * np.pi * f[keep], h[keep], coh[keep]
 
 
+def stepped_sine_segments(t_s: np.ndarray, ref: np.ndarray, freqs_hz, min_cycles: int = 2) -> list[tuple[float, np.ndarray]]:
+    """(f, mask) per frequency of a stepped sine: where the reference's amplitude at f (demodulated over one
+    period) is at least half its largest, less the first and last cycle (the ramps), cut to whole cycles."""
+    out = []
+    dt = float(np.median(np.diff(t_s)))
+    for f in freqs_hz:
+        w = 2 * np.pi * f
+        n = max(int(round(1.0 / (f * dt))), 1)
+        kernel = np.ones(n) / n
+        z = np.convolve((ref - np.mean(ref)) * np.exp(-1j * w * t_s), kernel, mode="same")
+        amp = np.abs(z)
+        on = amp >= 0.5 * amp.max()
+        if not on.any():
+            continue
+        idx = np.flatnonzero(on)
+        start, end = t_s[idx[0]] + 1.0 / f, t_s[idx[-1]] - 1.0 / f
+        cycles = math.floor((end - start) * f)
+        if cycles < min_cycles:
+            log.warning("sweep frequency %g Hz: %d whole cycle(s) inside its segment; skipped", f, max(cycles, 0))
+            continue
+        mask = (t_s >= start) & (t_s < start + cycles / f)
+        out.append((float(f), mask))
+    return out
+
+
+def schedule_segments(t_s: np.ndarray, sweep_params: dict) -> list[tuple[float, np.ndarray]]:
+    """(f, mask) of each segment of the ``sweep`` scenario from its own schedule (sitl.scenarios), less the
+    first and last cycle (its ramps)."""
+    from sitl.scenarios import _sweep_segments
+
+    out = []
+    for start, length, f in _sweep_segments(sweep_params):
+        cycles = math.floor(length * f + 1e-9) - 2
+        if cycles < 1:
+            continue
+        a = start + 1.0 / f
+        out.append((float(f), (t_s >= a) & (t_s < a + cycles / f)))
+    return out
+
+
+def sine_response(t_s: np.ndarray, ref: np.ndarray, out: np.ndarray, segments) -> tuple[np.ndarray, np.ndarray,
+                                                                                       np.ndarray]:
+    """(ω, H = out/ref, fit quality) from a sine fit (sin, cos, offset, trend) at each segment's frequency;
+    the quality (the share of the sensor angle's variance the fit explains) stands in for the coherence."""
+    ws, hs, qs = [], [], []
+    for f, mask in segments:
+        w = 2 * np.pi * f
+        tt = t_s[mask] - t_s[mask].mean()
+        basis = np.column_stack([np.sin(w * tt), np.cos(w * tt), np.ones_like(tt), tt])
+        cr, *_ = np.linalg.lstsq(basis, ref[mask], rcond=None)
+        co, res, *_ = np.linalg.lstsq(basis, out[mask], rcond=None)
+        var = np.var(out[mask]) * mask.sum()
+        ws.append(w)
+        hs.append(complex(co[0], co[1]) / complex(cr[0], cr[1]))
+        qs.append(1.0 - float(res[0]) / var if res.size and var > 0 else 1.0)
+    return np.array(ws), np.array(hs), np.array(qs)
+
+
 def _fit(model: str, w: np.ndarray, h: np.ndarray) -> tuple[dict[str, float], np.ndarray]:
+    """The chapter-3 form's polynomial coefficients by weighted linear least squares (module docstring, 3)."""
     s = 1j * w
-
-    def shape(log_p: np.ndarray) -> np.ndarray:
-        p = np.exp(log_p)
-        if model == "G_A":
-            return (p[0] * s + 1) * (p[1] * s + 1)
-        if model == "G_M":
-            return p[0] / (s + p[0])
-        return (s + p[0]) / s  # G_G
-
-    def residual(log_p: np.ndarray) -> np.ndarray:
-        r = (h - shape(log_p)) / np.abs(h)
-        return np.concatenate([r.real, r.imag])
-
-    starts = {"G_A": [np.log([0.1, 0.05]), np.log([0.01, 0.001]), np.log([0.5, 0.02])],
-              "G_M": [np.log([50.0]), np.log([5.0]), np.log([500.0])],
-              "G_G": [np.log([0.02]), np.log([0.001]), np.log([0.3])]}[model]
-    best = min((optimize.least_squares(residual, x0, method="lm") for x0 in starts), key=lambda r: r.cost)
-    p = np.exp(best.x)
+    wt = 1.0 / np.abs(h)
     if model == "G_A":
-        a, b = sorted(p, reverse=True)
-        params = {"tau1_s": float(a), "tau2_s": float(b)}
-    elif model == "G_M":
-        params = {"corner_rad_s": float(p[0])}
-    else:
-        params = {"c_rad_s": float(p[0])}
-    return params, shape(best.x)
+        # H = 1 + a₁s + a₂s²: rows [s, s²]·[a₁, a₂] = H − 1, weighted by 1/|H|
+        a = np.column_stack([s, s * s]) * wt[:, None]
+        b = (h - 1.0) * wt
+        coef, *_ = np.linalg.lstsq(np.vstack([a.real, a.imag]), np.concatenate([b.real, b.imag]), rcond=None)
+        a1, a2 = float(coef[0]), float(coef[1])
+        params = {"a1_s": a1, "a2_s2": a2}
+        disc = a1 * a1 - 4 * a2
+        if a2 > 0 and disc >= 0:
+            r = np.sqrt(disc)
+            params.update({"tau1_s": float((a1 + r) / 2), "tau2_s": float((a1 - r) / 2)})
+        return params, 1.0 + a1 * s + a2 * s * s
+    if model == "G_M":
+        # 1/H = 1 + d₁s, weighted so that the residual is relative to H (|H|·|1/H − fit| ≈ |H − G|/|H|)
+        a = (s * np.abs(h))[:, None]
+        b = (1.0 / h - 1.0) * np.abs(h)
+        coef, *_ = np.linalg.lstsq(np.vstack([a.real, a.imag]), np.concatenate([b.real, b.imag]), rcond=None)
+        d1 = float(coef[0])
+        return {"d1_s": d1, "corner_rad_s": 1.0 / d1}, 1.0 / (1.0 + d1 * s)
+    # G_G: H − 1 = c/s
+    a = (1.0 / s * wt)[:, None]
+    b = (h - 1.0) * wt
+    coef, *_ = np.linalg.lstsq(np.vstack([a.real, a.imag]), np.concatenate([b.real, b.imag]), rcond=None)
+    c = float(max(coef[0], 0.0))
+    return {"c_rad_s": c}, 1.0 + c / s
 
 
 def fit_gyro_time_domain(ref: np.ndarray, gyro_angle: np.ndarray, dt_s: np.ndarray) -> float:
@@ -140,9 +205,9 @@ def model_tf(model: str, params: dict[str, float]):
     from estimators.design import TF
 
     if model == "G_A":
-        return TF(np.polymul([params["tau1_s"], 1.0], [params["tau2_s"], 1.0]), [1.0])
+        return TF([params["a2_s2"], params["a1_s"], 1.0], [1.0])
     if model == "G_M":
-        return TF([params["corner_rad_s"]], [1.0, params["corner_rad_s"]])
+        return TF([1.0], [params["d1_s"], 1.0])
     return TF([1.0, params["c_rad_s"]], [1.0, 0.0])
 
 
@@ -186,6 +251,7 @@ def identify(
     segment_s: float = 20.0,
     min_coherence: float = 0.9,
     min_power: float = 1e-3,
+    freqs_hz=None,
 ) -> dict[str, PathResponse]:
     """Fit the chapter-3 models of the paths a single-axis sweep excites: {"acc"|"mag"|"gyro": PathResponse}."""
     from estimators import rotations
@@ -208,7 +274,10 @@ def identify(
     i = AXES.index(axis)
     ref = reference_rad if reference_rad is not None else _unwrap_nan(ref_all[:, i])
     good = np.isfinite(ref)
-    if good.sum() < 2 * segment_s * rate_hz:
+    meta_params = (recording.meta or {}).get("params", {}) if isinstance(recording.meta, dict) else {}
+    if freqs_hz is None and (recording.meta or {}).get("scenario") == "sweep":
+        freqs_hz = tuple(meta_params.get("freqs_hz", ()))
+    if not freqs_hz and good.sum() < 2 * segment_s * rate_hz:
         raise ValueError(f"{recording.name}: {good.sum()} samples with a reference angle; Welch needs at least "
                          f"two segments of {segment_s:g} s: record longer or lower --segment-s")
     if not good.all():  # interpolate short reference gaps: Welch needs a uniform series
@@ -226,15 +295,25 @@ def identify(
         log.warning("%s: yaw sweep without a magnetometer; only the gyro path is identified", recording.name)
     sensor_angles["gyro"] = ("G_G", integrate_rate(gyr[:, i], dt, float(ref[0])))
 
+    if freqs_hz and (recording.meta or {}).get("scenario") == "sweep":
+        segments = schedule_segments(recording.t_s, meta_params)   # the sweep's own schedule
+    else:
+        segments = stepped_sine_segments(recording.t_s, ref, freqs_hz) if freqs_hz else None
+    if segments is not None:
+        log.info("stepped sine: %d of %d frequencies fitted (%s Hz)", len(segments), len(freqs_hz),
+                 ", ".join(f"{f:g}" for f, _ in segments))
     results: dict[str, PathResponse] = {}
     for path, (model, angle) in sensor_angles.items():
-        w, h, coh = frequency_response(ref, angle, rate_hz, segment_s, min_coherence, min_power)
+        if segments is not None:
+            w, h, coh = sine_response(recording.t_s, ref, angle, segments)
+        else:
+            w, h, coh = frequency_response(ref, angle, rate_hz, segment_s, min_coherence, min_power)
         if w.size < 3:
             raise ValueError(
                 f"{recording.name}: the {path} path has {w.size} usable frequencies (coherence ≥ {min_coherence}); "
                 "sweep longer or wider, or lower --segment-s"
             )
-        if model == "G_G":
+        if model == "G_G" and segments is None:
             # (1 + c/s) shows only at the lowest frequencies, where Welch's detrended segments see little;
             # in time, G − ref = c·∫(ref − mean) + bias ramp + offset is linear in c: fit it there
             params = {"c_rad_s": fit_gyro_time_domain(ref, angle, dt)}
@@ -277,7 +356,7 @@ def as_json(results: dict[str, PathResponse]) -> dict[str, Any]:
 
 
 def format_results(results: dict[str, PathResponse]) -> str:
-    forms = {"G_A": "(tau1·s + 1)(tau2·s + 1)", "G_M": "w/(s + w)", "G_G": "(s + c)/s"}
+    forms = {"G_A": "a2·s² + a1·s + 1", "G_M": "1/(d1·s + 1)", "G_G": "(s + c)/s"}
     lines = []
     for path, r in results.items():
         params = ", ".join(f"{k} = {v:.5g}" for k, v in r.params.items())

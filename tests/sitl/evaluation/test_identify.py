@@ -17,9 +17,8 @@ RATE_HZ = 100.0
 TAU1, TAU2, W_MAG, C_GYRO = 0.1, 0.05, 50.265, 0.0185
 
 
-def _chirp(seconds, f0, f1, amp_rad):
-    """A logarithmic sine sweep and its exact first and second derivatives."""
-    t = np.arange(0.0, seconds, 1.0 / RATE_HZ)
+def _chirp_at(t, seconds, f0, f1, amp_rad):
+    """A logarithmic sine sweep at times t and its exact first and second derivatives."""
     k = np.log(f1 / f0) / seconds
     f = f0 * np.exp(k * t)
     theta = 2 * np.pi * f0 * (np.exp(k * t) - 1.0) / k
@@ -27,7 +26,20 @@ def _chirp(seconds, f0, f1, amp_rad):
     x = amp_rad * np.sin(theta)
     dx = amp_rad * np.cos(theta) * d1
     ddx = -amp_rad * np.sin(theta) * d1 ** 2 + amp_rad * np.cos(theta) * d2
-    return t, x, dx, ddx
+    return x, dx, ddx
+
+
+def _chirp(seconds, f0, f1, amp_rad):
+    t = np.arange(0.0, seconds, 1.0 / RATE_HZ)
+    return (t, *_chirp_at(t, seconds, f0, f1, amp_rad))
+
+
+def _interval_mean_rate(t, seconds, f0, f1, amp_rad, c):
+    """The gyro sample of (1 + c/s)·x: the mean rate over (t_{k−1}, t_k] (docs/architecture.md), i.e. the
+    increment of x plus c times x's integral over the interval (trapezoid), divided by the interval."""
+    x1 = _chirp_at(t, seconds, f0, f1, amp_rad)[0]
+    x0 = _chirp_at(t - 1.0 / RATE_HZ, seconds, f0, f1, amp_rad)[0]
+    return (x1 - x0) * RATE_HZ + c * 0.5 * (x0 + x1)
 
 
 def _recording(t, rpy_true, rpy_acc, rpy_mag, gyr):
@@ -42,7 +54,7 @@ def roll_sweep(bias_rad_s=0.002):
     t, phi, dphi, ddphi = _chirp(400.0, 0.01, 3.0, np.radians(10.0))
     zero = np.zeros_like(t)
     phi_acc = phi + (TAU1 + TAU2) * dphi + TAU1 * TAU2 * ddphi  # G_A = (τ1 s + 1)(τ2 s + 1)
-    p = dphi + C_GYRO * phi + bias_rad_s  # ∫p = (1 + c/s)·φ: G_G = (s + c)/s, plus a gyro bias
+    p = _interval_mean_rate(t, 400.0, 0.01, 3.0, np.radians(10.0), C_GYRO) + bias_rad_s  # G_G = (s + c)/s, + bias
     gyr = np.column_stack([p, zero, zero])
     return _recording(t, np.column_stack([phi, zero, zero]), np.column_stack([phi_acc, zero, zero]),
                       np.column_stack([phi, zero, zero]), gyr)
@@ -52,7 +64,7 @@ def yaw_sweep():
     t, psi, dpsi, _ = _chirp(400.0, 0.01, 3.0, np.radians(30.0))
     zero = np.zeros_like(t)
     _, psi_mag, _ = signal.lsim(([W_MAG], [1.0, W_MAG]), psi, t)  # G_M = ω/(s + ω)
-    gyr = np.column_stack([zero, zero, dpsi + C_GYRO * psi])
+    gyr = np.column_stack([zero, zero, _interval_mean_rate(t, 400.0, 0.01, 3.0, np.radians(30.0), C_GYRO)])
     return _recording(t, np.column_stack([zero, zero, psi]), np.column_stack([zero, zero, psi]),
                       np.column_stack([zero, zero, psi_mag]), gyr)
 
@@ -61,6 +73,7 @@ def test_roll_sweep_recovers_the_accelerometer_and_gyro_models():
     res = identify.identify(roll_sweep())
     assert set(res) == {"acc", "gyro"}
     acc = res["acc"].params
+    assert acc["a1_s"] == pytest.approx(TAU1 + TAU2, rel=0.05) and acc["a2_s2"] == pytest.approx(TAU1 * TAU2, rel=0.05)
     assert acc["tau1_s"] == pytest.approx(TAU1, rel=0.05)
     assert acc["tau2_s"] == pytest.approx(TAU2, rel=0.05)
     assert res["gyro"].params["c_rad_s"] == pytest.approx(C_GYRO, rel=0.02)
@@ -97,3 +110,37 @@ def test_identify_recovers_the_simulated_mti_from_a_scenario_sweep():
     res = identify.identify(rec)
     assert res["mag"].params["corner_rad_s"] == pytest.approx(W_MAG, rel=0.02)
     assert res["gyro"].params["c_rad_s"] == pytest.approx(C_GYRO, rel=0.02)
+
+
+@pytest.fixture(scope="module")
+def mti_sweeps():
+    """Stepped-sine sweeps of a simulated thesis-mti MTi (sitl.scenarios), pitch and yaw, every frequency fitted."""
+    from sitl.loaders import load
+
+    spec = "scenario:sweep?sensor_models=thesis-mti&imu=ideal&amp_deg=5&freqs_hz=0.1,0.2,0.3,0.5,1,2,3&cycles=6"
+    return identify.identify(load(spec + "&axis=y")), identify.identify(load(spec + "&axis=z"))
+
+
+def test_stepped_sweep_recovers_every_coefficient_within_five_percent(mti_sweeps):
+    pitch, yaw = mti_sweeps
+    assert pitch["acc"].w_rad_s.size == 7 and yaw["mag"].w_rad_s.size == 7  # every frequency of the sweep seen
+    true = design.SensorModels.preset("thesis-mti")
+    found = identify.sensor_models({"acc": pitch["acc"], "gyro": pitch["gyro"], "mag": yaw["mag"]})
+    for got, want in ((found.acc, true.acc), (found.mag, true.mag), (found.gyro, true.gyro)):
+        got, want = got.normalised(0), want.normalised(0)  # leading denominator coefficient 1
+        assert got.num.size == want.num.size and got.den.size == want.den.size
+        for a, b in zip(np.r_[got.num, got.den], np.r_[want.num, want.den]):
+            assert a == pytest.approx(b, rel=0.05, abs=1e-12), (got, want)
+    assert yaw["gyro"].params["c_rad_s"] == pytest.approx(C_GYRO, rel=0.05)
+
+
+def test_design_from_identified_models_is_within_a_fifth_of_a_decibel(mti_sweeps):
+    pitch, yaw = mti_sweeps
+    found = identify.sensor_models({"acc": pitch["acc"], "gyro": pitch["gyro"], "mag": yaw["mag"]})
+    w = np.logspace(-2, 1.7, 200)
+    for kp in (None, 0.5):  # cf's design and acf's (PCF-fed paths, k_I 0.007)
+        d_true = design.Design(models=design.SensorModels.preset("thesis-mti"), observer_kp_1_s=kp, observer_ki_1_s2=0.007)
+        d_found = design.Design(models=found, observer_kp_1_s=kp, observer_ki_1_s2=0.007)
+        for c_true, c_found in ((d_true.c_ag_final, d_found.c_ag_final), (d_true.c_mg, d_found.c_mg)):
+            diff_db = 20 * np.log10(np.abs(c_found.freqresp(w) / c_true.freqresp(w)))
+            assert np.max(np.abs(diff_db)) < 0.2
