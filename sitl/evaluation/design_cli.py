@@ -1,11 +1,15 @@
 """``acf-bridge design``: the complementary-filter design of chapter 4 for given sensor models.
 
-    acf-bridge design [--sensor-models FILE|ideal|thesis-mti] [--rate HZ] [--plot DIR]
+    acf-bridge design [--estimator acf|acf-euler|cf] [--thesis-corners] [--sensor-models FILE|PRESET]
+                      [--rate HZ] [--plot DIR]
 
-Prints each filter (G_LA, G_H, G_LM), the paths' responses (P_AG, P_MG), the compensators (C_AG, C_MG, D_AG,
-C'_AG) with their poles and zeros, the kernel-ready chain filters, and the discretised chain's worst gain
-and phase error at the sample rate; ``--plot`` writes Bode plots as PNG. The numbers come from
-``estimators.design``, the same code the estimators run.
+By default it shows the filter the daemon runs: the estimator's (default ``acf``) own defaults, its corners and,
+for ``acf``/``acf-euler``, the PCF gains whose path the compensator inverts; ``--thesis-corners`` gives the
+thesis's corners (G_LA 2.513, G_H 0.3, G_LM 2.513 rad/s). Prints each filter (G_LA, G_H, G_LM), the paths'
+responses (P_AG, P_MG), the compensators (C_AG, C_MG, D_AG, C'_AG) with their poles and zeros, the kernel-ready
+chain filters, and the chain's worst gain and phase error, continuous and as run at the sample rate
+(``Design.chain_response``: the same definition the plot draws); ``--plot`` writes Bode plots as PNG. The
+numbers come from ``estimators.design``, the same code the estimators run.
 """
 from __future__ import annotations
 
@@ -18,20 +22,28 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 
+DESIGNED = ("acf", "acf-euler", "cf")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--estimator", default="acf", choices=DESIGNED,
+                        help="whose design to show, with its default parameters (default acf, the daemon's)")
+    parser.add_argument("--thesis-corners", action="store_true",
+                        help="the thesis's corners (G_LA 2.513, G_H 0.3, G_LM 2.513 rad/s) instead of the estimator's")
     parser.add_argument(
-        "--sensor-models", default="ideal", metavar="FILE",
-        help="a sensor-models file (.toml/.json, written by 'acf-bridge identify') or a preset: ideal, thesis-mti",
+        "--sensor-models", default=None, metavar="FILE",
+        help="a sensor-models file (.toml/.json, written by 'acf-bridge identify') or a preset: ideal, thesis-mti, "
+             "thesis-mti-rig (default: the estimator's, ideal)",
     )
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="sample rate the filters are discretised for (default 100; the thesis's MTi ran at 30)")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write Bode plots (PNG) into this folder")
     parser.add_argument("--lowpass-corner", type=float, default=None, metavar="RAD_S",
-                        help="corner of G_LA (4.1), rad/s (default the thesis's 2.513)")
+                        help="corner of G_LA (4.1), rad/s (overrides the estimator's or the thesis's)")
     parser.add_argument("--lowpass-corner-mag", type=float, default=None, metavar="RAD_S",
-                        help="corner of G_LM (4.4), rad/s (default 2.513)")
+                        help="corner of G_LM (4.4), rad/s")
     parser.add_argument("--highpass-corner", type=float, default=None, metavar="RAD_S",
-                        help="corner of G_H (4.2), rad/s (default 0.3)")
+                        help="corner of G_H (4.2), rad/s")
 
 
 def _poly_text(c: np.ndarray) -> str:
@@ -65,23 +77,18 @@ def describe(name: str, tf) -> list[str]:
     ]
 
 
-def chain_error(design, rate_hz: float, w_rad_s: np.ndarray) -> dict[str, tuple[float, float]]:
-    """Worst |gain| (dB) and |phase| (deg) error of the compensated chains ``C'·P``, continuous and as
-    discretised at ``rate_hz`` (the chain filters acting on the modelled sensor angles)."""
-    from estimators import design as d
+def chain_form(estimator: str) -> str:
+    """``"error"`` for acf (G + F·(A − G) + H·Ġ), ``"euler"`` for the Euler chains."""
+    return "error" if estimator == "acf" else "euler"
 
-    dt = 1.0 / rate_hz
+
+def chain_error(design, rate_hz: float, w_rad_s: np.ndarray, form: str = "error") -> dict[str, tuple[float, float]]:
+    """Worst |gain| (dB) and |phase| (deg) of the chain's response to the true angle (``Design.chain_response``,
+    for a sensor these models describe, rig residual included), continuous and as run at ``rate_hz``."""
     out = {}
-    (att, head) = design.chain_filters()
-    models = design.models
-    for label, chain, g_sensor in (("attitude", att, models.acc), ("heading", head, models.mag)):
-        cont = chain.f_low.freqresp(w_rad_s) * g_sensor.freqresp(w_rad_s) + chain.f_high.freqresp(w_rad_s) * models.gyro.freqresp(w_rad_s)
-        disc = d.discrete_freqresp(chain.f_low, dt, w_rad_s) * g_sensor.freqresp(w_rad_s) + d.discrete_freqresp(
-            chain.f_high, dt, w_rad_s) * models.gyro.freqresp(w_rad_s)
-        if label == "attitude":  # D_AG corrects the rig; the chain's target is D_AG itself
-            target = design.d_ag.freqresp(w_rad_s)
-            cont, disc = cont / target, disc / target
-        for kind, h in (("continuous", cont), (f"discrete {rate_hz:g} Hz", disc)):
+    for label in ("attitude", "heading"):
+        for kind, dt in (("continuous", None), (f"discrete {rate_hz:g} Hz", 1.0 / rate_hz)):
+            h = design.chain_response(w_rad_s, path=label, dt_s=dt, form=form)
             out[f"{label}, {kind}"] = (
                 float(np.max(np.abs(20 * np.log10(np.abs(h))))),
                 float(np.max(np.abs(np.degrees(np.angle(h))))),
@@ -90,17 +97,27 @@ def chain_error(design, rate_hz: float, w_rad_s: np.ndarray) -> dict[str, tuple[
 
 
 def build_design(args: argparse.Namespace):
+    """The design of ``args.estimator`` with its defaults, the thesis's corners if asked, and any override."""
+    import estimators
     from estimators import design as d
 
-    models = d.load_sensor_models(args.sensor_models)
-    kwargs = {}
-    if args.lowpass_corner is not None:
-        kwargs["lowpass_corner_rad_s"] = args.lowpass_corner
-    if args.lowpass_corner_mag is not None:
-        kwargs["lowpass_corner_mag_rad_s"] = args.lowpass_corner_mag
-    if args.highpass_corner is not None:
-        kwargs["highpass_corner_rad_s"] = args.highpass_corner
-    return d.Design(models=models, **kwargs)
+    est = estimators.make(getattr(args, "estimator", "acf"))
+    p = est.params
+    corners = {"lowpass_corner_rad_s": p.lowpass_corner_rad_s, "lowpass_corner_mag_rad_s": p.lowpass_corner_mag_rad_s,
+               "highpass_corner_rad_s": p.highpass_corner_rad_s}
+    if getattr(args, "thesis_corners", False):
+        corners = {"lowpass_corner_rad_s": d.THESIS_LOWPASS_CORNER_RAD_S,
+                   "lowpass_corner_mag_rad_s": d.THESIS_LOWPASS_CORNER_RAD_S,
+                   "highpass_corner_rad_s": d.THESIS_HIGHPASS_CORNER_RAD_S}
+    for key, arg in (("lowpass_corner_rad_s", args.lowpass_corner), ("lowpass_corner_mag_rad_s", args.lowpass_corner_mag),
+                     ("highpass_corner_rad_s", args.highpass_corner)):
+        if arg is not None:
+            corners[key] = arg
+    models = d.load_sensor_models(args.sensor_models if args.sensor_models is not None else p.sensor_models)
+    observer = {}
+    if hasattr(p, "kp_1_s"):
+        observer = {"observer_kp_1_s": p.kp_1_s, "observer_ki_1_s2": p.ki_1_s2}
+    return d.Design(models=models, **corners, **observer)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,7 +127,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate {args.rate}: give a positive sample rate in Hz")
     design = build_design(args)
     m = design.models
-    lines = [f"sensor models: {m.name}", ""]
+    which = "the thesis's corners" if args.thesis_corners else f"{args.estimator}'s defaults (what the daemon runs)"
+    lines = [f"filter: {args.estimator}, {which}: G_LA {design.lowpass_corner_rad_s:.4g} rad/s, "
+             f"G_H {design.highpass_corner_rad_s:.4g} rad/s, G_LM {design.lowpass_corner_mag_rad_s:.4g} rad/s"
+             + (f"; fed by the PCF, k_P {design.observer_kp_1_s:g} 1/s, k_I {design.observer_ki_1_s2:g} 1/s² "
+                f"(P is the path it feeds)" if design.observer_kp_1_s is not None else ""),
+             f"sensor models: {m.name}" + (" (with the rig residual 1/D_AG that D_AG corrects)" if m.has_correction
+                                          else ""), ""]
     lines += ["chapter 3, sensor models (sensor angle / true angle)"]
     for name, tf in (("G_A", m.acc), ("G_M", m.mag), ("G_G", m.gyro)):
         lines += describe(name, tf)
@@ -130,16 +153,18 @@ def run(args: argparse.Namespace) -> int:
         lines += describe(f"F_high_{path}", chain.f_high)
         lines += [f"H_{path}: none (zero for these models)"] if chain.h_rate is None else describe(f"H_{path}", chain.h_rate)
     w = np.logspace(-3, np.log10(0.45 * 2 * np.pi * args.rate), 400)
-    lines += ["", f"compensated chain error over {w[0]:.3g}..{w[-1]:.3g} rad/s (0 dB and 0 deg is exact)"]
-    for label, (gain_db, phase_deg) in chain_error(design, args.rate, w).items():
+    lines += ["", f"compensated chain O'/θ over {w[0]:.3g}..{w[-1]:.3g} rad/s, for a sensor these models describe "
+              f"(0 dB and 0 deg is exact; the plot bode_chain.png draws the same)"]
+    for label, (gain_db, phase_deg) in chain_error(design, args.rate, w, chain_form(args.estimator)).items():
         lines.append(f"    {label:<28} max |gain| {gain_db:8.4f} dB   max |phase| {phase_deg:8.4f} deg")
-    if m.name == "thesis-mti" and design.lowpass_corner_rad_s == d.THESIS_LOWPASS_CORNER_RAD_S:
+    if (m.name.startswith("thesis-mti") and design.lowpass_corner_rad_s == d.THESIS_LOWPASS_CORNER_RAD_S
+            and design.observer_kp_1_s is None):  # (4.3) is the cf path; acf's P is the PCF-fed one
         lines += ["", "the printed P_AG (4.3) has s^2 coefficient "
                   f"{d.P_AG_TYPO['printed']} in its denominator; the parts give {d.P_AG_TYPO['computed']}"]
     print("\n".join(lines))
     if args.plot:
         from sitl.evaluation import report
 
-        for path in report.design_plots(design, args.rate, args.plot):
+        for path in report.design_plots(design, args.rate, args.plot, form=chain_form(args.estimator)):
             log.info("wrote %s", path)
     return 0

@@ -131,37 +131,57 @@ def _bode_figure(plt, title: str, w: np.ndarray, curves: dict[str, np.ndarray], 
     return path
 
 
-def design_plots(design, rate_hz: float, out_dir: Path) -> list[Path]:
+def design_plots(design, rate_hz: float, out_dir: Path, form: str = "error") -> list[Path]:
     """Bode plots of the design: the filters, the paths P, the compensators, and the compensated chains
-    (continuous and discretised at ``rate_hz``)."""
-    from estimators import design as d
-
+    (``Design.chain_response``, continuous and as run at ``rate_hz``: the definition ``acf-bridge design``
+    prints), the chains drawn as their deviation from 0 dB / 0° on a fixed axis."""
     plt = _pyplot()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     w = np.logspace(-3, np.log10(0.45 * 2 * np.pi * rate_hz), 500)
     m = design.models
+    comp = {"C_AG": design.c_ag.freqresp(w), "C_MG": design.c_mg.freqresp(w)}
+    if m.has_correction:
+        comp.update({"D_AG": design.d_ag.freqresp(w), "C'_AG = C_AG·D_AG": design.c_ag_final.freqresp(w)})
+    else:
+        comp["C_AG (= C'_AG: no D_AG)"] = comp.pop("C_AG")
     written = [
         _bode_figure(plt, "filters (4.1), (4.2), (4.4)", w,
                      {"G_LA": design.g_la.freqresp(w), "G_H": design.g_h.freqresp(w), "G_LM": design.g_lm.freqresp(w)},
                      out_dir / "bode_filters.png"),
         _bode_figure(plt, f"paths P (4.3), (4.5), models {m.name}", w,
                      {"P_AG": design.p_ag.freqresp(w), "P_MG": design.p_mg.freqresp(w)}, out_dir / "bode_paths.png"),
-        _bode_figure(plt, "compensators (4.6), (4.7), (6.1)", w,
-                     {"C_AG": design.c_ag.freqresp(w), "C_MG": design.c_mg.freqresp(w),
-                      "D_AG": design.d_ag.freqresp(w), "C'_AG": design.c_ag_final.freqresp(w)},
-                     out_dir / "bode_compensators.png"),
+        _bode_figure(plt, "compensators (4.6), (4.7), (6.1)", w, comp, out_dir / "bode_compensators.png"),
     ]
-    att, head = design.chain_filters()
-    dt = 1.0 / rate_hz
     curves = {}
-    for label, chain, g_sensor in (("attitude", att, m.acc), ("heading", head, m.mag)):
-        curves[f"{label}, continuous"] = (chain.f_low.freqresp(w) * g_sensor.freqresp(w)
-                                          + chain.f_high.freqresp(w) * m.gyro.freqresp(w))
-        curves[f"{label}, {rate_hz:g} Hz"] = (d.discrete_freqresp(chain.f_low, dt, w) * g_sensor.freqresp(w)
-                                              + d.discrete_freqresp(chain.f_high, dt, w) * m.gyro.freqresp(w))
-    written.append(_bode_figure(plt, "compensated chains C·P (target 0 dB, 0°; D_AG on attitude)", w, curves,
-                                out_dir / "bode_chain.png"))
+    for label in ("attitude", "heading"):
+        curves[f"{label}, continuous"] = design.chain_response(w, path=label, form=form)
+        curves[f"{label}, {rate_hz:g} Hz"] = design.chain_response(w, path=label, dt_s=1.0 / rate_hz, form=form)
+    fig, (ax_mag, ax_phase) = plt.subplots(2, 1, sharex=True, figsize=(7, 5.5))
+    gains = {k: 20 * np.log10(np.abs(h)) for k, h in curves.items()}
+    phases = {k: np.degrees(np.angle(h)) for k, h in curves.items()}
+    styles = ["-", "--", "-", "--"]
+    for (k, g), ls in zip(gains.items(), styles):
+        ax_mag.semilogx(w, np.where(np.abs(g) < 1e-9, 0.0, g), ls, label=k)   # rounding noise drawn as 0
+    for (k, ph), ls in zip(phases.items(), styles):
+        ax_phase.semilogx(w, np.where(np.abs(ph) < 1e-9, 0.0, ph), ls, label=k)
+    g_lim = max(0.1, 1.1 * max(float(np.max(np.abs(g))) for g in gains.values()))
+    p_lim = max(1.0, 1.1 * max(float(np.max(np.abs(p))) for p in phases.values()))
+    ax_mag.set_ylim(-g_lim, g_lim)
+    ax_phase.set_ylim(-p_lim, p_lim)
+    for ax in (ax_mag, ax_phase):
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+        ax.grid(True, which="both", alpha=0.3)
+    ax_mag.set_ylabel("gain of O'/θ, dB")
+    ax_phase.set_ylabel("phase of O'/θ, deg")
+    ax_phase.set_xlabel("frequency, rad/s")
+    ax_mag.set_title(f"compensated chain O'/θ for a sensor with models {m.name} (0 dB, 0° is exact)", fontsize="medium")
+    ax_mag.legend(fontsize="small")
+    fig.tight_layout()
+    path = out_dir / "bode_chain.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    written.append(path)
     return written
 
 
