@@ -6,8 +6,12 @@
 It runs, as a user would:
 
     acf-bridge evaluate broad --data DATA --estimators LIST [--grid FILE] --json ... --report ...
-    acf-bridge evaluate thesis --estimators LIST --json ... --report ...
-    acf-bridge evaluate thesis --estimators LIST --rate 30 --sensor-models thesis-mti --rows rotary --json ...
+    acf-bridge evaluate thesis --estimators THESIS_LIST --json ... --report ...          (100 Hz, ideal models)
+    acf-bridge evaluate thesis --estimators THESIS_LIST --rate 30 --sensor-models thesis-mti --corners thesis ...
+    acf-bridge evaluate thesis ... --rate 30 --sensor-models thesis-mti-rig --corners thesis --rows rotary ...
+    acf-bridge evaluate thesis ... --rate 30 --sensor-models thesis-mti --corners defaults --rows rotary ...
+
+(``--only thesis`` reruns the thesis commands alone and keeps the BROAD sections' JSON of the last run)
 
 then writes the Markdown with the data, the machine, the commit and the exact commands, and keeps the JSON
 and PNG files beside it (docs/results/). The numbers in docs/results.md are the JSON's, formatted.
@@ -32,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 OURS = "acf,acf-euler,pcf,tsekf,cf,accmag,gyro"
 PEERS = "vqf,vqf-offline,imufusion,madgwick,mahony"
+#: The chapter-6 runs: ours that the tables concern, and VQF in the place of the thesis's Xsens Kalman filter.
+THESIS_ESTIMATORS = "acf,acf-euler,pcf,tsekf,cf,vqf"
 
 
 def _cpu() -> str:
@@ -107,11 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--estimators", default=f"{OURS},{PEERS}")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")
     parser.add_argument("--jobs", type=int, default=None)
+    parser.add_argument("--only", choices=("thesis",),
+                        help="rerun only these commands; the others' JSON (docs/results/) is kept from the last run")
     parser.add_argument("--reuse", action="store_true",
                         help="do not rerun: rewrite the Markdown from the JSON of the last run (docs/results/)")
     args = parser.parse_args(argv)
 
-    from sitl.evaluation import report
+    from sitl.evaluation import report, thesis
     from sitl.evaluation.peers import PEER_NAMES, available
 
     names = [n for n in args.estimators.split(",") if n not in PEER_NAMES or available(n)]
@@ -133,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
         run_commands = False
     else:
         run_commands = True
+    if args.only:
+        # keep the other commands' records; the thesis ones are replaced as they run
+        commands = [tuple(c) for c in json.loads((assets / "commands.json").read_text())
+                    if " evaluate thesis " not in c[0]]
+    thesis_ests = ",".join(n for n in THESIS_ESTIMATORS.split(",") if n in names)
 
     def run(cmd: list[str]) -> float:
         return _run(cmd) if run_commands else math.nan
@@ -147,13 +160,25 @@ def main(argv: list[str] | None = None) -> int:
             (assets / "commands.json").write_text(json.dumps(commands, indent=1) + "\n")
             (assets / "machine.json").write_text(json.dumps({"started": started, "header": header}, indent=1) + "\n")
 
-    thesis_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--json", str(assets / "thesis.json"),
+    thesis_cmd = [*exe, "evaluate", "thesis", "--estimators", thesis_ests, "--json", str(assets / "thesis.json"),
                   "--report", str(assets / "thesis"), *jobs]
     record((shown(thesis_cmd), run(thesis_cmd)))
-    cond_cmd = [*exe, "evaluate", "thesis", "--estimators", estimators, "--rows", "rotary", "--rate", "30",
-                "--sensor-models", "thesis-mti", "--json", str(assets / "thesis_30hz_thesis_mti.json"),
+    cond_cmd = [*exe, "evaluate", "thesis", "--estimators", thesis_ests, "--rate", "30",
+                "--sensor-models", "thesis-mti", "--corners", "thesis",
+                "--json", str(assets / "thesis_30hz_thesis_mti.json"),
                 "--report", str(assets / "thesis_30hz_thesis_mti"), *jobs]
     record((shown(cond_cmd), run(cond_cmd)))
+    rig_cmd = [*exe, "evaluate", "thesis", "--estimators", thesis_ests, "--rows", "rotary", "--rate", "30",
+               "--sensor-models", "thesis-mti-rig", "--corners", "thesis",
+               "--json", str(assets / "thesis_30hz_thesis_mti_rig.json"), *jobs]
+    record((shown(rig_cmd), run(rig_cmd)))
+    dflt_cmd = [*exe, "evaluate", "thesis", "--estimators", thesis_ests, "--rows", "rotary", "--rate", "30",
+                "--sensor-models", "thesis-mti", "--corners", "defaults",
+                "--json", str(assets / "thesis_30hz_thesis_mti_defaults.json"), *jobs]
+    record((shown(dflt_cmd), run(dflt_cmd)))
+    run_thesis_only = args.only == "thesis"
+    if run_thesis_only:
+        run_commands = False  # the BROAD commands below are not rerun: their JSON of the last run is used
     broad_cmd = [*exe, "evaluate", "broad", "--data", str(args.data), "--estimators", estimators,
                  "--json", str(assets / "broad.json"), "--report", str(assets / "broad"), *jobs]
     record((shown(broad_cmd), run(broad_cmd)))
@@ -162,13 +187,15 @@ def main(argv: list[str] | None = None) -> int:
                     "--grid", str(args.grid), "--json", str(assets / "broad_tagp.json"),
                     "--report", str(assets / "broad_tagp"), *jobs]
         record((shown(grid_cmd), run(grid_cmd)))
-    if not run_commands:
+    if not run_commands and not run_thesis_only:
         saved = json.loads((assets / "machine.json").read_text())
         started, header = saved["started"], saved["header"]
 
     broad_doc = json.loads((assets / "broad.json").read_text())
     thesis_doc = json.loads((assets / "thesis.json").read_text())
     cond_doc = json.loads((assets / "thesis_30hz_thesis_mti.json").read_text())
+    rig_doc = json.loads((assets / "thesis_30hz_thesis_mti_rig.json").read_text())
+    dflt_doc = json.loads((assets / "thesis_30hz_thesis_mti_defaults.json").read_text())
     n_trials = broad_doc["meta"]["n_trials"]
 
     md: list[str] = [
@@ -224,25 +251,46 @@ def main(argv: list[str] | None = None) -> int:
             "",
         ]
     md += [
-        "## The thesis's chapter-6 experiments (simulated, 100 Hz, ideal sensor dynamics)",
+        "## The thesis's chapter-6 experiments in the thesis's conditions (30 Hz, thesis-mti, the thesis's corners)",
         "",
-        "Errors are the estimate minus the truth in the body frame's ZYX Euler angles. The amplitude response is "
-        "a sine fit at the table's frequency; settling is to within 5 % of the step; the external-acceleration "
-        "rows run table 6.2's twenty tilt states each (per-row tables in `results/thesis.json` and in the "
-        "command's printed output).",
+        "The simulated MTi runs at the thesis's 30 Hz (table 3.1) with the identified dynamics (3.1)–(3.3) applied "
+        "exactly to the motion's angle, MTi-class noise and bias; `acf`, `acf-euler` and `cf` are designed for "
+        "the same models (no D_AG: the simulated sensor has no rig residual) with the thesis's corners (G_LA "
+        "2.513 rad/s, G_H 0.3 rad/s, G_LM 2.513 rad/s). VQF stands in the place of the Xsens Kalman filter the "
+        "thesis compared with (a KF-class filter; the MTi's own is not simulable). Each table's conditions, "
+        "assumptions and definitions are the command's own, printed with its output:",
+        "",
+        *[f"    {line}" for line in thesis.conditions(cond_doc)],
+        "",
+        thesis.DEFINITIONS,
+        "",
+        report.thesis_markdown(cond_doc).strip(),
+        "",
+        *(_versus_lines(cond_doc)),
+        "![amplitude response](results/thesis_30hz_thesis_mti/thesis_amplitude.png)",
+        "",
+        "## The rotary-table rows on the thesis's rig (30 Hz, thesis-mti-rig)",
+        "",
+        "The same sensor with the rig's residual 1/D_AG on its tilt motions (what (6.1) was fitted to), and the "
+        "estimators applying D_AG against it, as the thesis did.",
+        "",
+        report.thesis_markdown(rig_doc).strip(),
+        "",
+        "## The rotary-table rows at 30 Hz with thesis-mti and the BROAD-tuned defaults",
+        "",
+        "Each estimator's default corners (`acf`: G_H 0.05 rad/s, G_LM 0.1 rad/s), designed for thesis-mti.",
+        "",
+        report.thesis_markdown(dflt_doc).strip(),
+        "",
+        "## The chapter-6 experiments at 100 Hz with ideal sensor models (noise and timing only)",
+        "",
+        "With ideal models F_low + F_high ≡ 1: this run does not test the compensator, only the sensors' noise "
+        "and bias, the observer under external acceleration and the sample timing; BROAD-tuned defaults.",
         "",
         report.thesis_markdown(thesis_doc).strip(),
         "",
+        *(_versus_lines(thesis_doc)),
         "![amplitude response](results/thesis/thesis_amplitude.png)",
-        "",
-        "## The rotary-table rows in the thesis's conditions (30 Hz, thesis-mti sensor dynamics)",
-        "",
-        "The simulated MTi gets the identified dynamics (3.1)–(3.3); estimators with a `sensor_models` parameter "
-        "are designed for the same preset, which also applies the rig correction D_AG (6.1) that the simulated "
-        "sensor does not have. Where a claim does not hold here, the test suite carries it as a strict xfail "
-        "with the measured number.",
-        "",
-        report.thesis_markdown(cond_doc).strip(),
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -250,6 +298,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {args.out}")
     write_readme_section(ROOT / "README.md", readme_summary(broad_doc, tagp, thesis_doc, cond_doc, started, n_trials))
     return 0
+
+
+def _versus_lines(doc: dict) -> list[str]:
+    vs = doc.get("versus")
+    if not vs:
+        return []
+    per = ", ".join(f"{k} {v[0]} of {v[1]}" for k, v in vs["per_metric"].items())
+    return [f"\"The ACF beats the KF in most rows\", measured row by row (`{vs['baseline']}` in the KF's place, "
+            f"tables 6.3–6.16, gimbal-lock roll rows left out): `{vs['estimator']}` has the smaller value in "
+            f"{vs['all'][0]} of {vs['all'][1]} row-metrics ({per}): {'holds' if vs['holds'] else 'does not hold'}.",
+            ""]
 
 
 README_BEGIN = "<!-- results: generated by scripts/make_results.py, do not edit -->"
@@ -272,8 +331,8 @@ def readme_summary(broad_doc: dict, tagp: dict | None, thesis_doc: dict, cond_do
           + (f"{best[e]['total_rmse_deg']:.2f}" if e in best and e in (tagp or {}).get("grid", {}) else "")
           + " |" for e in order],
         "",
-        "The thesis's chapter-6 claims for `acf`, simulated (100 Hz, ideal sensor dynamics / 30 Hz with the "
-        "thesis's identified MTi models):",
+        "The thesis's chapter-6 claims for `acf`, simulated (100 Hz, ideal sensor dynamics, BROAD-tuned defaults / "
+        "30 Hz with the thesis's identified MTi models and corners; docs/results.md):",
         "",
         "| claim | 100 Hz, ideal | 30 Hz, thesis-mti |",
         "|---|---:|---:|",

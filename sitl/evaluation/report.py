@@ -231,8 +231,10 @@ def thesis_markdown(doc: dict[str, Any]) -> str:
         parts.append("6.3 single-axis sine ±10°: amplitude response (phase)\n\n" + markdown_table(["axis, f", *ests], body))
     dual = [r for r in rows.values() if r["kind"] == "dual"]
     if dual:
-        body = [["pitch amplitude error, deg", *[r["results"][e]["pitch_amplitude_error_deg"] for e in ests]] for r in dual]
-        body += [["roll std, deg", *[r["results"][e]["roll_std_deg"] for e in ests]] for r in dual]
+        body = [[f"pitch amplitude error, deg, {r['info']['freq_hz']:g} Hz",
+                 *[r["results"][e]["pitch_amplitude_error_deg"] for e in ests]] for r in dual]
+        body += [[f"roll SD, deg, {r['info']['freq_hz']:g} Hz", *[r["results"][e]["roll_std_deg"] for e in ests]]
+                 for r in dual]
         parts.append("6.4 dual-axis (20° about X, ±10° sine about Y)\n\n" + markdown_table(["", *ests], body, digits=3))
     steps = [r for r in rows.values() if r["kind"] == "steps"]
     for r in steps:
