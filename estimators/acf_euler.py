@@ -11,7 +11,8 @@ Euler angles, per angle, as in Figs. 4.1, 4.4 and 4.5 (``cf.chain_step``):
   ``ψ = atan2(−c_x, c_y)`` with ``c = R(q_P)·Rx(−φ)·e_y`` (defined even at exactly ±90°);
 - G = the Euler angles integrated by (2.17) (corrected) and (2.18) from the PCF's bias-corrected gyro, with
   |cos θ| floored at ``cos_pitch_min`` (bounded tan θ and 1/cos θ);
-- O' = F_low·A + F_high·G with ``F_low = C'·G_L``, ``F_high = C'·G_H`` (4.1)–(4.7), (6.1).
+- O' = F_low·A + F_high·G with ``F_low = C'·G_L``, ``F_high = C'·G_H`` (4.1)–(4.7), (6.1), C' designed for the
+  PCF-fed paths as in ``acf`` (``ACF.design``: the compensator inverts the path it is fed).
 
 It reproduces the thesis's design and inherits the kinematic singularity of (2.17) at ±90° pitch (expected;
 system.md's implementers' notes): use ``acf`` when the vehicle can flip. Within ±45° of pitch both

@@ -20,8 +20,16 @@ Filters (chapter 4, Fig. 4.1: ``O = G_L·A + G_H·G``):
 - (6.1) ``D_AG`` (a further correction fitted on the rotary table) and ``C'_AG = C_AG·D_AG``.
 
 By default the sensors are ideal (``G_A = G_M = G_G = 1``), so ``C = 1/(G_L + G_H)``; the thesis's identified
-MTi models are the preset ``"thesis-mti"`` (which also applies D_AG); a user's own models come from a
-sensor-models file (below), written by ``acf-bridge identify`` and read by ``acf-bridge design`` and the daemon.
+MTi models are the preset ``"thesis-mti"`` (no D_AG), and ``"thesis-mti-rig"`` adds D_AG (6.1) for a sensor that
+carries the rig's residual 1/D_AG on its attitude path (what the thesis's rig showed, seed ~815–825); a user's
+own models come from a sensor-models file (below), written by ``acf-bridge identify`` and read by
+``acf-bridge design`` and the daemon (without a ``[correction]`` table: no D).
+
+Which path C inverts: the thesis's (4.3) assumes the filter is fed the raw sensor angles (``cf``). ``acf`` and
+``acf-euler`` feed it the PCF's attitude and bias-corrected gyro instead; :meth:`Design.path_models` gives those
+paths from the PCF's gains (``observer_kp_1_s``, ``observer_ki_1_s2``), P and C are built from them, and
+:meth:`Design.chain_response` computes what the running filter does to the true angle (continuous, or as the
+kernels run at a sample interval) — the one definition ``acf-bridge design`` prints and plots.
 
 Kernel-ready filters. Whatever the models, the compensated chain for one angle can be rewritten exactly as
 ``O' = C'·G_L·A + C'·G_H·G = G + F·(A − G) + H·Ġ`` with
