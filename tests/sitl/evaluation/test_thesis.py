@@ -138,3 +138,22 @@ def test_cli_writes_json_tables_and_plots(tmp_path, capsys):
                 "cumulative_deg_s", "max_deg", "mean_deg", "std_deg", "initial_deg", "mean_angle_deg"}
     assert {p.name for p in (tmp_path / "report").iterdir()} == {
         "thesis.md", "thesis_amplitude.png", "thesis_external_acceleration.png"}
+
+
+def test_versus_counts_rows_where_the_acf_is_better_than_the_baseline():
+    def row(acf, vqf, lock=False):
+        m = lambda v: {"cumulative_deg_s": v, "max_deg": v, "mean_deg": -v, "std_deg": v}  # noqa: E731
+        return {"kind": "extacc", "reference": {"gimbal_lock": lock},
+                "results": {"acf": {"pitch": m(acf), "roll": m(acf)}, "vqf": {"pitch": m(vqf), "roll": m(vqf)}}}
+    doc = {"estimators": ["acf", "vqf"], "rows": {"a": row(1.0, 2.0), "b": row(3.0, 2.0, lock=True)}}
+    vs = thesis.versus(doc)
+    # row a: pitch and roll, 4 metrics each, acf better in all; row b: pitch only (roll at gimbal lock), acf worse
+    assert vs["all"] == [8, 12] and vs["per_metric"]["mean"] == [2, 3] and vs["holds"] is True
+
+
+def test_printed_tables_carry_their_conditions_and_definitions():
+    doc = {"estimators": ["acf"], "rows": {}, "meta": {"rate_hz": 100.0, "imu": "mti", "sensor_models": "ideal",
+                                                        "corners": "defaults"}}
+    text = thesis.format_tables(doc)
+    assert "tests noise, bias and sample timing only" in text and "cumulative = Σ|e|·Δt" in text
+    assert "VQF" in text and "40 s" in text
