@@ -1,10 +1,18 @@
-"""`acf-bridge`: one entry point, one module per command.
+"""`acf-bridge`: one entry point, one module per command, commands registered by their packages.
 
-Each command lives in the module that owns its work and exposes two functions:
-``add_arguments(parser)`` fills an ``argparse.ArgumentParser`` and ``run(args) -> int``
-does the work and returns the exit code. Only the module of the command being run is
-imported, so the daemon does not pay for matplotlib and the evaluation does not pay
-for pyserial.
+A package adds commands by naming a module with a ``COMMANDS`` table (command -> (module, one-line help)) in
+the entry point group ``acf_bridge.commands`` (pyproject.toml); the runtime's own are in
+``bridge.commands``. A command's module exposes ``add_arguments(parser)`` and ``run(args) -> int``. Only the
+module of the command being run is imported, so the daemon does not pay for matplotlib and the evaluation
+does not pay for pyserial; a package whose table cannot be imported is left out, the rest still runs.
+
+One rule for what goes wrong: an input the command cannot use (``bridge.errors.InputError``, or the OS
+refusing a path) is printed as ONE line naming the input and the fix, and the exit status is 2, as for a
+wrong flag. Anything else keeps its traceback: it is a bug.
+
+``--log-level`` and ``--version`` go before the command; ``--log-level`` is also accepted anywhere after it.
+The level applies to the project's own loggers (bridge, estimators, sitl, mavlink_defs); other libraries'
+loggers stay at WARNING (numba's compiler, at DEBUG, writes megabytes a minute).
 """
 from __future__ import annotations
 
@@ -12,59 +20,161 @@ import argparse
 import importlib
 import logging
 import sys
+from importlib import metadata
 
-# command -> (module, one-line help)
-COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("bridge.daemon.main", "run the bridge daemon: MTi in, MAVLink ATTITUDE out"),
-    "install-service": ("bridge.daemon.service", "write the systemd unit for the daemon"),
-    "xsens": ("bridge.xsens.cli", "talk to an Xsens MTi or decode its byte stream (dump, info)"),
-    "replay": ("sitl.replay", "run an estimator over a recording and write the attitude"),
-    "emulate": ("sitl.emulator.cli", "emulate an MTi on a pseudo-terminal from a recording"),
-    "sitl": ("sitl.harness.cli", "run the whole chain on a recording or in closed loop"),
-    "evaluate": ("sitl.evaluation.cli", "benchmark estimators on BROAD or the thesis's experiments"),
-    "design": ("sitl.evaluation.design_cli", "print the complementary-filter design, write Bode plots"),
-    "identify": ("sitl.evaluation.identify_cli", "fit sensor models from a sine-sweep recording"),
-}
+from bridge.errors import InputError, from_os_error
+
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "acf_bridge.commands"
+PROJECT_LOGGERS = ("bridge", "estimators", "sitl", "mavlink_defs")
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+EXIT_INPUT = 2  # a wrong input or flag: what argparse uses for a wrong flag
 
 
-def _top_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (the usage is one ``--help`` away) and exit 2."""
+
+    def error(self, message: str):  # argparse's hook; it must not return
+        self.exit(EXIT_INPUT, f"{self.prog}: {message}; see '{self.prog} --help'\n")
+
+
+def commands() -> dict[str, tuple[str, str]]:
+    """Every registered command: name -> (module, one-line help), the runtime's first."""
+    from bridge import commands as own
+
+    table = dict(own.COMMANDS)
+    seen = {own.__name__}
+    for ep in _entry_points():
+        if ep.value in seen:
+            continue
+        seen.add(ep.value)
+        try:
+            extra = importlib.import_module(ep.value).COMMANDS
+        except (ImportError, AttributeError) as exc:
+            log.debug("commands of %s (%s) left out: %s", ep.name, ep.value, exc)
+            continue
+        for name, entry in extra.items():
+            if name in table:
+                log.warning("command %r of %s is already registered by %s: ignored", name, ep.value, table[name][0])
+                continue
+            table[name] = entry
+    return table
+
+
+def _entry_points() -> list:
+    try:
+        return list(metadata.entry_points(group=ENTRY_POINT_GROUP))
+    except TypeError:  # Python 3.10-3.11's selectable interface is the same; very old metadata has only dict
+        return list(metadata.entry_points().get(ENTRY_POINT_GROUP, []))
+
+
+def version() -> str:
+    try:
+        return metadata.version("acf-bridge")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed: pip install -e .)"
+
+
+def command_parser(name: str, table: dict[str, tuple[str, str]] | None = None) -> tuple[argparse.ArgumentParser, object]:
+    """The argument parser of one command, as ``acf-bridge NAME`` parses it, and the command's module."""
+    table = commands() if table is None else table
+    module_name, text = table[name]
+    module = importlib.import_module(module_name)
+    parser = Parser(prog=f"acf-bridge {name}", description=text)
+    module.add_arguments(parser)
+    _add_log_level(parser)
+    return parser, module
+
+
+def _add_log_level(parser: argparse.ArgumentParser) -> None:
+    """List ``--log-level`` in every (sub)command's help; ``main`` takes it off the line before parsing."""
+    parser.add_argument("--log-level", choices=LOG_LEVELS, default=argparse.SUPPRESS,
+                        help="the project's log level (default INFO); accepted anywhere on the line")
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                _add_log_level(sub)
+
+
+def _top_parser(table: dict[str, tuple[str, str]]) -> argparse.ArgumentParser:
+    parser = Parser(
         prog="acf-bridge",
         description="Adaptive complementary filter attitude estimation and an Xsens MTi to MAVLink bridge.",
         epilog="commands:\n"
-        + "\n".join(f"  {name:<16}{text}" for name, (_, text) in COMMANDS.items())
+        + "\n".join(f"  {name:<16}{text}" for name, (_, text) in table.items())
         + "\n\n'acf-bridge COMMAND --help' tells more.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("command", choices=sorted(COMMANDS), metavar="COMMAND")
-    parser.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    parser.add_argument("command", choices=list(table), metavar="COMMAND")
+    parser.add_argument("--log-level", default="INFO", choices=LOG_LEVELS,
+                        help="the project's log level (also accepted after the command)")
+    parser.add_argument("--version", action="version", version=f"acf-bridge {version()}")
     return parser
+
+
+def _take_log_level(argv: list[str]) -> tuple[str, list[str]]:
+    """``--log-level LEVEL`` / ``--log-level=LEVEL`` from anywhere before a ``--``, and the rest of the line."""
+    level, rest, i = "INFO", [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--":
+            rest += argv[i:]
+            break
+        if arg == "--log-level" or arg.startswith("--log-level="):
+            value = arg.partition("=")[2] if "=" in arg else (argv[i + 1] if i + 1 < len(argv) else "")
+            i += 1 if "=" in arg else 2
+            if value.upper() not in LOG_LEVELS:
+                raise InputError(f"--log-level {value!r}", "not a level", f"use one of {', '.join(LOG_LEVELS)}")
+            level = value.upper()
+            continue
+        rest.append(arg)
+        i += 1
+    return level, rest
+
+
+def configure_logging(level: str) -> None:
+    """The project's loggers at ``level``, everyone else's at WARNING, all to stderr."""
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        stream=sys.stderr)
+    for name in PROJECT_LOGGERS:
+        logging.getLogger(name).setLevel(getattr(logging, level))
+
+
+def _say(name: str, exc: BaseException) -> None:
+    text = " ".join(str(exc).split())  # one line, whatever the message held
+    print(f"acf-bridge {name}: {text}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    top = _top_parser()
-    log_level = "INFO"
-    if "--log-level" in argv[:2]:
-        i = argv.index("--log-level")
-        log_level = argv[i + 1] if i + 1 < len(argv) else log_level
-        del argv[i : i + 2]
-    if not argv or argv[0] not in COMMANDS:
+    table = commands()
+    top = _top_parser(table)
+    try:
+        log_level, argv = _take_log_level(argv)
+    except InputError as exc:
+        print(f"acf-bridge: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    if not argv or argv[0] not in table:
+        if argv and not argv[0].startswith("-"):
+            top.exit(EXIT_INPUT, f"acf-bridge: unknown command {argv[0]!r}; the commands are {', '.join(table)} "
+                                 "(a command missing from that list: reinstall with 'python3 dev.py setup')\n")
         top.parse_args(argv[:1] or ["--help"])
-        return 2
+        return EXIT_INPUT
     name, rest = argv[0], argv[1:]
-    module_name, text = COMMANDS[name]
-    module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"acf-bridge {name}", description=text)
-    module.add_arguments(parser)
+    parser, module = command_parser(name, table)
     args = parser.parse_args(rest)
-    logging.basicConfig(
-        level=getattr(logging, log_level),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    configure_logging(log_level)
     try:
         return int(module.run(args) or 0)
+    except InputError as exc:
+        _say(name, exc)
+        return EXIT_INPUT
+    except OSError as exc:
+        if exc.filename is None:  # not about a path the user gave: a bug or the machine, keep the traceback
+            raise
+        _say(name, from_os_error(exc))
+        return EXIT_INPUT
     except KeyboardInterrupt:
         return 130
 

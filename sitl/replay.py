@@ -20,14 +20,15 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from sitl.loaders import Recording, RecordingError, load
+from bridge.errors import InputError, check_writable
+from sitl.loaders import load
+from sitl.recording import Recording
 
 log = logging.getLogger(__name__)
 
@@ -45,28 +46,54 @@ class ReplayResult:
     info: dict = field(default_factory=dict)
 
 
-def parse_params(items: list[str] | None) -> dict[str, str]:
+def parse_params(items: list[str] | None, estimator: str = "acf") -> dict[str, str]:
     """``["k=v", ...]`` → ``{"k": "v"}`` (values stay text; the estimator's parameters validate them)."""
     out: dict[str, str] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--param {item!r}: write KEY=VALUE, e.g. --param k_p=1.0")
+            raise InputError(f"--param {item!r}", "not KEY=VALUE", f"write it as {example_param(estimator)}")
         out[key.strip()] = value.strip()
     return out
 
 
+def example_param(estimator: str) -> str:
+    """``--param NAME=VALUE`` with the first numeric parameter of ``estimator`` at its default: a real one."""
+    import estimators
+
+    try:
+        items = estimators.make(estimator).param_items()
+    except ValueError:
+        items = estimators.make(estimators.DEFAULT).param_items()
+    p = next((p for p in items if p.kind in ("float", "int")), items[0])
+    return f"--param {p.name}={p.default:g}" if p.kind in ("float", "int") else f"--param {p.name}={p.default}"
+
+
 def make_estimator(name: str, params: dict):
-    """``estimators.make`` with errors that list the valid estimator names and parameters."""
+    """``estimators.make`` with errors (InputError) that list the valid estimator names and parameters."""
     import estimators
 
     names = list(getattr(estimators, "NAMES", ()))
     if names and name not in names:
-        raise ValueError(f"unknown estimator {name!r}; valid: {', '.join(names)}")
+        raise InputError(f"--estimator {name}", "no such estimator", f"choose one of {', '.join(names)}")
     try:
         return estimators.make(name, **params)
     except (ValueError, TypeError, KeyError) as exc:
-        raise ValueError(f"estimator {name}: {exc}") from exc
+        raise InputError(f"--param (estimator {name})", str(exc),
+                         f"'acf-bridge replay --estimator {name} --list-params' lists the parameters") from exc
+
+
+def params_table(est, name: str) -> str:
+    """The parameters of one estimator: name, value, unit and doc, range; columns aligned to the widest."""
+    items = est.param_items()
+    rows = [(p.name, repr(p.value), p.doc, "" if p.lo is None and p.hi is None else f"[{p.lo}, {p.hi}]")
+            for p in items]
+    w_name = max([len("parameter")] + [len(r[0]) for r in rows])
+    w_value = max([len("value")] + [len(r[1]) for r in rows])
+    lines = [f"estimator {name}: {len(rows)} parameter(s); set one with {example_param(name)}",
+             f"{'parameter':<{w_name}}  {'value':<{w_value}}  doc [range]"]
+    lines += [f"{a:<{w_name}}  {b:<{w_value}}  {c}{' ' + d if d else ''}" for a, b, c, d in rows]
+    return "\n".join(lines)
 
 
 def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
@@ -89,7 +116,7 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
         t_s=recording.t_s, quat_wxyz=q_sensor, euler_rpy_rad=np.asarray(series.euler_rpy_rad),
         rates_rad_s=np.asarray(series.rates_rad_s), q_body_from_sensor=q_bs, seconds=seconds,
         info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
-              "samples": len(recording)},
+              "samples": len(recording), "heading_observable": recording.has_mag},
     )
     if recording.ref_quat_wxyz is not None:
         result.errors_rad = broad_errors_rad(q_sensor, recording.ref_quat_wxyz)
@@ -140,32 +167,30 @@ def run(args: argparse.Namespace) -> int:
         for name, text in list_scenarios():
             print(f"{name:<20} {text}")
         return 0
-    try:
-        params = parse_params(args.param)
-        if args.list_params:
-            est = make_estimator(args.estimator, params)
-            for p in est.param_items():
-                rng = "" if p.lo is None and p.hi is None else f" [{p.lo}, {p.hi}]"
-                print(f"{p.name:<28} {p.value!r:<12} {p.doc}{rng}")
-            return 0
-        if not args.input:
-            raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
-        if args.output is None:
-            raise ValueError("give --output OUT.npz: where to write the attitude")
-        make_estimator(args.estimator, params)  # a wrong name or parameter fails before any loading
-        mounting = None
-        if args.mounting:
-            from estimators.rotations import parse_mounting
+    params = parse_params(args.param, args.estimator)
+    if args.list_params:
+        print(params_table(make_estimator(args.estimator, params), args.estimator))
+        return 0
+    if not args.input:
+        raise InputError("INPUT", "missing", "give a recording path, scenario:NAME, or default")
+    if args.output is None:
+        raise InputError("--output", "missing", "give --output OUT.npz: where to write the attitude")
+    check_writable(args.output, "--output")
+    make_estimator(args.estimator, params)  # a wrong name or parameter fails before any loading
+    mounting = None
+    if args.mounting:
+        from estimators.rotations import parse_mounting
 
+        try:
             mounting = parse_mounting(args.mounting)
-        recording = load(args.input)
-        if args.start_s > 0 or np.isfinite(args.stop_s):
-            recording = recording.slice(args.start_s, args.stop_s)
-        result = replay(recording, args.estimator, params, mounting)
-        write_npz(result, args.output)
-    except (RecordingError, ValueError, OSError) as exc:
-        print(f"acf-bridge replay: {exc}", file=sys.stderr)
-        return 2
+        except ValueError as exc:
+            raise InputError(f"--mounting {args.mounting!r}", str(exc),
+                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+    recording = load(args.input)
+    if args.start_s > 0 or np.isfinite(args.stop_s):
+        recording = recording.slice(args.start_s, args.stop_s)
+    result = replay(recording, args.estimator, params, mounting)
+    write_npz(result, args.output)
     rate = len(recording) / result.seconds if result.seconds > 0 else float("inf")
     print(f"{recording.name}: {len(recording)} samples, {recording.duration_s:.1f} s, estimator {args.estimator} "
           f"({rate:,.0f} samples/s) -> {args.output}")
@@ -173,8 +198,13 @@ def run(args: argparse.Namespace) -> int:
         r = result.rmse_deg
         where = "movement" if recording.movement is not None else "all samples"
         ref = recording.meta.get("reference") or "reference"
-        print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total {r['total_rmse_deg']:.2f}°, "
-              f"heading {r['heading_rmse_deg']:.2f}°, inclination {r['inclination_rmse_deg']:.2f}°")
+        if recording.has_mag:
+            print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total {r['total_rmse_deg']:.2f}°, "
+                  f"heading {r['heading_rmse_deg']:.2f}°, inclination {r['inclination_rmse_deg']:.2f}°")
+        else:
+            print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): inclination (tilt) "
+                  f"{r['inclination_rmse_deg']:.2f}°; heading not scored: the recording has no magnetometer data, "
+                  "so heading is not observable (it drifts with the gyro)")
     else:
         print("no reference in this recording: no error computed")
     return 0

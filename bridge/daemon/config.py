@@ -281,6 +281,10 @@ def _check_estimator_params(cfg: Config) -> None:
             raise ConfigError(
                 f"estimator.params.{name} is not a parameter of {cfg.estimator} — valid: {', '.join(sorted(known))}"
             )
+        info = next(p for p in est.param_items() if p.name == name)
+        if isinstance(value, str) and info.kind != "str":  # TOML "0.5": text where a number belongs (issue 13)
+            raise ConfigError(f"estimator.params.{name} = {value!r} is text, but {name} is a {info.kind} — "
+                              f"write the value without quotes, e.g. {name} = {info.default!r}")
         try:
             est.set_param(name, value)
         except (ValueError, TypeError) as exc:

@@ -59,7 +59,7 @@ def run(args) -> int:
     except OSError as exc:
         log.error("cannot write %s: %s — run as root (sudo acf-bridge install-service) or pass --output FILE",
                   out, exc.strerror or exc)
-        return 1
+        return 2  # a path the user gave (or its permissions): the CLI's input-error status
     log.info("wrote %s", out)
     if not Path(args.config).exists():
         log.warning("%s does not exist yet: create it (see 'acf-bridge run --help'), then "

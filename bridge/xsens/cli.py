@@ -88,14 +88,27 @@ def _port_chunks(args) -> Iterator[bytes]:
         session.close()
 
 
-def messages(chunks: Iterator[bytes], legacy_format: legacy.LegacyFormat | None) -> Iterator[dict[str, Any]]:
+def messages(chunks: Iterator[bytes], legacy_format: legacy.LegacyFormat | None,
+             source: str = "input") -> Iterator[dict[str, Any]]:
     """``{"mid", "packets"}`` per data message of a byte stream."""
     parser = codec.FrameParser(bid=None)
+    decoded = 0
     for chunk in chunks:
         for frame in parser.feed(chunk):
-            yield from _message(frame, legacy_format)
+            for msg in _message(frame, legacy_format):
+                decoded += 1
+                yield msg
+    cut = parser.pending
     for frame in parser.flush():
         yield from _message(frame, legacy_format)
+    if cut:
+        log.warning("%s: the stream ends inside a frame: the tail (%d bytes) was cut; read %d bytes, %d data "
+                    "messages", source, cut, parser.bytes_fed - cut, decoded)
+    if decoded == 0 and parser.bytes_fed:
+        from bridge.errors import InputError
+
+        raise InputError(source, f"no XBus data message in {parser.bytes_fed} bytes",
+                         "give the raw bytes an MTi sends (e.g. a file of 'acf-bridge run --record')")
     if parser.bytes_dropped:
         log.warning("%d byte(s) outside valid frames (%d bad checksums)", parser.bytes_dropped,
                     parser.bad_checksums)
@@ -146,7 +159,10 @@ def _dump(args) -> int:
         fmt = legacy.LegacyFormat(args.legacy_mode or 0, args.legacy_settings or 0)
     if _is_port(args.input):
         chunks = _port_chunks(args)
-    elif os.path.isfile(args.input):
+    elif os.path.exists(args.input):
+        from bridge.errors import check_readable_file
+
+        check_readable_file(args.input, "byte stream")  # a folder, no permission, 0 bytes: one line, exit 2
         chunks = _file_chunks(args.input)
     else:
         log.error("%s: no such file or serial port — give a file of raw MTi bytes or a port like /dev/ttyUSB0",
@@ -155,12 +171,12 @@ def _dump(args) -> int:
     out = open(args.output, "w", newline="") if args.output else sys.stdout
     try:
         if args.format == "jsonl":
-            for msg in messages(chunks, fmt):
+            for msg in messages(chunks, fmt, args.input):
                 out.write(json.dumps({"mid": msg["mid"], "packets": mtdata2.to_jsonable(msg["packets"])}) + "\n")
         else:
             rows = []
             columns: dict[str, None] = {"mid": None}
-            for msg in messages(chunks, fmt):
+            for msg in messages(chunks, fmt, args.input):
                 row = {"mid": msg["mid"], **flatten(msg["packets"])}
                 columns.update(dict.fromkeys(row))
                 rows.append(row)
@@ -204,7 +220,7 @@ def _info(args) -> int:
         session.go_to_measurement()
     except XsensError as exc:
         log.error("%s", exc)
-        return 1
+        return 2  # the port or the device the user named: as for 'xsens dump' (issue 13)
     finally:
         session.close()
     return 0

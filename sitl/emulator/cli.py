@@ -10,10 +10,14 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import os
 import signal
 import threading
 
 import numpy as np
+
+from bridge.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +30,39 @@ def _at_duration(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, e.g. 2.5:1.0") from None
 
 
+def _probability(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        p = math.nan
+    if not 0.0 <= p <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a probability from 0 to 1, e.g. 0.01")
+    return p
+
+
+def _axes(text: str) -> str:
+    from .core import parse_axis
+
+    try:
+        for axis in (a for a in text.split(",") if a.strip()):
+            parse_axis(axis)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _writable_target(path: str, flag: str) -> None:
+    """The folder that will hold ``path`` exists and may be written (checked before the emulator starts)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise InputError(f"{flag} {path}", f"the folder {folder} does not exist", "create it or give another path")
+    if not os.access(folder, os.W_OK):
+        raise InputError(f"{flag} {path}", f"the folder {folder} is not writable",
+                         "give a path in a folder you may write (e.g. /tmp)")
+    if os.path.isdir(path):
+        raise InputError(f"{flag} {path}", "is a folder", "give a file path inside it")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("input", metavar="INPUT", help="recording path, raw Xsens .bin, or scenario:NAME[?k=v]")
     parser.add_argument("--link", required=True, metavar="PATH", help="symlink to create to the pty slave")
@@ -36,14 +73,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loop", action="store_true", help="start again at the end of the recording")
     parser.add_argument("--baud", type=int, default=115200, help="the emulated device's baud rate")
     parser.add_argument("--legacy", action="store_true", help="emulate a legacy MTi (MTData 0x32)")
-    parser.add_argument("--drop", type=float, default=0.0, metavar="P", help="drop each frame with probability P")
-    parser.add_argument("--corrupt", type=float, default=0.0, metavar="P",
+    parser.add_argument("--drop", type=_probability, default=0.0, metavar="P", help="drop each frame with probability P")
+    parser.add_argument("--corrupt", type=_probability, default=0.0, metavar="P",
                         help="flip bytes in each frame with probability P")
     parser.add_argument("--stall", type=_at_duration, default=None, metavar="AT:SECONDS",
                         help="stop streaming at AT s (recording time) for SECONDS")
     parser.add_argument("--vanish", type=_at_duration, default=None, metavar="AT:SECONDS",
                         help="remove the port at AT s for SECONDS, then power up again")
-    parser.add_argument("--sign", default="", metavar="SENSOR_AXIS[,...]",
+    parser.add_argument("--sign", type=_axes, default="", metavar="SENSOR_AXIS[,...]",
                         help="send this axis of this sensor negated (a sign error), e.g. gyr_y or gyr_x,acc_z")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random faults")
     parser.add_argument("--write-log", default=None, metavar="FILE.npz", help="save the write log at exit")
@@ -57,6 +94,14 @@ def run(args: argparse.Namespace) -> int:
 
     from .core import DeviceProfile, Emulator, Faults
 
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise InputError(f"--rate {args.rate:g}", "not a rate", "give a positive output rate in Hz, e.g. --rate 400")
+    if not (math.isfinite(args.speed) and args.speed >= 0):
+        raise InputError(f"--speed {args.speed:g}", "not a speed", "give 0 (as fast as read) or a positive factor")
+    _writable_target(args.link, "--link")
+    for flag, path in (("--write-log", args.write_log), ("--events", args.events)):
+        if path:
+            _writable_target(path, flag)
     recording = load(args.input)
     faults = Faults(drop_prob=args.drop, corrupt_prob=args.corrupt, flip_axes=args.sign, seed=args.seed)
     if args.stall:
@@ -64,8 +109,11 @@ def run(args: argparse.Namespace) -> int:
     if args.vanish:
         faults.vanish_at_s, faults.vanish_s = args.vanish
     device = DeviceProfile.legacy_mti() if args.legacy else DeviceProfile()
-    emulator = Emulator(recording, args.link, rate_hz=args.rate, speed=args.speed, loop=args.loop,
-                        faults=faults, baudrate=args.baud, device=device)
+    try:
+        emulator = Emulator(recording, args.link, rate_hz=args.rate, speed=args.speed, loop=args.loop,
+                            faults=faults, baudrate=args.baud, device=device)
+    except ValueError as exc:  # the emulator's refusals of a combination of options (e.g. --legacy with --sign)
+        raise InputError(str(exc)) from exc
     done = threading.Event()
 
     def _on_signal(signum, _frame):

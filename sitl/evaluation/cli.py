@@ -14,6 +14,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from bridge.errors import InputError, check_readable_file, check_writable
+
 log = logging.getLogger(__name__)
 
 
@@ -73,19 +75,67 @@ def write_json(doc: dict[str, Any], path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.json:
+        check_writable(args.json, "--json")
+    if args.report:
+        check_writable(args.report, "--report", folder=True)
+    if args.jobs is not None and args.jobs < 1:
+        raise InputError(f"--jobs {args.jobs}", "not a number of processes", "give 1 or more (or leave it out)")
     if args.benchmark == "broad":
         return _run_broad(args)
     return _run_thesis(args)
 
 
+def _checked(call, *args, **kwargs):
+    """A validating call whose ValueError / FileNotFoundError / RuntimeError already name the flag and the fix
+    (the evaluation's input checks): as InputError."""
+    try:
+        return call(*args, **kwargs)
+    except InputError:
+        raise
+    except (ValueError, FileNotFoundError, RuntimeError) as exc:
+        raise InputError(str(exc)) from exc
+
+
+def _check_trials(paths: list[Path]) -> None:
+    """Every trial readable before hours of work start: a cut .npz (its zip directory is at the end) or a
+    foreign .hdf5 is found here, by reading only its index."""
+    import zipfile
+
+    for path in paths:
+        check_readable_file(path, "BROAD trial")
+        suffix = path.suffix.lower()
+        ok = True
+        if suffix == ".npz":
+            ok = zipfile.is_zipfile(path)
+        elif suffix in (".hdf5", ".h5"):
+            import h5py
+
+            ok = h5py.is_hdf5(path)
+        if not ok:
+            raise InputError(path, f"not a readable {suffix} file (cut short, or another format)",
+                             "copy the trial again in full, or remove it from the folder")
+
+
 def _run_broad(args: argparse.Namespace) -> int:
     from sitl.evaluation import broad
 
-    estimators = broad.parse_estimators(args.estimators)
-    grid = broad.load_grid(args.grid) if args.grid else None
-    doc = broad.evaluate(
+    estimators = _checked(broad.parse_estimators, args.estimators)
+    grid = None
+    if args.grid:
+        check_readable_file(args.grid, "grid file")
+        grid = _checked(_read_grid, broad, args.grid)
+    paths = _checked(broad.list_trials, args.data)
+    trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
+    if trials:
+        paths = [p for p in paths if broad.trial_name(p) in set(trials)]
+    _check_trials(paths)
+    if args.trials_json:
+        check_readable_file(args.trials_json, "trials.json")
+    doc = _checked(
+        broad.evaluate,
         args.data, estimators, grid=grid, trials_json=args.trials_json, jobs=args.jobs,
-        scheduler=args.scheduler, trials=[t.strip() for t in args.trials.split(",")] if args.trials else None,
+        scheduler=args.scheduler, trials=trials,
     )
     print(broad.format_tables(doc))
     if args.json:
@@ -102,16 +152,32 @@ def _run_broad(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_thesis(args: argparse.Namespace) -> int:
-    from sitl.evaluation import broad, thesis
+def _read_grid(broad, path: Path):
+    """broad.load_grid, with a file that is not TOML/JSON said as such."""
+    try:
+        return broad.load_grid(path)
+    except UnicodeDecodeError:
+        raise ValueError(f"--grid {path}: not a text file; write the grid as TOML or JSON") from None
+    except Exception as exc:
+        if type(exc).__name__ != "TOMLDecodeError":
+            raise
+        raise ValueError(f"--grid {path}: not valid TOML ({exc}); fix the line it names") from None
 
+
+def _run_thesis(args: argparse.Namespace) -> int:
+    from sitl.evaluation import broad, inputs, thesis
+
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        raise InputError(f"--rate {args.rate}", "not a sample rate", "give a positive rate in Hz, e.g. --rate 100")
+    inputs.sensor_models(args.sensor_models)
     if args.list:
         for row in thesis.list_rows(args.rate, args.imu, args.sensor_models):
             print(f"{row.key:<28} {row.table:<10} {row.title}")
             print(f"{'':<28} {row.spec}")
         return 0
-    estimators = broad.parse_estimators(args.estimators)
+    estimators = _checked(broad.parse_estimators, args.estimators)
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
+    _checked(thesis.select_rows, thesis.list_rows(args.rate, args.imu, args.sensor_models), rows)
     doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
                           jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))

@@ -91,8 +91,9 @@ def chain_error(design, rate_hz: float, w_rad_s: np.ndarray) -> dict[str, tuple[
 
 def build_design(args: argparse.Namespace):
     from estimators import design as d
+    from sitl.evaluation import inputs
 
-    models = d.load_sensor_models(args.sensor_models)
+    models = inputs.sensor_models(args.sensor_models)
     kwargs = {}
     if args.lowpass_corner is not None:
         kwargs["lowpass_corner_rad_s"] = args.lowpass_corner
@@ -107,7 +108,9 @@ def run(args: argparse.Namespace) -> int:
     from estimators import design as d
 
     if not (np.isfinite(args.rate) and args.rate > 0):
-        raise ValueError(f"--rate {args.rate}: give a positive sample rate in Hz")
+        from bridge.errors import InputError
+
+        raise InputError(f"--rate {args.rate}", "not a sample rate", "give a positive sample rate in Hz")
     design = build_design(args)
     m = design.models
     lines = [f"sensor models: {m.name}", ""]

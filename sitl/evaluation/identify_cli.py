@@ -41,20 +41,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bridge.errors import InputError, check_readable_file
     from estimators import design
-    from sitl.evaluation import identify
+    from sitl.evaluation import identify, inputs
     from sitl.loaders import load
 
     recording = load(args.input)
     reference = None
     if args.reference != "recording":
         if args.axis is None:
-            raise ValueError("--reference CSV gives one angle: say which with --axis roll|pitch|yaw")
-        reference = identify.read_reference_csv(Path(args.reference), recording.t_s)
-    results = identify.identify(recording, axis=args.axis, reference_rad=reference,
-                                segment_s=args.segment_s, min_coherence=args.min_coherence,
-                                min_power=args.min_power)
-    base = design.load_sensor_models(args.base) if args.base else None
+            raise InputError("--reference CSV", "gives one angle", "say which with --axis roll|pitch|yaw")
+        check_readable_file(args.reference, "encoder log")
+    base = inputs.sensor_models(args.base, "--base") if args.base else None
+    try:  # identify's ValueErrors are its verdicts on the input (no reference, too short, no coherence)
+        if args.reference != "recording":
+            reference = identify.read_reference_csv(Path(args.reference), recording.t_s)
+        results = identify.identify(recording, axis=args.axis, reference_rad=reference,
+                                    segment_s=args.segment_s, min_coherence=args.min_coherence,
+                                    min_power=args.min_power)
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
     models = identify.sensor_models(results, base=base, name=Path(args.out).stem)
     design.Design(models=models)  # the design must accept what we write (DC gains, stable compensators)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -15,9 +15,32 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 
+from bridge.errors import InputError, check_writable
+
 log = logging.getLogger(__name__)
+
+
+def _probability(text: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        p = math.nan
+    if not 0.0 <= p <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a probability from 0 to 1, e.g. 0.01")
+    return p
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number")
+    return x
 
 
 def _window(text: str) -> tuple[float, float]:
@@ -48,15 +71,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or scenario:NAME[?k=v]; with --closed-loop optional: the vehicle then flies INPUT's "
                              "reference attitude as its setpoint (INPUT must have one), without INPUT the default "
                              "plan of 20° steps and gusts")
-    parser.add_argument("--speed", type=float, default=None,
+    parser.add_argument("--speed", type=_positive, default=None,
                         help="recording (or simulated) seconds per wall-clock second (replay default 2, closed loop 1)")
     parser.add_argument("--closed-loop", action="store_true", help="fly a simulated vehicle on the daemon's attitude")
     parser.add_argument("--short", action="store_true", help="closed loop: one roll step and one gust (CI)")
     parser.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT")
     parser.add_argument("--report", metavar="DIR", help="write PNG plots to DIR")
-    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+    parser.add_argument("--rate", type=_positive, default=None, metavar="HZ",
                         help="the daemon's ATTITUDE rate (replay default 50, closed loop 100)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
+    parser.add_argument("--duration", type=_positive, default=None, metavar="S",
                         help="replay (or, closed loop, fly) only the first S seconds of the recording")
     parser.add_argument("--warmup", type=float, default=2.0, metavar="S",
                         help="seconds of recording time left out of the attitude error (estimator start-up)")
@@ -70,8 +93,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the emulated MTi stops sending at AT_S (recording time) for FOR_S seconds")
     faults.add_argument("--inject-vanish", type=_window, metavar="AT_S:FOR_S",
                         help="the emulated MTi's port disappears at AT_S for FOR_S seconds")
-    faults.add_argument("--inject-drop", type=float, metavar="P", help="drop each frame with probability P")
-    faults.add_argument("--inject-corrupt", type=float, metavar="P", help="corrupt each frame with probability P")
+    faults.add_argument("--inject-drop", type=_probability, metavar="P", help="drop each frame with probability P")
+    faults.add_argument("--inject-corrupt", type=_probability, metavar="P", help="corrupt each frame with probability P")
     faults.add_argument("--stop-daemon-at", type=float, metavar="S",
                         help="stop the daemon at S seconds (recording or simulated time)")
 
@@ -89,6 +112,20 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from sitl.harness import report, runner
 
+    if args.json:
+        check_writable(args.json, "--json")
+    if args.report:
+        check_writable(args.report, "--report", folder=True)
+
+    if args.inject_mounting:
+        from estimators.rotations import parse_mounting
+
+        try:
+            parse_mounting(args.inject_mounting)
+        except ValueError as exc:
+            raise InputError(f"--inject-mounting {args.inject_mounting!r}", str(exc),
+                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+
     if args.closed_loop:
         from sitl.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
 
@@ -98,17 +135,14 @@ def _run(args: argparse.Namespace) -> int:
         )
         trajectory = None
         if args.input:
-            from sitl.loaders import RecordingError, load
+            from sitl.loaders import load
 
             if args.short:
-                print("acf-bridge sitl: --short is the default plan's; with an INPUT use --duration S",
-                      file=sys.stderr)
-                return 2
+                raise InputError("--short", "is the default plan's", "with an INPUT use --duration S")
             try:
                 trajectory = reference_trajectory(load(args.input), config.imu_rate_hz, args.duration)
-            except (RecordingError, TrajectoryError) as exc:
-                print(f"acf-bridge sitl: {exc}", file=sys.stderr)
-                return 2
+            except TrajectoryError as exc:
+                raise InputError(str(exc)) from exc
         result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args), trajectory=trajectory)
         print(report.closed_loop_table(result, config))
         if args.json:
@@ -119,16 +153,10 @@ def _run(args: argparse.Namespace) -> int:
         return 0 if result.passed else 1
 
     if not args.input:
-        print("acf-bridge sitl: give an INPUT ('default' for the bundled recording) or --closed-loop",
-              file=sys.stderr)
-        return 2
-    from sitl.loaders import RecordingError, load
+        raise InputError("INPUT", "missing", "give a recording ('default' for the bundled one) or --closed-loop")
+    from sitl.loaders import load
 
-    try:
-        recording = load(args.input)
-    except RecordingError as exc:
-        print(f"acf-bridge sitl: {exc}", file=sys.stderr)
-        return 2
+    recording = load(args.input)
     if args.duration:
         recording = recording.slice(0.0, args.duration)
     speed = args.speed or 2.0

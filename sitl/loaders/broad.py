@@ -23,13 +23,15 @@ The sensor has z up, so the mounting is ``MOUNTING_Z_UP``; ``opt_quat`` is conve
 """
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat
-from sitl.loaders import Recording, RecordingError, require_keys
+from sitl.loaders import require_keys
+from sitl.recording import Recording, RecordingError
 
 REQUIRED = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate")
 HINT = (
@@ -96,6 +98,14 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+def _unreadable(path: Path, suffix: str, exc: BaseException) -> RecordingError:
+    detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return RecordingError(
+        f"{path}: cannot read as a BROAD {suffix} file ({type(exc).__name__}: {detail}); the file is cut short or "
+        f"not a {suffix} file: copy it again in full, or give it the suffix of its real format"
+    )
+
+
 def load_broad(path: Path) -> Recording:
     """Load one BROAD trial from .npz, .hdf5/.h5 or .mat."""
     suffix = path.suffix.lower()
@@ -106,10 +116,27 @@ def load_broad(path: Path) -> Recording:
             data = _read_hdf5(path)
         else:
             data = _read_mat(path)
-    except (OSError, ValueError) as exc:
-        raise RecordingError(f"{path}: cannot read as a BROAD {suffix} file ({exc}); is the file complete?") from exc
+    except (OSError, ValueError, TypeError, KeyError, EOFError, zipfile.BadZipFile, NotImplementedError) as exc:
+        # what numpy's zip reader, h5py and scipy.io raise on a cut or foreign file (scipy's MatReadError is a
+        # ValueError subclass in recent versions, a plain Exception before: checked by name below)
+        raise _unreadable(path, suffix, exc) from exc
+    except Exception as exc:
+        if type(exc).__name__ != "MatReadError":
+            raise
+        raise _unreadable(path, suffix, exc) from exc
     require_keys(data.keys(), REQUIRED, str(path), HINT)
 
+    try:
+        return _recording(path, suffix, data)
+    except RecordingError:
+        raise
+    except (ValueError, TypeError, IndexError) as exc:  # an array of text, a scalar where rows belong, ...
+        raise RecordingError(
+            f"{path}: a BROAD array has the wrong type or shape ({exc}); {HINT}"
+        ) from exc
+
+
+def _recording(path: Path, suffix: str, data: dict[str, Any]) -> Recording:
     rate_hz = float(np.asarray(data["sampling_rate"], dtype=np.float64).reshape(-1)[0])
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise RecordingError(f"{path}: sampling_rate is {rate_hz!r}; it must be a positive rate in Hz")

@@ -31,12 +31,15 @@ Example::
 from __future__ import annotations
 
 import io
+import logging
 from pathlib import Path
 
 import numpy as np
 
 from estimators.rotations import enu_to_ned_quat, parse_mounting
-from sitl.loaders import Recording, RecordingError
+from sitl.recording import Recording, RecordingError
+
+log = logging.getLogger(__name__)
 
 TIME = "t_s"
 GYR = ("gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s")
@@ -59,20 +62,39 @@ def _to_float(text: str) -> float:
     return float(t)
 
 
-def _parse_rows(rows: list[str], width: int) -> np.ndarray:
-    """The numbers of the data rows: numpy's fast parser, or cell by cell when some cells are empty or words."""
+def _parse_rows(path: Path, rows: list[tuple[int, str]], columns: list[str]) -> np.ndarray:
+    """The numbers of the data rows (file line number, text): numpy's fast parser, or cell by cell when some
+    cells are empty or words, naming the line and column of a cell that is not a number."""
+    width = len(columns)
     try:
-        table = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", dtype=np.float64, ndmin=2)
+        table = np.loadtxt(io.StringIO("\n".join(text for _, text in rows)), delimiter=",", dtype=np.float64,
+                           ndmin=2)
         if table.shape[1] == width:
             return table
     except ValueError:
         pass
-    return np.array([[_to_float(v) for v in row.split(",")] for row in rows], dtype=np.float64)
+    out = np.empty((len(rows), width))
+    for r, (line_no, text) in enumerate(rows):
+        for c, cell in enumerate(text.split(",")):
+            try:
+                out[r, c] = _to_float(cell)
+            except ValueError:
+                raise RecordingError(
+                    f"{path}: line {line_no}, column {columns[c]!r}: {cell.strip()!r} is not a number; "
+                    "write a number, or leave the cell empty for a missing value"
+                ) from None
+    return out
 
 
 def load_csv(path: Path) -> Recording:
     """Load a CSV recording with the columns in the module docstring."""
-    text = path.read_text(encoding="utf-8-sig")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); a CSV recording is text with the columns of "
+            "sitl/loaders/csvfile.py: is this file of another format with a .csv suffix?"
+        ) from None
     lines = text.splitlines()
     settings: dict[str, str] = {}
     i = 0
@@ -96,22 +118,21 @@ def load_csv(path: Path) -> Recording:
             f"{path}: missing column(s) {', '.join(missing)} (found: {', '.join(columns)}); "
             f"the required columns are {', '.join(REQUIRED)} (see sitl/loaders/csvfile.py)"
         )
-    rows = [ln for ln in lines[i + 1:] if ln.strip() and not ln.lstrip().startswith("#")]
+    rows = [(k + 1, ln) for k, ln in enumerate(lines) if k > i and ln.strip() and not ln.lstrip().startswith("#")]
+    if rows and not text.endswith(("\n", "\r")) and len(rows[-1][1].split(",")) < len(columns):
+        # a file cut while being written (or copied) ends inside its last row: keep what is whole, say so
+        log.warning("%s: the file ends inside line %d (%d of %d values): the tail was cut; read %d whole rows",
+                    path, rows[-1][0], len(rows[-1][1].split(",")), len(columns), len(rows) - 1)
+        rows = rows[:-1]
     if not rows:
-        raise RecordingError(f"{path}: the header is there but no data rows follow")
-    widths = sorted({len(row.split(",")) for row in rows})
-    if widths != [len(columns)]:
-        bad = next(k for k, row in enumerate(rows) if len(row.split(",")) != len(columns))
-        raise RecordingError(
-            f"{path}: the header names {len(columns)} columns but data row {bad + 1} has "
-            f"{len(rows[bad].split(','))} values; make every row as wide as the header"
-        )
-    try:
-        table = _parse_rows(rows, len(columns))
-    except ValueError as exc:
-        raise RecordingError(
-            f"{path}: a value is not a number ({exc}); write numbers, or leave a cell empty for NaN"
-        ) from exc
+        raise RecordingError(f"{path}: the header is there but no data rows follow; add one row per sample")
+    for line_no, row in rows:
+        if len(row.split(",")) != len(columns):
+            raise RecordingError(
+                f"{path}: line {line_no}: the header names {len(columns)} columns but this row has "
+                f"{len(row.split(','))} values; make every row as wide as the header"
+            )
+    table = _parse_rows(path, rows, columns)
     col = {name: table[:, k] for k, name in enumerate(columns)}
 
     def block(names: tuple[str, ...]) -> np.ndarray | None:
@@ -142,7 +163,11 @@ def load_csv(path: Path) -> Recording:
     if MOVEMENT in col:
         mv = col[MOVEMENT]
         movement = np.nan_to_num(mv, nan=0.0) != 0
-    rate_hz = float(settings["rate_hz"]) if "rate_hz" in settings else float("nan")
+    try:
+        rate_hz = float(settings["rate_hz"]) if "rate_hz" in settings else float("nan")
+    except ValueError:
+        raise RecordingError(f"{path}: '# rate_hz: {settings['rate_hz']}' is not a number; write the rate in Hz, "
+                             "e.g. '# rate_hz: 100'") from None
     known = set(REQUIRED) | set(MAG) | set(REF) | {MOVEMENT}
     meta = {
         "format": "csv",

@@ -14,17 +14,20 @@
 from __future__ import annotations
 
 import logging
+import struct
 from pathlib import Path
 
 import numpy as np
 
 from estimators.rotations import quat_conj, quat_exp, quat_log, quat_mul
-from sitl.loaders import Recording, RecordingError
+from sitl.recording import Recording, RecordingError
 
 log = logging.getLogger(__name__)
 
 TOPICS = ["sensor_combined", "vehicle_attitude", "vehicle_magnetometer", "sensor_mag"]
 RELATIVE_TIMESTAMP_INVALID = 0x7FFFFFFF  # PX4's marker for "no sample of this sensor in the message"
+ULOG_MAGIC = b"ULog\x01\x12\x35"  # the file header's first 7 bytes (PX4 ULog file format)
+ULOG_HEADER_BYTES = 16  # magic, version, u64 timestamp
 
 
 def slerp_onto(t_ref: np.ndarray, q_ref: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -62,10 +65,29 @@ def _vec(data: dict, base: str) -> np.ndarray | None:
     return np.column_stack([np.asarray(data[n], dtype=np.float64) for n in names])
 
 
+def whole_bytes(path: Path) -> tuple[int, int]:
+    """(bytes up to the end of the last whole message, file size): a log cut while being written or copied
+    ends inside a message, which pyulog drops without a word. Walks the messages' 3-byte headers
+    (u16 payload size, u8 type) from the 16-byte file header."""
+    data = path.read_bytes()
+    pos, size = ULOG_HEADER_BYTES, len(data)
+    while pos + 3 <= size:
+        (length,) = struct.unpack_from("<H", data, pos)
+        if pos + 3 + length > size:
+            break
+        pos += 3 + length
+    return min(pos, size), size
+
+
 def load_ulog(path: Path) -> Recording:
     """Load gyro, accelerometer, magnetometer and the EKF2 attitude from a PX4 ULog."""
     from pyulog import ULog
 
+    with open(path, "rb") as fh:
+        magic = fh.read(len(ULOG_MAGIC))
+    if magic != ULOG_MAGIC:
+        raise RecordingError(f"{path}: not a PX4 ULog file (it does not start with the ULog header); give a .ulg "
+                             "log as PX4 writes it, or convert the data to the CSV columns of sitl/loaders/csvfile.py")
     try:
         ulog = ULog(str(path), TOPICS)
     except Exception as exc:  # pyulog raises plain Exceptions on corrupt files
@@ -141,6 +163,10 @@ def load_ulog(path: Path) -> Recording:
         log.warning("%s: no vehicle_attitude topic: the recording has no reference", path)
 
     rate_hz = float((n - 1) / (t_abs_s[-1] - t_abs_s[0])) if n > 1 else float("nan")
+    whole, size = whole_bytes(path)
+    if whole < size:
+        log.warning("%s: the file ends inside a message: the tail was cut; read %d of %d bytes, %d IMU samples "
+                    "(%.2f s)", path, whole, size, n, (t_abs_s[-1] - t_abs_s[0]) if n else 0.0)
     return Recording(
         name=path.stem,
         t_s=t_abs_s - t_abs_s[0],
