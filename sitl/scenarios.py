@@ -46,7 +46,7 @@ from estimators.rotations import (
     quat_rotate,
 )
 from sitl import imu_model
-from sitl.loaders import Recording, RecordingError
+from sitl.recording import Recording, RecordingError
 
 log = logging.getLogger(__name__)
 

@@ -129,6 +129,9 @@ def _from_toml(cfg: Config, path: Path) -> None:
         raise ConfigError(f"config file {path}: {exc.strerror} — check its path and permissions") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:  # binary bytes: not a text file at all
+        raise ConfigError(f"config file {path} is not a text file — give a TOML file (see 'acf-bridge run --help')"
+                          ) from None
     for section, table in data.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] — valid sections: {', '.join(_KEYS)}")

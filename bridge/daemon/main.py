@@ -449,7 +449,7 @@ def run(args) -> int:
         return 2
     except OSError as exc:
         log.error("cannot start: %s", exc)
-        return 1
+        return 2  # a path or device the configuration names: the CLI's input-error status (issue 13)
     return daemon.run()
 
 

@@ -111,6 +111,10 @@ def run(args: argparse.Namespace) -> int:
         from bridge.errors import InputError
 
         raise InputError(f"--rate {args.rate}", "not a sample rate", "give a positive sample rate in Hz")
+    if args.plot:
+        from bridge.errors import check_writable
+
+        check_writable(args.plot, "--plot", folder=True)
     design = build_design(args)
     m = design.models
     lines = [f"sensor models: {m.name}", ""]

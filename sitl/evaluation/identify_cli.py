@@ -41,11 +41,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bridge.errors import InputError, check_readable_file
+    from bridge.errors import InputError, check_readable_file, check_writable
     from estimators import design
     from sitl.evaluation import identify, inputs
     from sitl.loaders import load
 
+    check_writable(args.out, "--out")  # before the work: a typo in an output path loses nothing
+    if args.json:
+        check_writable(args.json, "--json")
+    if args.plot:
+        check_writable(args.plot, "--plot", folder=True)
     recording = load(args.input)
     reference = None
     if args.reference != "recording":
