@@ -133,12 +133,15 @@ def _take_log_level(argv: list[str]) -> tuple[str, list[str]]:
     return level, rest
 
 
-def configure_logging(level: str) -> None:
-    """The project's loggers at ``level``, everyone else's at WARNING, all to stderr."""
+def configure_logging(level: str) -> dict[str, int]:
+    """The project's loggers at ``level``, everyone else's at WARNING, all to stderr; returns the levels the
+    project's loggers had (``main`` puts them back, for callers in the same process such as tests)."""
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
+    before = {name: logging.getLogger(name).level for name in PROJECT_LOGGERS}
     for name in PROJECT_LOGGERS:
         logging.getLogger(name).setLevel(getattr(logging, level))
+    return before
 
 
 def _say(name: str, exc: BaseException) -> None:
@@ -157,14 +160,15 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     if not argv or argv[0] not in table:
         if argv and not argv[0].startswith("-"):
-            top.exit(EXIT_INPUT, f"acf-bridge: unknown command {argv[0]!r}; the commands are {', '.join(table)} "
-                                 "(a command missing from that list: reinstall with 'python3 dev.py setup')\n")
+            print(f"acf-bridge: unknown command {argv[0]!r}; the commands are {', '.join(table)} "
+                  "(a command missing from that list: reinstall with 'python3 dev.py setup')", file=sys.stderr)
+            return EXIT_INPUT
         top.parse_args(argv[:1] or ["--help"])
         return EXIT_INPUT
     name, rest = argv[0], argv[1:]
     parser, module = command_parser(name, table)
     args = parser.parse_args(rest)
-    configure_logging(log_level)
+    levels_before = configure_logging(log_level)
     try:
         return int(module.run(args) or 0)
     except InputError as exc:
@@ -177,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:
         return 130
+    finally:
+        for logger_name, level in levels_before.items():
+            logging.getLogger(logger_name).setLevel(level)
 
 
 if __name__ == "__main__":

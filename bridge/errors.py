@@ -53,7 +53,7 @@ def check_readable_file(path: os.PathLike | str, what: str = "file") -> None:
     """Raise InputError unless ``path`` is an existing, readable, non-empty regular file."""
     p = os.fspath(path)
     if not os.path.exists(p):
-        raise InputError(p, f"no such {what}", f"check the path (relative paths start at {os.getcwd()})")
+        raise InputError(p, "no such file", f"check the path of the {what} (relative paths start at {os.getcwd()})")
     if os.path.isdir(p):
         raise InputError(p, f"is a folder, not a {what}", f"give the {what} inside it")
     if not os.access(p, os.R_OK):

@@ -75,7 +75,7 @@ def make_estimator(name: str, params: dict):
 
     names = list(getattr(estimators, "NAMES", ()))
     if names and name not in names:
-        raise InputError(f"--estimator {name}", "no such estimator", f"choose one of {', '.join(names)}")
+        raise InputError(f"--estimator {name}", f"unknown estimator {name!r}", f"choose one of {', '.join(names)}")
     try:
         return estimators.make(name, **params)
     except (ValueError, TypeError, KeyError) as exc:
@@ -104,6 +104,9 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
 
     est = make_estimator(estimator, dict(params or {}))
     q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
+    log.debug("replay %s: estimator %s with %s, mounting q_body_from_sensor %s, magnetometer %s",
+              recording.name, estimator, dict(params or {}) or "defaults", np.round(q_bs, 6).tolist(),
+              "yes" if recording.has_mag else "none (heading unobservable)")
     # the one frame change of the replay: sensor → body
     gyr = sensor_to_body(recording.gyr_rad_s, q_bs)
     acc = sensor_to_body(recording.acc_m_s2, q_bs)

@@ -399,15 +399,6 @@ def _argv(row: Row, tmp: Path) -> tuple[list[str], str]:
     return argv, row.expect_in_line.replace("{in}", value)
 
 
-@pytest.fixture
-def project_log_levels():
-    """bridge.cli.main sets the project's logger levels: put them back for the tests after this one."""
-    saved = {name: logging.getLogger(name).level for name in cli.PROJECT_LOGGERS}
-    yield
-    for name, level in saved.items():
-        logging.getLogger(name).setLevel(level)
-
-
 def _check(row: Row, status: int, err_lines: list[str], expect: str, warnings: list[str]) -> None:
     assert not any("Traceback" in line for line in err_lines), "\n".join(err_lines)
     assert status == row.status, f"exit {status}, expected {row.status}: {err_lines}"
@@ -419,7 +410,7 @@ def _check(row: Row, status: int, err_lines: list[str], expect: str, warnings: l
 
 
 @pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
-def test_bad_input_gives_one_line_and_status_2(row, tmp_path, capsys, caplog, project_log_levels):
+def test_bad_input_gives_one_line_and_status_2(row, tmp_path, capsys, caplog):
     argv, expect = _argv(row, tmp_path)
     caplog.set_level(logging.WARNING)
     try:
@@ -450,7 +441,7 @@ def test_the_real_command_gives_one_line_and_status_2(row, tmp_path):
     _check(row, done.returncode, lines, expect, [])
 
 
-def test_a_bug_keeps_its_traceback(monkeypatch, project_log_levels):
+def test_a_bug_keeps_its_traceback(monkeypatch):
     """Only input errors become one line: anything else is a bug and must stay visible."""
     import sitl.replay
 

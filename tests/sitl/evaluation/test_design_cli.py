@@ -38,6 +38,7 @@ def test_thesis_design_chain_is_flat_and_plots_are_written(tmp_path, capsys):
     assert all((tmp_path / p).stat().st_size > 10_000 for p in pngs)
 
 
-def test_design_rejects_a_missing_sensor_models_file(tmp_path):
-    with pytest.raises(ValueError, match="acf-bridge identify"):
-        main(["design", "--sensor-models", str(tmp_path / "absent.toml")])
+def test_design_rejects_a_missing_sensor_models_file(tmp_path, capsys):
+    assert main(["design", "--sensor-models", str(tmp_path / "absent.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "absent.toml: no such file" in err and len(err.strip().splitlines()) == 1
