@@ -165,7 +165,7 @@ class CFParams:
     switch_pitch_rad: float = param(math.radians(80.0), "|pitch| above which roll comes from gravity and field "
                                     "(2.16) instead of gravity alone (2.11) (Fig. 4.4), rad.", lo=0.1,
                                     hi=math.pi / 2)
-    cos_pitch_min: float = param(0.02, "Floor of |cos θ| in the Euler-rate kinematics (2.17): bounds tan θ and "
+    cos_pitch_min: float = param(0.02, "Floor of |cos θ| (dimensionless) in the Euler-rate kinematics (2.17): bounds tan θ and "
                                  "1/cos θ near ±90° pitch.", lo=1e-4, hi=0.5)
     inclination_tau_s: float = param(10.0, "Time constant in s of the running estimate of the field's inclination "
                                            "that (2.16) uses (as accmag's).", lo=0.0, hi=1e6, lo_open=True)

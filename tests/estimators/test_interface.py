@@ -105,11 +105,26 @@ def test_set_param_takes_effect_and_keeps_the_state():
         est.set_param("kp_1_s", -1.0)
 
 
-def test_params_dataclass_fields_carry_units_or_docs():
+# a number's unit in its name (style.md: units in names), or "dimensionless" in its doc
+UNIT_SUFFIXES = ("_s", "_hz", "_rad", "_rad_s", "_rad_s2", "_1_s", "_1_s2", "_m_s2", "_deg", "_g", "_g2", "_ut")
+
+
+def test_params_dataclass_fields_carry_units_and_docs():
+    """Every numeric parameter names its unit (name suffix) or says it is dimensionless; every field has a
+    one-sentence doc. (param() always stores a "doc" key, so checking for the key alone could not fail.)"""
+    checked, missing = 0, []
     for name in estimators.NAMES:
         cls = estimators.estimator_class(name)
         for f in dataclasses.fields(cls.Params):
-            assert "doc" in f.metadata, f"{name}.{f.name}: declare it with base.param(default, doc)"
+            doc = f.metadata.get("doc") or ""
+            if len(doc.split()) < 4:
+                missing.append(f"{name}.{f.name}: no one-sentence doc (declare it with base.param(default, doc))")
+            numeric = isinstance(f.default, (int, float)) and not isinstance(f.default, bool)
+            if numeric and not f.name.endswith(UNIT_SUFFIXES) and "dimensionless" not in doc:
+                missing.append(f"{name}.{f.name}: no unit in the name and not 'dimensionless' in the doc")
+            checked += 1
+    assert checked >= 3 * len(estimators.NAMES)
+    assert not missing, "\n".join(missing)
 
 
 @pytest.mark.parametrize("name", estimators.NAMES)

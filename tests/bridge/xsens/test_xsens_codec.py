@@ -17,6 +17,7 @@ def _recorded_frames() -> list[bytes]:
         if (folder / "output.bin").is_file():
             stream = (folder / "output.bin").read_bytes()
             frames += [codec.encode_frame(f) for f in codec.FrameParser().feed(stream)]
+    assert frames, f"no recorded frames under {FIXTURES}: the tests below would check nothing"
     return frames
 
 

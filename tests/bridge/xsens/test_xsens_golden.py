@@ -70,7 +70,7 @@ def check_recording(folder: Path) -> int:
     return len(frames)
 
 
-@pytest.mark.parametrize("folder", recording_dirs(FIXTURES), ids=lambda p: p.name)
+@pytest.mark.parametrize("folder", recording_dirs(FIXTURES, require=True), ids=lambda p: p.name)
 def test_fixture_recording_decodes_to_golden(folder):
     assert check_recording(folder) == 100
 
@@ -82,7 +82,7 @@ def test_shared_recordings_decode_to_golden(shared_dir):
         assert check_recording(folder) > 0
 
 
-@pytest.mark.parametrize("folder", recording_dirs(FIXTURES), ids=lambda p: p.name)
+@pytest.mark.parametrize("folder", recording_dirs(FIXTURES, require=True), ids=lambda p: p.name)
 def test_reencoding_reproduces_the_recorded_bytes(folder):
     """decode -> encode gives back every frame byte for byte (the emulator's frames are the device's)."""
     stream = (folder / "output.bin").read_bytes()
@@ -93,7 +93,7 @@ def test_reencoding_reproduces_the_recorded_bytes(folder):
 def test_output_configuration_matches_its_golden():
     from bridge.xsens.messages import decode_output_configuration
 
-    for folder in recording_dirs(FIXTURES):
+    for folder in recording_dirs(FIXTURES, require=True):
         entries = decode_output_configuration((folder / "outputconfig.bin").read_bytes())
         golden = [p for frame in read_output_golden(folder / "outputconfig.golden") for p in frame]
         assert len(entries) == len(golden)

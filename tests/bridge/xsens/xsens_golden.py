@@ -49,5 +49,10 @@ def read_messages_golden(path: Path) -> list[bytes]:
     return [bytes.fromhex(line.strip()) for line in path.read_text().splitlines() if line.strip()]
 
 
-def recording_dirs(root: Path) -> list[Path]:
-    return sorted(p for p in root.iterdir() if (p / "output.bin").is_file() and (p / "output.golden").is_file())
+def recording_dirs(root: Path, *, require: bool = False) -> list[Path]:
+    """The recording folders under root; with ``require``, at least one or an error (a parametrized test over
+    an empty list is skipped without a word, and a loop over one passes: neither may happen silently)."""
+    found = sorted(p for p in root.iterdir() if (p / "output.bin").is_file() and (p / "output.golden").is_file())
+    if require and not found:
+        raise FileNotFoundError(f"no recording folders (output.bin + output.golden) under {root}")
+    return found

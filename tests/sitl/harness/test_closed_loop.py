@@ -14,6 +14,7 @@ pytestmark = pytest.mark.slow
 
 def _check_flight(result):
     assert result.passed, result.failures
+    assert result.steps, "the flight had no steps: the checks below would pass on nothing"
     for step in result.steps:  # every 20° step settles within the bound the report prints
         assert step["settle_s"] <= result.settling_bound_s, step
         # and not much slower than on the truth: the chain's delay costs little
