@@ -163,9 +163,9 @@ def _run(args: argparse.Namespace) -> int:
     rate = args.rate or 50.0
     result = runner.run_replay(recording, speed=speed, rate_hz=rate, warmup_s=args.warmup,
                                faults=runner.Faults.from_args(args))
-    print(report.replay_table(recording.name, result, speed=speed, rate_hz=rate))
+    print(report.replay_table(recording.name, result, speed=speed, rate_hz=rate, samples=len(recording)))
     if args.json:
-        report.write_json(args.json, {"input": args.input, **result.to_json()})
+        report.write_json(args.json, {"input": args.input, "samples": len(recording), **result.to_json()})
     if args.report:
         for path in report.replay_plots(args.report, recording.name, result):
             log.info("wrote %s", path)

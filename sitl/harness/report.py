@@ -20,7 +20,9 @@ def _fmt(value, unit: str = "", digits: int = 2) -> str:
     return f"{value:.{digits}f}{unit}"
 
 
-def replay_table(name: str, cmp, *, speed: float, rate_hz: float) -> str:
+def replay_table(name: str, cmp, *, speed: float, rate_hz: float, samples: int | None = None) -> str:
+    """The figures of a replay through the chain; ``samples``: the recording's length, the fixed total the
+    lost samples are told against (the compared window starts at the daemon's first attitude, which varies)."""
     err = cmp.attitude_error_deg
     th = cmp.details.get("thresholds", {})
     chain = cmp.details.get("chain", "emulated MTi → acf-bridge run → MAVLink/UDP → receiver")
@@ -40,8 +42,7 @@ def replay_table(name: str, cmp, *, speed: float, rate_hz: float) -> str:
          f"≤ {th.get('tilt_rmse_deg', 3):g}° / {th.get('tilt_max_deg', 10):g}°"),
         ("heading error RMSE / max", f"{_fmt(err['rmse']['heading'], '°')} / {_fmt(err['max']['heading'], '°')}",
          f"≤ {th.get('heading_rmse_deg', 10):g}° / {th.get('heading_max_deg', 30):g}°"),
-        ("lost samples", f"{cmp.lost_samples} of {cmp.details.get('window_samples', '?')}",
-         f"≤ {th.get('lost_fraction', 0.01):.0%}"),
+        ("lost samples", _lost_text(cmp, samples), f"≤ {th.get('lost_fraction', 0.01):.0%}"),
         ("longest silence", _fmt(cmp.details.get("max_gap_s"), " s", 3), f"≤ {th.get('max_gap_s', 0.5):g} s"),
     ]
     lines.append("")
@@ -50,16 +51,32 @@ def replay_table(name: str, cmp, *, speed: float, rate_hz: float) -> str:
     lines += [
         f"  {'heading offset removed':<30}{_fmt(cmp.details.get('heading_offset_deg'), '°', 1)}",
         f"  {'lost datagrams (MAVLink seq)':<30}{cmp.details.get('lost_datagrams', 0)}",
+        f"  {'start-up samples (not lost)':<30}{cmp.details.get('startup_samples', 0)} (before the daemon's first attitude)",
         f"  {'compared messages':<30}{cmp.details.get('compared_messages', 0)} (after {cmp.details.get('warmup_s', 0):g} s of start-up)",
     ]
-    events = cmp.details.get("events") or []
+    events = [e for e in cmp.details.get("events") or [] if not e.endswith(AFTER_END)]
+    after = [e[: -len(AFTER_END)] for e in cmp.details.get("events") or [] if e.endswith(AFTER_END)]
     if events:
         lines.append("")
         lines.append("  events")
         lines += [f"    {e}" for e in events]
+    if after:
+        lines.append("")
+        lines.append("  after the end of the recording (expected, not faults)")
+        lines += [f"    {e}" for e in after]
     lines.append("")
     lines.append(verdict_line(cmp.passed, cmp.failures))
     return "\n".join(lines)
+
+
+AFTER_END = "  (after the end of the recording: expected)"  # sitl.harness.runner's mark
+
+
+def _lost_text(cmp, samples: int | None) -> str:
+    window = cmp.details.get("window_samples")
+    if samples is None:
+        return f"{cmp.lost_samples} of {window if window is not None else '?'}"
+    return f"{cmp.lost_samples} of {samples}"
 
 
 def verdict_line(passed: bool, failures: list[str]) -> str:
@@ -83,8 +100,29 @@ def _pyplot():
     return plt
 
 
-def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:
-    """attitude.png (roll, pitch, yaw of the daemon against the reference) and error.png; returns the paths."""
+def plot_angles_deg(t_s: np.ndarray, angle_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One angle in (−180°, 180°] ready to plot: a NaN inserted where consecutive points wrap across ±180°,
+    so that the line breaks there instead of drawing a vertical stroke through the whole axis."""
+    t = np.asarray(t_s, dtype=np.float64)
+    a = np.asarray(angle_deg, dtype=np.float64)
+    wraps = np.flatnonzero(np.abs(np.diff(a)) > 180.0) + 1
+    return np.insert(t, wraps, np.nan), np.insert(a, wraps, np.nan)
+
+
+def initialised_from(q_wxyz: np.ndarray) -> int:
+    """Index of the first attitude that is not the identity the daemon sends before its estimator has
+    aligned (a 0° yaw that is no estimate)."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    identity = np.all(np.abs(q - np.array([1.0, 0.0, 0.0, 0.0])) < 1e-12, axis=1)
+    not_identity = np.flatnonzero(~identity)
+    return int(not_identity[0]) if not_identity.size else len(q)
+
+
+def replay_plots(directory: str | Path, name: str, cmp, *, time_label: str = "recording time (s)") -> list[Path]:
+    """attitude.png (roll, pitch, yaw of the daemon against the reference) and error.png; returns the paths.
+
+    Angles are drawn in (−180°, 180°] with the line broken where they wrap; the daemon's attitudes before
+    its estimator aligned (the identity) are left out and said in the legend."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     s = cmp.series
@@ -92,33 +130,41 @@ def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:
         return []
     plt = _pyplot()
     t = s["msg_t_s"]
+    first = initialised_from(s["q_est"])
     est = np.degrees(rot.quat_to_euler(s["q_est"]))
     ref = np.degrees(rot.quat_to_euler(np.where(np.isfinite(s["ref_body"]), s["ref_body"], [1.0, 0, 0, 0])))
     ref[~np.all(np.isfinite(s["ref_body"]), axis=1)] = np.nan
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7))
+    order = np.argsort(np.where(np.isfinite(t), t, np.inf), kind="stable")  # by time; unmapped (NaN) last
+    est_order = order[order >= first]
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(10, 7.5), layout="constrained")
+    skipped = f", {first} before alignment left out" if first else ""
     for i, label in enumerate(("roll", "pitch", "yaw")):
-        axes[i].plot(t, ref[:, i], lw=1.0, label="reference", color="k")
-        axes[i].plot(t, est[:, i], lw=0.8, label="daemon (MAVLink)", color="tab:red")
+        axes[i].plot(*plot_angles_deg(t[order], ref[order, i]), lw=1.0, label="reference", color="k")
+        axes[i].plot(*plot_angles_deg(t[est_order], est[est_order, i]), lw=0.8, label=f"daemon (MAVLink){skipped}",
+                     color="tab:red")
         axes[i].set_ylabel(f"{label} (°)")
         axes[i].grid(alpha=0.3)
-    axes[0].legend(loc="upper right")
-    axes[0].set_title(f"{name}: ATTITUDE_QUATERNION received against the reference (body, NED)")
-    axes[-1].set_xlabel("recording time (s)")
+    for ax in (axes[0], axes[2]):  # roll and yaw span the circle: a fixed axis shows the wrap as a wrap
+        lo, hi = ax.get_ylim()
+        if hi - lo > 180:
+            ax.set_ylim(-185, 185)
+            ax.set_yticks([-180, -90, 0, 90, 180])
+    axes[0].legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"{name}\nATTITUDE_QUATERNION received against the reference (body frame, NED)", fontsize=11)
+    axes[-1].set_xlabel(time_label)
     paths = [out / "attitude.png"]
-    fig.tight_layout()
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
     if "incl_err_deg" in s:
         use = s["use"]
-        fig, ax = plt.subplots(figsize=(10, 4))
+        fig, ax = plt.subplots(figsize=(10, 4), layout="constrained")
         ax.plot(t[use], s["incl_err_deg"], lw=0.8, label="roll/pitch (inclination)")
         ax.plot(t[use], s["head_err_deg"], lw=0.8, label=f"heading (offset {s['heading_offset_deg']:.1f}° removed)")
-        ax.set_xlabel("recording time (s)")
+        ax.set_xlabel(time_label)
         ax.set_ylabel("error (°)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right")
-        ax.set_title(f"{name}: attitude error")
-        fig.tight_layout()
+        fig.suptitle(f"{name}\nattitude error of the daemon's ATTITUDE_QUATERNION", fontsize=11)
         paths.append(out / "error.png")
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
@@ -205,5 +251,6 @@ def closed_loop_plots(directory: str | Path, result) -> list[Path]:
     plt.close(fig)
     paths = [path]
     if result.comparison is not None and "ref_body" in result.comparison.series:
-        paths += replay_plots(out, "closed loop (estimate vs truth)", result.comparison)
+        paths += replay_plots(out, "closed loop (estimate vs truth)", result.comparison,
+                              time_label="simulated time (s)")
     return paths

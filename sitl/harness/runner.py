@@ -215,7 +215,10 @@ class Chain:
             rows.append((self.daemon_stopped_at, "harness: daemon killed (fault injection)"))
         rows.sort(key=lambda r: r[0])
         quiet = ("emulator: power_up", "emulator: measurement", "emulator: config", "emulator: finished")
-        out = [f"{t - t0:+7.2f} s  {text}" for t, text in rows if not text.startswith(quiet)]
+        # what the daemon says after the recording ran out (its stall report) is the end, not a fault
+        ended = min((ev["t_s"] for ev in self.emulator.events() if ev["kind"] == "finished"), default=math.inf)
+        out = [f"{t - t0:+7.2f} s  {text}" + ("  (after the end of the recording: expected)" if t > ended else "")
+               for t, text in rows if not text.startswith(quiet)]
         out += [f"emulator: {n} frames {kind}" for kind, n in counts.items()]
         return out
 
