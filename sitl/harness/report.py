@@ -69,7 +69,7 @@ def replay_table(name: str, cmp, *, speed: float, rate_hz: float, samples: int |
     return "\n".join(lines)
 
 
-AFTER_END = "  (after the end of the recording: expected)"  # sitl.harness.runner's mark
+AFTER_END = "  (after the end of the stream: expected)"  # sitl.harness.runner's mark
 
 
 def _lost_text(cmp, samples: int | None) -> str:
@@ -217,8 +217,12 @@ def closed_loop_table(result, config) -> str:
             f"{_fmt(s.get('latency_ms', {}).get('p99'), ' ms')}",
             f"  {'lost samples':<34}{s.get('lost_samples')}",
         ]
-    if result.events:
-        lines += ["", "  events"] + [f"    {e}" for e in result.events]
+    events = [e for e in result.events if not e.endswith(AFTER_END)]
+    after = [e[: -len(AFTER_END)] for e in result.events if e.endswith(AFTER_END)]
+    if events:
+        lines += ["", "  events"] + [f"    {e}" for e in events]
+    if after:
+        lines += ["", "  after the end of the flight (expected, not faults)"] + [f"    {e}" for e in after]
     lines += ["", verdict_line(result.passed, result.failures)]
     return "\n".join(lines)
 

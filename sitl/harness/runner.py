@@ -216,8 +216,10 @@ class Chain:
         rows.sort(key=lambda r: r[0])
         quiet = ("emulator: power_up", "emulator: measurement", "emulator: config", "emulator: finished")
         # what the daemon says after the recording ran out (its stall report) is the end, not a fault
-        ended = min((ev["t_s"] for ev in self.emulator.events() if ev["kind"] == "finished"), default=math.inf)
-        out = [f"{t - t0:+7.2f} s  {text}" + ("  (after the end of the recording: expected)" if t > ended else "")
+        written = self.emulator.write_log().t_write_s  # the last frame written: the stream's end (replay or flight)
+        ended = min([ev["t_s"] for ev in self.emulator.events() if ev["kind"] == "finished"]
+                    + ([float(written[-1])] if len(written) else []), default=math.inf)
+        out = [f"{t - t0:+7.2f} s  {text}" + ("  (after the end of the stream: expected)" if t > ended else "")
                for t, text in rows if not text.startswith(quiet)]
         out += [f"emulator: {n} frames {kind}" for kind, n in counts.items()]
         return out
