@@ -155,6 +155,17 @@ def _defect(name: str, suffix: str) -> Callable[[Path], str]:
     return lambda tmp: str(DEFECTS[name](tmp, good))
 
 
+def _bad_cell_csv(tmp: Path) -> str:
+    """The CSV fixture with one cell of its file line 21 made a word."""
+    lines = RECORDINGS[".csv"].read_text().splitlines()
+    cells = lines[20].split(",")
+    cells[3] = "abc"
+    lines[20] = ",".join(cells)
+    path = tmp / "bad_cell.csv"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
 def _file_in_place_of_folder(tmp: Path) -> str:
     path = tmp / "a_file"
     path.write_text("x")
@@ -193,6 +204,8 @@ ROWS: list[Row] = [
     *_file_rows("emulate", "INPUT", ("emulate", "{in}", "--link", LINK), defects=SOME_DEFECTS),
     *_file_rows("sitl", "INPUT", ("sitl", "{in}"), defects=SOME_DEFECTS),
     *_file_rows("identify", "INPUT", ("identify", "{in}", "--out", "{tmp}/m.toml"), defects=SOME_DEFECTS),
+    Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _bad_cell_csv, "line 21, column",
+        label=".csv:bad cell"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("scenario:nope"), "nope",
         label="unknown scenario"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("recording.txt"), "recording.txt",

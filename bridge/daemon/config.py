@@ -166,7 +166,8 @@ def _apply_flags(cfg: Config, args) -> None:
     for item in get("param") or []:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param k_p=0.5")
+            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param kp_1_s=0.5 "
+                              "('acf-bridge replay --list-params' lists them)")
         cfg.estimator_params[name.strip()] = _parse_scalar(value.strip())
     if get("mavlink"):
         cfg.outputs = list(args.mavlink)

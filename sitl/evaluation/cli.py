@@ -8,7 +8,6 @@ Work runs on the local cores (``--jobs``), or on a Dask distributed cluster with
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
 from pathlib import Path
@@ -57,21 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _common(thesis, "acf")
 
 
-def _finite_json(value: Any) -> Any:
-    """JSON has no NaN: write it as null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite_json(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite_json(v) for v in value]
-    return value
-
-
 def write_json(doc: dict[str, Any], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_finite_json(doc), indent=2) + "\n")
-    log.info("wrote %s", path)
+    from sitl.jsonfile import write_json as write
+
+    log.info("wrote %s", write(path, doc))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,6 @@ matplotlib is imported only when plots are asked for, with the non-interactive A
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -86,9 +85,9 @@ def verdict_line(passed: bool, failures: list[str]) -> str:
 
 
 def write_json(path: str | Path, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    from sitl.jsonfile import write_json as write
+
+    write(path, payload)
 
 
 def _pyplot():
