@@ -5,9 +5,10 @@ An estimator is three things (docs/architecture.md, style.md):
 - ``Params``: a dataclass whose every field has a unit in its name, a default and one sentence, declared
   with ``param(default, doc, lo=..., hi=...)`` so that ``param_items()`` / ``set_param()`` can list,
   validate and change it by name (the daemon's MAVLink parameters, ``replay --param``);
-- a state: one float64 array. Its first ``S_HEADER`` entries are a common header (``estimators._kernels``:
+- a state: one float64 array. Its first ``S_HEADER`` entries are a common header (``estimators._layout.HEADER``:
   ``S_Q`` attitude quaternion, ``S_INIT`` aligned flag, ``S_BIAS`` gyro bias, ``S_RATES`` held output rates),
-  the estimator's own state follows;
+  the estimator's own state follows, declared once as a ``Layout`` of named slots (``STATE``) that generates
+  its offsets and the plain values ``diagnostics()`` reports;
 - one compiled step kernel ``step(state, coeffs, gyr, acc, mag, dt, out)`` (``coeffs``: a float64 array
   derived from the parameters by ``_coefficients``; ``out``: ``O_SIZE`` floats, quaternion, Euler angles,
   rates) and a batch kernel that loops over the samples calling that same step. Numba cannot cache a
@@ -38,6 +39,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from . import _kernels as K
+from ._layout import HEADER, Layout
 
 log = logging.getLogger(__name__)
 
@@ -175,12 +177,15 @@ def validate_params(p: Any) -> Any:
 class Estimator:
     """Base of every estimator: parameters, state, the streaming ``update`` and the ``batch`` call.
 
-    Subclasses set ``name``, ``Params``, ``STATE_SIZE``, ``step_kernel``, ``batch_kernel`` and implement
-    ``_coefficients(params) -> float64 array``; they may extend ``_initial_state`` and ``_diagnostics``.
+    Subclasses set ``name``, ``Params``, ``STATE`` (the ``Layout`` of their state after the header; or a bare
+    ``STATE_SIZE``), ``step_kernel``, ``batch_kernel`` and implement ``_coefficients(params) -> float64 array``;
+    they may extend ``_initial_state`` and ``_diagnostics`` (for values computed from the state rather than
+    read off a slot).
     """
 
     name: ClassVar[str] = ""
     Params: ClassVar[type]
+    STATE: ClassVar[Layout | None] = None
     STATE_SIZE: ClassVar[int] = K.S_HEADER
     step_kernel: ClassVar[Any]
     batch_kernel: ClassVar[Any]
@@ -203,6 +208,11 @@ class Estimator:
         self._gyr = np.zeros(3)
         self._acc = np.zeros(3)
         self._mag = np.zeros(3)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "STATE" in cls.__dict__ and cls.STATE is not None:
+            cls.STATE_SIZE = cls.STATE.end  # the layout is the one declaration of the state's size
 
     # --- subclass hooks ---
     def _coefficients(self, params: Any) -> np.ndarray:
@@ -306,10 +316,9 @@ class Estimator:
         """Plain numbers about the estimator's inner state (``initialised``, ``gyro_bias_rad_s`` and the
         estimator's own)."""
         s = self._state
-        d = {
-            "initialised": bool(s[K.S_INIT] != 0.0),
-            "gyro_bias_rad_s": tuple(float(x) for x in s[K.S_BIAS:K.S_BIAS + 3]),
-        }
+        d = HEADER.diagnostics(s)  # initialised, gyro_bias_rad_s
+        if self.STATE is not None:
+            d.update(self.STATE.diagnostics(s))
         d.update(self._diagnostics(s))
         return d
 

@@ -43,7 +43,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ._kernels import inline_kernel, kernel
+from ._jit import inline_kernel, kernel
+from ._vecquat import wrap_pi
 from .design import TF, realise
 
 DT_REL_TOL = 1e-3  # relative change of dt that triggers a rediscretisation
@@ -363,12 +364,6 @@ def bank_step(state, so, coeffs, co):
             i = hi
         state[so + 1 + k + f] = out
         state[pu + f] = u
-
-
-@kernel
-def wrap_pi(a: float) -> float:
-    """An angle in [−π, π)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @kernel

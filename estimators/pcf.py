@@ -34,17 +34,36 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from ._kernels import inline_kernel, kernel
+from ._kernels import Layout, Slot, inline_kernel, kernel
 from .base import Estimator, param
 
 __all__ = ["PCF", "pcf_core"]
 
-# Estimator-specific state after the common header.
-P_HEAD = K.S_HEADER        # 1.0 once the heading has been aligned from the magnetometer
-P_CORR = K.S_HEADER + 1    # |ω_mes| of the last sample, rad (a diagnostic)
-P_ACC = K.S_HEADER + 2     # 1.0 if the last sample's accelerometer corrected the estimate
-P_MAG = K.S_HEADER + 3     # 1.0 if the last sample's magnetometer corrected the estimate
-PCF_STATE_SIZE = K.S_HEADER + 4
+# The PCF's own state after the common header, and its coefficients (derived from Params).
+PCF_STATE = Layout("pcf state", [
+    Slot("heading_aligned", 1, "1.0 once the heading has been aligned from the magnetometer", diag="bool"),
+    Slot("correction_rad", 1, "|ω_mes| of the last sample, rad", diag="float"),
+    Slot("acc_used", 1, "1.0 if the last sample's accelerometer corrected the estimate", diag="bool"),
+    Slot("mag_used", 1, "1.0 if the last sample's magnetometer corrected the estimate", diag="bool"),
+], start=K.S_HEADER)
+P_HEAD = PCF_STATE.heading_aligned
+P_CORR = PCF_STATE.correction_rad
+P_ACC = PCF_STATE.acc_used
+P_MAG = PCF_STATE.mag_used
+PCF_STATE_SIZE = PCF_STATE.end
+
+PCF_COEFFS = Layout("pcf coefficients", [
+    Slot("kp_1_s", 1, "k_P of (5.1), 1/s"),
+    Slot("ki_1_s2", 1, "k_I of the bias integrator, 1/s²"),
+    Slot("gyro_bias_max_rad_s", 1, "bound on each bias axis, rad/s"),
+    Slot("bias_windup_rad", 1, "the integrator runs while |ω_mes| is below this, rad"),
+    Slot("declination_rad", 1, "magnetic declination, rad"),
+], kind="coefficients")
+C_KP = PCF_COEFFS.kp_1_s
+C_KI = PCF_COEFFS.ki_1_s2
+C_BMAX = PCF_COEFFS.gyro_bias_max_rad_s
+C_WINDUP = PCF_COEFFS.bias_windup_rad
+C_DECL = PCF_COEFFS.declination_rad
 
 
 @inline_kernel
@@ -119,7 +138,8 @@ def pcf_core(state, kp, ki, bias_max, windup_rad, declination_rad, acc_weight, g
 
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
-    pcf_core(state, coeffs[0], coeffs[1], coeffs[2], coeffs[3], coeffs[4], 1.0, gyr, acc, mag, dt)
+    pcf_core(state, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], 1.0,
+             gyr, acc, mag, dt)
     K.write_output(state, out)
 
 
@@ -133,7 +153,7 @@ class PCF(Estimator):
     """Mahony's passive complementary filter (5.1) with gyro-bias integrator."""
 
     name = "pcf"
-    STATE_SIZE = PCF_STATE_SIZE
+    STATE = PCF_STATE
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -152,11 +172,8 @@ class PCF(Estimator):
                                             "magnetic heading (2.5).", lo=-math.pi, hi=math.pi)
 
     def _coefficients(self, p) -> np.ndarray:
-        return np.array([p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad])
+        return PCF_COEFFS.pack(kp_1_s=p.kp_1_s, ki_1_s2=p.ki_1_s2, gyro_bias_max_rad_s=p.gyro_bias_max_rad_s,
+                               bias_windup_rad=p.bias_windup_rad, declination_rad=p.declination_rad)
 
     def _on_set_attitude(self, state: np.ndarray) -> None:
         state[P_HEAD] = 1.0  # a forced attitude includes its heading
-
-    def _diagnostics(self, state: np.ndarray) -> dict:
-        return {"correction_rad": float(state[P_CORR]), "acc_used": bool(state[P_ACC]),
-                "mag_used": bool(state[P_MAG]), "heading_aligned": bool(state[P_HEAD])}

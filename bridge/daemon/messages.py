@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+from estimators.angles import wrap_pi as _wrap_pi  # the code base's one angle wrap
+
 MAV_TYPE_GENERIC = 0
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_GENERIC = 0
@@ -31,9 +33,6 @@ MAV_SEVERITY_INFO = 6
 STATUSTEXT_LEN = 50
 _REPR_OFFSET_UNUSED = [0.0, 0.0, 0.0, 0.0]
 
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def attitude(dialect, time_boot_ms: int, att):
