@@ -294,6 +294,14 @@ class Estimator:
             self._batch(self._state, self._coeffs, gyr, acc, mag, dt, out)
         return AttitudeSeries(out[:, 0:4], out[:, 4:7], out[:, 7:10])
 
+    def load_kernels(self) -> None:
+        """Load (or compile) the batch kernel now, on a scratch copy of the state: the estimator is unchanged.
+
+        numba loads a cached kernel at its first call (about half a second of CPU for the ACF); a caller can
+        overlap that with other work, as ``acf-bridge replay`` does with reading the recording."""
+        z = np.zeros((1, 3))
+        self._batch(self._state.copy(), self._coeffs, z, z, z, np.full(1, 0.01), np.empty((1, K.O_SIZE)))
+
     def reset(self) -> None:
         """Back to the state before the first sample (parameters kept); the next valid sample re-aligns."""
         self._state = self._initial_state()

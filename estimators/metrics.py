@@ -11,36 +11,33 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rotations import quat_conj, quat_mul
-
 __all__ = ["broad_errors_rad", "broad_rmse_deg"]
-
-
-def _unit(q, what: str) -> np.ndarray:
-    q = np.asarray(q, dtype=np.float64)
-    if q.shape[-1:] != (4,):
-        raise ValueError(f"{what}: expected quaternions of shape (..., 4), got {q.shape}")
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def broad_errors_rad(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Total, heading and inclination error in rad per sample (NaN where the reference is NaN)."""
-    q = _unit(q_est, "q_est")
-    r = _unit(q_ref, "q_ref")
-    e = quat_mul(q, quat_conj(r))
-    ew = np.abs(e[..., 0])
-    ez = np.abs(e[..., 3])
-    total = 2.0 * np.arccos(np.clip(ew, 0.0, 1.0))
+    q = np.asarray(q_est, dtype=np.float64)
+    r = np.asarray(q_ref, dtype=np.float64)
+    for a, what in ((q, "q_est"), (r, "q_ref")):
+        if a.shape[-1:] != (4,):
+            raise ValueError(f"{what}: expected quaternions of shape (..., 4), got {a.shape}")
+    # Only e_w and e_z of e = q ⊗ r⁻¹ enter (the quaternions normalised on the way): the dot product and
+    # e_z = q_z r_w − q_w r_z + q_y r_x − q_x r_y, both divided by |q| |r|.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = 1.0 / np.sqrt(np.einsum("...i,...i->...", q, q) * np.einsum("...i,...i->...", r, r))
+        ew = np.abs(np.einsum("...i,...i->...", q, r) * k)
+        ez = np.abs((q[..., 3] * r[..., 0] - q[..., 0] * r[..., 3] + q[..., 2] * r[..., 1] - q[..., 1] * r[..., 2]) * k)
+    total = 2.0 * np.arccos(np.minimum(ew, 1.0))
     heading = 2.0 * np.arctan2(ez, ew)  # 2·atan(|e_z/e_w|), defined at e_w = 0 too
-    inclination = 2.0 * np.arccos(np.clip(np.sqrt(ew * ew + ez * ez), 0.0, 1.0))
+    inclination = 2.0 * np.arccos(np.minimum(np.sqrt(ew * ew + ez * ez), 1.0))
     return total, heading, inclination
 
 
-def broad_rmse_deg(q_est, q_ref, mask=None) -> dict:
+def broad_rmse_deg(q_est, q_ref, mask=None, errors_rad=None) -> dict:
     """RMSE in degrees of the three BROAD errors over the samples in ``mask`` (default all) whose reference
-    is known; also ``n_samples``, the count used (all values NaN when it is 0)."""
-    total, heading, incl = broad_errors_rad(q_est, q_ref)
+    is known; also ``n_samples``, the count used (all values NaN when it is 0). ``errors_rad``: the errors
+    ``broad_errors_rad(q_est, q_ref)`` already computed (not computed twice)."""
+    total, heading, incl = broad_errors_rad(q_est, q_ref) if errors_rad is None else errors_rad
     valid = np.all(np.isfinite(np.asarray(q_ref, dtype=np.float64)), axis=-1)
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)

@@ -262,12 +262,26 @@ def ned_to_enu(v_ned) -> np.ndarray:
 
 def sensor_to_body(v_sensor, q_body_from_sensor) -> np.ndarray:
     """Sensor-frame vectors (…, 3) expressed in the body frame: ``v_body = q_bs ⊗ v_sensor ⊗ q_bs*``."""
-    return quat_rotate(q_body_from_sensor, v_sensor)
+    q, v = _f64(q_body_from_sensor), _f64(v_sensor)
+    if q.shape == (4,) and v.ndim == 2 and v.shape[0] > _MANY:
+        # One mounting for a whole recording: the same rotation as one 3×3 matrix product (einsum, not BLAS's
+        # matmul, whose threads spin on a busy machine: a third of the elementwise formula's time either way).
+        return np.einsum("ij,kj->ik", v, quat_to_matrix(q))
+    return quat_rotate(q, v)
 
 
 def body_to_sensor_quat(q_ned_from_body, q_body_from_sensor) -> np.ndarray:
     """The sensor frame's orientation from the body frame's: ``q_ned_from_sensor = q_ned_from_body ⊗ q_bs``."""
-    return quat_mul(q_ned_from_body, q_body_from_sensor)
+    q, p = _f64(q_ned_from_body), _f64(q_body_from_sensor)
+    if p.shape == (4,) and q.ndim == 2 and q.shape[0] > _MANY:
+        # ``q ⊗ p`` for one p is linear in q: ``q @ M(p)``, M the right-multiplication matrix of p.
+        w, x, y, z = p
+        m = np.array([[w, x, y, z], [-x, w, -z, y], [-y, z, w, -x], [-z, -y, x, w]])
+        return np.einsum("ij,jk->ik", q, m)
+    return quat_mul(q, p)
+
+
+_MANY = 64  # rows from which one matrix product beats the elementwise formulas
 
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"

@@ -20,14 +20,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from sitl.loaders import Recording, RecordingError, load
+from sitl.run_estimator import make_estimator, run_estimator
 
 log = logging.getLogger(__name__)
 
@@ -56,45 +59,26 @@ def parse_params(items: list[str] | None) -> dict[str, str]:
     return out
 
 
-def make_estimator(name: str, params: dict):
-    """``estimators.make`` with errors that list the valid estimator names and parameters."""
-    import estimators
-
-    names = list(getattr(estimators, "NAMES", ()))
-    if names and name not in names:
-        raise ValueError(f"unknown estimator {name!r}; valid: {', '.join(names)}")
-    try:
-        return estimators.make(name, **params)
-    except (ValueError, TypeError, KeyError) as exc:
-        raise ValueError(f"estimator {name}: {exc}") from exc
-
-
 def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
-           mounting: np.ndarray | None = None) -> ReplayResult:
-    """Run one estimator over a recording (batch) and compare with its reference when it has one."""
-    from estimators.metrics import broad_errors_rad, broad_rmse_deg
-    from estimators.rotations import body_to_sensor_quat, sensor_to_body
+           mounting: np.ndarray | None = None, built=None) -> ReplayResult:
+    """Run one estimator over a recording (batch, ``run_estimator``) and score it against its reference.
 
-    est = make_estimator(estimator, dict(params or {}))
-    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
-    # the one frame change of the replay: sensor → body
-    gyr = sensor_to_body(recording.gyr_rad_s, q_bs)
-    acc = sensor_to_body(recording.acc_m_s2, q_bs)
-    mag = sensor_to_body(recording.mag, q_bs)
-    start = time.perf_counter()
-    series = est.batch(gyr, acc, mag, recording.dt_s())
-    seconds = time.perf_counter() - start
-    q_sensor = body_to_sensor_quat(series.quat_wxyz, q_bs)
+    ``built``: the estimator ``estimator`` already made with ``params`` (not made twice)."""
+    from estimators.metrics import broad_errors_rad, broad_rmse_deg
+
+    run = run_estimator(recording, estimator, params, mounting, estimator=built)
     result = ReplayResult(
-        t_s=recording.t_s, quat_wxyz=q_sensor, euler_rpy_rad=np.asarray(series.euler_rpy_rad),
-        rates_rad_s=np.asarray(series.rates_rad_s), q_body_from_sensor=q_bs, seconds=seconds,
+        t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
+        rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,
+        seconds=run.seconds,
         info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
               "samples": len(recording)},
     )
     if recording.ref_quat_wxyz is not None:
-        result.errors_rad = broad_errors_rad(q_sensor, recording.ref_quat_wxyz)
-        result.rmse_deg = broad_rmse_deg(q_sensor, recording.ref_quat_wxyz, mask=recording.movement)
-    log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), seconds)
+        result.errors_rad = broad_errors_rad(run.quat_wxyz, recording.ref_quat_wxyz)
+        result.rmse_deg = broad_rmse_deg(run.quat_wxyz, recording.ref_quat_wxyz, mask=recording.movement,
+                                         errors_rad=result.errors_rad)
+    log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), run.seconds)
     return result
 
 
@@ -109,7 +93,9 @@ def write_npz(result: ReplayResult, path: Path) -> None:
         arrays.update(error_total_deg=np.degrees(total), error_heading_deg=np.degrees(heading),
                       error_inclination_deg=np.degrees(incl))
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **arrays)
+    # Uncompressed: deflating ~100 MB of float64 noise per million samples took longer than everything else
+    # together (3.8 s of 6.8 s) and saved little; np.load reads both alike.
+    np.savez(path, **arrays)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -133,7 +119,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--list-params", action="store_true", help="list the estimator's parameters and exit")
 
 
+def seconds_since_process_start() -> float | None:
+    """Wall time since this process started (Linux /proc; None elsewhere): what a user waits for."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        start_s = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # starttime, field 22 of proc(5)
+        return float(Path("/proc/uptime").read_text().split()[0]) - start_s
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
+    t_run = time.perf_counter()
     if args.list_scenarios:
         from sitl.scenarios import list_scenarios
 
@@ -143,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         params = parse_params(args.param)
         if args.list_params:
-            est = make_estimator(args.estimator, params)
+            est = make_estimator(args.estimator, params, peers=False)
             for p in est.param_items():
                 rng = "" if p.lo is None and p.hi is None else f" [{p.lo}, {p.hi}]"
                 print(f"{p.name:<28} {p.value!r:<12} {p.doc}{rng}")
@@ -152,23 +149,34 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
         if args.output is None:
             raise ValueError("give --output OUT.npz: where to write the attitude")
-        make_estimator(args.estimator, params)  # a wrong name or parameter fails before any loading
-        mounting = None
-        if args.mounting:
-            from estimators.rotations import parse_mounting
+        est = make_estimator(args.estimator, params, peers=False)  # a bad name or parameter: before loading
+        # The recording is read in a thread while this one loads the estimator's kernel (numba's start-up, half
+        # a second of CPU): file reads release the GIL, and so do numba's LLVM calls for the most part.
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            loading = pool.submit(load, args.input)
+            if hasattr(est, "load_kernels"):
+                est.load_kernels()
+            mounting = None
+            if args.mounting:
+                from estimators.rotations import parse_mounting
 
-            mounting = parse_mounting(args.mounting)
-        recording = load(args.input)
+                mounting = parse_mounting(args.mounting)
+            recording = loading.result()
         if args.start_s > 0 or np.isfinite(args.stop_s):
             recording = recording.slice(args.start_s, args.stop_s)
-        result = replay(recording, args.estimator, params, mounting)
+        result = replay(recording, args.estimator, params, mounting, built=est)
         write_npz(result, args.output)
     except (RecordingError, ValueError, OSError) as exc:
         print(f"acf-bridge replay: {exc}", file=sys.stderr)
         return 2
-    rate = len(recording) / result.seconds if result.seconds > 0 else float("inf")
-    print(f"{recording.name}: {len(recording)} samples, {recording.duration_s:.1f} s, estimator {args.estimator} "
-          f"({rate:,.0f} samples/s) -> {args.output}")
+    # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,
+    # scoring, write), not the kernel's alone (given beside it).
+    since_start = seconds_since_process_start()
+    wall_s = since_start if since_start is not None else time.perf_counter() - t_run
+    n = len(recording)
+    print(f"{recording.name}: {n} samples, {recording.duration_s:.1f} s, estimator {args.estimator}: "
+          f"{wall_s:.2f} s wall from start to written ({n / wall_s:,.0f} samples/s; the estimator alone "
+          f"{result.seconds:.2f} s) -> {args.output}")
     if result.rmse_deg is not None:
         r = result.rmse_deg
         where = "movement" if recording.movement is not None else "all samples"

@@ -24,6 +24,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from sitl.evaluation.runner import run_tasks
+from sitl.run_estimator import make_estimator, run_estimator
 
 log = logging.getLogger(__name__)
 
@@ -32,23 +33,6 @@ TRIAL_SUFFIXES = (".npz", ".hdf5", ".h5", ".mat")
 
 
 # ---------------------------------------------------------------------------------------------- estimators
-
-def make_estimator(name: str, params: dict[str, Any] | None = None):
-    """A project estimator (``estimators.make``) or a peer (``sitl.evaluation.peers``) by name."""
-    from sitl.evaluation import peers
-
-    params = dict(params or {})
-    if name in peers.PEER_NAMES:
-        return peers.make_peer(name, **params)
-    import estimators
-
-    if name not in estimators.NAMES:
-        raise ValueError(
-            f"unknown estimator {name!r}; ours: {', '.join(estimators.NAMES)}; "
-            f"peers (pip install 'acf-bridge[bench]'): {', '.join(peers.PEER_NAMES)}"
-        )
-    return estimators.make(name, **params)
-
 
 def plain(value: Any) -> Any:
     """A parameter value as JSON: numbers, booleans, strings and lists of them."""
@@ -93,16 +77,10 @@ def _load(path: str):
 
 
 def run_on_recording(recording, estimator: str, params: dict[str, Any] | None = None):
-    """Run an estimator over a recording in its body frame; returns the NED-from-sensor quaternions (N, 4),
-    comparable with the recording's reference, and the estimator's AttitudeSeries."""
-    from estimators import rotations
-
-    q_bs = recording.q_body_from_sensor
-    gyr = rotations.sensor_to_body(recording.gyr_rad_s, q_bs)
-    acc = rotations.sensor_to_body(recording.acc_m_s2, q_bs)
-    mag = rotations.sensor_to_body(recording.mag, q_bs)
-    series = make_estimator(estimator, params).batch(gyr, acc, mag, recording.dt_s())
-    return rotations.body_to_sensor_quat(series.quat_wxyz, q_bs), series
+    """``run_estimator`` as ``(q_ned_from_sensor, series)``: the spelling other modules used before there was one
+    ``sitl.run_estimator`` (kept so that their callers keep working; new code calls ``run_estimator``)."""
+    run = run_estimator(recording, estimator, params)
+    return run.quat_wxyz, run.series
 
 
 @dataclass(frozen=True)
@@ -125,7 +103,7 @@ def run_trial(task: TrialTask) -> dict[str, Any]:
     if recording.ref_quat_wxyz is None:
         raise ValueError(f"{task.path}: no reference orientation; the benchmark needs one")
     try:
-        q_sensor, _ = run_on_recording(recording, task.estimator, dict(task.params))
+        q_sensor = run_estimator(recording, task.estimator, dict(task.params)).quat_wxyz
     except (ArithmeticError, ValueError, RuntimeError) as exc:
         log.error("%s on %s with %s failed: %s", task.estimator, trial_name(Path(task.path)), dict(task.params), exc)
         return {**{key: math.nan for key in METRICS}, "error": f"{type(exc).__name__}: {exc}"}

@@ -117,14 +117,14 @@ def test_unknown_estimator_lists_the_names():
 
 
 def test_a_failing_estimator_is_reported_not_fatal(excerpt_dir, monkeypatch):
-    real = broad.run_on_recording
+    real = broad.run_estimator
 
     def flaky(recording, estimator, params=None):
         if estimator == "pcf":
             raise FloatingPointError("diverged")
         return real(recording, estimator, params)
 
-    monkeypatch.setattr(broad, "run_on_recording", flaky)
+    monkeypatch.setattr(broad, "run_estimator", flaky)
     doc = broad.evaluate(excerpt_dir, ["acf", "pcf"], jobs=1)
     (trial,) = doc["trials"]
     assert math.isfinite(doc["trials"][trial]["acf"]["total_rmse_deg"])

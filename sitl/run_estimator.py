@@ -1,0 +1,75 @@
+"""One way to run an estimator over a recording: ``run_estimator(recording, name, params)``.
+
+``acf-bridge replay`` (sitl/replay.py), the BROAD benchmark (sitl/evaluation/broad.py) and the thesis experiments
+all run an estimator the same way, here: the recording's sensor-frame samples are rotated into the FRD body
+frame once, by the mounting (default: the one the recording's loader declares), the estimator's batch kernel runs
+over them, and the NED-from-body attitude is turned back into the NED-from-sensor orientation that a recording's
+reference describes, ``q_ned_from_body ⊗ q_body_from_sensor``.
+
+``make_estimator(name, params)`` builds a project estimator (``estimators.make``) or a benchmark peer
+(``sitl.evaluation.peers``: vqf, imufusion, …) by name, with errors that list the valid names.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+__all__ = ["EstimatorRun", "make_estimator", "run_estimator"]
+
+
+@dataclass(frozen=True)
+class EstimatorRun:
+    """The result of one estimator over one recording."""
+
+    quat_wxyz: np.ndarray           # (N, 4) the sensor frame's orientation, NED from sensor
+    series: Any                     # the estimator's AttitudeSeries: NED from FRD body
+    q_body_from_sensor: np.ndarray  # (4,) the mounting used
+    seconds: float                  # wall time of the estimator's batch alone
+
+
+def make_estimator(name: str, params: dict[str, Any] | None = None, *, peers: bool = True):
+    """A project estimator or (``peers``) a benchmark peer by name, its parameters overridden by ``params``
+    (validated)."""
+    import estimators
+
+    params = dict(params or {})
+    if peers:
+        from sitl.evaluation import peers as peer_mod
+
+        if name in peer_mod.PEER_NAMES:
+            return peer_mod.make_peer(name, **params)
+    if name not in estimators.NAMES:
+        also = ""
+        if peers:
+            also = f"; peers (pip install 'acf-bridge[bench]'): {', '.join(peer_mod.PEER_NAMES)}"
+        raise ValueError(f"unknown estimator {name!r}; ours: {', '.join(estimators.NAMES)}{also}")
+    try:
+        return estimators.make(name, **params)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise ValueError(f"estimator {name}: {exc}") from exc
+
+
+def run_estimator(recording, name: str, params: dict[str, Any] | None = None,
+                  mounting: np.ndarray | None = None, estimator=None) -> EstimatorRun:
+    """Run estimator ``name`` (or the ready ``estimator``) over ``recording`` in its body frame.
+
+    ``mounting``: the body-from-sensor quaternion to use instead of the recording's ``q_body_from_sensor``.
+    """
+    from estimators.rotations import body_to_sensor_quat, sensor_to_body
+
+    est = estimator if estimator is not None else make_estimator(name, params)
+    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
+    gyr = sensor_to_body(recording.gyr_rad_s, q_bs)  # the one frame change: sensor → body
+    acc = sensor_to_body(recording.acc_m_s2, q_bs)
+    mag = sensor_to_body(recording.mag, q_bs)
+    start = time.perf_counter()
+    series = est.batch(gyr, acc, mag, recording.dt_s())
+    seconds = time.perf_counter() - start
+    log.debug("%s over %s: %d samples in %.3f s", name, getattr(recording, "name", "?"), len(gyr), seconds)
+    return EstimatorRun(body_to_sensor_quat(series.quat_wxyz, q_bs), series, q_bs, seconds)
