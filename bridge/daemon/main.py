@@ -104,6 +104,7 @@ class Daemon:
             from .record import Recorder
 
             self.recorder = Recorder(cfg.record_dir, int(cfg.record_max_file_mb * (1 << 20)), cfg.record_max_files)
+            self.links.tap_into(self.recorder.mavlink_sent)
         from bridge.xsens.samples import ImuSample
 
         self._sample_type = ImuSample

@@ -55,6 +55,7 @@ class Endpoint:
         self._last_drop_report_s = -1e9
         self._serial_fd: int | None = None
         self._backlog = bytearray()
+        self.tap: Callable[[bytes, int], None] | None = None  # sees every frame sent (the .tlog of --record)
 
     # --- life ------------------------------------------------------------------------------------------
     @property
@@ -169,6 +170,8 @@ class Endpoint:
             self._write_failed(exc)
             return 0
         self.sent += 1
+        if self.tap is not None:
+            self.tap(bytes(buf), self.link_id - 1)
         if self._failing and self.kind == "udpout":
             # a send that did not fail is no proof for UDP (the ICMP error comes later): wait for a clean period
             if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:
@@ -255,6 +258,11 @@ class Links:
             if signing is not None:
                 signing.apply(ep.mav, ep.link_id)
         self._open_seen: set = set()
+
+    def tap_into(self, tap: Callable[[bytes, int], None]) -> None:
+        """Give every frame written on any link, and the link's index, to ``tap`` (``Recorder.mavlink_sent``)."""
+        for ep in self.endpoints:
+            ep.tap = tap
 
     def open_due(self, now_s: float) -> None:
         for ep in self.endpoints:

@@ -6,7 +6,14 @@ named by its UTC start time):
 - ``SESSION-NNN.bin``: the bytes exactly as read from the serial port (replayable with
   ``acf-bridge replay FILE.bin`` or ``acf-bridge emulate``);
 - ``SESSION-NNN.csv``: one line per sample: device time, receive time, packet counter, gap, the attitude
-  quaternion (NED from FRD), roll/pitch/yaw, body rates.
+  quaternion (NED from FRD), roll/pitch/yaw, body rates;
+- ``SESSION-NNN.tlog``: every MAVLink frame the daemon sent, as ground stations write telemetry logs
+  (QGroundControl's and MAVProxy's format): per frame an 8-byte big-endian time stamp (µs since the Unix
+  epoch, when it was sent) followed by the frame's bytes as they went out (signed when signing is on). Open it
+  with pymavlink (``mavutil.mavlink_connection("X.tlog")``, ``mavlogdump.py X.tlog``) or MAVExplorer. With
+  several ``--mavlink`` links each frame is logged once per link it went out on; the link (0–3, the link's
+  position in the configuration, modulo 4) is in the time stamp's two low bits, which pymavlink reads back as
+  ``_link`` (the frames of each link carry their own sequence numbers).
 
 Crash safety: every write goes to the kernel at once (unbuffered ``os.write``), so a killed daemon loses
 nothing it had written; ``fdatasync`` runs at least once a second (``sync_interval_s``), so a power loss
@@ -18,11 +25,13 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import struct
 import time
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 
+TLOG_STAMP = struct.Struct(">Q")  # µs since the Unix epoch, big-endian, before every frame
 CSV_HEADER = ("t_s,time_boot_ms,packet_counter,gap,qw,qx,qy,qz,roll_rad,pitch_rad,yaw_rad,"
               "p_rad_s,q_rad_s,r_rad_s\n")
 
@@ -118,12 +127,14 @@ class Recorder:
         self.raw = _RotatingFile(self.directory, session, ".bin", max_file_bytes, max_files)
         self.est = _RotatingFile(self.directory, session, ".csv", max_file_bytes, max_files,
                                  header=CSV_HEADER.encode())
+        self.tlog = _RotatingFile(self.directory, session, ".tlog", max_file_bytes, max_files)
         self.sync_interval_s = sync_interval_s
         self._last_sync_s = time.monotonic()
         self.failed = False
         # raw bytes can come from the device session's connect thread while the loop syncs
         self._lock = threading.Lock()
-        log.info("recording raw bytes to %s and estimates to %s", self.raw.path, self.est.path)
+        log.info("recording raw bytes to %s, estimates to %s and MAVLink telemetry to %s", self.raw.path,
+                 self.est.path, self.tlog.path)
 
     def _guard(self, fn, *args) -> None:
         if self.failed:
@@ -146,6 +157,14 @@ class Recorder:
                 f"{w[0]:.7f},{w[1]:.7f},{w[2]:.7f}\n")
         self._guard(self.est.write, line.encode())
 
+    def mavlink_sent(self, frame: bytes, link: int = 0, unix_time_s: float | None = None) -> None:
+        """One MAVLink frame as it went out on ``link`` (the telemetry log's entry: stamp, then frame)."""
+        if not frame:
+            return
+        usec = int((time.time() if unix_time_s is None else unix_time_s) * 1e6)
+        # one write per entry: a rotation or a crash never splits a stamp from its frame
+        self._guard(self.tlog.write, TLOG_STAMP.pack((usec & ~3) | (link & 3)) + bytes(frame))
+
     def due_s(self) -> float:
         return self._last_sync_s + self.sync_interval_s
 
@@ -154,9 +173,10 @@ class Recorder:
             self._last_sync_s = now_s
             self._guard(self.raw.sync)
             self._guard(self.est.sync)
+            self._guard(self.tlog.sync)
 
     def close(self) -> None:
-        for f in (self.raw, self.est):
+        for f in (self.raw, self.est, self.tlog):
             try:
                 with self._lock:
                     f.close()
