@@ -7,6 +7,7 @@
 | ``*.npz`` / ``*.hdf5`` / ``*.h5`` / ``*.mat`` | BROAD trial (`sitl.loaders.broad`) | ``MOUNTING_Z_UP`` | optical, ENU → NED |
 | ``*.ulg`` | PX4 ULog (`sitl.loaders.ulog`) | identity (PX4 is FRD) | ``vehicle_attitude`` (EKF2) |
 | ``*.bin`` | raw Xsens MTi byte stream (`sitl.loaders.xsens`) | ``MOUNTING_Z_UP`` | the MTi's own quaternion, if recorded |
+| ``*.bin`` / ``*.BIN`` starting with a DataFlash FMT record | ArduPilot DataFlash log (`sitl.loaders.dataflash`) | identity (ArduPilot is FRD) | ``ATT`` (ArduPilot's AHRS) |
 | ``*.csv`` | documented columns (`sitl.loaders.csvfile`) | from the file's header, default identity | optional ``q_*`` columns |
 | ``scenario:NAME[?k=v&...]`` | simulated chapter-6 experiment (`sitl.scenarios`) | ``MOUNTING_Z_UP`` (an MTi) | the truth |
 | ``default`` | the bundled demo recording (`sitl/data/`) | as BROAD | as BROAD |
@@ -39,7 +40,7 @@ SUFFIXES = {
     ".h5": "BROAD trial (original HDF5)",
     ".mat": "BROAD trial (original MATLAB file)",
     ".ulg": "PX4 ULog",
-    ".bin": "raw Xsens MTi byte stream",
+    ".bin": "raw Xsens MTi byte stream, or ArduPilot DataFlash log (.BIN)",
     ".csv": "CSV with the columns documented in sitl/loaders/csvfile.py",
 }
 
@@ -239,9 +240,9 @@ def load(input: str) -> Recording:
 
         rec = ulog.load_ulog(path)
     elif suffix == ".bin":
-        from sitl.loaders import xsens
+        from sitl.loaders import dataflash, xsens
 
-        rec = xsens.load_xsens(path)
+        rec = dataflash.load_dataflash(path) if dataflash.is_dataflash(path) else xsens.load_xsens(path)
     else:
         from sitl.loaders import csvfile
 
