@@ -90,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
     from sitl.harness import report, runner
 
     if args.closed_loop:
-        from sitl.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
+        from sitl.harness.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
 
         config = ClosedLoopConfig(
             speed=args.speed or 1.0, output_rate_hz=args.rate or 100.0, short=args.short,
@@ -109,7 +109,7 @@ def _run(args: argparse.Namespace) -> int:
             except (RecordingError, TrajectoryError) as exc:
                 print(f"acf-bridge sitl: {exc}", file=sys.stderr)
                 return 2
-        result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args), trajectory=trajectory)
+        result = runner.run_closed_loop(config, trajectory=trajectory, **runner.injections_from_args(args))
         print(report.closed_loop_table(result, config))
         if args.json:
             report.write_json(args.json, result.to_json())
@@ -134,7 +134,7 @@ def _run(args: argparse.Namespace) -> int:
     speed = args.speed or 2.0
     rate = args.rate or 50.0
     result = runner.run_replay(recording, speed=speed, rate_hz=rate, warmup_s=args.warmup,
-                               faults=runner.Faults.from_args(args))
+                               **runner.injections_from_args(args))
     print(report.replay_table(recording.name, result, speed=speed, rate_hz=rate))
     if args.json:
         report.write_json(args.json, {"input": args.input, **result.to_json()})

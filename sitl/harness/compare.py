@@ -224,6 +224,51 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     return out, "daemon-clock", c, certain
 
 
+def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s) -> tuple[np.ndarray, float, float]:
+    """The recording sample each message reflects, from its time stamp alone; and the mapping (slope, offset).
+
+    The daemon stamps each message with its sample's device time mapped onto its boot clock, one stamp per
+    sample. The emulated MTi's device time is the recording's time, so ``stamp = offset + slope · t_rec`` for
+    the message's own sample: the slope is 1 when the mapping carries the device clock's spacing, and is fitted
+    here (least squares against the freshest sample written before each receipt, refitted on the messages at
+    the causal envelope, i.e. received before the next sample was written), so that a mapping that follows
+    the host clock (slope 1/speed) or drifts slowly is followed too. The offset is fixed by causality:
+    a message cannot reflect a sample written after it was received, so ``offset = max_i(stamp_i − slope·r_i)``
+    with ``r_i`` the recording time of the freshest sample written before receipt ``i``: the freshest alignment
+    no message contradicts (exact once one message arrived before the next sample was written; otherwise
+    fresher by whole samples, which can only under-state latency). Each message then goes to the sample
+    nearest to ``(stamp − offset) / slope``.
+    """
+    order = np.argsort(log.t_write_s, kind="stable")
+    t_write = log.t_write_s[order]
+    idx_written = log.sample_index[order]
+    stamp = np.asarray(stamp_s, dtype=float)
+    t_recv = np.asarray(t_recv_s, dtype=float)
+    out = np.full(t_recv.shape, -1, dtype=np.int64)
+    j = np.searchsorted(t_write, t_recv, side="right") - 1
+    ok = j >= 0
+    if ok.sum() < 2:
+        return out, math.nan, math.nan
+    freshest = t_rec_s[idx_written[j[ok]]]
+    s_ok = stamp[ok]
+    slope = float(np.polyfit(freshest, s_ok, 1)[0]) if np.ptp(freshest) > 0 else 1.0
+    # refit on the tight messages (received before the next sample was written: residual at the envelope),
+    # which late (burst-read) messages would otherwise bias
+    tight_s = 0.5 * float(np.median(np.diff(t_rec_s))) if len(t_rec_s) > 1 else 0.0
+    for _ in range(3):
+        resid = s_ok - slope * freshest
+        tight = resid >= resid.max() - tight_s * abs(slope)
+        if tight.sum() < 2 or np.ptp(freshest[tight]) <= 0:
+            break
+        slope = float(np.polyfit(freshest[tight], s_ok[tight], 1)[0])
+    offset = float(np.max(s_ok - slope * freshest))
+    target = (stamp - offset) / slope
+    k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
+    k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
+    out[ok] = k[ok]
+    return out, slope, offset
+
+
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
             warmup_s: float = 2.0, thresholds: Thresholds | None = None,
             expect_heartbeat: bool = True, stream_start_s: float | None = None) -> Comparison:

@@ -7,8 +7,11 @@ the machine) includes no parsing time. Messages are decoded in robust mode with
 the project's dialect (``mavlink_defs.load()``, so ACF_STATUS decodes), falling back to ``common`` when the
 dialect cannot be generated; anything unknown is counted by id, never fatal.
 
-Only what the harness uses is kept: ATTITUDE and ATTITUDE_QUATERNION as arrays, HEARTBEAT's system status,
-STATUSTEXT's texts, a count per message type, and lost datagrams from the MAVLink sequence number.
+Only what the harness uses is kept: ATTITUDE, ATTITUDE_QUATERNION and ODOMETRY (331, common.xml: the stream an
+autopilot fuses) as arrays, HEARTBEAT's system status, STATUSTEXT's texts, a count per message type, and lost
+datagrams from the MAVLink sequence number. ``latest(stream)`` is the newest estimate of one stream, for the
+closed loop's controller: ``"odometry"`` (ODOMETRY's ``q`` and body rates), ``"attitude_quaternion"``, or
+``"auto"`` (ODOMETRY once the daemon has sent one, ATTITUDE_QUATERNION until then).
 """
 from __future__ import annotations
 
@@ -53,6 +56,8 @@ class Received:
     att_quat: list = field(default_factory=list)
     # ATTITUDE rows: t_recv_s, time_boot_ms, roll, pitch, yaw, p, q, r
     att_euler: list = field(default_factory=list)
+    # ODOMETRY rows: t_recv_s, time_usec, w, x, y, z, p, q, r, frame_id, child_frame_id, reset_counter
+    odometry: list = field(default_factory=list)
     heartbeats: list = field(default_factory=list)  # (t_recv_s, system_status, type, autopilot)
     statustexts: list = field(default_factory=list)  # (t_recv_s, severity, text)
     first_recv_s: float | None = None
@@ -65,6 +70,12 @@ class Received:
 
     def euler_array(self) -> np.ndarray:
         return np.asarray(self.att_euler, dtype=float).reshape(-1, 8)
+
+    def odometry_array(self) -> np.ndarray:
+        return np.asarray(self.odometry, dtype=float).reshape(-1, 12)
+
+
+STREAMS = ("auto", "odometry", "attitude_quaternion")
 
 
 class Receiver:
@@ -83,6 +94,7 @@ class Receiver:
         self._mav.robust_parsing = True
         self._lock = threading.Lock()
         self._latest: tuple[float, np.ndarray, np.ndarray, float] | None = None
+        self._latest_odometry: tuple[float, np.ndarray, np.ndarray, float] | None = None
         self._last_seq: dict[tuple[int, int], int] = {}
         self._chunks: dict[int, tuple[float, int, str]] = {}
         self.sim_time_s = 0.0
@@ -105,12 +117,22 @@ class Receiver:
         self._sock.close()
         return self.data
 
-    def latest(self) -> tuple[float, np.ndarray, np.ndarray, float] | None:
-        """(t_recv_s, quat_wxyz, rates_rad_s, sim_time_s at receipt) of the newest ATTITUDE_QUATERNION, or
-        None before the first. ``sim_time_s`` is whatever the closed loop last set in ``self.sim_time_s``, so
-        that it can age an estimate on its own clock (a stalled harness process does not age it)."""
+    def latest(self, stream: str = "attitude_quaternion") -> tuple[float, np.ndarray, np.ndarray, float] | None:
+        """(t_recv_s, quat_wxyz, rates_rad_s, sim_time_s at receipt) of the newest estimate of ``stream``
+        (see the module docstring), or None before the first. ``sim_time_s`` is whatever the closed loop last
+        set in ``self.sim_time_s``, so that it can age an estimate on its own clock (a stalled harness process
+        does not age it)."""
+        if stream not in STREAMS:
+            raise ValueError(f"unknown attitude stream {stream!r}; use one of {', '.join(STREAMS)}")
         with self._lock:
+            if stream == "odometry" or (stream == "auto" and self._latest_odometry is not None):
+                return self._latest_odometry
             return self._latest
+
+    def streaming_odometry(self) -> bool:
+        """Whether an ODOMETRY has arrived (what ``latest("auto")`` then follows)."""
+        with self._lock:
+            return self._latest_odometry is not None
 
     def _loop(self) -> None:
         sock = self._sock
@@ -158,6 +180,15 @@ class Receiver:
             with self.new_attitude:
                 d.att_quat.append((t_recv, msg.time_boot_ms, *q, *rates))
                 self._latest = (t_recv, q, rates, self.sim_time_s)
+                self.new_attitude.notify_all()
+        elif kind == "ODOMETRY":
+            # q: the body (FRD) attitude in frame_id (MAV_FRAME_LOCAL_FRD / LOCAL_NED); rates about the body axes
+            q = np.array(msg.q, dtype=float)
+            rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
+            with self.new_attitude:
+                d.odometry.append((t_recv, msg.time_usec, *q, *rates, msg.frame_id, msg.child_frame_id,
+                                   getattr(msg, "reset_counter", 0)))
+                self._latest_odometry = (t_recv, q, rates, self.sim_time_s)
                 self.new_attitude.notify_all()
         elif kind == "ATTITUDE":
             d.att_euler.append(

@@ -10,10 +10,11 @@
 5. on exit everything is stopped, whatever happened: the daemon (SIGTERM, then SIGKILL), the emulator, the
    receiver; the work directory (pty link, daemon log, state file) is removed.
 
-Fault injection (``Faults``) goes through the real chain: a wrong mounting is what the daemon is started with;
-stalls, drops, corruption, a vanishing port and a sign error in the sensor data (one axis of the gyroscope,
-accelerometer or magnetometer negated in every frame the emulated MTi sends, as a miswired sensor would) are
-the emulator's; stopping the daemon kills the real process.
+Fault injection goes through the real chain: stalls, drops, corruption, a vanishing port and a sign error in
+the sensor data (one axis of the gyroscope, accelerometer or magnetometer negated in every frame the emulated
+MTi sends, as a miswired sensor would) are the emulator's, given as its ``sitl.emulator.Faults`` (the one
+``Faults`` of the project); a wrong mounting (``mounting=``) is what the daemon is started with; stopping the
+daemon (``stop_daemon_at_s=``) kills the real process.
 """
 from __future__ import annotations
 
@@ -43,21 +44,17 @@ class HarnessError(RuntimeError):
     """The chain could not be set up; the message says which part and shows its log."""
 
 
-@dataclass(frozen=True)
-class Faults:
-    mounting: str | None = None  # the daemon is given this mounting instead of the recording's
-    sign: tuple = ()  # e.g. ("gyr_y",): the emulated MTi sends that axis of that sensor negated
-    stall: tuple[float, float] | None = None  # (at_s, for_s): the emulator stops sending
-    vanish: tuple[float, float] | None = None  # (at_s, for_s): the emulator's port disappears
-    drop: float | None = None  # probability of dropping each frame
-    corrupt: float | None = None  # probability of corrupting each frame
-    stop_daemon_at_s: float | None = None  # stop (kill) the daemon at this recording time
+def injections_from_args(args: argparse.Namespace) -> dict:
+    """``run_replay`` / ``run_closed_loop`` keyword arguments from the ``--inject-*`` options: the device's
+    faults as the emulator's one ``Faults``, and the two the daemon suffers (a wrong mounting, a kill)."""
+    from sitl.emulator import Faults
 
-    @classmethod
-    def from_args(cls, args: argparse.Namespace) -> "Faults":
-        return cls(mounting=args.inject_mounting, sign=tuple(args.inject_sign or ()), stall=args.inject_stall,
-                   vanish=args.inject_vanish, drop=args.inject_drop, corrupt=args.inject_corrupt,
-                   stop_daemon_at_s=args.stop_daemon_at)
+    stall, vanish = args.inject_stall, args.inject_vanish
+    faults = Faults(drop_prob=args.inject_drop or 0.0, corrupt_prob=args.inject_corrupt or 0.0,
+                    stall_at_s=stall[0] if stall else None, stall_s=stall[1] if stall else 0.0,
+                    vanish_at_s=vanish[0] if vanish else None, vanish_s=vanish[1] if vanish else 0.0,
+                    flip_axes=tuple(args.inject_sign or ()))
+    return {"faults": faults, "mounting": args.inject_mounting, "stop_daemon_at_s": args.stop_daemon_at}
 
 
 def mounting_text(q_wxyz) -> str:
@@ -69,9 +66,11 @@ class Chain:
     """The emulator, the daemon and the receiver, started in that order and always stopped (see the module)."""
 
     def __init__(self, *, rate_hz: float, mounting: str, recording=None, speed: float = 1.0,
-                 faults: Faults | None = None, emulator_rate_hz: float | None = None):
+                 faults=None, emulator_rate_hz: float | None = None):
+        from sitl.emulator import Faults
+
         self.rate_hz = rate_hz
-        self.mounting = mounting
+        self.mounting = mounting  # what the daemon is told (a fault test passes a wrong one)
         self.recording = recording
         self.speed = speed
         self.faults = faults or Faults()
@@ -96,17 +95,10 @@ class Chain:
         self._teardown()
 
     def _start(self) -> None:
-        from sitl.emulator import Emulator, Faults as EmulatorFaults
+        from sitl.emulator import Emulator
 
         self._workdir = Path(tempfile.mkdtemp(prefix="acf-sitl-"))
-        f = self.faults
         self.receiver = Receiver().start()
-        emu_faults = EmulatorFaults(
-            flip_axes=tuple(f.sign),
-            drop_prob=f.drop or 0.0, corrupt_prob=f.corrupt or 0.0,
-            stall_at_s=f.stall[0] if f.stall else None, stall_s=f.stall[1] if f.stall else 0.0,
-            vanish_at_s=f.vanish[0] if f.vanish else None, vanish_s=f.vanish[1] if f.vanish else 0.0,
-        )
         link = self._workdir / "mti"
         # The daemon configures the MTi's output rate; ask for the recording's own (MTi rates are whole Hz)
         # so that the estimator sees every sample, at the baud rate an MTi needs for it.
@@ -114,9 +106,9 @@ class Chain:
         sensor_rate = float(min(max(round(sensor_rate), 1), 400))
         self.sensor_rate_hz = sensor_rate
         self.emulator = Emulator(self.recording, link, rate_hz=sensor_rate, speed=self.speed,
-                                 faults=emu_faults, baudrate=BAUD).start()
+                                 faults=self.faults, baudrate=BAUD).start()
         self.daemon = DaemonProcess(self._workdir, str(link), self.receiver.url_for_sender, self.rate_hz,
-                                    f.mounting or self.mounting,
+                                    self.mounting,
                                     extra_args=["--baud", str(BAUD), "--sensor-rate", f"{sensor_rate:g}"]).start()
         self._wait_ready()
 
@@ -221,15 +213,20 @@ class Chain:
 
 
 def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s: float = 2.0,
-               faults: Faults | None = None, thresholds: Thresholds | None = None,
-               timeout_s: float | None = None) -> Comparison:
-    """Play ``recording`` through the chain and compare what arrives with its reference."""
+               faults=None, mounting: str | None = None, stop_daemon_at_s: float | None = None,
+               thresholds: Thresholds | None = None, timeout_s: float | None = None) -> Comparison:
+    """Play ``recording`` through the chain and compare what arrives with its reference.
+
+    ``faults`` (``sitl.emulator.Faults``) break the device; ``mounting`` (a ``--mounting`` text) replaces the
+    recording's in the daemon's command line; ``stop_daemon_at_s`` (recording time) kills the daemon."""
+    from sitl.emulator import Faults
+
     faults = faults or Faults()
-    with Chain(rate_hz=rate_hz, mounting=mounting_text(recording.q_body_from_sensor), recording=recording,
-               speed=speed, faults=faults) as chain:
+    with Chain(rate_hz=rate_hz, mounting=mounting or mounting_text(recording.q_body_from_sensor),
+               recording=recording, speed=speed, faults=faults) as chain:
         t_start = time.monotonic()
-        budget = timeout_s or (recording.duration_s / speed + 30.0 + sum(w[1] for w in (faults.stall, faults.vanish) if w))
-        stop_at = None if faults.stop_daemon_at_s is None else t_start + faults.stop_daemon_at_s / speed
+        budget = timeout_s or (recording.duration_s / speed + 30.0 + faults.stall_s + faults.vanish_s)
+        stop_at = None if stop_daemon_at_s is None else t_start + stop_daemon_at_s / speed
         while not chain.emulator.finished.wait(0.05):
             if stop_at is not None and time.monotonic() >= stop_at and chain.daemon.running:
                 chain.stop_daemon()
@@ -250,16 +247,22 @@ def run_replay(recording, *, speed: float = 2.0, rate_hz: float = 50.0, warmup_s
     return result
 
 
-def run_closed_loop(config, faults: Faults | None = None, trajectory=None):
-    """``sitl.closed_loop`` flown on a chain started here (the sensor mounted z-up, as an MTi); with
-    ``trajectory`` (``sitl.closed_loop.reference_trajectory``) the vehicle flies it as its setpoint."""
+def run_closed_loop(config, faults=None, trajectory=None, mounting: str | None = None,
+                    stop_daemon_at_s: float | None = None):
+    """``sitl.harness.closed_loop`` flown on a chain started here (the sensor mounted z-up, as an MTi); with
+    ``trajectory`` (``sitl.harness.closed_loop.reference_trajectory``) the vehicle flies it as its setpoint."""
     from estimators.rotations import MOUNTING_Z_UP
-    from sitl.closed_loop import run_closed_loop as fly_closed_loop
+    from dataclasses import replace
+
+    from sitl.emulator import Faults
+    from sitl.harness.closed_loop import run_closed_loop as fly_closed_loop
 
     faults = faults or Faults()
+    if stop_daemon_at_s is not None:
+        config = replace(config, stop_daemon_at_s=stop_daemon_at_s)
 
     def chain_factory(cfg):
-        return Chain(rate_hz=cfg.output_rate_hz, mounting=mounting_text(MOUNTING_Z_UP), recording=None,
+        return Chain(rate_hz=cfg.output_rate_hz, mounting=mounting or mounting_text(MOUNTING_Z_UP), recording=None,
                      speed=cfg.speed, faults=faults, emulator_rate_hz=cfg.imu_rate_hz)
 
     return fly_closed_loop(config, chain_factory, trajectory=trajectory)

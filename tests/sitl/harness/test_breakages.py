@@ -2,6 +2,7 @@
 turns to FAIL, for the reason the breakage should cause. (The same recording passes in test_harness_replay.)"""
 import pytest
 
+from sitl.emulator import Faults
 from sitl.harness import runner
 from sitl.loaders import load
 
@@ -14,8 +15,8 @@ def recording(fixtures_dir):
     return load(str(fixtures_dir / "broad/07_excerpt.npz"))
 
 
-def _run(recording, **faults):
-    return runner.run_replay(recording, speed=4.0, rate_hz=50.0, faults=runner.Faults(**faults))
+def _run(recording, mounting=None, **faults):
+    return runner.run_replay(recording, speed=4.0, rate_hz=50.0, faults=Faults(**faults), mounting=mounting)
 
 
 def test_a_frame_mix_up_the_daemon_started_without_the_z_up_mounting_fails(recording):
@@ -34,7 +35,7 @@ def test_an_axis_swap_in_the_mounting_fails(recording):
 def test_a_gyro_sign_error_in_the_sensor_data_fails(recording):
     # the emulated MTi sends the x rate of turn negated (a miswired or misconfigured axis); the excerpt
     # rotates fast about the sensor's x (RMS 5.4 rad/s), so the daemon's attitude turns the wrong way
-    result = _run(recording, sign=("gyr_x",))
+    result = _run(recording, flip_axes=("gyr_x",))
     assert not result.passed
     assert result.attitude_error_deg["max"]["roll_pitch"] > 90
     assert result.attitude_error_deg["rmse"]["roll_pitch"] > 20
@@ -43,7 +44,7 @@ def test_a_gyro_sign_error_in_the_sensor_data_fails(recording):
 
 def test_a_sign_error_on_a_less_exercised_gyro_axis_still_fails(recording):
     # z carries only 0.75 rad/s RMS here: the error is smaller, still well out of the thresholds
-    result = _run(recording, sign=("gyr_z",))
+    result = _run(recording, flip_axes=("gyr_z",))
     assert not result.passed
     assert result.attitude_error_deg["max"]["roll_pitch"] > 20
     assert any("roll/pitch" in f for f in result.failures)
@@ -51,7 +52,7 @@ def test_a_sign_error_on_a_less_exercised_gyro_axis_still_fails(recording):
 
 def test_a_stalled_stream_fails_and_the_stall_is_reported_then_recovers(recording):
     # 1.3 s without a frame, mid-motion, at real time; the recording goes on after it
-    result = runner.run_replay(recording, speed=1.0, rate_hz=50.0, faults=runner.Faults(stall=(2.0, 1.3)))
+    result = runner.run_replay(recording, speed=1.0, rate_hz=50.0, faults=Faults(stall_at_s=2.0, stall_s=1.3))
     assert not result.passed
     assert any("stalled" in f for f in result.failures)
     assert result.lost_samples > 0.2 * result.details["window_samples"]

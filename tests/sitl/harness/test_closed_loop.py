@@ -1,12 +1,12 @@
-"""The closed loop: a vehicle flown on the daemon's ATTITUDE_QUATERNION, through the emulator and the real
-daemon, against the same vehicle flown on its true attitude."""
+"""The closed loop: a vehicle flown on the daemon's attitude stream (ODOMETRY once the daemon sends it), through
+the emulator and the real daemon, against the same vehicle flown on its true attitude."""
 import json
 
 import numpy as np
 import pytest
 
 from bridge import cli
-from sitl.closed_loop import ClosedLoopConfig
+from sitl.harness.closed_loop import ClosedLoopConfig
 from sitl.harness import runner
 
 pytestmark = pytest.mark.slow
@@ -14,6 +14,7 @@ pytestmark = pytest.mark.slow
 
 def _check_flight(result):
     assert result.passed, result.failures
+    assert result.steps, "the plan has steps: a check over none would pass on nothing"
     for step in result.steps:  # every 20° step settles within the bound the report prints
         assert step["settle_s"] <= result.settling_bound_s, step
         # and not much slower than on the truth: the chain's delay costs little
@@ -59,7 +60,7 @@ def test_a_scenario_input_is_flown_as_the_setpoint_trajectory(tmp_path, capsys):
     assert tr["input"] == "scenario-steps"
     # the setpoint moved: the vehicle really flew the steps (not a level hover with a zero error)
     from estimators import rotations as rot
-    from sitl.closed_loop import reference_trajectory
+    from sitl.harness.closed_loop import reference_trajectory
     from sitl.loaders import load
 
     traj = reference_trajectory(load("scenario:steps?amps_deg=20&hold_s=1.5&duration_s=6&rest_s=1"), 200.0)

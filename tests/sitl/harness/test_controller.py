@@ -1,8 +1,8 @@
 """The attitude controller flown on the true attitude: the design the closed loop is judged against."""
 import numpy as np
 
-from sitl.controller import AttitudeController, Setpoint
-from sitl.vehicle import Pulse, Vehicle, VehicleParams
+from sitl.sim.controller import AttitudeController, Setpoint
+from sitl.sim.vehicle import Pulse, Vehicle, VehicleParams
 
 
 def _fly(plan, duration_s, params=VehicleParams(), dt=0.005):

@@ -79,3 +79,39 @@ def test_a_stream_that_stops_early_loses_the_rest_of_the_samples():
     received.att_quat = received.att_quat[: len(received.att_quat) // 2]
     cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
     assert not cmp.passed and cmp.lost_samples > 0.45 * rec.t_s.size
+
+
+def _bursty_stamped_chain(rec, speed=2.0, burst=12, slope=1.0, boot_offset_s=-42.0, stamp_unit_s=1e-3):
+    """Writes on the wall clock at ``speed``; the daemon reads each sample as it comes, except in every other
+    second, where it reads ``burst`` samples at once (all their messages received at the same moment); it
+    stamps each message with its own sample's device time mapped onto its boot clock."""
+    t_write = 100.0 + rec.t_s / speed
+    log = WriteLog(np.arange(rec.t_s.size), t_write)
+    step = int(RATE_SENSOR / RATE_OUT)
+    sent = np.arange(0, rec.t_s.size, step)
+    busy = (rec.t_s[sent] % 2.0) >= 1.0
+    burst_end = np.minimum((sent // burst + 1) * burst - 1, rec.t_s.size - 1)
+    t_recv = np.where(busy, t_write[burst_end], t_write[sent]) + 0.0015
+    stamp = np.floor((boot_offset_s + slope * rec.t_s[sent]) / stamp_unit_s) * stamp_unit_s
+    return log, sent, t_recv, stamp
+
+
+@pytest.mark.parametrize("slope", [1.0, 0.5, 1.0 + 2e-4])
+def test_stamps_alone_find_each_messages_sample_even_in_bursts(slope):
+    from sitl.harness.compare import align_by_stamp
+
+    rec, _ = _recording()
+    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, slope=slope)
+    assert np.unique(t_recv).size < 0.8 * t_recv.size  # bursts share receipt times: the clock cannot tell
+    sample, fitted, _ = align_by_stamp(rec.t_s, log, t_recv, stamp)
+    np.testing.assert_array_equal(sample, sent)
+    assert fitted == pytest.approx(slope, rel=1e-3)
+
+
+def test_stamps_in_microseconds_are_matched_the_same_way():
+    from sitl.harness.compare import align_by_stamp
+
+    rec, _ = _recording()
+    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, stamp_unit_s=1e-6, boot_offset_s=7.5)
+    sample, _, _ = align_by_stamp(rec.t_s, log, t_recv, stamp)
+    np.testing.assert_array_equal(sample, sent)

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from sitl.emulator import Faults
 from sitl.harness import runner
 from sitl.loaders import load
 
@@ -10,7 +11,7 @@ pytestmark = pytest.mark.slow
 
 def test_dropped_and_corrupted_frames_are_reported_and_the_attitude_stays_right():
     recording = load("scenario:dual-axis?duration_s=8")
-    result = runner.run_replay(recording, speed=4.0, rate_hz=50.0, faults=runner.Faults(drop=0.03, corrupt=0.03))
+    result = runner.run_replay(recording, speed=4.0, rate_hz=50.0, faults=Faults(drop_prob=0.03, corrupt_prob=0.03))
     events = result.details["events"]
     assert any("frames dropped" in e for e in events) and any("frames corrupted" in e for e in events)
     # the daemon noticed (sample gaps from the packet counter, garbage on the line) and said so over MAVLink
@@ -23,7 +24,7 @@ def test_dropped_and_corrupted_frames_are_reported_and_the_attitude_stays_right(
 
 def test_a_vanishing_port_is_reported_and_the_stream_resumes_after_reconnection():
     recording = load("scenario:dual-axis?duration_s=10")
-    result = runner.run_replay(recording, speed=1.0, rate_hz=50.0, faults=runner.Faults(vanish=(3.0, 1.5)))
+    result = runner.run_replay(recording, speed=1.0, rate_hz=50.0, faults=Faults(vanish_at_s=3.0, vanish_s=1.5))
     events = result.details["events"]
     texts = " | ".join(events)
     assert "emulator: vanished" in texts and "emulator: reappeared" in texts

@@ -2,7 +2,7 @@
 import numpy as np
 
 from estimators import rotations as rot
-from sitl.vehicle import GRAVITY_NED_M_S2, Pulse, Vehicle, VehicleParams
+from sitl.sim.vehicle import GRAVITY_NED_M_S2, Pulse, Vehicle, VehicleParams
 
 
 def test_constant_torque_from_rest_turns_by_half_alpha_t_squared():

@@ -1,8 +1,15 @@
 """The closed loop: a simulated vehicle flown on the daemon's own attitude, through the whole chain.
 
+The vehicle consumes what an autopilot consumes: the daemon's ODOMETRY (331; ``q`` the body's attitude, the
+body rates), as PX4's EKF2 and ArduPilot's ExternalNav take it. ``ClosedLoopConfig.attitude_stream`` says
+which stream: ``"odometry"`` (only ODOMETRY; a daemon that sends none fails the run), ``"attitude_quaternion"``
+(the monitoring stream), or ``"auto"`` (the default: ODOMETRY as soon as the daemon sends one, and from then
+on only it; ATTITUDE_QUATERNION while it sends none, for a daemon without ODOMETRY out). The result says
+which stream the flight was flown on (``stream["flown_on"]``).
+
 Each simulation step (``dt = 1/imu_rate_hz``, paced on the wall clock at ``speed``):
 
-1. the controller takes the newest ATTITUDE_QUATERNION the receiver holds, aged on the simulated clock
+1. the controller takes the newest estimate of that stream the receiver holds, aged on the simulated clock
    (now minus the time of the newest sample fed when it arrived, so a harness process that the machine
    stalls for a moment does not age it), and computes a torque;
 2. the vehicle integrates one step under that torque, the gusts and the external accelerations;
@@ -41,8 +48,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from estimators import rotations as rot
-from sitl.controller import AttitudeController, ControllerParams, Setpoint, default_plan
-from sitl.vehicle import Pulse, Vehicle, VehicleParams
+from sitl.sim.controller import AttitudeController, ControllerParams, Setpoint, default_plan
+from sitl.sim.vehicle import Pulse, Vehicle, VehicleParams
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +80,8 @@ class ClosedLoopConfig:
     """Fault injection: stop the daemon at this simulated time, s."""
     seed: int = 1
     """Seed of the IMU model's noise."""
+    attitude_stream: str = "auto"
+    """The daemon's stream the vehicle flies on: "odometry", "attitude_quaternion" or "auto" (see the module)."""
     tracking_rmse_margin_deg: float = 1.0
     """Trajectory (INPUT) flights: how much the daemon flight's tracking RMSE may exceed the truth flight's, °."""
     tracking_max_margin_deg: float = 3.0
@@ -233,7 +242,7 @@ def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, 
             if config.stop_daemon_at_s is not None and not stopped and t >= config.stop_daemon_at_s:
                 chain.stop_daemon()
                 stopped = True
-            latest = chain.receiver.latest()
+            latest = chain.receiver.latest(config.attitude_stream)
             if latest is None:
                 # before the first estimate arrives, hold still (zero torque) without declaring a loss
                 tau = np.zeros(3)
@@ -359,9 +368,14 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
 
         cmp = compare(truth_rec, chain.write_log(), received, rate_hz=config.output_rate_hz, speed=config.speed,
                       warmup_s=0.5, stream_start_s=chain.stream_start_s())
+        on_odometry = config.attitude_stream != "attitude_quaternion" and chain.receiver.streaming_odometry()
         stream = {"messages": cmp.messages, "rate_hz": cmp.rate_hz, "latency_ms": cmp.latency_ms,
                   "attitude_error_deg": cmp.attitude_error_deg, "lost_samples": cmp.lost_samples,
-                  "overruns": getattr(chain_flight, "overruns", 0)}
+                  "overruns": getattr(chain_flight, "overruns", 0),
+                  "flown_on": "ODOMETRY" if on_odometry else "ATTITUDE_QUATERNION"}
+        if config.attitude_stream == "odometry" and not on_odometry:
+            failures.append("the daemon sent no ODOMETRY: the vehicle had no attitude to fly on (is ODOMETRY out "
+                            "on? or fly on attitude_stream='attitude_quaternion')")
         if lost_at.size == 0:
             failures += [f"estimate vs truth: {f}" for f in cmp.failures]
         events += chain.events()

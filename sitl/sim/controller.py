@@ -56,7 +56,7 @@ def default_plan(short: bool = False) -> tuple[list[Setpoint], float]:
     """The attitude steps (20°) the closed loop flies, and the flight's duration, s.
 
     The long plan steps roll, pitch and yaw by 20° and back, 2 s apart, then holds level for the gusts (see
-    ``sitl.closed_loop.default_disturbances``); the short one (CI) is a roll step and back.
+    ``sitl.harness.closed_loop.default_disturbances``); the short one (CI) is a roll step and back.
     """
     if short:
         return [Setpoint(0.0, (0, 0, 0)), Setpoint(1.0, (20, 0, 0)), Setpoint(2.5, (0, 0, 0))], 6.0
