@@ -26,6 +26,9 @@ pymavlink's ``udpin`` does. To talk to a bridge that listens (``udpin``), pass `
         ap.wait_for("ODOMETRY", timeout_s=10)
         odo = ap.latest_odometry()
 
+As its own process (a peer for a daemon under test, or for MAVSDK): ``python -m sitl.autopilot_sim --port
+14540`` runs until SIGINT/SIGTERM and logs once a second what it received.
+
 Library code: it logs, never prints; every socket and thread is closed by ``close()`` / the context manager.
 """
 from __future__ import annotations
@@ -163,6 +166,11 @@ class AutopilotSim:
     def time_boot_ms(self) -> int:
         return self.time_ns() // 1_000_000
 
+    def time_usec_at(self, t_monotonic_s: float) -> int:
+        """The autopilot's clock (µs) at a given ``time.monotonic()``: what a synced bridge's ``time_usec``
+        of a sample taken then should read."""
+        return int(round((t_monotonic_s + self.clock_offset_s) * 1e6))
+
     def set_attitude(self, quat_wxyz, rates_rad_s=(0.0, 0.0, 0.0)) -> None:
         """The attitude the autopilot reports as its own (NED from FRD) from now on."""
         q = np.asarray(quat_wxyz, dtype=float)
@@ -297,3 +305,37 @@ class AutopilotSim:
             self._send(self._timesync(self.time_ns(), msg.ts1, *src))
             with self._lock:
                 self.seen.timesync_requests_answered += 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import signal
+
+    parser = argparse.ArgumentParser(prog="python -m sitl.autopilot_sim", description=__doc__.split("\n")[0])
+    parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (0: a free one)")
+    parser.add_argument("--peer", metavar="HOST:PORT", help="send to this address before anyone talks to us")
+    parser.add_argument("--system-id", type=int, default=1)
+    parser.add_argument("--attitude-rate", type=float, default=50.0, help="ATTITUDE rate, Hz")
+    parser.add_argument("--clock-offset", type=float, default=1000.0, help="its clock minus monotonic time, s")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    peer = None
+    if args.peer:
+        host, _, port = args.peer.rpartition(":")
+        if not host or not port.isdigit():
+            parser.error(f"--peer {args.peer!r}: expected HOST:PORT, e.g. 127.0.0.1:14550")
+        peer = (host, int(port))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with AutopilotSim(system_id=args.system_id, port=args.port, peer=peer, attitude_rate_hz=args.attitude_rate,
+                      clock_offset_s=args.clock_offset) as ap:
+        log.info("simulated PX4 autopilot %d/1 on udp 127.0.0.1:%d (bridge: --mavlink %s)", args.system_id,
+                 ap.port, ap.url_for_bridge)
+        while not stop.wait(1.0):
+            log.info("received: %s", dict(ap.counts()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -124,3 +124,29 @@ def test_it_consumes_odometry_packed_by_pymavlink(peer):
         assert last.pose_covariance[15] == pytest.approx(0.02)
         assert (last.reset_counter, last.estimator_type, last.quality, last.src) == \
             (1, common.MAV_ESTIMATOR_TYPE_VIO, 80, (1, 200))
+
+
+def test_as_its_own_process_it_answers_a_pymavlink_peer_and_stops_on_sigterm(peer):
+    import signal
+    import subprocess
+    import sys
+
+    from sitl.harness.receiver import free_udp_port
+
+    port = free_udp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.autopilot_sim", "--port", str(port)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        conn = peer(port)
+        deadline = time.monotonic() + 20.0
+        beat = None
+        while beat is None and time.monotonic() < deadline:
+            conn.mav.heartbeat_send(18, 8, 0, 0, 4)
+            beat = _recv(conn, "HEARTBEAT", timeout_s=0.5)
+        assert beat is not None and beat.autopilot == 12  # MAV_AUTOPILOT_PX4
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
