@@ -59,6 +59,7 @@ import numpy as np
 
 from estimators import rotations as rot
 from estimators.metrics import broad_errors_rad
+from sitl.emulator import WriteLog  # the one write log: the emulator's (sample index, write time per frame)
 
 
 @dataclass(frozen=True)
@@ -84,20 +85,6 @@ class Thresholds:
     two cores among many processes); the daemon's own benchmark holds the tight 3 ms target."""
     min_compared: int = 20
     """Fewer messages with a reference than this cannot pass."""
-
-
-@dataclass
-class WriteLog:
-    """For every frame the emulator wrote: the recording sample index and the monotonic time, s."""
-
-    sample_index: np.ndarray
-    t_write_s: np.ndarray
-
-    def __post_init__(self):
-        self.sample_index = np.asarray(self.sample_index, dtype=np.int64).reshape(-1)
-        self.t_write_s = np.asarray(self.t_write_s, dtype=float).reshape(-1)
-        if self.sample_index.shape != self.t_write_s.shape:
-            raise ValueError("WriteLog: sample_index and t_write_s must have the same length")
 
 
 @dataclass
@@ -278,6 +265,10 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     sent before, while the driver was still configuring it, are not counted as lost.
     """
     th = thresholds or Thresholds()
+    log = WriteLog(np.asarray(log.sample_index, dtype=np.int64).reshape(-1),
+                   np.asarray(log.t_write_s, dtype=float).reshape(-1))
+    if log.sample_index.shape != log.t_write_s.shape:
+        raise ValueError("write log: sample_index and t_write_s must have the same length")
     failures: list[str] = []
     t_rec = np.asarray(recording.t_s, dtype=float)
     quat_rows = received.quat_array()

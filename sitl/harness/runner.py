@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.harness.compare import Comparison, Thresholds, WriteLog, compare
+from sitl.emulator import WriteLog
+from sitl.harness.compare import Comparison, Thresholds, compare
 from sitl.harness.daemon_process import DaemonProcess
 from sitl.harness.receiver import Receiver
 
@@ -171,8 +172,7 @@ class Chain:
             time.sleep(0.05)
 
     def write_log(self) -> WriteLog:
-        wl = self.emulator.write_log()
-        return WriteLog(wl.sample_index, wl.t_write_s)
+        return self.emulator.write_log()
 
     def received(self):
         return self.receiver.data

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from estimators import rotations as rot
-from sitl.harness.compare import WriteLog, compare
+from sitl.emulator import WriteLog
+from sitl.harness.compare import compare
 from sitl.harness.receiver import Received
 
 RATE_SENSOR, RATE_OUT = 200.0, 50.0
