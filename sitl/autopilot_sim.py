@@ -14,6 +14,9 @@ It behaves, on the wire, as a PX4 flight controller does towards a companion com
 - ODOMETRY (331) consumed: every one received is kept with its receipt time (``odometry()``), as EKF2's
   external-vision input would take it; ``latest_odometry()`` is the newest, for a controller.
 
+``on_message(t_recv_s, msg)``, when given, also sees every message received (the SITL harness's closed loop
+hands them to its receiver: the vehicle's autopilot is then the daemon's peer on the link).
+
 Its clock is ``time.monotonic()`` shifted by ``clock_offset_s`` (an autopilot booted before the companion),
 so a bridge that does not map its stamps onto the autopilot's clock is visibly off by that much.
 
@@ -109,7 +112,7 @@ class AutopilotSim:
 
     def __init__(self, system_id: int = 1, component_id: int = 1, port: int = 0, peer: tuple | None = None,
                  attitude_rate_hz: float = 50.0, clock_offset_s: float = 1000.0,
-                 timesync_interval_s: float | None = 1.0):
+                 timesync_interval_s: float | None = 1.0, on_message=None):
         self.dialect = _dialect()
         d = self.dialect
         self.system_id = system_id
@@ -117,6 +120,7 @@ class AutopilotSim:
         self.attitude_rate_hz = attitude_rate_hz
         self.clock_offset_s = clock_offset_s
         self.timesync_interval_s = timesync_interval_s
+        self.on_message = on_message  # also given every message received, with its receipt time (the harness)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind(("127.0.0.1", port))
@@ -300,6 +304,8 @@ class AutopilotSim:
                 self._pending_ts1.discard(msg.ts1)
                 self.seen.timesync_answers.append(TimesyncRoundTrip(msg.ts1, self.time_ns(), msg.tc1))
             self._new.notify_all()
+        if self.on_message is not None:
+            self.on_message(t_recv, msg)
         if kind == "TIMESYNC" and msg.tc1 == 0:
             # a request: our clock in tc1, theirs echoed in ts1 (the spec's two-way exchange)
             self._send(self._timesync(self.time_ns(), msg.ts1, *src))

@@ -17,9 +17,10 @@ Each simulation step (``dt = 1/imu_rate_hz``, paced on the wall clock at ``speed
    ``MOUNTING_Z_UP``, which the daemon undoes with its configured mounting), with the MTi-class noise, bias
    and drift of ``sitl.imu_model``, and written by the emulator as an MTData2 frame to the daemon.
 
-The daemon runs as its own process (as systemd would start it) and answers over UDP, so every fault of the
-chain shows in the flight. The same plan is flown a second time in-process on the true attitude (no chain,
-no delay): the report puts the two side by side. The verdict:
+The daemon runs as its own process (as systemd would start it) and its MAVLink peer is a simulated PX4
+autopilot (``sitl.autopilot_sim``, as on a vehicle: the daemon sends it what it sends an autopilot), so every
+fault of the chain shows in the flight. The same plan is flown a second time in-process on the true
+attitude (no chain, no delay): the report puts the two side by side. The verdict:
 
 - every 20° step settles into ``settle_band_deg`` within ``AttitudeController.settling_bound_s`` (from the
   design, printed), measured on the **true** attitude of the vehicle flown on the chain;
@@ -373,6 +374,11 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
                   "attitude_error_deg": cmp.attitude_error_deg, "lost_samples": cmp.lost_samples,
                   "overruns": getattr(chain_flight, "overruns", 0),
                   "flown_on": "ODOMETRY" if on_odometry else "ATTITUDE_QUATERNION"}
+        autopilot = getattr(chain, "autopilot", None)
+        if autopilot is not None:  # the daemon's peer on the link: what the simulated autopilot heard from it
+            heard = autopilot.counts()
+            stream["autopilot_peer"] = {"heartbeats": heard.get("HEARTBEAT", 0), "odometry": heard.get("ODOMETRY", 0),
+                                        "timesync": heard.get("TIMESYNC", 0)}
         if config.attitude_stream == "odometry" and not on_odometry:
             failures.append("the daemon sent no ODOMETRY: the vehicle had no attitude to fly on (is ODOMETRY out "
                             "on? or fly on attitude_stream='attitude_quaternion')")

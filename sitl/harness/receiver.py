@@ -81,15 +81,19 @@ STREAMS = ("auto", "odometry", "attitude_quaternion")
 class Receiver:
     """Receives on ``127.0.0.1:port`` in a thread until ``stop()``; ``latest()`` is the newest attitude."""
 
-    def __init__(self, port: int | None = None):
+    def __init__(self, port: int | None = None, listen: bool = True):
+        """``listen=False``: no socket of its own; another endpoint (``sitl.autopilot_sim.AutopilotSim``'s
+        ``on_message``) hands it what it receives through ``handle``."""
         self.port = port or 0
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        try:
-            self._sock.bind(("127.0.0.1", self.port))  # port 0: the system picks a free one
-        except OSError as exc:
-            raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
-        self.port = self._sock.getsockname()[1]
+        self._sock = None
+        if listen:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            try:
+                self._sock.bind(("127.0.0.1", self.port))  # port 0: the system picks a free one
+            except OSError as exc:
+                raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
+            self.port = self._sock.getsockname()[1]
         self._mav = _dialect().MAVLink(None)
         self._mav.robust_parsing = True
         self._lock = threading.Lock()
@@ -108,14 +112,21 @@ class Receiver:
         return f"udpout:127.0.0.1:{self.port}"
 
     def start(self) -> "Receiver":
-        self._thread.start()
+        if self._sock is not None:
+            self._thread.start()
         return self
 
     def stop(self) -> Received:
         self._stop.set()
-        self._thread.join(timeout=2.0)
-        self._sock.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        if self._sock is not None:
+            self._sock.close()
         return self.data
+
+    def handle(self, t_recv: float, msg) -> None:
+        """One message received elsewhere at ``t_recv`` (monotonic), kept as if it had come to this socket."""
+        self._handle(t_recv, msg)
 
     def latest(self, stream: str = "attitude_quaternion") -> tuple[float, np.ndarray, np.ndarray, float] | None:
         """(t_recv_s, quat_wxyz, rates_rad_s, sim_time_s at receipt) of the newest estimate of ``stream``

@@ -2,7 +2,11 @@
 
 ``Chain`` is the three processes' life cycle as a context manager:
 
-1. the receiver binds a free UDP port on 127.0.0.1 (it stands for the autopilot);
+1. the receiver binds a free UDP port on 127.0.0.1 (it stands for the ground station); with
+   ``autopilot=True`` (the closed loop) the daemon's peer is a simulated PX4 autopilot instead
+   (``sitl.autopilot_sim``: HEARTBEAT as MAV_AUTOPILOT_PX4 on the vehicle's system id, TIMESYNC answered),
+   as on a vehicle, so the daemon sends what it sends to an autopilot (ODOMETRY); everything it receives
+   goes to the receiver as well;
 2. the emulator opens a pseudo-terminal and links ``WORKDIR/mti`` to it (``sitl.emulator``, in-process);
 3. the daemon starts as its own process on that link, sending to the receiver (``daemon_process``);
 4. the chain is ready once the daemon has opened the device; a replay then plays the recording, the closed
@@ -67,7 +71,7 @@ class Chain:
     """The emulator, the daemon and the receiver, started in that order and always stopped (see the module)."""
 
     def __init__(self, *, rate_hz: float, mounting: str, recording=None, speed: float = 1.0,
-                 faults=None, emulator_rate_hz: float | None = None):
+                 faults=None, emulator_rate_hz: float | None = None, autopilot: bool = False):
         from sitl.emulator import Faults
 
         self.rate_hz = rate_hz
@@ -78,6 +82,8 @@ class Chain:
         self.emulator_rate_hz = emulator_rate_hz
         self._workdir: Path | None = None
         self.receiver: Receiver | None = None
+        self.want_autopilot = autopilot
+        self.autopilot = None  # sitl.autopilot_sim.AutopilotSim when asked for
         self.emulator = None
         self.daemon: DaemonProcess | None = None
         self.daemon_stopped_at: float | None = None
@@ -99,7 +105,17 @@ class Chain:
         from sitl.emulator import Emulator
 
         self._workdir = Path(tempfile.mkdtemp(prefix="acf-sitl-"))
-        self.receiver = Receiver().start()
+        if self.want_autopilot:
+            from sitl.autopilot_sim import AutopilotSim
+
+            self.receiver = Receiver(listen=False).start()
+            # its clock is monotonic time itself: a synced daemon's ODOMETRY time_usec reads on our clock
+            self.autopilot = AutopilotSim(attitude_rate_hz=0.0, clock_offset_s=0.0, timesync_interval_s=None,
+                                          on_message=self.receiver.handle).start()
+            mavlink_url = self.autopilot.url_for_bridge
+        else:
+            self.receiver = Receiver().start()
+            mavlink_url = self.receiver.url_for_sender
         link = self._workdir / "mti"
         # The daemon configures the MTi's output rate; ask for the recording's own (MTi rates are whole Hz)
         # so that the estimator sees every sample, at the baud rate an MTi needs for it.
@@ -108,7 +124,7 @@ class Chain:
         self.sensor_rate_hz = sensor_rate
         self.emulator = Emulator(self.recording, link, rate_hz=sensor_rate, speed=self.speed,
                                  faults=self.faults, baudrate=BAUD).start()
-        self.daemon = DaemonProcess(self._workdir, str(link), self.receiver.url_for_sender, self.rate_hz,
+        self.daemon = DaemonProcess(self._workdir, str(link), mavlink_url, self.rate_hz,
                                     self.mounting,
                                     extra_args=["--baud", str(BAUD), "--sensor-rate", f"{sensor_rate:g}"]).start()
         self._wait_ready()
@@ -140,6 +156,8 @@ class Chain:
             self._exit_code = code if self._exit_code is None else self._exit_code
         if self.emulator is not None:
             self.emulator.stop()
+        if self.autopilot is not None:
+            self.autopilot.close()
         if self.receiver is not None:
             self.receiver.stop()
         if self._workdir is not None:
@@ -153,7 +171,8 @@ class Chain:
 
     def describe(self) -> str:
         return (f"emulated MTi at {self.sensor_rate_hz:g} Hz on a pty → acf-bridge run (pid {self.daemon.proc.pid}) "
-                f"→ MAVLink to udp 127.0.0.1:{self.receiver.port}")
+                + (f"→ MAVLink to a simulated PX4 autopilot on udp 127.0.0.1:{self.autopilot.port}"
+                   if self.autopilot is not None else f"→ MAVLink to udp 127.0.0.1:{self.receiver.port}"))
 
     def stop_daemon(self) -> None:
         """Kill the daemon (SIGKILL: a crash, no goodbye), for the fault tests."""
@@ -263,6 +282,6 @@ def run_closed_loop(config, faults=None, trajectory=None, mounting: str | None =
 
     def chain_factory(cfg):
         return Chain(rate_hz=cfg.output_rate_hz, mounting=mounting or mounting_text(MOUNTING_Z_UP), recording=None,
-                     speed=cfg.speed, faults=faults, emulator_rate_hz=cfg.imu_rate_hz)
+                     speed=cfg.speed, faults=faults, emulator_rate_hz=cfg.imu_rate_hz, autopilot=True)
 
     return fly_closed_loop(config, chain_factory, trajectory=trajectory)

@@ -25,7 +25,10 @@ def _check_flight(result):
 
 
 def test_short_flight_settles_each_step_and_holds_the_gust():
-    _check_flight(runner.run_closed_loop(ClosedLoopConfig(short=True)))
+    result = runner.run_closed_loop(ClosedLoopConfig(short=True))
+    _check_flight(result)
+    # the daemon's peer was the simulated autopilot: it heard the daemon's heartbeat every second
+    assert result.stream["autopilot_peer"]["heartbeats"] >= 4
 
 
 def test_full_flight_steps_on_every_axis_and_holds_gusts_and_a_shove():
