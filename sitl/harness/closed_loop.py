@@ -28,7 +28,8 @@ attitude (no chain, no delay): the report puts the two side by side. The verdict
   act;
 - the attitude stream never goes stale (the controller flags it lost after ``stale_after_s``); a daemon
   stopped mid-flight therefore fails with the time it went silent and how far the vehicle then drifted;
-- the daemon's estimate agrees with the truth (the replay comparison's thresholds, same code).
+- the daemon's estimate agrees with the truth (the replay comparison's thresholds, same code), judged on the
+  stream the vehicle flew on.
 
 With an INPUT (``reference_trajectory``), the setpoint is not the plan of steps but the attitude of the
 recording's reference, for the vehicle's body (``q_ref ⊗ q_body_from_sensor⁻¹``, the loader's mounting),
@@ -367,9 +368,11 @@ def evaluate(plan, duration_s, vehicle_params, config, chain_flight: Flight, tru
         )
         from sitl.harness.compare import compare
 
-        cmp = compare(truth_rec, chain.write_log(), received, rate_hz=config.output_rate_hz, speed=config.speed,
-                      warmup_s=0.5, stream_start_s=chain.stream_start_s())
+        # the estimate is judged on the stream the vehicle flew on
         on_odometry = config.attitude_stream != "attitude_quaternion" and chain.receiver.streaming_odometry()
+        cmp = compare(truth_rec, chain.write_log(), received, rate_hz=config.output_rate_hz, speed=config.speed,
+                      warmup_s=0.5, stream_start_s=chain.stream_start_s(),
+                      stream="odometry" if on_odometry else "attitude_quaternion")
         stream = {"messages": cmp.messages, "rate_hz": cmp.rate_hz, "latency_ms": cmp.latency_ms,
                   "attitude_error_deg": cmp.attitude_error_deg, "lost_samples": cmp.lost_samples,
                   "overruns": getattr(chain_flight, "overruns", 0),

@@ -258,11 +258,14 @@ def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s) -> tuple[np.ndarra
 
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
             warmup_s: float = 2.0, thresholds: Thresholds | None = None,
-            expect_heartbeat: bool = True, stream_start_s: float | None = None) -> Comparison:
+            expect_heartbeat: bool = True, stream_start_s: float | None = None,
+            stream: str = "attitude_quaternion") -> Comparison:
     """The table's figures and the verdict for one run (see the module docstring for every definition).
 
     ``stream_start_s`` (monotonic): when the daemon took the stream (its GoToMeasurement); samples the device
-    sent before, while the driver was still configuring it, are not counted as lost.
+    sent before, while the driver was still configuring it, are not counted as lost. ``stream``: the messages
+    compared, ``"attitude_quaternion"`` (stamped by ``time_boot_ms``) or ``"odometry"`` (ODOMETRY, stamped by
+    ``time_usec``: what an autopilot, and the closed loop's vehicle, consume).
     """
     th = thresholds or Thresholds()
     log = WriteLog(np.asarray(log.sample_index, dtype=np.int64).reshape(-1),
@@ -271,14 +274,22 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
         raise ValueError("write log: sample_index and t_write_s must have the same length")
     failures: list[str] = []
     t_rec = np.asarray(recording.t_s, dtype=float)
-    quat_rows = received.quat_array()
+    if stream == "odometry":
+        od = received.odometry_array()
+        # the same row layout as ATTITUDE_QUATERNION's: t_recv, stamp in ms, q, rates
+        quat_rows = np.column_stack([od[:, 0], od[:, 1] / 1000.0, od[:, 2:9]]) if od.size else od.reshape(0, 9)
+    elif stream == "attitude_quaternion":
+        quat_rows = received.quat_array()
+    else:
+        raise ValueError(f"compare: unknown stream {stream!r}; use 'attitude_quaternion' or 'odometry'")
+    kind_compared = "ODOMETRY" if stream == "odometry" else "ATTITUDE_QUATERNION"
     counts = dict(sorted(received.counts.items()))
     n_q = quat_rows.shape[0]
     details: dict = {"statustext": [text for _, _, text in received.statustexts],
                      "lost_datagrams": received.lost_datagrams, "samples_written": int(log.sample_index.size)}
 
     if n_q == 0 or log.sample_index.size == 0:
-        failures.append("no ATTITUDE_QUATERNION received" if n_q == 0 else "the emulator wrote no sample")
+        failures.append(f"no {kind_compared} received" if n_q == 0 else "the emulator wrote no sample")
         return Comparison(counts, 0.0, {"p50": None, "p99": None},
                           {"rmse": {"roll_pitch": None, "heading": None}, "max": {"roll_pitch": None, "heading": None}},
                           int(len(t_rec)), False, failures, details)
@@ -297,7 +308,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     span_s = float(np.ptp(t_rec[sample[mapped]])) if mapped.sum() > 1 else 0.0
     rate = (int(mapped.sum()) - 1) / span_s if span_s > 0 else 0.0
     if not (abs(rate / rate_hz - 1.0) <= th.rate_tolerance):
-        failures.append(f"ATTITUDE_QUATERNION rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
+        failures.append(f"{kind_compared} rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
     for kind in ("ATTITUDE", "ATTITUDE_QUATERNION"):
         if counts.get(kind, 0) < 0.5 * n_q:
             failures.append(f"{kind}: only {counts.get(kind, 0)} received")
@@ -309,7 +320,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     max_gap = float(gaps.max()) if gaps.size else math.inf
     details["max_gap_s"] = max_gap
     if max_gap > th.max_gap_s:
-        failures.append(f"the attitude stream stalled: {max_gap:.2f} s without ATTITUDE_QUATERNION")
+        failures.append(f"the attitude stream stalled: {max_gap:.2f} s without {kind_compared}")
 
     # latency
     t_write_of = np.full(log.sample_index.max() + 1, math.nan)

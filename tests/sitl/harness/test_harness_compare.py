@@ -116,3 +116,19 @@ def test_stamps_in_microseconds_are_matched_the_same_way():
     log, sent, t_recv, stamp = _bursty_stamped_chain(rec, stamp_unit_s=1e-6, boot_offset_s=7.5)
     sample, _, _ = align_by_stamp(rec.t_s, log, t_recv, stamp)
     np.testing.assert_array_equal(sample, sent)
+
+
+def test_the_odometry_stream_is_compared_on_its_own_stamps():
+    # the same faithful stream as ODOMETRY rows, stamped in µs on an autopilot's clock 1000 s ahead
+    rec, q = _recording()
+    log, received = _chain(rec, q)
+    for t_recv, tbm, w, x, y, z, p, qq, r in received.att_quat:
+        received.odometry.append((t_recv, tbm * 1000 + 1_000_000_000, w, x, y, z, p, qq, r, 20, 12, 0))
+    received.att_quat.clear()
+    received.counts["ODOMETRY"] = len(received.odometry)
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0, stream="odometry")
+    assert cmp.passed, cmp.failures
+    assert cmp.latency_ms["p50"] == pytest.approx(1.2, abs=0.05)
+    assert cmp.lost_samples == 0 and cmp.rate_hz == pytest.approx(RATE_OUT, rel=0.01)
+    empty = compare(rec, log, Received(), rate_hz=RATE_OUT, speed=2.0, stream="odometry")
+    assert not empty.passed and "no ODOMETRY received" in empty.failures
