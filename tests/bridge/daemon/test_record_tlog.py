@@ -98,6 +98,7 @@ def bench(tmp_path):
     b.close()
 
 
+@pytest.mark.slow
 def test_the_daemon_logs_what_it_sent_and_pymavlink_tools_read_it(bench, tmp_path):
     rec = tmp_path / "rec"
     t_unix_start = time.time()

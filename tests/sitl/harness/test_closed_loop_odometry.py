@@ -109,6 +109,7 @@ def _fly(receiver, config, send_odometry=True):
     return evaluate(plan, duration_s, params, config, flown, truth, ctrl)
 
 
+@pytest.mark.slow
 def test_the_vehicle_flies_its_steps_on_odometry_and_not_on_the_monitoring_stream(receiver):
     result = _fly(receiver, ClosedLoopConfig(short=True, speed=3.0, attitude_stream="auto"))
     assert result.steps, "the short plan has steps"
@@ -118,6 +119,7 @@ def test_the_vehicle_flies_its_steps_on_odometry_and_not_on_the_monitoring_strea
     assert receiver.streaming_odometry() and receiver.data.counts["ODOMETRY"] > 500
 
 
+@pytest.mark.slow
 def test_flown_on_the_wrong_monitoring_stream_the_same_plan_fails(receiver):
     # the check above can fail: on the (deliberately wrong) ATTITUDE_QUATERNION the steps do not settle
     result = _fly(receiver, ClosedLoopConfig(short=True, speed=3.0, attitude_stream="attitude_quaternion"))
