@@ -52,14 +52,15 @@ log = logging.getLogger(__name__)
 HEARTBEAT_INTERVAL_S = 1.0
 
 
-def _dialect():
-    """The project's dialect (common.xml plus ACF_STATUS) when it can be generated, else pymavlink's common."""
+def project_dialect():
+    """The project's dialect (common.xml plus ACF_STATUS) when it can be generated, else pymavlink's common
+    (which has every message a peer of the bridge needs; ACF_STATUS then counts as unknown)."""
     try:
         import mavlink_defs
 
         return mavlink_defs.load()
-    except Exception as exc:  # the generated module is a convenience: common.xml has every message used here
-        log.debug("autopilot sim: project dialect unavailable (%s); using common.xml", exc)
+    except Exception as exc:  # the generated module is a convenience, common.xml is enough
+        log.warning("MAVLink: the project dialect is unavailable (%s); decoding with common.xml", exc)
         from pymavlink.dialects.v20 import common
 
         return common
@@ -113,7 +114,7 @@ class AutopilotSim:
     def __init__(self, system_id: int = 1, component_id: int = 1, port: int = 0, peer: tuple | None = None,
                  attitude_rate_hz: float = 50.0, clock_offset_s: float = 1000.0,
                  timesync_interval_s: float | None = 1.0, on_message=None):
-        self.dialect = _dialect()
+        self.dialect = project_dialect()
         d = self.dialect
         self.system_id = system_id
         self.component_id = component_id
@@ -308,9 +309,9 @@ class AutopilotSim:
             self.on_message(t_recv, msg)
         if kind == "TIMESYNC" and msg.tc1 == 0:
             # a request: our clock in tc1, theirs echoed in ts1 (the spec's two-way exchange)
-            self._send(self._timesync(self.time_ns(), msg.ts1, *src))
             with self._lock:
                 self.seen.timesync_requests_answered += 1
+            self._send(self._timesync(self.time_ns(), msg.ts1, *src))
 
 
 def main(argv: list[str] | None = None) -> int:

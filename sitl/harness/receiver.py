@@ -25,19 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sitl.autopilot_sim import project_dialect
+
 log = logging.getLogger(__name__)
-
-
-def _dialect():
-    try:
-        import mavlink_defs
-
-        return mavlink_defs.load()
-    except Exception as exc:  # the generated module is a convenience here, common.xml is enough
-        log.warning("MAVLink receiver: project dialect unavailable (%s); decoding with common.xml", exc)
-        from pymavlink.dialects.v20 import common
-
-        return common
 
 
 def free_udp_port() -> int:
@@ -94,7 +84,7 @@ class Receiver:
             except OSError as exc:
                 raise OSError(f"MAVLink receiver: cannot bind 127.0.0.1:{self.port} ({exc}) — pick another port") from exc
             self.port = self._sock.getsockname()[1]
-        self._mav = _dialect().MAVLink(None)
+        self._mav = project_dialect().MAVLink(None)
         self._mav.robust_parsing = True
         self._lock = threading.Lock()
         self._latest: tuple[float, np.ndarray, np.ndarray, float] | None = None
