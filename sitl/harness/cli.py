@@ -127,7 +127,7 @@ def _run(args: argparse.Namespace) -> int:
                              "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
 
     if args.closed_loop:
-        from sitl.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
+        from sitl.harness.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
 
         config = ClosedLoopConfig(
             speed=args.speed or 1.0, output_rate_hz=args.rate or 100.0, short=args.short,
@@ -143,7 +143,7 @@ def _run(args: argparse.Namespace) -> int:
                 trajectory = reference_trajectory(load(args.input), config.imu_rate_hz, args.duration)
             except TrajectoryError as exc:
                 raise InputError(str(exc)) from exc
-        result = runner.run_closed_loop(config, faults=runner.Faults.from_args(args), trajectory=trajectory)
+        result = runner.run_closed_loop(config, trajectory=trajectory, **runner.injections_from_args(args))
         print(report.closed_loop_table(result, config))
         if args.json:
             report.write_json(args.json, result.to_json())
@@ -162,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
     speed = args.speed or 2.0
     rate = args.rate or 50.0
     result = runner.run_replay(recording, speed=speed, rate_hz=rate, warmup_s=args.warmup,
-                               faults=runner.Faults.from_args(args))
+                               **runner.injections_from_args(args))
     print(report.replay_table(recording.name, result, speed=speed, rate_hz=rate, samples=len(recording)))
     if args.json:
         report.write_json(args.json, {"input": args.input, "samples": len(recording), **result.to_json()})

@@ -59,6 +59,7 @@ import numpy as np
 
 from estimators import rotations as rot
 from estimators.metrics import broad_errors_rad
+from sitl.emulator import WriteLog  # the one write log: the emulator's (sample index, write time per frame)
 
 
 @dataclass(frozen=True)
@@ -84,20 +85,6 @@ class Thresholds:
     two cores among many processes); the daemon's own benchmark holds the tight 3 ms target."""
     min_compared: int = 20
     """Fewer messages with a reference than this cannot pass."""
-
-
-@dataclass
-class WriteLog:
-    """For every frame the emulator wrote: the recording sample index and the monotonic time, s."""
-
-    sample_index: np.ndarray
-    t_write_s: np.ndarray
-
-    def __post_init__(self):
-        self.sample_index = np.asarray(self.sample_index, dtype=np.int64).reshape(-1)
-        self.t_write_s = np.asarray(self.t_write_s, dtype=float).reshape(-1)
-        if self.sample_index.shape != self.t_write_s.shape:
-            raise ValueError("WriteLog: sample_index and t_write_s must have the same length")
 
 
 @dataclass
@@ -224,25 +211,85 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     return out, "daemon-clock", c, certain
 
 
+def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s) -> tuple[np.ndarray, float, float]:
+    """The recording sample each message reflects, from its time stamp alone; and the mapping (slope, offset).
+
+    The daemon stamps each message with its sample's device time mapped onto its boot clock, one stamp per
+    sample. The emulated MTi's device time is the recording's time, so ``stamp = offset + slope · t_rec`` for
+    the message's own sample: the slope is 1 when the mapping carries the device clock's spacing, and is fitted
+    here (least squares against the freshest sample written before each receipt, refitted on the messages at
+    the causal envelope, i.e. received before the next sample was written), so that a mapping that follows
+    the host clock (slope 1/speed) or drifts slowly is followed too. The offset is fixed by causality:
+    a message cannot reflect a sample written after it was received, so ``offset = max_i(stamp_i − slope·r_i)``
+    with ``r_i`` the recording time of the freshest sample written before receipt ``i``: the freshest alignment
+    no message contradicts (exact once one message arrived before the next sample was written; otherwise
+    fresher by whole samples, which can only under-state latency). Each message then goes to the sample
+    nearest to ``(stamp − offset) / slope``.
+    """
+    order = np.argsort(log.t_write_s, kind="stable")
+    t_write = log.t_write_s[order]
+    idx_written = log.sample_index[order]
+    stamp = np.asarray(stamp_s, dtype=float)
+    t_recv = np.asarray(t_recv_s, dtype=float)
+    out = np.full(t_recv.shape, -1, dtype=np.int64)
+    j = np.searchsorted(t_write, t_recv, side="right") - 1
+    ok = j >= 0
+    if ok.sum() < 2:
+        return out, math.nan, math.nan
+    freshest = t_rec_s[idx_written[j[ok]]]
+    s_ok = stamp[ok]
+    slope = float(np.polyfit(freshest, s_ok, 1)[0]) if np.ptp(freshest) > 0 else 1.0
+    # refit on the tight messages (received before the next sample was written: residual at the envelope),
+    # which late (burst-read) messages would otherwise bias
+    tight_s = 0.5 * float(np.median(np.diff(t_rec_s))) if len(t_rec_s) > 1 else 0.0
+    for _ in range(3):
+        resid = s_ok - slope * freshest
+        tight = resid >= resid.max() - tight_s * abs(slope)
+        if tight.sum() < 2 or np.ptp(freshest[tight]) <= 0:
+            break
+        slope = float(np.polyfit(freshest[tight], s_ok[tight], 1)[0])
+    offset = float(np.max(s_ok - slope * freshest))
+    target = (stamp - offset) / slope
+    k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
+    k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
+    out[ok] = k[ok]
+    return out, slope, offset
+
+
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
             warmup_s: float = 2.0, thresholds: Thresholds | None = None,
-            expect_heartbeat: bool = True, stream_start_s: float | None = None) -> Comparison:
+            expect_heartbeat: bool = True, stream_start_s: float | None = None,
+            stream: str = "attitude_quaternion") -> Comparison:
     """The table's figures and the verdict for one run (see the module docstring for every definition).
 
     ``stream_start_s`` (monotonic): when the daemon took the stream (its GoToMeasurement); samples the device
-    sent before, while the driver was still configuring it, are not counted as lost.
+    sent before, while the driver was still configuring it, are not counted as lost. ``stream``: the messages
+    compared, ``"attitude_quaternion"`` (stamped by ``time_boot_ms``) or ``"odometry"`` (ODOMETRY, stamped by
+    ``time_usec``: what an autopilot, and the closed loop's vehicle, consume).
     """
     th = thresholds or Thresholds()
+    log = WriteLog(np.asarray(log.sample_index, dtype=np.int64).reshape(-1),
+                   np.asarray(log.t_write_s, dtype=float).reshape(-1))
+    if log.sample_index.shape != log.t_write_s.shape:
+        raise ValueError("write log: sample_index and t_write_s must have the same length")
     failures: list[str] = []
     t_rec = np.asarray(recording.t_s, dtype=float)
-    quat_rows = received.quat_array()
+    if stream == "odometry":
+        od = received.odometry_array()
+        # the same row layout as ATTITUDE_QUATERNION's: t_recv, stamp in ms, q, rates
+        quat_rows = np.column_stack([od[:, 0], od[:, 1] / 1000.0, od[:, 2:9]]) if od.size else od.reshape(0, 9)
+    elif stream == "attitude_quaternion":
+        quat_rows = received.quat_array()
+    else:
+        raise ValueError(f"compare: unknown stream {stream!r}; use 'attitude_quaternion' or 'odometry'")
+    kind_compared = "ODOMETRY" if stream == "odometry" else "ATTITUDE_QUATERNION"
     counts = dict(sorted(received.counts.items()))
     n_q = quat_rows.shape[0]
     details: dict = {"statustext": [text for _, _, text in received.statustexts],
                      "lost_datagrams": received.lost_datagrams, "samples_written": int(log.sample_index.size)}
 
     if n_q == 0 or log.sample_index.size == 0:
-        failures.append("no ATTITUDE_QUATERNION received" if n_q == 0 else "the emulator wrote no sample")
+        failures.append(f"no {kind_compared} received" if n_q == 0 else "the emulator wrote no sample")
         return Comparison(counts, 0.0, {"p50": None, "p99": None},
                           {"rmse": {"roll_pitch": None, "heading": None}, "max": {"roll_pitch": None, "heading": None}},
                           int(len(t_rec)), False, failures, details)
@@ -261,7 +308,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     span_s = float(np.ptp(t_rec[sample[mapped]])) if mapped.sum() > 1 else 0.0
     rate = (int(mapped.sum()) - 1) / span_s if span_s > 0 else 0.0
     if not (abs(rate / rate_hz - 1.0) <= th.rate_tolerance):
-        failures.append(f"ATTITUDE_QUATERNION rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
+        failures.append(f"{kind_compared} rate {rate:.1f} Hz is not within {th.rate_tolerance:.0%} of {rate_hz:g} Hz")
     for kind in ("ATTITUDE", "ATTITUDE_QUATERNION"):
         if counts.get(kind, 0) < 0.5 * n_q:
             failures.append(f"{kind}: only {counts.get(kind, 0)} received")
@@ -273,7 +320,7 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     max_gap = float(gaps.max()) if gaps.size else math.inf
     details["max_gap_s"] = max_gap
     if max_gap > th.max_gap_s:
-        failures.append(f"the attitude stream stalled: {max_gap:.2f} s without ATTITUDE_QUATERNION")
+        failures.append(f"the attitude stream stalled: {max_gap:.2f} s without {kind_compared}")
 
     # latency
     t_write_of = np.full(log.sample_index.max() + 1, math.nan)
