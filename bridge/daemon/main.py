@@ -104,6 +104,7 @@ class Daemon:
             from .record import Recorder
 
             self.recorder = Recorder(cfg.record_dir, int(cfg.record_max_file_mb * (1 << 20)), cfg.record_max_files)
+            self.links.tap_into(self.recorder.mavlink_sent)
         from bridge.xsens.samples import ImuSample
 
         self._sample_type = ImuSample
@@ -449,7 +450,7 @@ def run(args) -> int:
         return 2
     except OSError as exc:
         log.error("cannot start: %s", exc)
-        return 1
+        return 2  # a path or device the configuration names: the CLI's input-error status (issue 13)
     return daemon.run()
 
 

@@ -100,6 +100,7 @@ def build_design(args: argparse.Namespace):
     """The design of ``args.estimator`` with its defaults, the thesis's corners if asked, and any override."""
     import estimators
     from estimators import design as d
+    from sitl.evaluation import inputs
 
     est = estimators.make(getattr(args, "estimator", "acf"))
     p = est.params
@@ -113,7 +114,7 @@ def build_design(args: argparse.Namespace):
                      ("highpass_corner_rad_s", args.highpass_corner)):
         if arg is not None:
             corners[key] = arg
-    models = d.load_sensor_models(args.sensor_models if args.sensor_models is not None else p.sensor_models)
+    models = inputs.sensor_models(args.sensor_models if args.sensor_models is not None else p.sensor_models)
     observer = {}
     if hasattr(p, "kp_1_s"):
         observer = {"observer_kp_1_s": p.kp_1_s, "observer_ki_1_s2": p.ki_1_s2}
@@ -124,7 +125,13 @@ def run(args: argparse.Namespace) -> int:
     from estimators import design as d
 
     if not (np.isfinite(args.rate) and args.rate > 0):
-        raise ValueError(f"--rate {args.rate}: give a positive sample rate in Hz")
+        from bridge.errors import InputError
+
+        raise InputError(f"--rate {args.rate}", "not a sample rate", "give a positive sample rate in Hz")
+    if args.plot:
+        from bridge.errors import check_writable
+
+        check_writable(args.plot, "--plot", folder=True)
     design = build_design(args)
     m = design.models
     which = "the thesis's corners" if args.thesis_corners else f"{args.estimator}'s defaults (what the daemon runs)"
