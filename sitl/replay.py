@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.errors import InputError, check_writable
-from sitl.loaders import load
+from sitl.loaders import check_input, load
 from sitl.recording import Recording
 from sitl.run_estimator import make_estimator, run_estimator
 
@@ -189,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     if args.output is None:
         raise InputError("--output", "missing", "give --output OUT.npz: where to write the attitude")
     check_writable(args.output, "--output")
+    check_input(args.input)  # a wrong path: said before the estimator's kernels load
     est = checked_estimator(args.estimator, params)  # a bad name or parameter: before loading
     mounting = None
     if args.mounting:

@@ -255,6 +255,8 @@ ROWS: list[Row] = [
         _defect("missing", ".csv"), label="missing"),
     Row("identify", "--reference", ("identify", "scenario:sine", "--axis", "roll", "--reference", "{in}"),
         _defect("folder", ".csv"), label="folder"),
+    Row("identify", "--reference", ("identify", "scenario:sine", "--axis", "roll", "--reference", "{in}"),
+        _defect("garbage", ".csv"), label="garbage"),
     Row("identify", "--reference", ("identify", "scenario:sine", "--reference", "{in}"), _defect("garbage", ".csv"),
         "--axis", label="without --axis"),
     Row("identify", "--base", ("identify", "scenario:sine", "--base", "{in}"), _defect("missing", ".toml"),

@@ -110,18 +110,17 @@ def _check_trials(paths: list[Path]) -> None:
 def _run_broad(args: argparse.Namespace) -> int:
     from sitl.evaluation import broad
 
-    estimators = _checked(broad.parse_estimators, args.estimators)
-    grid = None
+    paths = _checked(broad.list_trials, args.data)  # the cheap checks first: no estimator loaded yet
     if args.grid:
         check_readable_file(args.grid, "grid file")
-        grid = _checked(_read_grid, broad, args.grid)
-    paths = _checked(broad.list_trials, args.data)
+    if args.trials_json:
+        check_readable_file(args.trials_json, "trials.json")
+    estimators = _checked(broad.parse_estimators, args.estimators)
+    grid = _checked(_read_grid, broad, args.grid) if args.grid else None
     trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
     if trials:
         paths = [p for p in paths if broad.trial_name(p) in set(trials)]
     _check_trials(paths)
-    if args.trials_json:
-        check_readable_file(args.trials_json, "trials.json")
     doc = _checked(
         broad.evaluate,
         args.data, estimators, grid=grid, trials_json=args.trials_json, jobs=args.jobs,

@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bridge.errors import InputError, check_readable_file, check_writable
+    from sitl.loaders import check_input
+
+    check_input(args.input)  # a wrong path: said before the estimators' kernels load
     from estimators import design
     from sitl.evaluation import identify, inputs
     from sitl.loaders import load
@@ -58,9 +61,14 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--reference CSV", "gives one angle", "say which with --axis roll|pitch|yaw")
         check_readable_file(args.reference, "encoder log")
     base = inputs.sensor_models(args.base, "--base") if args.base else None
-    try:  # identify's ValueErrors are its verdicts on the input (no reference, too short, no coherence)
-        if args.reference != "recording":
+    if args.reference != "recording":
+        try:
             reference = identify.read_reference_csv(Path(args.reference), recording.t_s)
+        except ValueError as exc:  # genfromtxt's refusals (and a binary file's UnicodeDecodeError)
+            detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise InputError(f"--reference {args.reference}", f"not an encoder log ({detail})",
+                             "write a CSV with the header t_s,angle_deg on the recording's clock") from exc
+    try:  # identify's ValueErrors are its verdicts on the input (no reference, too short, no coherence)
         results = identify.identify(recording, axis=args.axis, reference_rad=reference,
                                     segment_s=args.segment_s, min_coherence=args.min_coherence,
                                     min_power=args.min_power)

@@ -67,17 +67,14 @@ def _report_cut_frame(path: Path, rec: Recording) -> None:
                     path, end, len(raw), len(rec), rec.duration_s)
 
 
-def load(input: str) -> Recording:
-    """Load a recording or generate a scenario; see the module docstring for the accepted inputs."""
+def check_input(input: str) -> Path | None:
+    """The file ``input`` names, checked without reading it (known suffix, exists, a readable non-empty file),
+    or None for a scenario; RecordingError otherwise. Commands call it before costly work (an estimator's
+    kernels), so that a typo in a path is said at once."""
     text = str(input)
     if text.startswith("scenario:"):
-        from sitl import scenarios
-
-        return scenarios.generate(text[len("scenario:"):])
-    if text == "default":
-        path = DEFAULT_RECORDING
-    else:
-        path = Path(text).expanduser()
+        return None
+    path = DEFAULT_RECORDING if text == "default" else Path(text).expanduser()
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
         accepted = "; ".join(f"{s} {what}" for s, what in SUFFIXES.items())
@@ -90,6 +87,18 @@ def load(input: str) -> Recording:
         check_readable_file(path, "recording")
     except InputError as exc:
         raise RecordingError(str(exc)) from None
+    return path
+
+
+def load(input: str) -> Recording:
+    """Load a recording or generate a scenario; see the module docstring for the accepted inputs."""
+    text = str(input)
+    if text.startswith("scenario:"):
+        from sitl import scenarios
+
+        return scenarios.generate(text[len("scenario:"):])
+    path = check_input(text)
+    suffix = path.suffix.lower()
     try:
         if suffix in (".npz", ".hdf5", ".h5", ".mat"):
             from sitl.loaders import broad
@@ -116,4 +125,4 @@ def load(input: str) -> Recording:
     return rec
 
 
-__all__ = ["Recording", "RecordingError", "load", "check_time", "DEFAULT_RECORDING", "SUFFIXES"]
+__all__ = ["Recording", "RecordingError", "load", "check_input", "check_time", "DEFAULT_RECORDING", "SUFFIXES"]
