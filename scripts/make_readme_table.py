@@ -48,10 +48,13 @@ def _acf() -> str:
 
 
 def _run(cmd: list[str], cwd: Path = ROOT, timeout_s: float = 3600) -> tuple[int, str, float]:
-    print(f"make_readme_table: running {' '.join(cmd)}", file=sys.stderr, flush=True)
+    """Run ``cmd``, its output also kept in a log file (named on stderr) for a reader who wants the details."""
+    log = Path(tempfile.gettempdir()) / f"make_readme_table-{Path(cmd[-1]).stem or 'run'}-{os.getpid()}.log"
+    print(f"make_readme_table: running {' '.join(cmd)} (output in {log})", file=sys.stderr, flush=True)
     t0 = time.monotonic()
-    done = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout_s)
-    return done.returncode, done.stdout + done.stderr, time.monotonic() - t0
+    with open(log, "w") as fh:
+        done = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, text=True, timeout=timeout_s)
+    return done.returncode, log.read_text(), time.monotonic() - t0
 
 
 def _find(pattern: str, text: str, row: str) -> re.Match:
@@ -108,7 +111,7 @@ def suite(cwd: Path | None = None, clean_clone: bool = False) -> Callable[[], di
 
 
 def _suite_figures(text: str, code: int, seconds: float) -> dict:
-    line = _find(r"^=*\s*(\d+ passed.*) in [\d.]+s", text, "suite").group(1)
+    line = _find(r"^=*\s*(\d+ (?:passed|failed|errors?)(?:, \d+ \w+)*) in [\d.]+s", text, "suite").group(1)
     counts = {k: int(v) for v, k in re.findall(r"(\d+) (passed|failed|skipped|xfailed|xpassed|errors?)", line)}
     return {"exit": code, "counts": counts, "seconds": round(seconds)}
 
