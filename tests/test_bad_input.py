@@ -241,8 +241,6 @@ ROWS: list[Row] = [
     Row("sitl", "--json", ("sitl", "default", "--json", "{in}"), lambda tmp: str(folder(tmp, Path("x.json"))),
         label="folder"),
     Row("sitl", "--report", ("sitl", "default", "--report", "{in}"), _file_in_place_of_folder, label="a file"),
-    Row("sitl", "--inject-mounting", ("sitl", "default", "--inject-mounting", "{in}"), _value("sideways"), "sideways",
-        label="unknown"),
     Row("sitl", "--inject-sign", ("sitl", "default", "--inject-sign", "{in}"), _value("gyr_q"), "gyr_q",
         label="unknown axis"),
     Row("sitl", "--inject-drop", ("sitl", "default", "--inject-drop", "{in}"), _value("5"), "5",
@@ -353,6 +351,8 @@ NOT_CHECKED = {
     ("run", "--record"): "checked when the daemon starts the recorder (after the estimator warm-up); "
                          "tests/bridge/daemon covers recording",
     ("install-service", "--config"): "need not exist yet: the command says to create it",
+    ("sitl", "--inject-mounting"): "a fault injected on purpose: handed to the daemon verbatim, whose refusal ends the "
+                                   "run with its own message (tests/sitl/harness/test_harness_replay.py)",
     ("install-service", "--python"): "written into the unit verbatim; --verify runs systemd-analyze on it",
 }
 

@@ -42,9 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bridge.errors import InputError, check_readable_file, check_writable
-    from sitl.loaders import check_input
-
-    check_input(args.input)  # a wrong path: said before the estimators' kernels load
     from estimators import design
     from sitl.evaluation import identify, inputs
     from sitl.loaders import load

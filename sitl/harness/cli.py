@@ -117,15 +117,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.report:
         check_writable(args.report, "--report", folder=True)
 
-    if args.inject_mounting:
-        from estimators.rotations import parse_mounting
-
-        try:
-            parse_mounting(args.inject_mounting)
-        except ValueError as exc:
-            raise InputError(f"--inject-mounting {args.inject_mounting!r}", str(exc),
-                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
-
     if args.closed_loop:
         from sitl.harness.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
 
