@@ -13,9 +13,11 @@ index arithmetic. What each entry means is declared here once, as a :class:`Layo
 A coefficient block (``kind="coefficients"``) is declared the same way and filled by name with
 ``LAYOUT.pack(name=value, ...)``.
 
-Layouts chain: ``Layout(..., start=HEADER.end)`` puts a block after the common header. Scratch (values a kernel
-writes and reads within one step, never carried to the next) is declared in a layout of its own after the
-estimator's state (``kind="scratch"``), so that a reader sees at once what is state and what is not.
+Layouts chain: ``Layout(..., start=HEADER.end)`` puts a block after the common header. Every slot says what it
+is (``role``): state carried from sample to sample, a ``derived`` value (computed from the coefficients and the
+interval, cached), or ``scratch`` written and read within one step; scratch that needs many entries is best
+declared as a layout of its own after the state (``kind="scratch"``), so that a reader sees at once what is
+state and what is not.
 
 The common header every estimator starts with (``HEADER``, the ``S_*`` offsets) and the kernels' output row
 (``OUT``, the ``O_*`` offsets) are declared at the end of this module.
@@ -39,6 +41,7 @@ __all__ = ["Slot", "Layout", "HEADER", "OUT", "S_Q", "S_INIT", "S_BIAS", "S_RATE
 
 _DIAG_KINDS = (None, "bool", "float", "int", "floats")
 _KINDS = ("state", "scratch", "coefficients", "output")
+_ROLES = ("state", "derived", "scratch")
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,9 @@ class Slot:
 
     ``diag``: how ``diagnostics()`` reports it — ``"bool"`` (non-zero), ``"float"``, ``"int"`` or ``"floats"``
     (a tuple of ``size`` floats); None: not reported. ``key``: the diagnostics key if not the slot's name.
+    ``role``: ``"state"`` (carried from sample to sample: what the estimator knows), ``"derived"`` (a value
+    computed from the coefficients and the sample interval, cached: recomputable at any time) or ``"scratch"``
+    (written and read within one step).
     """
 
     name: str
@@ -54,12 +60,15 @@ class Slot:
     doc: str
     diag: str | None = None
     key: str | None = None
+    role: str = "state"
 
     def __post_init__(self):
         if self.size < 1:
             raise ValueError(f"slot {self.name!r}: size must be at least 1, got {self.size}")
         if self.diag not in _DIAG_KINDS:
             raise ValueError(f"slot {self.name!r}: diag must be one of {_DIAG_KINDS}, got {self.diag!r}")
+        if self.role not in _ROLES:
+            raise ValueError(f"slot {self.name!r}: role must be one of {_ROLES}, got {self.role!r}")
         if self.diag in ("bool", "float", "int") and self.size != 1:
             raise ValueError(f"slot {self.name!r}: a {self.diag} diagnostic needs size 1 (use 'floats')")
 
@@ -131,11 +140,20 @@ class Layout:
                 out[key] = tuple(float(x) for x in state[at:at + s.size])
         return out
 
+    def state_mask(self, size: int | None = None) -> np.ndarray:
+        """True at the entries (absolute indices, up to ``size`` or ``end``) of slots whose role is "state"."""
+        mask = np.zeros(size if size is not None else self.end, dtype=bool)
+        for s in self.slots:
+            if s.role == "state":
+                at = self._offsets[s.name]
+                mask[at:at + s.size] = True
+        return mask
+
     def describe(self) -> str:
-        """One line per slot: offset, size, name, doc (for docs and debugging)."""
+        """One line per slot: offset, size, role, name, doc (for docs and debugging)."""
         lines = [f"{self.title} ({self.kind}, entries {self.start}..{self.end - 1})"]
         for s in self.slots:
-            lines.append(f"  [{self._offsets[s.name]:>3}] {s.name:<22} ×{s.size:<3} {s.doc}")
+            lines.append(f"  [{self._offsets[s.name]:>3}] {s.name:<22} ×{s.size:<3} {s.role:<8} {s.doc}")
         return "\n".join(lines)
 
     def __repr__(self) -> str:

@@ -76,6 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
+from ._kernels import Layout, Slot
 from .base import param
 from .cf import CFParams, DesignedEstimator
 from .design import Design, design_from_params
@@ -132,21 +133,59 @@ class ACFParams(CFParams, PCF.Params):
                                               "them out.", lo_open=True, lo=0.0, hi=math.pi)
 
 
-# --- coefficient layout ---------------------------------------------------------------------------------
-(C_KP, C_KI, C_BMAX, C_WINDUP, C_DECL, C_DELTA, C_GROW, C_DECAY, C_G, C_SWITCH, C_DTTOL, C_MAXERR, C_MAXHEAD,
- C_BANK) = range(14)
+# --- coefficient layout (the filter bank's block follows at C_BANK) ------------------------------------------
+ACF_COEFFS = Layout("acf coefficients", [
+    Slot("kp_1_s", 1, "k_P of the PCF (5.1), 1/s"),
+    Slot("ki_1_s2", 1, "k_I of the PCF's bias integrator, 1/s²"),
+    Slot("gyro_bias_max_rad_s", 1, "bound on each bias axis, rad/s"),
+    Slot("bias_windup_rad", 1, "the integrator runs while |ω_mes| is below this, rad"),
+    Slot("declination_rad", 1, "magnetic declination, rad"),
+    Slot("acc_norm_threshold", 1, "δ of Suh's test (5.3)"),
+    Slot("observer_growth_1_s", 1, "α₂ of (5.4), per s per g"),
+    Slot("observer_decay_s", 1, "τ of α₁ = exp(−Δt/τ) in (5.4), (5.5), s"),
+    Slot("gravity_m_s2", 1, "g of the observer (5.3), m/s²"),
+    Slot("switch_pitch_rad", 1, "|pitch| from which gimbal_branch is reported, rad"),
+    Slot("dt_rel_tol", 1, "relative change of dt that rediscretises the filters"),
+    Slot("max_tilt_error_rad", 1, "largest tilt by which the output may lag the observer, rad"),
+    Slot("max_heading_error_rad", 1, "the same for the heading, rad"),
+], kind="coefficients")
+C_KP = ACF_COEFFS.kp_1_s
+C_KI = ACF_COEFFS.ki_1_s2
+C_BMAX = ACF_COEFFS.gyro_bias_max_rad_s
+C_WINDUP = ACF_COEFFS.bias_windup_rad
+C_DECL = ACF_COEFFS.declination_rad
+C_DELTA = ACF_COEFFS.acc_norm_threshold
+C_GROW = ACF_COEFFS.observer_growth_1_s
+C_DECAY = ACF_COEFFS.observer_decay_s
+C_G = ACF_COEFFS.gravity_m_s2
+C_SWITCH = ACF_COEFFS.switch_pitch_rad
+C_DTTOL = ACF_COEFFS.dt_rel_tol
+C_MAXERR = ACF_COEFFS.max_tilt_error_rad
+C_MAXHEAD = ACF_COEFFS.max_heading_error_rad
+C_BANK = ACF_COEFFS.end
 
-# --- state layout after the header ----------------------------------------------------------------------
-S_REINIT = K.S_HEADER          # restart the filters at the next step (a design parameter changed)
-S_R = K.S_HEADER + 1           # observer: accelerometer noise ratio r ≥ 1 ((5.4), (5.5))
-S_DIST = K.S_HEADER + 2        # observer: 1.0 while (5.3) flags external acceleration
-S_EXT = K.S_HEADER + 3         # observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²
-S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
-S_A1 = K.S_HEADER + 5          # 2: observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (a cache)
-S_QG = K.S_HEADER + 7          # 4: gyro-propagated reference attitude q_G
-S_PCF = K.S_HEADER + 11        # the PCF's own state (PCF_STATE_SIZE entries)
-S_DT = S_PCF + PCF_STATE_SIZE  # the last sample's interval (``_step`` passes its dt to ``_batch`` through it)
-S_BANK = S_DT + 1
+# --- state layout after the header (the filter bank's block follows at S_BANK) -------------------------------
+ACF_STATE = Layout("acf state", [
+    Slot("reinit", 1, "1.0: restart the filters at the next step (a design parameter changed)"),
+    Slot("noise_ratio", 1, "observer: accelerometer noise ratio r ≥ 1 ((5.4), (5.5))"),
+    Slot("observer_disturbed", 1, "observer: 1.0 while (5.3) flags external acceleration", diag="bool"),
+    Slot("external_acceleration", 1, "observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²", diag="float"),
+    Slot("gimbal_branch", 1, "±1 while |pitch| ≥ switch_pitch_rad, else 0", diag="int"),
+    Slot("alpha1", 2, "observer: α₁ = exp(−Δt/τ) and the Δt it was computed for", role="derived"),
+    Slot("qg_wxyz", 4, "gyro-propagated reference attitude q_G"),
+    Slot("pcf", PCF_STATE_SIZE, "the PCF's own state: its header, then pcf.PCF_STATE"),
+    Slot("dt", 1, "the sample's interval (``_step`` passes its dt to ``_batch`` through it)", role="scratch"),
+], start=K.S_HEADER)
+S_REINIT = ACF_STATE.reinit
+S_R = ACF_STATE.noise_ratio
+S_DIST = ACF_STATE.observer_disturbed
+S_EXT = ACF_STATE.external_acceleration
+S_BRANCH = ACF_STATE.gimbal_branch
+S_A1 = ACF_STATE.alpha1
+S_QG = ACF_STATE.qg_wxyz
+S_PCF = ACF_STATE.pcf
+S_DT = ACF_STATE.dt
+S_BANK = ACF_STATE.end
 
 
 def error_form_bank(design) -> FilterBank:
@@ -307,6 +346,7 @@ class ACF(DesignedEstimator):
 
     name = "acf"
     Params = ACFParams
+    STATE = ACF_STATE  # then the filter bank (DesignedEstimator._state_size)
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -320,7 +360,7 @@ class ACF(DesignedEstimator):
     def _coefficients(self, p) -> np.ndarray:
         self._bank_cache = error_form_bank(self.design(p))
         head = self._head_coefficients(p)
-        assert len(head) == C_BANK
+        assert len(head) == ACF_COEFFS.size
         return np.concatenate([head, self._bank_cache.coeff_block()])
 
     @staticmethod
@@ -357,6 +397,6 @@ class ACF(DesignedEstimator):
         error_form_reset(state, self._coeffs, S_QG, S_BANK, C_BANK, q)
 
     def _diagnostics(self, state) -> dict:
-        return {"observer_disturbed": bool(state[S_DIST]), "external_acceleration": float(state[S_EXT]),
-                "accelerometer_weight": float(1.0 / state[S_R]), "gimbal_branch": int(state[S_BRANCH]),
+        # observer_disturbed, external_acceleration, gimbal_branch: from ACF_STATE (base.diagnostics)
+        return {"accelerometer_weight": float(1.0 / state[S_R]),
                 "pcf_quat_wxyz": tuple(float(v) for v in state[S_PCF:S_PCF + 4])}

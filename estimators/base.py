@@ -211,8 +211,9 @@ class Estimator:
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
-        if "STATE" in cls.__dict__ and cls.STATE is not None:
-            cls.STATE_SIZE = cls.STATE.end  # the layout is the one declaration of the state's size
+        if "STATE" in cls.__dict__ and cls.STATE is not None and "STATE_SIZE" not in cls.__dict__:
+            cls.STATE_SIZE = cls.STATE.end  # the layout is the declaration of the state's size (unless scratch
+            # follows it: then the class gives STATE_SIZE itself)
 
     # --- subclass hooks ---
     def _coefficients(self, params: Any) -> np.ndarray:

@@ -21,15 +21,18 @@ def broad_errors_rad(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     for a, what in ((q, "q_est"), (r, "q_ref")):
         if a.shape[-1:] != (4,):
             raise ValueError(f"{what}: expected quaternions of shape (..., 4), got {a.shape}")
-    # Only e_w and e_z of e = q ⊗ r⁻¹ enter (the quaternions normalised on the way): the dot product and
-    # e_z = q_z r_w − q_w r_z + q_y r_x − q_x r_y, both divided by |q| |r|.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        k = 1.0 / np.sqrt(np.einsum("...i,...i->...", q, q) * np.einsum("...i,...i->...", r, r))
-        ew = np.abs(np.einsum("...i,...i->...", q, r) * k)
-        ez = np.abs((q[..., 3] * r[..., 0] - q[..., 0] * r[..., 3] + q[..., 2] * r[..., 1] - q[..., 1] * r[..., 2]) * k)
-    total = 2.0 * np.arccos(np.minimum(ew, 1.0))
-    heading = 2.0 * np.arctan2(ez, ew)  # 2·atan(|e_z/e_w|), defined at e_w = 0 too
-    inclination = 2.0 * np.arccos(np.minimum(np.sqrt(ew * ew + ez * ez), 1.0))
+    # e = q ⊗ r* without normalising: every angle below is an atan2 of two parts of e, which does not depend on
+    # e's scale and stays accurate where acos of a value near 1 would not.
+    qw, qx, qy, qz = (q[..., i] for i in range(4))
+    rw, rx, ry, rz = (r[..., i] for i in range(4))
+    ew = np.abs(qw * rw + qx * rx + qy * ry + qz * rz)
+    ex = -qw * rx + qx * rw - qy * rz + qz * ry
+    ey = -qw * ry + qx * rz + qy * rw - qz * rx
+    ez = np.abs(-qw * rz - qx * ry + qy * rx + qz * rw)
+    tilt = np.sqrt(ex * ex + ey * ey)
+    total = 2.0 * np.arctan2(np.sqrt(tilt * tilt + ez * ez), ew)     # 2·acos(|e_w|) of the unit e
+    heading = 2.0 * np.arctan2(ez, ew)                                 # 2·atan(|e_z/e_w|), defined at e_w = 0
+    inclination = 2.0 * np.arctan2(tilt, np.sqrt(ew * ew + ez * ez))  # 2·acos(√(e_w² + e_z²)) of the unit e
     return total, heading, inclination
 
 

@@ -38,25 +38,49 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
-from ._kernels import kernel
+from ._kernels import Layout, Slot, kernel
 from .base import Estimator, param
 
 __all__ = ["TSEKF"]
 
 NX = 9
-T_P = K.S_HEADER                # state[T_P : T_P + 81]: error covariance P (row-major)
-T_W = T_P + NX * NX             # estimated body rate ω̂, rad/s (3)
-T_R = T_W + 3                   # adaptive accelerometer variances r_k, g² (3)
-T_DIST = T_R + 3                # 1.0 while the observer (5.3) flags external acceleration
-T_F = T_DIST + 1                # f of (5.3), g²
-T_EXT = T_F + 1                 # unexplained specific force ‖f + R̂ᵀ g e_z‖ before the update, m/s²
-T_HEAD = T_EXT + 1              # 1.0 once the heading is aligned from the field
-T_SCR = T_HEAD + 1              # scratch: P·hᵀ, (I − k h) P hᵀ, k, h (4 × 9), overwritten at each update
-T_H = T_SCR + 3 * NX            # the measurement row h of the scalar update in progress
-TSEKF_STATE_SIZE = T_SCR + 4 * NX
+TSEKF_STATE = Layout("tsekf state", [
+    Slot("covariance", NX * NX, "error covariance P of (δθ, δω, δb), row-major"),
+    Slot("rate_rad_s", 3, "estimated body rate ω̂, rad/s"),
+    Slot("acc_variance_g2", 3, "adaptive accelerometer variances r_k of (5.4), (5.5), g²", diag="floats"),
+    Slot("observer_disturbed", 1, "1.0 while the observer (5.3) flags external acceleration", diag="bool"),
+    Slot("observer_f_g2", 1, "f of (5.3), g²", diag="float"),
+    Slot("external_acceleration", 1, "unexplained specific force ‖f + R̂ᵀ g e_z‖ before the update, m/s²",
+         diag="float"),
+    Slot("heading_aligned", 1, "1.0 once the heading is aligned from the field", diag="bool"),
+], start=K.S_HEADER)
+TSEKF_SCRATCH = Layout("tsekf scratch of one scalar update", [
+    Slot("p_h", NX, "P·hᵀ", role="scratch"),
+    Slot("a_h", NX, "(I − k h) P hᵀ", role="scratch"),
+    Slot("gain", NX, "the gain k", role="scratch"),
+    Slot("h", NX, "the measurement row h of the scalar update in progress", role="scratch"),
+], start=TSEKF_STATE.end, kind="scratch")
+T_P = TSEKF_STATE.covariance
+T_W = TSEKF_STATE.rate_rad_s
+T_R = TSEKF_STATE.acc_variance_g2
+T_DIST = TSEKF_STATE.observer_disturbed
+T_F = TSEKF_STATE.observer_f_g2
+T_EXT = TSEKF_STATE.external_acceleration
+T_HEAD = TSEKF_STATE.heading_aligned
+T_SCR = TSEKF_SCRATCH.p_h        # P·hᵀ, then (I − k h) P hᵀ and k follow (NX each)
+T_H = TSEKF_SCRATCH.h
+TSEKF_STATE_SIZE = TSEKF_SCRATCH.end
 
-# coefficient layout
-C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL = range(13)
+TSEKF_COEFFS = Layout("tsekf coefficients", [
+    Slot("g0", 1, "gravity, m/s²"), Slot("sigma_gyro", 1, "σ_g, rad/s"), Slot("sigma_alpha", 1, "σ_α, rad/s²/√Hz"),
+    Slot("sigma_bias", 1, "σ_b, rad/s/√s"), Slot("r_nom", 1, "nominal accelerometer variance, g²"),
+    Slot("sigma_psi", 1, "σ_ψ, rad"), Slot("delta", 1, "δ of (5.3)"), Slot("alpha1", 1, "α₁"),
+    Slot("alpha2", 1, "α₂"), Slot("p0_attitude", 1, "initial attitude σ, rad"),
+    Slot("p0_bias", 1, "initial bias σ, rad/s"), Slot("bias_max", 1, "bias bound, rad/s"),
+    Slot("declination", 1, "magnetic declination, rad"),
+], kind="coefficients")
+(C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL) = (
+    TSEKF_COEFFS.offset(s.name) for s in TSEKF_COEFFS.slots)
 
 
 @kernel
@@ -279,7 +303,8 @@ class TSEKF(Estimator):
     """Suh's two-step EKF (5.2)–(5.7), multiplicative, with a heading update from the magnetometer."""
 
     name = "tsekf"
-    STATE_SIZE = TSEKF_STATE_SIZE
+    STATE = TSEKF_STATE
+    STATE_SIZE = TSEKF_STATE_SIZE  # the state, then TSEKF_SCRATCH
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -313,7 +338,7 @@ class TSEKF(Estimator):
                                             "magnetic heading.", lo=-math.pi, hi=math.pi)
 
     def _coefficients(self, p) -> np.ndarray:
-        c = np.zeros(13)
+        c = np.zeros(TSEKF_COEFFS.size)
         c[C_G0] = p.gravity_m_s2
         c[C_SG] = p.gyro_noise_rad_s
         c[C_SA] = p.angular_accel_noise_rad_s2
@@ -340,12 +365,6 @@ class TSEKF(Estimator):
         state[T_HEAD] = 1.0
 
     def _diagnostics(self, state: np.ndarray) -> dict:
+        # the slots marked diag in TSEKF_STATE come from base.diagnostics; this is the computed one
         P = state[T_P:T_P + NX * NX].reshape(NX, NX)
-        return {
-            "observer_disturbed": bool(state[T_DIST]),
-            "external_acceleration": float(state[T_EXT]),
-            "observer_f_g2": float(state[T_F]),
-            "acc_variance_g2": tuple(float(x) for x in state[T_R:T_R + 3]),
-            "attitude_std_rad": tuple(float(np.sqrt(max(P[i, i], 0.0))) for i in range(3)),
-            "heading_aligned": bool(state[T_HEAD]),
-        }
+        return {"attitude_std_rad": tuple(float(np.sqrt(max(P[i, i], 0.0))) for i in range(3))}

@@ -149,11 +149,13 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
         if args.output is None:
             raise ValueError("give --output OUT.npz: where to write the attitude")
-        est = make_estimator(args.estimator, params, peers=False)  # a bad name or parameter: before loading
-        # The recording is read in a thread while this one loads the estimator's kernel (numba's start-up, half
-        # a second of CPU): file reads release the GIL, and so do numba's LLVM calls for the most part.
-        with ThreadPoolExecutor(max_workers=1) as pool:
+        # The recording is read in a thread from here on, while this one imports the estimators, makes the
+        # estimator and loads its kernel (numba's start-up, about a second of CPU): file reads release the GIL,
+        # and so do numba's LLVM calls for the most part. A bad name or parameter is still reported first.
+        pool = ThreadPoolExecutor(max_workers=1)
+        try:
             loading = pool.submit(load, args.input)
+            est = make_estimator(args.estimator, params, peers=False)
             if hasattr(est, "load_kernels"):
                 est.load_kernels()
             mounting = None
@@ -162,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
 
                 mounting = parse_mounting(args.mounting)
             recording = loading.result()
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
         if args.start_s > 0 or np.isfinite(args.stop_s):
             recording = recording.slice(args.start_s, args.stop_s)
         result = replay(recording, args.estimator, params, mounting, built=est)

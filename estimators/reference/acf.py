@@ -14,7 +14,8 @@ Per sample, the blocks of ``estimators.acf``'s docstring, in their order:
    or ``max_heading_error_rad`` (down) is taken at once by ``R_G``.
 4. Re-anchoring: ``R_G ← R`` and the F filters' whole input history shifted by ``−v`` (their output drops by ``v``).
 
-The filters are the design's transfer functions (estimators.design) in its own controllable-form realisation,
+The filters are the design's transfer functions (estimators.design, with the PCF's k_P, k_I in the path they
+invert: ``Design.path_models``) in the design's own controllable-form realisation,
 discretised by the trapezoidal rule (``design.discretise``) for the interval of the first sample and again
 whenever an interval differs from the one in use by more than ``DT_REL_TOL`` (relative), their continuous state
 carried over; they start at rest (``e = 0``) when the PCF aligns.
@@ -81,8 +82,10 @@ class State:
 
 
 def _filters(p) -> Filters:
+    # C' = D/P for the path this filter runs: A and G come from the PCF with gains k_P, k_I (issue 9)
     att, head = design_from_params(p.sensor_models, p.lowpass_corner_rad_s, p.lowpass_corner_mag_rad_s,
-                                   p.highpass_corner_rad_s).chain_filters()
+                                   p.highpass_corner_rad_s, observer_kp_1_s=p.kp_1_s,
+                                   observer_ki_1_s2=p.ki_1_s2).chain_filters()
     tfs = [att.f_low, att.f_low, head.f_low]
     if att.h_rate is not None or head.h_rate is not None:
         tfs += [att.h_rate, att.h_rate, head.h_rate]
