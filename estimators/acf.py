@@ -81,7 +81,7 @@ from .base import param
 from .cf import CFParams, DesignedEstimator
 from .design import Design, design_from_params
 from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_shift, bank_size, bank_step
-from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
+from .pcf import P_HEAD, PCF, PCF_COEFFS, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
 inline_kernel = K.inline_kernel
@@ -135,11 +135,7 @@ class ACFParams(CFParams, PCF.Params):
 
 # --- coefficient layout (the filter bank's block follows at C_BANK) ------------------------------------------
 ACF_COEFFS = Layout("acf coefficients", [
-    Slot("kp_1_s", 1, "k_P of the PCF (5.1), 1/s"),
-    Slot("ki_1_s2", 1, "k_I of the PCF's bias integrator, 1/s²"),
-    Slot("gyro_bias_max_rad_s", 1, "bound on each bias axis, rad/s"),
-    Slot("bias_windup_rad", 1, "the integrator runs while |ω_mes| is below this, rad"),
-    Slot("declination_rad", 1, "magnetic declination, rad"),
+    *PCF_COEFFS.slots,  # the PCF's, first (k_P, k_I, bias bound, anti-windup, declination)
     Slot("acc_norm_threshold", 1, "δ of Suh's test (5.3)"),
     Slot("observer_growth_1_s", 1, "α₂ of (5.4), per s per g"),
     Slot("observer_decay_s", 1, "τ of α₁ = exp(−Δt/τ) in (5.4), (5.5), s"),

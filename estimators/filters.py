@@ -38,7 +38,6 @@ an angle continuous with the previous one.
 """
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import numpy as np

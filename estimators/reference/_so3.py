@@ -157,8 +157,16 @@ def heading_error(r: np.ndarray, m_unit: np.ndarray, declination_rad: float):
     return wrap_pi(declination_rad - math.atan2(me[1], me[0])), True
 
 
-def series(rows: list) -> Series:
-    """A Series from per-sample ``(R, rates, bias)``."""
+def run_steps(state, step, output, p, gyr_rad_s, acc_m_s2, mag, dt_s) -> Series:
+    """``step(state, p, gyr, acc, mag, dt)`` over N samples (``mag`` None: 6D; ``dt_s`` a float or (N,)), with
+    ``output(state) -> (R, rates, bias)`` after each."""
+    n = len(gyr_rad_s)
+    mag = np.full((n, 3), np.nan) if mag is None else np.asarray(mag, float)
+    dt = np.broadcast_to(np.asarray(dt_s, float), (n,))
+    rows = []
+    for i in range(n):
+        step(state, p, np.asarray(gyr_rad_s[i], float), np.asarray(acc_m_s2[i], float), mag[i], float(dt[i]))
+        rows.append(output(state))
     q = np.array([quat_from_matrix(r) for r, _, _ in rows]).reshape(-1, 4)
     e = np.array([to_euler(r) for r, _, _ in rows]).reshape(-1, 3)
     w = np.array([w for _, w, _ in rows]).reshape(-1, 3)

@@ -31,7 +31,7 @@ from estimators.design import design_from_params, discretise, realise
 from estimators.filters import DT_REL_TOL
 
 from . import pcf as ref_pcf
-from ._so3 import Series, dt_usable, exp_so3, gyro_usable, log_so3, orthonormalise, series, usable
+from ._so3 import Series, dt_usable, exp_so3, gyro_usable, log_so3, orthonormalise, run_steps, usable
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -142,11 +142,5 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
 
 def run(p, gyr_rad_s, acc_m_s2, mag, dt_s) -> Series:
     """The ACF over N samples (FRD body frame; ``mag`` None: 6D; ``dt_s`` a float or (N,))."""
-    n = len(gyr_rad_s)
-    mag = np.full((n, 3), np.nan) if mag is None else np.asarray(mag, float)
-    dt = np.broadcast_to(np.asarray(dt_s, float), (n,))
-    s, rows = State(), []
-    for i in range(n):
-        step(s, p, np.asarray(gyr_rad_s[i], float), np.asarray(acc_m_s2[i], float), mag[i], float(dt[i]))
-        rows.append((s.r, s.rates_rad_s, s.pcf.bias_rad_s))
-    return series(rows)
+    return run_steps(State(), step, lambda s: (s.r, s.rates_rad_s, s.pcf.bias_rad_s),
+                     p, gyr_rad_s, acc_m_s2, mag, dt_s)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._so3 import (Series, accmag_matrix, dt_usable, exp_so3, gyro_usable, heading_error, orthonormalise,
-                   rot_z, series, skew, usable)
+                   rot_z, run_steps, skew, usable)
 
 E_Z = np.array([0.0, 0.0, 1.0])
 NX = 9
@@ -122,11 +122,4 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
 
 def run(p, gyr_rad_s, acc_m_s2, mag, dt_s) -> Series:
     """The TSEKF over N samples (FRD body frame; ``mag`` None: 6D; ``dt_s`` a float or (N,))."""
-    n = len(gyr_rad_s)
-    mag = np.full((n, 3), np.nan) if mag is None else np.asarray(mag, float)
-    dt = np.broadcast_to(np.asarray(dt_s, float), (n,))
-    s, rows = State(), []
-    for i in range(n):
-        step(s, p, np.asarray(gyr_rad_s[i], float), np.asarray(acc_m_s2[i], float), mag[i], float(dt[i]))
-        rows.append((s.r, s.rates_rad_s, s.bias_rad_s))
-    return series(rows)
+    return run_steps(State(), step, lambda s: (s.r, s.rates_rad_s, s.bias_rad_s), p, gyr_rad_s, acc_m_s2, mag, dt_s)
