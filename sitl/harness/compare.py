@@ -211,8 +211,28 @@ def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_ms
     return out, "daemon-clock", c, certain
 
 
-def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s) -> tuple[np.ndarray, float, float]:
-    """The recording sample each message reflects, from its time stamp alone; and the mapping (slope, offset).
+CLOCK_JUMP_S = 1.0  # a stamp step this much beyond the receipt step (and the speed's): another clock
+
+
+def clock_segments(t_recv_s, stamp_s, speed: float = 1.0) -> list[np.ndarray]:
+    """The messages in runs stamped on one clock: a daemon's ODOMETRY ``time_usec`` moves from its boot clock
+    to the autopilot's once TIMESYNC has converged, a step of the two clocks' offset. A run ends where a stamp
+    steps by more than ``CLOCK_JUMP_S`` plus ``speed`` times the receipt step away from the receipt step (a
+    stall or a gap at ``speed`` moves both together)."""
+    t_recv = np.asarray(t_recv_s, dtype=float)
+    stamp = np.asarray(stamp_s, dtype=float)
+    if t_recv.size < 2:
+        return [np.arange(t_recv.size)]
+    d_recv, d_stamp = np.diff(t_recv), np.diff(stamp)
+    jump = np.abs(d_stamp - d_recv) > CLOCK_JUMP_S + max(speed, 1.0) * np.abs(d_recv)
+    cuts = np.flatnonzero(jump) + 1
+    return np.split(np.arange(t_recv.size), cuts)
+
+
+def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0
+                   ) -> tuple[np.ndarray, float, float]:
+    """The recording sample each message reflects, from its time stamp alone; and the mapping (slope, offset)
+    of the longest run on one clock (``clock_segments``: each run is mapped on its own).
 
     The daemon stamps each message with its sample's device time mapped onto its boot clock, one stamp per
     sample. The emulated MTi's device time is the recording's time, so ``stamp = offset + slope · t_rec`` for
@@ -226,11 +246,21 @@ def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s) -> tuple[np.ndarra
     fresher by whole samples, which can only under-state latency). Each message then goes to the sample
     nearest to ``(stamp − offset) / slope``.
     """
+    stamp = np.asarray(stamp_s, dtype=float)
+    t_recv = np.asarray(t_recv_s, dtype=float)
+    out = np.full(t_recv.shape, -1, dtype=np.int64)
+    best = (-1, math.nan, math.nan)
+    for seg in clock_segments(t_recv, stamp, speed):
+        out[seg], slope, offset = _align_one_clock(t_rec_s, log, t_recv[seg], stamp[seg])
+        if seg.size > best[0]:
+            best = (seg.size, slope, offset)
+    return out, best[1], best[2]
+
+
+def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp) -> tuple[np.ndarray, float, float]:
     order = np.argsort(log.t_write_s, kind="stable")
     t_write = log.t_write_s[order]
     idx_written = log.sample_index[order]
-    stamp = np.asarray(stamp_s, dtype=float)
-    t_recv = np.asarray(t_recv_s, dtype=float)
     out = np.full(t_recv.shape, -1, dtype=np.int64)
     j = np.searchsorted(t_write, t_recv, side="right") - 1
     ok = j >= 0

@@ -132,3 +132,15 @@ def test_the_odometry_stream_is_compared_on_its_own_stamps():
     assert cmp.lost_samples == 0 and cmp.rate_hz == pytest.approx(RATE_OUT, rel=0.01)
     empty = compare(rec, log, Received(), rate_hz=RATE_OUT, speed=2.0, stream="odometry")
     assert not empty.passed and "no ODOMETRY received" in empty.failures
+
+
+def test_a_stream_that_moves_to_the_autopilots_clock_is_matched_on_both_clocks():
+    # ODOMETRY's time_usec: the boot clock until TIMESYNC converges, then the autopilot's (3034 s ahead here)
+    from sitl.harness.compare import align_by_stamp, clock_segments
+
+    rec, _ = _recording()
+    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, stamp_unit_s=1e-6)
+    stamp = np.where(np.arange(stamp.size) >= 40, stamp + 3034.0, stamp)
+    assert [len(s) for s in clock_segments(t_recv, stamp, speed=2.0)] == [40, stamp.size - 40]
+    sample, _, _ = align_by_stamp(rec.t_s, log, t_recv, stamp, speed=2.0)
+    np.testing.assert_array_equal(sample, sent)
