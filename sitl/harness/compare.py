@@ -30,6 +30,9 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
     share the stamp). In fast motion the rates decide alone; at rest the clock does, and the attitude does
     not depend on the pick there.
     Each message is thereby tied to one sample of the recording.
+    ``align_by_stamp`` is the matching by time stamp alone (no rates, no read order) that replaces all of the
+    above once the daemon stamps each message with its own sample's device time (issue 11, item 2); it is
+    tested on synthetic streams and waits for that daemon.
 
 Latency
     Over the messages whose sample the rates identified alone (when at least 20 are; otherwise all). From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
