@@ -56,13 +56,28 @@ def _instance0(msg) -> bool:
 
 def _read(path: Path):
     """Rows of IMU, MAG and ATT (instance 0), and the reader (for the byte counts)."""
+    import contextlib
+    import io
+
     from pymavlink import DFReader
 
-    try:
-        reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    except Exception as exc:  # DFReader raises plain Exceptions (and struct.error) on damaged files
-        raise RecordingError(f"{path}: pymavlink's DFReader cannot read this file ({exc}); is it a complete "
-                             "ArduPilot DataFlash .BIN log?") from exc
+    # DFReader prints its complaints about damaged bytes; its Python prints are kept out of the terminal (the
+    # compiled indexer of newer pymavlink writes its "bad header" lines to the process's stderr directly)
+    chatter = io.StringIO()
+    with contextlib.redirect_stderr(chatter), contextlib.redirect_stdout(chatter):
+        try:
+            reader = DFReader.DFReader_binary(str(path), zero_time_base=False)
+        except Exception as exc:  # DFReader raises plain Exceptions (and struct.error) on damaged files
+            raise RecordingError(f"{path}: pymavlink's DFReader cannot read this file ({exc}); is it a complete "
+                                 "ArduPilot DataFlash .BIN log?") from exc
+        imu, mag, att = _records(reader, path)
+    if chatter.getvalue():
+        log.debug("%s: DFReader reported %d lines (damaged bytes skipped), first: %s", path,
+                  chatter.getvalue().count("\n"), chatter.getvalue().splitlines()[0])
+    return imu, mag, att, reader
+
+
+def _records(reader, path: Path):
     imu, mag, att = [], [], []
     try:
         while True:
@@ -79,7 +94,7 @@ def _read(path: Path):
     except Exception as exc:  # a damaged record in the middle: keep what came before it, say so below
         log.warning("%s: DFReader stopped on a damaged record (%s)", path, exc)
     return np.asarray(imu, float).reshape(-1, 7), np.asarray(mag, float).reshape(-1, 4), \
-        np.asarray(att, float).reshape(-1, 4), reader
+        np.asarray(att, float).reshape(-1, 4)
 
 
 def _complete_bytes(reader) -> tuple[int, bool]:
@@ -119,9 +134,9 @@ def load_dataflash(path: Path) -> Recording:
             "needs the IMU message (LOG_BITMASK's IMU bit set in ArduPilot) to be replayed")
     truncated = None
     if cut:
-        truncated = (f"read {read_to} of {size} bytes ({imu.shape[0]} IMU samples, "
-                     f"{(imu[-1, 0] - imu[0, 0]) * 1e-6:.2f} s); the last {size - read_to} bytes were cut "
-                     "mid-record (the log was not closed): the recording ends there")
+        truncated = (f"the file ends inside a record: the tail was cut; read {read_to} of {size} bytes, "
+                     f"{imu.shape[0]} IMU samples ({(imu[-1, 0] - imu[0, 0]) * 1e-6:.2f} s); the last "
+                     f"{size - read_to} bytes are a partial record (the log was not closed)")
         log.warning("%s: %s", path, truncated)
     imu = imu[_increasing(imu[:, 0], "IMU", path)]
     t_abs_s = imu[:, 0] * 1e-6

@@ -67,9 +67,9 @@ def test_a_truncated_log_says_how_much_was_read_and_that_the_tail_was_cut(fixtur
     assert 0.4 * len(whole) < len(rec) < 0.6 * len(whole)
     np.testing.assert_array_equal(rec.gyr_rad_s, whole.gyr_rad_s[: len(rec)])
     note = rec.meta["truncated"]
-    assert note is not None and f"of {len(data) // 2 + 7} bytes" in note and "cut" in note
+    assert note is not None and f"of {len(data) // 2 + 7} bytes" in note and "the tail was cut" in note
     assert rec.meta["bytes_read"] < rec.meta["bytes_total"] == len(data) // 2 + 7
-    assert any("cut" in r.getMessage() for r in caplog.records)
+    assert any("the tail was cut" in r.getMessage() for r in caplog.records)
     assert whole.meta["truncated"] is None
 
 
