@@ -129,6 +129,9 @@ def _from_toml(cfg: Config, path: Path) -> None:
         raise ConfigError(f"config file {path}: {exc.strerror} — check its path and permissions") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:  # binary bytes: not a text file at all
+        raise ConfigError(f"config file {path} is not a text file — give a TOML file (see 'acf-bridge run --help')"
+                          ) from None
     for section, table in data.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] — valid sections: {', '.join(_KEYS)}")
@@ -163,7 +166,8 @@ def _apply_flags(cfg: Config, args) -> None:
     for item in get("param") or []:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param k_p=0.5")
+            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param kp_1_s=0.5 "
+                              "('acf-bridge replay --list-params' lists them)")
         cfg.estimator_params[name.strip()] = _parse_scalar(value.strip())
     if get("mavlink"):
         cfg.outputs = list(args.mavlink)
@@ -281,6 +285,10 @@ def _check_estimator_params(cfg: Config) -> None:
             raise ConfigError(
                 f"estimator.params.{name} is not a parameter of {cfg.estimator} — valid: {', '.join(sorted(known))}"
             )
+        info = next(p for p in est.param_items() if p.name == name)
+        if isinstance(value, str) and info.kind != "str":  # TOML "0.5": text where a number belongs (issue 13)
+            raise ConfigError(f"estimator.params.{name} = {value!r} is text, but {name} is a {info.kind} — "
+                              f"write the value without quotes, e.g. {name} = {info.default!r}")
         try:
             est.set_param(name, value)
         except (ValueError, TypeError) as exc:
