@@ -77,7 +77,8 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from scipy import signal
+
+from . import _cache
 
 log = logging.getLogger(__name__)
 
@@ -191,6 +192,8 @@ class TF:
 
     def to_scipy(self) -> signal.TransferFunction:
         """As a ``scipy.signal.TransferFunction`` (proper transfer functions only)."""
+        from scipy import signal  # imported on use: the daemon runs without scipy (issue 12)
+
         if not self.is_proper:
             raise ValueError("improper transfer function (e.g. the sensor model G_A alone): scipy.signal needs "
                              "deg num ≤ deg den; use it in a product such as G_LA·G_A")
@@ -439,13 +442,20 @@ class Design:
                 self._chain(self.g_lm, self.models.mag, TF.one()))
 
 
+def _tf2ss(num, den):
+    from scipy import signal
+
+    return signal.tf2ss(num, den)
+
+
 def realise(tf: TF) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """A continuous state-space realisation ``(A (n,n), B (n,), C (n,), D)`` of a proper TF (controllable form)."""
     if not tf.is_proper:
         raise ValueError("cannot realise an improper transfer function")
     if tf.den.size == 1:
         return np.zeros((0, 0)), np.zeros(0), np.zeros(0), float(tf.num[-1] / tf.den[0])
-    a, b, c, d = signal.tf2ss(tf.num, tf.den)
+    # scipy's tf2ss, its result kept beside the kernel cache: the daemon then starts without importing scipy
+    a, b, c, d = _cache.memo_arrays("tf2ss", (tf.num, tf.den), lambda: _tf2ss(tf.num, tf.den))
     return a, b[:, 0].copy(), c[0].copy(), float(d[0, 0])
 
 

@@ -53,6 +53,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MAV_COMP_ID_AUTOPILOT1 = 1
+#: The one configuration path: the unit's ExecStart, the README and ``--config``'s default (read when it exists).
+DEFAULT_PATH = "/etc/acf-bridge/config.toml"
 MAV_COMP_ID_IMU = 200
 
 
@@ -298,6 +300,8 @@ def load(args) -> Config:
     """The configuration from ``args.config`` (if given) with the command-line flags over it, validated."""
     cfg = Config()
     path = getattr(args, "config", None)
+    if path is None and Path(DEFAULT_PATH).is_file():
+        path = DEFAULT_PATH
     if path:
         _from_toml(cfg, Path(path))
     _apply_flags(cfg, args)
@@ -311,7 +315,8 @@ def add_arguments(parser) -> None:
     doc = __doc__ or ""
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = "configuration file (TOML; flags override it):\n" + doc[doc.index("    [device]"):].rstrip()
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration file (flags override it)")
+    parser.add_argument("--config", metavar="FILE",
+                        help=f"TOML configuration file (flags override it); default {DEFAULT_PATH} when it exists")
     parser.add_argument("--device", metavar="PORT", help="the MTi's serial port (device.port)")
     parser.add_argument("--baud", type=int, metavar="N", help="the MTi's baud rate (device.baud)")
     parser.add_argument("--sensor-rate", type=float, metavar="HZ",
