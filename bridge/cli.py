@@ -17,6 +17,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("bridge.daemon.main", "run the bridge daemon: MTi in, MAVLink ATTITUDE out"),
     "install-service": ("bridge.daemon.service", "write the systemd unit for the daemon"),
+    "warm-up": ("bridge.daemon.warmup", "compile the estimator kernels and the MAVLink dialect the daemon needs"),
     "xsens": ("bridge.xsens.cli", "talk to an Xsens MTi or decode its byte stream (dump, info)"),
     "replay": ("sitl.replay", "run an estimator over a recording and write the attitude"),
     "emulate": ("sitl.emulator.cli", "emulate an MTi on a pseudo-terminal from a recording"),

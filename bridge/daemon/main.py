@@ -77,7 +77,6 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 class Daemon:
     def __init__(self, cfg: config_mod.Config):
         import estimators
-        import mavlink_defs
         from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
 
@@ -85,11 +84,16 @@ class Daemon:
         from .params import ParamServer, StateFile
         from .sdnotify import Notifier
         from .signing import SigningPolicy, load_key
+        from .warmup import dialect_bytecode
 
         self.cfg = cfg
         self.configured_rate_hz = cfg.rate_hz
         self.t0 = time.monotonic()
-        self.dialect = mavlink_defs.load()
+        self.notifier = Notifier()
+        # sd_notify hook (issue 12): a first start generates the dialect and compiles the kernels for tens of
+        # seconds; EXTEND_TIMEOUT_USEC keeps systemd's start timeout away meanwhile
+        with self.notifier.extending("generating the MAVLink dialect (first start after an install)"):
+            self.dialect = dialect_bytecode()
         self.estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
         self.component_id = cfg.component_id_effective
         self.signing = SigningPolicy(load_key(cfg.signing_key_file) if cfg.signing_key_file else None)
@@ -98,7 +102,8 @@ class Daemon:
         self.params = ParamServer(self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
                                   self.component_id, notify=self.report, set_interval=self.set_message_interval)
         self.params.restore()
-        self._warm_up()
+        with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
+            self._warm_up()
         self.recorder = None
         if cfg.record_dir:
             from .record import Recorder
@@ -110,7 +115,6 @@ class Daemon:
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
-        self.notifier = Notifier()
         self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
@@ -135,10 +139,9 @@ class Daemon:
 
     def _warm_up(self) -> None:
         """Compile the estimator's kernel now (numba), not on the first sample: then reset it."""
-        t = time.monotonic()
-        self.estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
-        self.estimator.reset()
-        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, time.monotonic() - t)
+        from .warmup import compile_estimator
+
+        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, compile_estimator(self.estimator))
 
     # --- time & reports ---
     def time_boot_ms(self, now_s: float) -> int:
@@ -357,7 +360,10 @@ class Daemon:
                  self.cfg.system_id, self.component_id,
                  " (standalone: generic autopilot)" if self.cfg.standalone else "",
                  ", signing on" if self.signing.enabled else "")
-        self.notifier.ready(f"running; MTi on {self.cfg.device_port}")
+        # READY once the kernels are ready and the links open, the MTi there or not (STATUS says which): a board
+        # that boots without its sensor must not be killed by the start timeout
+        self.notifier.ready(f"running; MTi on {self.cfg.device_port} " +
+                            ("streaming" if self.samples_received else "not streaming yet (waiting for it)"))
         poller = select.poll()
         registered: dict[int, object] = {}
         IN = select.POLLIN | select.POLLPRI

@@ -2,12 +2,19 @@
 
 systemd starts a ``Type=notify`` service with ``NOTIFY_SOCKET`` set (a path, or ``@name`` for an abstract
 socket) and ``WATCHDOG_USEC`` when ``WatchdogSec=`` is set. Outside systemd the notifier does nothing.
+
+Start-up: ``READY=1`` must come within ``TimeoutStartSec=``; a first start compiles the estimator kernels
+(tens of seconds, minutes on a Pi-class core), so while that runs ``extending()`` sends
+``EXTEND_TIMEOUT_USEC=`` from a helper thread, each one granting a little more than its period: a start
+that keeps compiling is never killed, one that hangs still is.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
+import threading
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +62,34 @@ class Notifier:
 
     def status(self, text: str) -> bool:
         return self.notify(f"STATUS={text}")
+
+    def extend_timeout(self, seconds: float) -> bool:
+        """``EXTEND_TIMEOUT_USEC``: the start (or stop) may take ``seconds`` more from now (systemd ≥ 236)."""
+        return self.notify(f"EXTEND_TIMEOUT_USEC={int(seconds * 1e6)}")
+
+    @contextlib.contextmanager
+    def extending(self, status: str, period_s: float = 10.0):
+        """While the block runs: ``STATUS=status`` and, every ``period_s``, ``EXTEND_TIMEOUT_USEC`` of
+        ``2·period_s`` (so one late tick is forgiven, a hung block is not)."""
+        if not self.enabled:
+            yield
+            return
+        self.status(status)
+        done = threading.Event()
+
+        def tick() -> None:
+            while True:
+                self.extend_timeout(2.0 * period_s)
+                if done.wait(period_s):
+                    return
+
+        thread = threading.Thread(target=tick, name="sd-notify-extend", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            done.set()
+            thread.join(timeout=1.0)
 
     def stopping(self) -> bool:
         return self.notify("STOPPING=1")

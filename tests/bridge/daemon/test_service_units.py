@@ -5,6 +5,7 @@ import shutil
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -13,23 +14,72 @@ from bridge.daemon import service, signing
 from bridge.daemon.sdnotify import Notifier
 
 
+SYSTEM_PYTHON = "/usr/bin/python3"  # outside every path the unit's protections hide
+
+
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
-def test_systemd_analyze_verify_accepts_the_installed_unit(tmp_path):
+@pytest.mark.skipif(not Path(SYSTEM_PYTHON).exists(), reason=f"needs {SYSTEM_PYTHON} as the unit's interpreter")
+def test_systemd_analyze_verify_and_security_accept_the_unit(tmp_path):
     unit = tmp_path / "acf-bridge.service"
-    cfg = tmp_path / "config.toml"
-    cfg.write_text('[device]\nport = "/dev/ttyUSB0"\n')
-    rc = subprocess.run([sys.executable, "-m", "bridge.cli", "install-service", "--output", str(unit),
-                         "--config", str(cfg)], capture_output=True, text=True, timeout=60)
-    assert rc.returncode == 0, rc.stderr
+    unit.write_text(service.render(service.DEFAULT_CONFIG, SYSTEM_PYTHON, protect_home="yes"))
     text = unit.read_text()
-    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "DynamicUser=yes",
-                 "SupplementaryGroups=dialout", "ProtectSystem=strict", "NoNewPrivileges=yes"):
+    for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "DynamicUser=yes", "ProtectHome=yes",
+                 "SupplementaryGroups=dialout", "ProtectSystem=strict", "NoNewPrivileges=yes",
+                 "CacheDirectory=acf-bridge", f"ExecStart={SYSTEM_PYTHON} -m bridge.cli run --config /etc/acf-bridge/config.toml"):
         assert line in text
-    assert f"{sys.executable} -m bridge.cli run --config {cfg}" in text
+    for tty in ("ttyUSB", "ttyACM", "ttyAMA", "ttyS", "ttyTHS"):
+        assert f"DeviceAllow=char-{tty} rw" in text
+    assert "@" not in text.replace("@system-service", "")  # every placeholder filled in
     done = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
     # verify exits 0 even for unknown keys; any line about our file is a complaint
     complaints = [l for l in (done.stdout + done.stderr).splitlines() if str(unit) in l or "acf-bridge" in l]
     assert done.returncode == 0 and not complaints, done.stdout + done.stderr
+    sec = subprocess.run(["systemd-analyze", "security", "--offline=true", str(unit)], capture_output=True,
+                         text=True, timeout=60)
+    score = [l for l in sec.stdout.splitlines() if "Overall exposure level" in l]
+    print(f"systemd-analyze security --offline=true: {score[0].strip() if score else sec.stdout[-300:]}")
+    assert score, sec.stdout + sec.stderr
+    assert float(score[0].split("level for")[1].split(":")[1].split()[0]) <= 3.0  # "OK" or better, as shipped
+
+
+def test_exec_start_under_home_chooses_protect_home_read_only_and_says_so():
+    p = service.place(("/home/pi/venv/bin/python", "/usr/lib/python3.11"), "/home/pi/venv/bin/python",
+                      check_permissions=False)
+    assert p.protect_home == "read-only" and "ProtectHome=read-only" in p.note and "/home" in p.note
+    p = service.place(("/opt/acf-bridge/bin/python", "/usr/lib/python3.11"), "/opt/acf-bridge/bin/python",
+                      check_permissions=False)
+    assert p.protect_home == "yes"
+    unit = service.render("/etc/acf-bridge/config.toml", "/home/pi/venv/bin/python", protect_home="read-only")
+    assert "ProtectHome=read-only" in unit and "ProtectHome=yes" not in unit
+
+
+def test_exec_start_under_tmp_or_unreadable_is_refused_with_the_fix(tmp_path):
+    with pytest.raises(service.ServiceError, match="PrivateTmp=yes.*/opt/acf-bridge"):
+        service.place(("/tmp/x/venv/bin/python",), "/tmp/x/venv/bin/python", check_permissions=False)
+    import tempfile
+
+    base = Path(tempfile.mkdtemp())  # not tmp_path: pytest's own base directory is private (0700)
+    try:
+        base.chmod(0o755)
+        private = base / "private"
+        (private / "venv").mkdir(parents=True)
+        private.chmod(0o700)
+        assert service._unreadable_by_others(str(private / "venv")) == str(private)  # /home/pi on Bookworm: 0700
+        private.chmod(0o755)
+        assert service._unreadable_by_others(str(private / "venv")) is None
+    finally:
+        shutil.rmtree(base)
+
+
+def test_install_service_shows_the_unit_and_refuses_to_write_without_yes(tmp_path):
+    unit = tmp_path / "acf-bridge.service"
+    rc = subprocess.run([sys.executable, "-m", "bridge.cli", "install-service", "--output", str(unit)],
+                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert rc.returncode == 1 and not unit.exists()
+    if "not readable by other users" in rc.stderr or "PrivateTmp" in rc.stderr:
+        return  # this interpreter is itself hidden from the unit (checked above); the refusal is the answer
+    assert f"--- {unit} ---" in rc.stdout and "ExecStart=" in rc.stdout
+    assert "pass --yes" in rc.stderr
 
 
 def test_sd_notify_datagrams_reach_the_socket(tmp_path):
@@ -137,3 +187,27 @@ def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_sd_notify_extends_the_start_timeout_while_a_block_runs(tmp_path):
+    import time
+
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.settimeout(2)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path})
+        with n.extending("compiling the estimator kernels", period_s=0.05):
+            time.sleep(0.18)
+        n.ready("running")
+        got = []
+        while not got or got[-1].startswith("EXTEND") or got[-1].startswith("STATUS=compiling"):
+            got.append(server.recv(4096).decode())
+        assert got[0] == "STATUS=compiling the estimator kernels"
+        extends = [g for g in got if g.startswith("EXTEND_TIMEOUT_USEC=")]
+        assert len(extends) >= 3 and all(g == "EXTEND_TIMEOUT_USEC=100000" for g in extends)
+        assert got[-1] == "READY=1\nSTATUS=running"  # nothing after READY: the helper thread has ended
+        n.close()
+    finally:
+        server.close()

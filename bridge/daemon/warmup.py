@@ -1,0 +1,75 @@
+"""``acf-bridge warm-up``: compile what the daemon needs before it is needed, then exit.
+
+A first start otherwise spends tens of seconds (minutes on a Pi-class core) compiling the estimator's
+numba kernel and generating the MAVLink dialect. ``warm-up`` does both for the configuration it is given
+(the same ``--config`` and flags as ``run``), into the caches the daemon will read: the kernel cache
+(``estimators/_cache.py``: ``$CACHE_DIRECTORY`` under systemd) and the dialect's module with its bytecode
+(written even where ``PYTHONDONTWRITEBYTECODE`` is set: compiling 1.8 MB of generated source at every start
+costs the daemon about 60 MB of memory). ``install-service`` runs it as the service's user, so the first
+boot starts warm. ``--replay`` also compiles the batch kernel that ``acf-bridge replay`` uses.
+"""
+from __future__ import annotations
+
+import importlib.util
+import logging
+import py_compile
+import time
+
+from . import config as config_mod
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser) -> None:
+    config_mod.add_arguments(parser)
+    parser.add_argument("--replay", action="store_true",
+                        help="also compile the batch kernel of `acf-bridge replay` (the daemon needs only the step)")
+
+
+def compile_estimator(estimator, batch: bool = False) -> float:
+    """Run the estimator's kernels once (compiled, or loaded from the cache), then reset it; the seconds taken."""
+    import numpy as np
+
+    t0 = time.monotonic()
+    estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
+    if batch:
+        estimator.batch(np.zeros((2, 3)), np.tile([0.0, 0.0, -9.81], (2, 1)), None, 0.01)
+    estimator.reset()
+    return time.monotonic() - t0
+
+
+def dialect_bytecode():
+    """The generated MAVLink dialect, loaded (generated if needed), with its ``.pyc`` written beside it if missing."""
+    import os
+
+    import mavlink_defs
+
+    module = mavlink_defs.load()
+    source = getattr(module, "__file__", None)
+    if source and not os.path.exists(importlib.util.cache_from_source(source)):
+        try:
+            py_compile.compile(source, cfile=importlib.util.cache_from_source(source), doraise=True)
+        except (OSError, py_compile.PyCompileError) as exc:
+            log.warning("cannot write the bytecode of %s (%s): each start compiles it again (slower, more memory)",
+                        source, exc)
+    return module
+
+
+def run(args) -> int:
+    import estimators
+    from estimators import _cache
+
+    try:
+        cfg = config_mod.load(args)
+        t0 = time.monotonic()
+        estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
+    except (config_mod.ConfigError, ValueError, TypeError) as exc:
+        log.error("configuration error: %s", exc)
+        return 2
+    compile_estimator(estimator, batch=args.replay)
+    module = dialect_bytecode()
+    cache_dir, origin = _cache.configure()
+    log.info("warm: estimator %s (%s) ready in %.1f s, kernel cache %s (from %s); MAVLink dialect %s",
+             cfg.estimator, "step and batch kernels" if args.replay else "step kernel",
+             time.monotonic() - t0, cache_dir, origin, getattr(module, "__file__", "?"))
+    return 0
