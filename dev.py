@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 STAMP = VENV / ".acf-bridge-installed"
-EXTRAS = "test,bench,dask"
+EXTRAS = "sitl,test,bench,dask"  # the tests read HDF5/ULog fixtures and draw reports
 
 
 def venv_python() -> Path:

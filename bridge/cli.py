@@ -68,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:  # an optional dependency (sitl/extras.py) names its own pip install
+        if not getattr(exc, "pip_install", None):
+            raise
+        logging.getLogger("acf-bridge").error("%s: %s", name, exc)
+        return 3
 
 
 if __name__ == "__main__":

@@ -11,14 +11,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from sitl.extras import require
+
 
 def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    require("matplotlib").use("Agg")
+    return require("matplotlib.pyplot")
 
 
 def _fmt(value: Any, digits: int = 2) -> str:

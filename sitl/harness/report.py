@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from estimators import rotations as rot
+from sitl.extras import require
 
 
 def _fmt(value, unit: str = "", digits: int = 2) -> str:
@@ -75,12 +76,8 @@ def write_json(path: str | Path, payload: dict) -> None:
 
 
 def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    require("matplotlib").use("Agg")
+    return require("matplotlib.pyplot")
 
 
 def replay_plots(directory: str | Path, name: str, cmp) -> list[Path]:

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat
+from sitl.extras import require
 from sitl.loaders import Recording, RecordingError, require_keys
 
 REQUIRED = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate")
@@ -44,7 +45,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
 
 
 def _read_hdf5(path: Path) -> dict[str, Any]:
-    import h5py
+    h5py = require("h5py")
 
     out: dict[str, Any] = {}
     with h5py.File(path, "r") as f:
@@ -67,7 +68,7 @@ def _read_mat(path: Path) -> dict[str, Any]:
 
 
 def _read_mat73(path: Path) -> dict[str, Any]:
-    import h5py
+    h5py = require("h5py")
 
     out: dict[str, Any] = {}
     with h5py.File(path, "r") as f:

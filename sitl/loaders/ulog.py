@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from estimators.rotations import quat_conj, quat_exp, quat_log, quat_mul
+from sitl.extras import require
 from sitl.loaders import Recording, RecordingError
 
 log = logging.getLogger(__name__)
@@ -64,7 +65,7 @@ def _vec(data: dict, base: str) -> np.ndarray | None:
 
 def load_ulog(path: Path) -> Recording:
     """Load gyro, accelerometer, magnetometer and the EKF2 attitude from a PX4 ULog."""
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     try:
         ulog = ULog(str(path), TOPICS)
