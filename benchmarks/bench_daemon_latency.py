@@ -1,31 +1,43 @@
-"""Latency, CPU share and lost samples of the bridge daemon at 400 Hz (issue 4's targets).
+"""The bridge daemon's cost: CPU share, latency, lost samples and memory, with per-stage costs (issue 12).
 
-The real daemon process (``python -m bridge.cli run``) reads an emulated MTi (``sitl.emulator``, playing the
-thesis's dual-axis experiment from ``sitl.scenarios``) on a pseudo-terminal at 400 Hz and sends ATTITUDE_QUATERNION at the sensor rate (``--rate 400``, no decimation)
-to a UDP receiver running in its own process. Latency is from the moment the emulator's ``os.write`` of a
-sample's frame returned (its last byte is in the pty) to the moment the receiver's ``recvfrom`` returned the
-datagram carrying that sample's ATTITUDE_QUATERNION, both on CLOCK_MONOTONIC. With no decimation the k-th
-datagram belongs to the k-th frame written; a lost sample shows as fewer datagrams than frames.
+The real daemon process (``python -m bridge.cli run``, warmed first with ``acf-bridge warm-up`` as
+``install-service`` does) reads an emulated MTi (``sitl.emulator``, playing the thesis's dual-axis experiment
+from ``sitl.scenarios``) on a pseudo-terminal and sends ATTITUDE_QUATERNION + ATTITUDE to a UDP receiver in
+its own process. Two cases: 400 Hz in / 50 Hz out (a flight controller's usual input) and 2 kHz in / 50 Hz
+out (an MTi 600-series at its top rate).
 
-As a peer measured in the same run: a bare relay process that waits on the same kind of pty and forwards
-each read to UDP with no parsing and no estimator — the floor that the pty, the scheduler and the UDP
-stack impose on any Python bridge on this machine.
+- Latency: from the emulator's ``os.write`` of a sample's frame returning (its last byte is in the pty) to the
+  receiver's ``recvfrom`` returning the ATTITUDE_QUATERNION of that sample, both CLOCK_MONOTONIC. The daemon
+  decimates by the device clock from the first sample, so datagram j carries frame j·(rate in / rate out).
+- Lost samples: frames written minus the samples the daemon says it received (its stop line).
+- CPU: the daemon's utime + stime over the streaming interval, as a share of one core.
+- Memory: VmRSS (and its anonymous and file-backed parts, /proc/PID/status) while streaming.
+- Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
+  no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
+- Per-stage costs, µs per sample, measured in this process on the same stream with the daemon's own
+  functions: read (poll + os.read of one frame from a pty), parse (XBus frame + MTData2 packets), build the
+  sample, estimator update, pack (the two messages, built and packed), send (two UDP datagrams); pack and
+  send happen once per output, so per sample they are divided by the decimation.
 
-Targets: p50 ≤ 1 ms, p99 ≤ 3 ms, daemon CPU ≤ 10 % of a core, no sample lost.
+Targets (issue 12): 400 Hz ≤ 3 % of a core, 2 kHz ≤ 12 % with 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms,
+VmRSS ≤ 150 MB.
 
-    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--rate 400] [--estimator acf] [--nice -10]
+    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--cases 400:50,2000:50] [--estimator acf]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import re
+import select
 import socket
 import subprocess
 import sys
 import tempfile
 import textwrap
 import time
+import tty
 from pathlib import Path
 
 import numpy as np
@@ -36,27 +48,34 @@ sys.path.insert(0, str(ROOT))
 from sitl.emulator import Emulator  # noqa: E402
 from sitl.loaders import load  # noqa: E402
 
+BAUD = 921600  # the emulator's top rate; a pty does not pace bytes, so 2 kHz frames fit
+
 
 def _recording(seconds: float, rate_hz: float):
     """The thesis's dual-axis experiment (6.4) as a simulated MTi stream."""
     return load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
 
-# Receives datagrams, stamps those carrying MAVLink 2 message id 31 (ATTITUDE_QUATERNION), prints the stamps.
+
+# Receives datagrams, stamps those carrying MAVLink 2 message id 31 (ATTITUDE_QUATERNION), prints the stamps:
+# stops after WANT of them, or IDLE seconds without one (HEARTBEAT and ACF_STATUS keep coming).
 _RECEIVER = textwrap.dedent("""
     import json, socket, sys, time
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
-    s.settimeout(float(sys.argv[2]))
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    s.settimeout(0.2)
     print(s.getsockname()[1], flush=True)
-    want, stamps = int(sys.argv[1]), []
-    while len(stamps) < want:
+    want, idle, stamps = int(sys.argv[1]), float(sys.argv[2]), []
+    last = time.monotonic() + 60.0  # the first one may wait for the daemon's start
+    while len(stamps) < want and time.monotonic() - last < idle:
         try:
             data = s.recv(2048)
         except socket.timeout:
-            break
+            continue
         t = time.monotonic()
         if len(data) > 10 and data[0] == 0xFD and data[7] | data[8] << 8 | data[9] << 16 == 31:
             stamps.append(t)
+            last = t
     print(json.dumps(stamps), flush=True)
 """)
 
@@ -88,44 +107,82 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _memory_kb(pid: int) -> dict[str, int]:
+    out = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        if key in ("VmRSS", "RssAnon", "RssFile", "VmHWM"):
+            out[key] = int(value.split()[0])
+    return out
+
+
 def _start_receiver(n: int, timeout_s: float) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen([sys.executable, "-c", _RECEIVER, str(n), str(timeout_s)], stdout=subprocess.PIPE,
                             text=True)
     return proc, int(proc.stdout.readline())
 
 
-def _latencies(write_t: np.ndarray, stamps: list[float]) -> np.ndarray:
-    n = min(len(write_t), len(stamps))
-    return (np.asarray(stamps[:n]) - write_t[:n]) * 1e3
+def _latencies(write_t: np.ndarray, stamps: list[float], every: int) -> tuple[np.ndarray, int]:
+    """Latency of each output, ms, and the index of the frame the first output carries.
+
+    Output j carries frame j·every + first. ``first`` is 0 when the daemon saw the stream from its first
+    frame; the session may consume a few while it finishes the connection, so it is found as the offset
+    (0 ≤ first < 4·every) whose latencies are all causal (≥ 0) and smallest in median."""
+    stamps_a = np.asarray(stamps)
+    best = None
+    for first in range(min(4 * every, max(1, len(write_t) - 1))):
+        sent_t = write_t[first::every]
+        n = min(len(sent_t), len(stamps_a))
+        if n == 0:
+            continue
+        lat = (stamps_a[:n] - sent_t[:n]) * 1e3
+        if lat.min() >= 0 and (best is None or np.median(lat) < np.median(best[0])):
+            best = (lat, first)
+    if best is None:
+        raise RuntimeError("no frame offset gives causal latencies: outputs and frames do not pair up")
+    return best
+
+
+def _daemon_env() -> dict:
+    env = dict(os.environ)
+    env.pop("NOTIFY_SOCKET", None)
+    return env
+
+
+def warm_up(estimator: str) -> float:
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "bridge.cli", "warm-up", "--estimator", estimator], cwd=ROOT,
+                   env=_daemon_env(), check=True, capture_output=True)
+    return time.monotonic() - t0
 
 
 def _niced(nice: int):
     return (lambda: os.nice(nice)) if nice else None
 
 
-def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path, nice: int = 0) -> dict:
+def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0) -> dict:
     rec = _recording(seconds, rate_hz)
-    n = len(rec.t_s)
-    link = tmp / "ttyMTi"
-    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=921600).start()
-    receiver, port = _start_receiver(n, timeout_s=30.0)
-    env = dict(os.environ)
-    env.pop("NOTIFY_SOCKET", None)
-    log_path = tmp / "daemon.log"
+    every = int(round(rate_hz / out_hz))
+    n_out = len(rec.t_s) // every + 1
+    link = tmp / f"ttyMTi{rate_hz:g}"
+    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD).start()
+    receiver, port = _start_receiver(n_out, timeout_s=3.0)
+    log_path = tmp / f"daemon{rate_hz:g}.log"
     with open(log_path, "wb") as log:
         daemon = subprocess.Popen(
             [sys.executable, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
-             "--baud", "921600", "--sensor-rate", f"{rate_hz:g}", "--rate", f"{rate_hz:g}",
+             "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
-            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env, preexec_fn=_niced(nice))
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=_daemon_env(), preexec_fn=_niced(nice))
     try:
-        if not emu.wait_measuring(60):
+        if not emu.wait_measuring(120):
             raise RuntimeError("the daemon never configured the emulated MTi:\n" + log_path.read_text())
         time.sleep(0.5)  # past the start: measure the steady state
         cpu0, wall0 = _cpu_s(daemon.pid), time.monotonic()
         emu.finished.wait(seconds + 60)
         cpu1, wall1 = _cpu_s(daemon.pid), time.monotonic()
+        memory = _memory_kb(daemon.pid)
         out, _ = receiver.communicate(timeout=60)
         stamps = json.loads(out.strip().splitlines()[-1])
     finally:
@@ -137,24 +194,28 @@ def run_daemon(seconds: float, rate_hz: float, estimator: str, tmp: Path, nice: 
         receiver.kill()
         emu.stop()
     wl = emu.write_log()
-    lat = _latencies(wl.t_write_s, stamps)
-    return {"written": int(len(wl.t_write_s)), "received": len(stamps), "latency_ms": lat,
-            "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
+    text = log_path.read_text(errors="replace")
+    got = re.findall(r"(\d+) samples received", text)
+    received = int(got[-1]) if got else None
+    return {"written": int(len(wl.t_write_s)), "received": received, "datagrams": len(stamps),
+            "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
+            "memory_kb": memory}
 
 
 def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
-    link = tmp / "ttyRelay"
-    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=921600, wakeup_window_s=0.0,
-                   check_baud=False)
+    link = tmp / f"ttyRelay{rate_hz:g}"
+    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, wakeup_window_s=0.0, check_baud=False)
     emu.start()
-    receiver, port = _start_receiver(n, timeout_s=30.0)
+    receiver, port = _start_receiver(n, timeout_s=3.0)
     relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
                              text=True, preexec_fn=_niced(nice))
     try:
         relay.stdout.readline()
+        cpu0, wall0 = _cpu_s(relay.pid), time.monotonic()
         emu.finished.wait(seconds + 60)
+        cpu1, wall1 = _cpu_s(relay.pid), time.monotonic()
         out, _ = receiver.communicate(timeout=60)
         stamps = json.loads(out.strip().splitlines()[-1])
     finally:
@@ -163,33 +224,152 @@ def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
         emu.stop()
     wl = emu.write_log()
     return {"written": int(len(wl.t_write_s)), "received": len(stamps),
-            "latency_ms": _latencies(wl.t_write_s, stamps)}
+            "latency_ms": _latencies(wl.t_write_s, stamps, 1), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
+
+
+# --- per-stage costs, in this process ------------------------------------------------------------------------
+def _frames(rate_hz: float, n: int) -> list[bytes]:
+    """The emulator's MTData2 frames for the first n samples of the benchmark's stream."""
+    rec = _recording(max(2.0, n / rate_hz + 1.0), rate_hz)
+    from bridge.xsens.session import imu_outputs
+
+    emu = Emulator(rec, link_path=Path(tempfile.gettempdir()) / f"acf-bench-unused-{os.getpid()}", rate_hz=rate_hz)
+    emu.outputs = imu_outputs(rate_hz)  # as the daemon configures the MTi
+    t = rec.t_s - rec.t_s[0]
+    out = []
+    for i in range(n):
+        emu._counter = i  # the emulator counts frames as it writes them; here they are only encoded
+        out.append(emu._encode_sample(t[i], rec.gyr_rad_s[i], rec.acc_m_s2[i],
+                                      rec.mag[i] if rec.mag is not None else np.full(3, np.nan)))
+    return out
+
+
+def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
+    """Median µs per sample of each stage of the daemon's sample path."""
+    import estimators
+    from bridge.daemon import messages as M
+    from bridge.daemon.warmup import dialect_bytecode
+    from bridge.xsens import codec, mtdata2
+    from bridge.xsens.samples import SampleBuilder
+    from estimators.rotations import parse_mounting
+
+    frames = _frames(rate_hz, n)
+    every = int(round(rate_hz / out_hz))
+    clock = time.perf_counter_ns
+    cost: dict[str, list[int]] = {k: [] for k in ("read", "parse", "build", "estimator", "pack", "send")}
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(slave, False)
+    poller = select.poll()
+    poller.register(slave, select.POLLIN)
+    chunks = []
+    try:
+        for f in frames:
+            os.write(master, f)
+            t0 = clock()
+            poller.poll(100)
+            chunk = os.read(slave, 65536)
+            cost["read"].append(clock() - t0)
+            chunks.append(chunk)
+    finally:
+        os.close(master)
+        os.close(slave)
+    parser = codec.FrameParser()
+    builder = SampleBuilder(q_body_from_sensor=parse_mounting("z-up"), rate_hz=rate_hz)
+    est = estimators.make(estimator)
+    dialect = dialect_bytecode()
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
+    udp_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp_rx.bind(("127.0.0.1", 0))
+    udp_rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.connect(udp_rx.getsockname())
+    prev_t = None
+    try:
+        for k, chunk in enumerate(chunks):
+            t0 = clock()
+            packets = [mtdata2.decode(fr.data) for fr in parser.feed(chunk)]
+            t1 = clock()
+            samples = [s for s in (builder.build(p) for p in packets) if s is not None]
+            t2 = clock()
+            cost["parse"].append(t1 - t0)
+            cost["build"].append(t2 - t1)
+            for s in samples:
+                dt = 0.0 if prev_t is None else s.t_s - prev_t
+                prev_t = s.t_s
+                t0 = clock()
+                att = est.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+                t1 = clock()
+                cost["estimator"].append(t1 - t0)
+                if k % every == 0:
+                    t0 = clock()
+                    pair = M.attitude_pair(dialect, k, att)
+                    bufs = [m.pack(mav) for m in pair] if pair else []
+                    t1 = clock()
+                    for b in bufs:
+                        udp.send(b)
+                    t2 = clock()
+                    cost["pack"].append(t1 - t0)
+                    cost["send"].append(t2 - t1)
+            if k % 256 == 0:  # keep the receive buffer from filling
+                udp_rx.setblocking(False)
+                try:
+                    while True:
+                        udp_rx.recv(4096)
+                except BlockingIOError:
+                    pass
+    finally:
+        udp.close()
+        udp_rx.close()
+    med = {k: float(np.median(v)) / 1e3 for k, v in cost.items()}
+    med["pack"] /= every  # once per output: per sample
+    med["send"] /= every
+    return med
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--rate", type=float, default=400.0)
+    ap.add_argument("--cases", default="400:50,2000:50", help="RATE_IN:RATE_OUT pairs, Hz")
     ap.add_argument("--estimator", default="acf")
     ap.add_argument("--nice", type=int, default=0,
-                    help="run the daemon and the peer at this niceness (the unit uses Nice=-10; needs root)")
+                    help="run the daemon and the relay at this niceness (the unit uses Nice=-10; needs root)")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
-        d = run_daemon(args.seconds, args.rate, args.estimator, Path(tmp), args.nice)
-        p = run_relay(args.seconds, args.rate, Path(tmp), args.nice)
-    lost = d["written"] - d["received"]
-    p50, p99 = np.percentile(d["latency_ms"], [50, 99])
-    r50, r99 = np.percentile(p["latency_ms"], [50, 99])
-    print(f"daemon latency at {args.rate:g} Hz, estimator {args.estimator}, {d['written']} samples, "
-          f"nice {args.nice}, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores:")
-    print(f"  p50 {p50:.3f} ms (target ≤ 1)   p99 {p99:.3f} ms (target ≤ 3)   max {d['latency_ms'].max():.3f} ms")
-    print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core (target ≤ 10 %)")
-    print(f"  lost samples {lost} (target 0)")
-    print(f"peer (bare pty→UDP relay, no parsing/estimator): p50 {r50:.3f} ms  p99 {r99:.3f} ms, "
-          f"{p['written'] - p['received']} lost")
-    print(f"ratio daemon/peer: p50 ×{p50 / r50:.2f}  p99 ×{p99 / r99:.2f}")
-    ok = p50 <= 1.0 and p99 <= 3.0 and d["cpu_share"] <= 0.10 and lost == 0
-    print("targets met" if ok else "targets NOT met")
+    cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
+    warm_s = warm_up(args.estimator)
+    ok = True
+    print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
+          f"{os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f} at start; warm-up {warm_s:.1f} s")
+    for rate_in, rate_out in cases:
+        with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
+            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), args.nice)
+            p = run_relay(args.seconds, rate_in, Path(tmp), args.nice)
+        stages = stage_costs_us(rate_in, rate_out, args.estimator)
+        lost = d["written"] - d["received"] if d["received"] is not None else None
+        lat, first = d["latency"]
+        p50, p99 = np.percentile(lat, [50, 99])
+        r50, r99 = np.percentile(p["latency"][0], [50, 99])
+        cpu_target = 0.03 if rate_in <= 400 else 0.12
+        mem = d["memory_kb"]
+        per_sample_us = d["cpu_share"] / rate_in * 1e6
+        print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out, {d['written']} samples (load average "
+              f"{os.getloadavg()[0]:.1f}):")
+        print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core = {per_sample_us:.0f} µs per sample "
+              f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} %")
+        print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
+              f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
+        print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
+              f"relay lost {p['written'] - p['received']}")
+        print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
+              f" MB, file-backed {mem.get('RssFile', 0) / 1024:.0f} MB (shared libraries); peak {mem.get('VmHWM', 0) / 1024:.0f} MB")
+        total = sum(stages.values())
+        print("  per-stage, µs per sample (median, in-process): " +
+              ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + f"; sum {total:.1f} "
+              f"(the rest of {per_sample_us:.0f}: the poll loop, timers, the Python between stages)")
+        ok &= (d["cpu_share"] <= cpu_target and lost == 0 and p50 <= 0.5 and p99 <= 2.0
+               and mem.get("VmRSS", 1e9) <= 150 * 1024)
+    print("\ntargets met" if ok else "\ntargets NOT met")
     return 0 if ok else 1
 
 

@@ -211,3 +211,36 @@ def test_sd_notify_extends_the_start_timeout_while_a_block_runs(tmp_path):
         n.close()
     finally:
         server.close()
+
+
+def test_daemon_is_ready_without_its_mti_and_says_so(tmp_path):
+    """A board that boots without its sensor: READY=1 once the kernels and links are up, STATUS says the MTi
+    is not streaming, and the process stays up retrying (the start timeout must not kill it)."""
+    import os
+    import time
+
+    path = str(tmp_path / "notify.sock")
+    manager = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    manager.bind(path)
+    manager.settimeout(1.0)
+    env = dict(os.environ, NOTIFY_SOCKET=path)
+    daemon = subprocess.Popen([sys.executable, "-m", "bridge.cli", "run", "--device", str(tmp_path / "ttyNone"),
+                               "--mavlink", "udpout:127.0.0.1:9", "--state-file", str(tmp_path / "p.json")],
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    got: list[str] = []
+    try:
+        deadline = time.monotonic() + 240  # a cold kernel cache compiles first
+        while time.monotonic() < deadline and not any(m.startswith("READY=1") for m in got):
+            try:
+                got.append(manager.recv(4096).decode())
+            except socket.timeout:
+                assert daemon.poll() is None, daemon.communicate()[0][-2000:]
+        ready = [m for m in got if m.startswith("READY=1")]
+        assert ready and "not streaming yet" in ready[0], got
+        time.sleep(1.0)
+        assert daemon.poll() is None  # still up, retrying the port
+    finally:
+        daemon.terminate()
+        out, _ = daemon.communicate(timeout=30)
+        manager.close()
+    assert daemon.returncode == 0, out[-2000:]
