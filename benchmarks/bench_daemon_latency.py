@@ -46,9 +46,17 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from sitl.emulator import Emulator  # noqa: E402
+from sitl.emulator.core import DeviceProfile  # noqa: E402
 from sitl.loaders import load  # noqa: E402
 
 BAUD = 921600  # the emulator's top rate; a pty does not pace bytes, so 2 kHz frames fit
+
+
+def _device(rate_hz: float) -> DeviceProfile:
+    """The emulated MTi: the default (400 Hz at most), or a 600-series one (2 kHz) above that."""
+    if rate_hz <= 400.0:
+        return DeviceProfile()
+    return DeviceProfile(product_code="MTi-680G-8A1G6", max_rate_hz=2000.0)
 
 
 def _recording(seconds: float, rate_hz: float):
@@ -125,9 +133,10 @@ def _start_receiver(n: int, timeout_s: float) -> tuple[subprocess.Popen, int]:
 def _latencies(write_t: np.ndarray, stamps: list[float], every: int) -> tuple[np.ndarray, int]:
     """Latency of each output, ms, and the index of the frame the first output carries.
 
-    Output j carries frame j·every + first. ``first`` is 0 when the daemon saw the stream from its first
-    frame; the session may consume a few while it finishes the connection, so it is found as the offset
-    (0 ≤ first < 4·every) whose latencies are all causal (≥ 0) and smallest in median."""
+    Output j carries frame j·every + first; ``first`` is 0 when the daemon saw the stream from its first frame.
+    Checked, not assumed: ``first`` is the offset (0 ≤ first < 4·every) with the fewest non-causal latencies
+    (below −0.2 ms: the emulator stamps a write after os.write returns, so a preempted writer can stamp a
+    frame a little after the daemon has already answered it), the smallest offset among equals."""
     stamps_a = np.asarray(stamps)
     best = None
     for first in range(min(4 * every, max(1, len(write_t) - 1))):
@@ -136,11 +145,15 @@ def _latencies(write_t: np.ndarray, stamps: list[float], every: int) -> tuple[np
         if n == 0:
             continue
         lat = (stamps_a[:n] - sent_t[:n]) * 1e3
-        if lat.min() >= 0 and (best is None or np.median(lat) < np.median(best[0])):
-            best = (lat, first)
+        bad = int(np.count_nonzero(lat < -0.2))
+        if best is None or bad < best[2]:
+            best = (lat, first, bad)
     if best is None:
-        raise RuntimeError("no frame offset gives causal latencies: outputs and frames do not pair up")
-    return best
+        raise RuntimeError("no ATTITUDE_QUATERNION received")
+    if best[2] > 0.01 * len(best[0]):
+        print(f"  warning: {best[2]} of {len(best[0])} outputs stamped before their frame's write: the pairing "
+              f"(first output = frame {best[1]}) is doubtful", file=sys.stderr)
+    return best[0], best[1]
 
 
 def _daemon_env() -> dict:
@@ -165,7 +178,7 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
     link = tmp / f"ttyMTi{rate_hz:g}"
-    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD).start()
+    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, device=_device(rate_hz)).start()
     receiver, port = _start_receiver(n_out, timeout_s=3.0)
     log_path = tmp / f"daemon{rate_hz:g}.log"
     with open(log_path, "wb") as log:
@@ -206,7 +219,8 @@ def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
     link = tmp / f"ttyRelay{rate_hz:g}"
-    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, wakeup_window_s=0.0, check_baud=False)
+    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, wakeup_window_s=0.0, check_baud=False,
+                   device=_device(rate_hz))
     emu.start()
     receiver, port = _start_receiver(n, timeout_s=3.0)
     relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
@@ -233,7 +247,8 @@ def _frames(rate_hz: float, n: int) -> list[bytes]:
     rec = _recording(max(2.0, n / rate_hz + 1.0), rate_hz)
     from bridge.xsens.session import imu_outputs
 
-    emu = Emulator(rec, link_path=Path(tempfile.gettempdir()) / f"acf-bench-unused-{os.getpid()}", rate_hz=rate_hz)
+    emu = Emulator(rec, link_path=Path(tempfile.gettempdir()) / f"acf-bench-unused-{os.getpid()}", rate_hz=rate_hz,
+                   device=_device(rate_hz))
     emu.outputs = imu_outputs(rate_hz)  # as the daemon configures the MTi
     t = rec.t_s - rec.t_s[0]
     out = []
@@ -333,9 +348,12 @@ def main() -> int:
     ap.add_argument("--cases", default="400:50,2000:50", help="RATE_IN:RATE_OUT pairs, Hz")
     ap.add_argument("--estimator", default="acf")
     ap.add_argument("--nice", type=int, default=0,
-                    help="run the daemon and the relay at this niceness (the unit uses Nice=-10; needs root)")
+                    help="run everything (emulator, daemon, relay, receiver) at this niceness (the unit uses "
+                         "Nice=-10; needs root)")
     args = ap.parse_args()
     cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
+    if args.nice:
+        os.nice(args.nice)  # this process too (the emulator's writer, inherited by the receiver): one priority
     warm_s = warm_up(args.estimator)
     ok = True
     print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
@@ -343,8 +361,8 @@ def main() -> int:
           f"load average {os.getloadavg()[0]:.1f} at start; warm-up {warm_s:.1f} s")
     for rate_in, rate_out in cases:
         with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
-            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), args.nice)
-            p = run_relay(args.seconds, rate_in, Path(tmp), args.nice)
+            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp))
+            p = run_relay(args.seconds, rate_in, Path(tmp))
         stages = stage_costs_us(rate_in, rate_out, args.estimator)
         lost = d["written"] - d["received"] if d["received"] is not None else None
         lat, first = d["latency"]

@@ -84,6 +84,7 @@ class Daemon:
         from .params import ParamServer, StateFile
         from .sdnotify import Notifier
         from .signing import SigningPolicy, load_key
+        from .lean import lean_pymavlink
         from .warmup import dialect_bytecode
 
         self.cfg = cfg
@@ -94,6 +95,7 @@ class Daemon:
         # seconds; EXTEND_TIMEOUT_USEC keeps systemd's start timeout away meanwhile
         with self.notifier.extending("generating the MAVLink dialect (first start after an install)"):
             self.dialect = dialect_bytecode()
+        lean_pymavlink(self.dialect)  # memory hook (issue 12, bridge/daemon/lean.py): before mavutil's first import
         self.estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
         self.component_id = cfg.component_id_effective
         self.signing = SigningPolicy(load_key(cfg.signing_key_file) if cfg.signing_key_file else None)
