@@ -5,8 +5,8 @@ module (every estimator inlines ``_kernels``) would keep running the old helper 
 So the cache directory is named by a digest of every ``.py`` file of this package, recursively (the
 ``reference/`` implementations and any split of ``_kernels`` included): a changed source gives a new, empty
 directory, a stale kernel cannot be loaded, and nothing is ever deleted — a daemon and a test importing at
-once never race on a clean-up. Old directories are left for the user (``acf-bridge warm-up --show`` names
-the current one; the others can go).
+once never race on a clean-up. Old directories are left for the user (``acf-bridge warm-up`` logs
+the current one; the others can go once no older version runs).
 
 The base directory, the first that is writable (tried by creating the directory and a file in it):
 
