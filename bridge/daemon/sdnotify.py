@@ -4,9 +4,8 @@ systemd starts a ``Type=notify`` service with ``NOTIFY_SOCKET`` set (a path, or 
 socket) and ``WATCHDOG_USEC`` when ``WatchdogSec=`` is set. Outside systemd the notifier does nothing.
 
 Start-up: ``READY=1`` must come within ``TimeoutStartSec=``; a first start compiles the estimator kernels
-(tens of seconds, minutes on a Pi-class core), so while that runs ``extending()`` sends
-``EXTEND_TIMEOUT_USEC=`` from a helper thread, each one granting a little more than its period: a start
-that keeps compiling is never killed, one that hangs still is.
+(tens of seconds, minutes on a Pi-class core), so ``extending()`` sends ``EXTEND_TIMEOUT_USEC=`` before
+that step: the start is given ten minutes more, and a hung compile is still killed after that.
 """
 from __future__ import annotations
 
@@ -14,7 +13,6 @@ import contextlib
 import logging
 import os
 import socket
-import threading
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +35,7 @@ class Notifier:
         if usec.isdigit() and int(usec) > 0 and (not pid or pid == str(os.getpid())):
             self.watchdog_interval_s = int(usec) / 1e6
         self._failed_once = False
+        self.dropped = 0  # notifications not sent because the manager's queue was full
 
     @property
     def enabled(self) -> bool:
@@ -46,8 +45,15 @@ class Notifier:
         if self._sock is None or self._address is None:
             return False
         try:
-            self._sock.sendto(text.encode("utf-8", "replace"), self._address)
+            # never block the daemon on the service manager: a full queue drops this notification
+            self._sock.sendto(text.encode("utf-8", "replace"), socket.MSG_DONTWAIT, self._address)
             return True
+        except BlockingIOError:
+            self.dropped += 1
+            if self.dropped == 1:
+                log.warning("sd_notify to %r: the service manager's queue is full; notifications are dropped "
+                            "rather than stall the daemon", self._address)
+            return False
         except OSError as exc:
             if not self._failed_once:
                 log.warning("sd_notify to %r failed: %s — is NOTIFY_SOCKET stale?", self._address, exc)
@@ -68,28 +74,15 @@ class Notifier:
         return self.notify(f"EXTEND_TIMEOUT_USEC={int(seconds * 1e6)}")
 
     @contextlib.contextmanager
-    def extending(self, status: str, period_s: float = 10.0):
-        """While the block runs: ``STATUS=status`` and, every ``period_s``, ``EXTEND_TIMEOUT_USEC`` of
-        ``2·period_s`` (so one late tick is forgiven, a hung block is not)."""
-        if not self.enabled:
-            yield
-            return
-        self.status(status)
-        done = threading.Event()
-
-        def tick() -> None:
-            while True:
-                self.extend_timeout(2.0 * period_s)
-                if done.wait(period_s):
-                    return
-
-        thread = threading.Thread(target=tick, name="sd-notify-extend", daemon=True)
-        thread.start()
-        try:
-            yield
-        finally:
-            done.set()
-            thread.join(timeout=1.0)
+    def extending(self, status: str, budget_s: float = 600.0):
+        """Around a long start-up step: ``STATUS=status`` and ``EXTEND_TIMEOUT_USEC`` of ``budget_s`` from now
+        (a Pi-class core compiles the kernels in minutes; READY=1 right after ends the wait anyway). One
+        message, no helper thread: the step is a single blocking call, and a thread left behind in the
+        daemon's process cost it half its output rate in a test (not understood; not worth the risk)."""
+        if self.enabled:
+            self.status(status)
+            self.extend_timeout(budget_s)
+        yield
 
     def stopping(self) -> bool:
         return self.notify("STOPPING=1")

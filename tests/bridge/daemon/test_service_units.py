@@ -189,25 +189,19 @@ def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
         os.close(slave)
 
 
-def test_sd_notify_extends_the_start_timeout_while_a_block_runs(tmp_path):
-    import time
-
+def test_sd_notify_extends_the_start_timeout_around_a_long_step(tmp_path):
     path = str(tmp_path / "notify.sock")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     server.bind(path)
     server.settimeout(2)
     try:
         n = Notifier({"NOTIFY_SOCKET": path})
-        with n.extending("compiling the estimator kernels", period_s=0.05):
-            time.sleep(0.18)
+        with n.extending("compiling the estimator kernels", budget_s=300):
+            got = [server.recv(4096).decode() for _ in range(2)]
         n.ready("running")
-        got = []
-        while not got or got[-1].startswith("EXTEND") or got[-1].startswith("STATUS=compiling"):
-            got.append(server.recv(4096).decode())
-        assert got[0] == "STATUS=compiling the estimator kernels"
-        extends = [g for g in got if g.startswith("EXTEND_TIMEOUT_USEC=")]
-        assert len(extends) >= 3 and all(g == "EXTEND_TIMEOUT_USEC=100000" for g in extends)
-        assert got[-1] == "READY=1\nSTATUS=running"  # nothing after READY: the helper thread has ended
+        got.append(server.recv(4096).decode())
+        assert got == ["STATUS=compiling the estimator kernels", "EXTEND_TIMEOUT_USEC=300000000",
+                       "READY=1\nSTATUS=running"]
         n.close()
     finally:
         server.close()
@@ -244,3 +238,20 @@ def test_daemon_is_ready_without_its_mti_and_says_so(tmp_path):
         out, _ = daemon.communicate(timeout=30)
         manager.close()
     assert daemon.returncode == 0, out[-2000:]
+
+
+def test_sd_notify_never_blocks_when_the_manager_does_not_read(tmp_path):
+    import time
+
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)  # bound, never read: its queue fills up
+    server.bind(path)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path})
+        t0 = time.monotonic()
+        sent = [n.watchdog() for _ in range(200)]
+        assert time.monotonic() - t0 < 1.0  # a blocking send would hang here (net.unix.max_dgram_qlen)
+        assert sent[0] and n.dropped == sent.count(False) > 0
+        n.close()
+    finally:
+        server.close()
