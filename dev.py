@@ -54,6 +54,12 @@ def main(argv: list[str]) -> int:
         return 0
     if command == "demo":
         acf = VENV / "bin" / "acf-bridge"
+        # compile the kernels first (once per source version; a minute on a small or busy machine), so that the
+        # demo's daemon starts within the harness's timeout
+        print("dev.py: acf-bridge warm-up (compiles the estimator kernels on the first run)", flush=True)
+        code = subprocess.call([str(acf), "warm-up", "--replay"], cwd=ROOT)
+        if code != 0:
+            return code
         return subprocess.call([str(acf), "sitl", "default", *rest], cwd=ROOT)
     code = subprocess.call([str(py), "-m", "pytest", *rest], cwd=ROOT)
     if code == 5:
