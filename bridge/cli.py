@@ -30,6 +30,7 @@ ENTRY_POINT_GROUP = "acf_bridge.commands"
 PROJECT_LOGGERS = ("bridge", "estimators", "sitl", "mavlink_defs")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 EXIT_INPUT = 2  # a wrong input or flag: what argparse uses for a wrong flag
+EXIT_MISSING_EXTRA = 3  # an optional dependency is not installed; the message says which pip install brings it
 
 
 class Parser(argparse.ArgumentParser):
@@ -174,6 +175,11 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         _say(name, exc)
         return EXIT_INPUT
+    except ModuleNotFoundError as exc:  # an optional dependency (sitl/extras.py) names its own pip install
+        if not getattr(exc, "pip_install", None):
+            raise
+        _say(name, exc)
+        return EXIT_MISSING_EXTRA
     except OSError as exc:
         if exc.filename is None:  # not about a path the user gave: a bug or the machine, keep the traceback
             raise

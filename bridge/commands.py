@@ -8,5 +8,6 @@ from __future__ import annotations
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("bridge.daemon.main", "run the bridge daemon: MTi in, MAVLink ATTITUDE out"),
     "install-service": ("bridge.daemon.service", "write the systemd unit for the daemon"),
+    "warm-up": ("bridge.daemon.warmup", "compile the estimator kernels and the MAVLink dialect the daemon needs"),
     "xsens": ("bridge.xsens.cli", "talk to an Xsens MTi or decode its byte stream (dump, info)"),
 }

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import InputError, check_readable_file, check_writable
+from sitl.extras import require
 
 log = logging.getLogger(__name__)
 
@@ -99,9 +100,7 @@ def _check_trials(paths: list[Path]) -> None:
         if suffix == ".npz":
             ok = zipfile.is_zipfile(path)
         elif suffix in (".hdf5", ".h5"):
-            import h5py
-
-            ok = h5py.is_hdf5(path)
+            ok = require("h5py").is_hdf5(path)
         if not ok:
             raise InputError(path, f"not a readable {suffix} file (cut short, or another format)",
                              "copy the trial again in full, or remove it from the folder")

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat
+from sitl.extras import require
 from sitl.loaders import require_keys
 from sitl.recording import Recording, RecordingError
 
@@ -46,7 +47,7 @@ def _read_npz(path: Path) -> dict[str, Any]:
 
 
 def _read_hdf5(path: Path) -> dict[str, Any]:
-    import h5py
+    h5py = require("h5py")
 
     out: dict[str, Any] = {}
     with h5py.File(path, "r") as f:
@@ -69,7 +70,7 @@ def _read_mat(path: Path) -> dict[str, Any]:
 
 
 def _read_mat73(path: Path) -> dict[str, Any]:
-    import h5py
+    h5py = require("h5py")
 
     out: dict[str, Any] = {}
     with h5py.File(path, "r") as f:
