@@ -14,7 +14,8 @@ Per sample, the blocks of ``estimators.acf``'s docstring, in their order:
    or ``max_heading_error_rad`` (down) is taken at once by ``R_G``.
 4. Re-anchoring: ``R_G ← R`` and the F filters' whole input history shifted by ``−v`` (their output drops by ``v``).
 
-The filters are the design's transfer functions (estimators.design) in its own controllable-form realisation,
+The filters are the design's transfer functions (estimators.design, with the PCF's k_P, k_I in the path they
+invert: ``Design.path_models``) in the design's own controllable-form realisation,
 discretised by the trapezoidal rule (``design.discretise``) for the interval of the first sample and again
 whenever an interval differs from the one in use by more than ``DT_REL_TOL`` (relative), their continuous state
 carried over; they start at rest (``e = 0``) when the PCF aligns.
@@ -30,7 +31,7 @@ from estimators.design import design_from_params, discretise, realise
 from estimators.filters import DT_REL_TOL
 
 from . import pcf as ref_pcf
-from ._so3 import Series, dt_usable, exp_so3, gyro_usable, log_so3, orthonormalise, series, usable
+from ._so3 import Series, dt_usable, exp_so3, gyro_usable, log_so3, orthonormalise, run_steps, usable
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -81,7 +82,7 @@ class State:
 
 
 def _filters(p) -> Filters:
-    # C' inverts the PCF-fed path (estimators.acf docstring, 3): the design takes the PCF's gains
+    # C' = D/P for the path this filter runs: A and G come from the PCF with gains k_P, k_I (issue 9)
     att, head = design_from_params(p.sensor_models, p.lowpass_corner_rad_s, p.lowpass_corner_mag_rad_s,
                                    p.highpass_corner_rad_s, observer_kp_1_s=p.kp_1_s,
                                    observer_ki_1_s2=p.ki_1_s2).chain_filters()
@@ -141,11 +142,5 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
 
 def run(p, gyr_rad_s, acc_m_s2, mag, dt_s) -> Series:
     """The ACF over N samples (FRD body frame; ``mag`` None: 6D; ``dt_s`` a float or (N,))."""
-    n = len(gyr_rad_s)
-    mag = np.full((n, 3), np.nan) if mag is None else np.asarray(mag, float)
-    dt = np.broadcast_to(np.asarray(dt_s, float), (n,))
-    s, rows = State(), []
-    for i in range(n):
-        step(s, p, np.asarray(gyr_rad_s[i], float), np.asarray(acc_m_s2[i], float), mag[i], float(dt[i]))
-        rows.append((s.r, s.rates_rad_s, s.pcf.bias_rad_s))
-    return series(rows)
+    return run_steps(State(), step, lambda s: (s.r, s.rates_rad_s, s.pcf.bias_rad_s),
+                     p, gyr_rad_s, acc_m_s2, mag, dt_s)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import InputError, check_readable_file, check_writable
+from sitl.extras import require
 
 log = logging.getLogger(__name__)
 
@@ -99,9 +100,7 @@ def _check_trials(paths: list[Path]) -> None:
         if suffix == ".npz":
             ok = zipfile.is_zipfile(path)
         elif suffix in (".hdf5", ".h5"):
-            import h5py
-
-            ok = h5py.is_hdf5(path)
+            ok = require("h5py").is_hdf5(path)
         if not ok:
             raise InputError(path, f"not a readable {suffix} file (cut short, or another format)",
                              "copy the trial again in full, or remove it from the folder")
@@ -110,18 +109,17 @@ def _check_trials(paths: list[Path]) -> None:
 def _run_broad(args: argparse.Namespace) -> int:
     from sitl.evaluation import broad
 
-    estimators = _checked(broad.parse_estimators, args.estimators)
-    grid = None
+    paths = _checked(broad.list_trials, args.data)  # the cheap checks first: no estimator loaded yet
     if args.grid:
         check_readable_file(args.grid, "grid file")
-        grid = _checked(_read_grid, broad, args.grid)
-    paths = _checked(broad.list_trials, args.data)
+    if args.trials_json:
+        check_readable_file(args.trials_json, "trials.json")
+    estimators = _checked(broad.parse_estimators, args.estimators)
+    grid = _checked(_read_grid, broad, args.grid) if args.grid else None
     trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
     if trials:
         paths = [p for p in paths if broad.trial_name(p) in set(trials)]
     _check_trials(paths)
-    if args.trials_json:
-        check_readable_file(args.trials_json, "trials.json")
     doc = _checked(
         broad.evaluate,
         args.data, estimators, grid=grid, trials_json=args.trials_json, jobs=args.jobs,

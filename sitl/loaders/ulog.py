@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from estimators.rotations import quat_conj, quat_exp, quat_log, quat_mul
+from sitl.extras import require
 from sitl.recording import Recording, RecordingError
 
 log = logging.getLogger(__name__)
@@ -81,7 +82,7 @@ def whole_bytes(path: Path) -> tuple[int, int]:
 
 def load_ulog(path: Path) -> Recording:
     """Load gyro, accelerometer, magnetometer and the EKF2 attitude from a PX4 ULog."""
-    from pyulog import ULog
+    ULog = require("pyulog").ULog
 
     with open(path, "rb") as fh:
         magic = fh.read(len(ULOG_MAGIC))
