@@ -149,6 +149,17 @@ ROWS: dict[str, RowSpec] = {
                                       "ratio": r"acf ÷ vqf updateBatch = .* = ([\d.]+)",
                                       "update_us": r"acf update\(\) median ([\d.]+) µs"}),
         lambda f: f"{f['acf']} samples/s, {f['ratio']} × `vqf` `updateBatch`; `update()` median {f['update_us']} µs"),
+    "replay": RowSpec(
+        "`acf-bridge replay` of 1 M samples, wall time from start to file written, vs a VQF script (load, "
+        "`updateBatch`, `np.savez`)", "≥ the VQF script", "`.venv/bin/python benchmarks/bench_replay.py`",
+        bench("bench_replay.py", {"ours": r"acf-bridge replay --estimator acf: best ([\d.]+) s",
+                                  "ours_rate": r"acf-bridge replay .*= ([\d,]+) samples/s wall",
+                                  "vqf": r"VQF script .*best ([\d.]+) s",
+                                  "vqf_rate": r"VQF script .*= ([\d,]+) samples/s wall",
+                                  "ratio": r"ratio replay / VQF \(rate, best of each\): ([\d.]+)",
+                                  "load": r"load average ([\d.]+)"}),
+        lambda f: f"{f['ours']} s ({f['ours_rate']} samples/s) vs {f['vqf']} s ({f['vqf_rate']} samples/s): "
+                  f"{f['ratio']} × VQF (load average {f['load']})"),
     "xbus": RowSpec(
         "XBus parser, MTi-G-710 recordings", "> 100,000 frames/s", "`.venv/bin/python benchmarks/bench_xbus.py`",
         bench("bench_xbus.py", {"line": r"^(.*4 KiB.*\d.*)$"}),
