@@ -339,6 +339,14 @@ ROWS: list[Row] = [
     Row("run", "--mounting", ("run", "--mounting", "{in}"), _value("sideways"), "sideways", label="unknown"),
     Row("run", "--param", ("run", "--param", "{in}"), _value("nokey=1"), "nokey", label="unknown"),
     Row("run", "--estimator", ("run", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
+    # ---- warm-up (the daemon's configuration, checked as the daemon checks it)
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("missing", ".toml"), label="missing"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'),
+        "kp_1_s", label="text for a number"),
+    Row("warm-up", "--signing-key", ("warm-up", "--signing-key", "{in}"), _defect("missing", ".key"),
+        label="missing"),
+    Row("warm-up", "--estimator", ("warm-up", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
     # ---- install-service
     Row("install-service", "--output", ("install-service", "--output", "{in}"),
         lambda tmp: _file_in_place_of_folder(tmp) + "/acf-bridge.service", label="under a file"),
@@ -350,6 +358,9 @@ NOT_CHECKED = {
     ("run", "--state-file"): "an unreadable state file is logged and the daemon starts from the configured values",
     ("run", "--record"): "checked when the daemon starts the recorder (after the estimator warm-up); "
                          "tests/bridge/daemon covers recording",
+    ("warm-up", "--device"): "warm-up compiles; it opens no device",
+    ("warm-up", "--state-file"): "warm-up compiles; it reads no parameter state",
+    ("warm-up", "--record"): "warm-up compiles; it records nothing",
     ("install-service", "--config"): "need not exist yet: the command says to create it",
     ("sitl", "--inject-mounting"): "a fault injected on purpose: handed to the daemon verbatim, whose refusal ends the "
                                    "run with its own message (tests/sitl/harness/test_harness_replay.py)",
