@@ -7,6 +7,11 @@ hand-edited and never committed: change ``acf.xml`` and the next ``load()`` rege
 ``mavgen`` resolves ``<include>common.xml</include>`` relative to the including file, so the build
 copies ``acf.xml`` beside the ``common.xml`` / ``standard.xml`` / ``minimal.xml`` that the pymavlink
 wheel ships in ``pymavlink/dialects/v20/``.
+
+One correction to the shipped common.xml: pymavlink up to at least 2.4.50 ships a TIMESYNC (111) without
+the ``target_system`` / ``target_component`` extension fields that the MAVLink standard (and PX4) has had
+since 2023: a TIMESYNC answer must name the requester. The build adds them when they are missing.
+Extension fields do not enter the CRC extra, so the message stays wire-compatible either way.
 """
 from __future__ import annotations
 
@@ -27,6 +32,14 @@ XML_PATH = Path(__file__).resolve().parent / "acf.xml"
 DIALECT_NAME = "acf"
 ACF_STATUS_ID = 43100
 _INCLUDED = ("common.xml", "standard.xml", "minimal.xml")
+_PATCHES = "timesync-targets-2"  # part of the cache key: a change here regenerates the module
+_TIMESYNC_TARGETS = (
+    '<extensions/>'
+    '<field type="uint8_t" name="target_system">Target system id. Request: 0 (broadcast) or id of specific '
+    'system. Response must contain system id of the requesting component.</field>'
+    '<field type="uint8_t" name="target_component">Target component id. Request: 0 (broadcast) or id of specific '
+    'component. Response must contain component id of the requesting component.</field>'
+)
 
 _module: ModuleType | None = None
 
@@ -71,6 +84,7 @@ def _build_key() -> str:
             version = "unknown"
     digest = hashlib.sha256(XML_PATH.read_bytes())
     digest.update(version.encode())
+    digest.update(_PATCHES.encode())
     return digest.hexdigest()[:16]
 
 
@@ -85,6 +99,7 @@ def generate(out_dir: Path) -> Path:
                     f"pymavlink ships no {name} in {source}: reinstall pymavlink (pip install --force-reinstall pymavlink)"
                 )
             shutil.copy(source / name, build)
+        _add_timesync_targets(Path(build) / "common.xml")
         shutil.copy(XML_PATH, build)
         tmp_out = Path(build) / f"{DIALECT_NAME}.py"
         cmd = [
@@ -104,6 +119,18 @@ def generate(out_dir: Path) -> Path:
             f.write(tmp_out.read_bytes())
         os.replace(partial, final)
     return final
+
+
+def _add_timesync_targets(common: Path) -> None:
+    """TIMESYNC's ``target_system`` / ``target_component`` extensions, when the shipped common.xml lacks them."""
+    text = common.read_text(encoding="utf-8")
+    start = text.find('name="TIMESYNC"')
+    if start < 0:
+        return
+    end = text.find("</message>", start)
+    if 'name="target_system"' in text[start:end]:
+        return
+    common.write_text(text[:end] + _TIMESYNC_TARGETS + text[end:], encoding="utf-8")
 
 
 def load() -> ModuleType:

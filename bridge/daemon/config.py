@@ -23,7 +23,13 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
     rate_hz = 50.0               # ATTITUDE / ATTITUDE_QUATERNION rate, decimated from device.rate_hz (≤ it)
     status_rate_hz = 1.0         # ACF_STATUS rate
     standalone = false           # announce a generic autopilot (a ground station on a bench)
-    signing_key_file = ""        # 64 hex digits or 32 bytes: sign outgoing, require signed PARAM_SET/COMMAND_LONG
+    monitor_system_id = 101      # ATTITUDE* go out under this id while an autopilot shares system_id
+                                 # (= system_id: on the vehicle's id, mixing two estimates on one vehicle)
+    odometry = "auto"            # ODOMETRY for the autopilot: "auto" (while one is on the link), "on", "off"
+    odometry_rate_hz = 50.0      # ODOMETRY rate (≤ device.rate_hz)
+    odometry_frame = "frd"       # "frd": heading from an arbitrary origin (ArduPilot needs it); "ned": north
+    signing_key_file = ""        # 64 hex digits or 32 bytes: sign outgoing, require signed PARAM_SET/COMMAND_*
+    allow_peers = []             # UDP: only these IP addresses are heard (empty: everyone who reaches the port)
 
     [state]
     file = ""                    # parameter state; default $STATE_DIRECTORY/params.json or ~/.local/state/acf-bridge/
@@ -76,6 +82,11 @@ class Config:
     rate_hz: float = 50.0
     status_rate_hz: float = 1.0
     standalone: bool = False
+    monitor_system_id: int = 101
+    odometry: str = "auto"
+    odometry_rate_hz: float = 50.0
+    odometry_frame: str = "frd"
+    allow_peers: list[str] = field(default_factory=list)
     signing_key_file: str = ""
     state_file: str = ""
     record_dir: str = ""
@@ -99,6 +110,11 @@ class Config:
         xdg = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
         return Path(xdg) / "acf-bridge" / "params.json"
 
+    @property
+    def signing_state_path(self) -> Path:
+        """The signing timestamps (replay protection across restarts), beside the parameter state."""
+        return self.state_path.with_name(self.state_path.stem + ".signing.json")
+
 
 # TOML key -> (Config attribute, expected types)
 _KEYS: dict[str, dict[str, tuple[str, tuple[type, ...]]]] = {
@@ -110,6 +126,9 @@ _KEYS: dict[str, dict[str, tuple[str, tuple[type, ...]]]] = {
         "system_id": ("system_id", (int,)), "component_id": ("component_id", (int,)),
         "rate_hz": ("rate_hz", (int, float)), "status_rate_hz": ("status_rate_hz", (int, float)),
         "standalone": ("standalone", (bool,)), "signing_key_file": ("signing_key_file", (str,)),
+        "monitor_system_id": ("monitor_system_id", (int,)), "odometry": ("odometry", (str,)),
+        "odometry_rate_hz": ("odometry_rate_hz", (int, float)), "odometry_frame": ("odometry_frame", (str,)),
+        "allow_peers": ("allow_peers", (list,)),
     },
     "state": {"file": ("state_file", (str,))},
     "record": {"dir": ("record_dir", (str,)), "max_file_mb": ("record_max_file_mb", (int, float)),
@@ -179,6 +198,14 @@ def _apply_flags(cfg: Config, args) -> None:
         cfg.component_id = args.component_id
     if get("signing_key") is not None:
         cfg.signing_key_file = args.signing_key
+    if get("monitor_system_id") is not None:
+        cfg.monitor_system_id = args.monitor_system_id
+    if get("odometry"):
+        cfg.odometry = args.odometry
+    if get("odometry_rate") is not None:
+        cfg.odometry_rate_hz = args.odometry_rate
+    if get("allow_peer"):
+        cfg.allow_peers = list(args.allow_peer)
     if get("state_file"):
         cfg.state_file = args.state_file
     if get("record"):
@@ -221,7 +248,8 @@ def validate(cfg: Config) -> None:
         if not isinstance(url, str) or not url.strip():
             raise ConfigError(f"mavlink.outputs has {url!r} — each output is a pymavlink connection string")
         _check_url(url)
-    for key, value in (("mavlink.system_id", cfg.system_id), ("mavlink.component_id", cfg.component_id_effective)):
+    for key, value in (("mavlink.system_id", cfg.system_id), ("mavlink.component_id", cfg.component_id_effective),
+                       ("mavlink.monitor_system_id", cfg.monitor_system_id)):
         if not 1 <= value <= 255:
             raise ConfigError(f"{key} = {value} is out of range — MAVLink ids are 1..255")
     if not 1200 <= cfg.serial_baud <= 4_000_000:
@@ -235,6 +263,33 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"mavlink.rate_hz = {cfg.rate_hz:g} exceeds the sensor rate device.rate_hz = "
                           f"{cfg.device_rate_hz:g} — lower the output rate (--rate) or raise the sensor rate "
                           "(--sensor-rate)")
+    if cfg.odometry not in ("auto", "on", "off"):
+        raise ConfigError(f"mavlink.odometry = {cfg.odometry!r} — use \"auto\" (while an autopilot is on the "
+                          "link), \"on\" or \"off\"")
+    if cfg.odometry_frame not in ("frd", "ned"):
+        raise ConfigError(f"mavlink.odometry_frame = {cfg.odometry_frame!r} — use \"frd\" (heading from an "
+                          "arbitrary origin) or \"ned\" (heading referenced to magnetic north)")
+    if not (math.isfinite(cfg.odometry_rate_hz) and 0.1 <= cfg.odometry_rate_hz):
+        raise ConfigError(f"mavlink.odometry_rate_hz = {cfg.odometry_rate_hz} is out of range — use 0.1 Hz up to "
+                          "device.rate_hz")
+    if cfg.odometry_rate_hz > cfg.device_rate_hz * (1 + 1e-9):
+        raise ConfigError(f"mavlink.odometry_rate_hz = {cfg.odometry_rate_hz:g} exceeds the sensor rate "
+                          f"device.rate_hz = {cfg.device_rate_hz:g} — lower it (--odometry-rate) or raise the "
+                          "sensor rate (--sensor-rate)")
+    import ipaddress
+
+    for peer in cfg.allow_peers:
+        try:
+            ipaddress.ip_address(peer)
+        except (ValueError, TypeError):
+            raise ConfigError(f"mavlink.allow_peers has {peer!r} — list IP addresses, e.g. [\"127.0.0.1\", "
+                              "\"192.168.1.10\"]") from None
+    if cfg.monitor_system_id == cfg.system_id and not cfg.standalone:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "mavlink.monitor_system_id = system_id = %d: with an autopilot on the link, ground stations will mix "
+            "the bridge's ATTITUDE with the autopilot's", cfg.system_id)
     if not (math.isfinite(cfg.status_rate_hz) and 0 <= cfg.status_rate_hz <= 10):
         raise ConfigError(f"mavlink.status_rate_hz = {cfg.status_rate_hz} is out of range — use 0 (off) .. 10 Hz")
     if cfg.signing_key_file:
@@ -326,6 +381,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--system-id", type=int, metavar="ID", help="MAVLink system id (mavlink.system_id)")
     parser.add_argument("--component-id", type=int, metavar="ID", help="MAVLink component id (mavlink.component_id)")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (mavlink.signing_key_file)")
+    parser.add_argument("--monitor-system-id", type=int, metavar="ID",
+                        help="system id of ATTITUDE* while an autopilot is on the link (mavlink.monitor_system_id)")
+    parser.add_argument("--odometry", choices=("auto", "on", "off"),
+                        help="ODOMETRY for the autopilot (mavlink.odometry)")
+    parser.add_argument("--odometry-rate", type=float, metavar="HZ", help="ODOMETRY rate, Hz (mavlink.odometry_rate_hz)")
+    parser.add_argument("--allow-peer", action="append", metavar="IP",
+                        help="hear UDP peers at this address only; repeat for several (mavlink.allow_peers)")
     parser.add_argument("--estimator", metavar="NAME", help="estimator (estimator.name)")
     parser.add_argument("--param", action="append", metavar="NAME=VALUE",
                         help="estimator parameter; repeat for several (estimator.params)")

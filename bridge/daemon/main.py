@@ -1,13 +1,19 @@
 """``acf-bridge run``: the daemon. MTi in, ACF attitude out as MAVLink, from one ``poll`` loop.
 
+Start-up: links open first, then the estimator's kernels compile (numba) while a helper thread sends
+HEARTBEAT with MAV_STATE_BOOT once a second (however long the compile takes), then READY=1 and the loop.
+
 The loop waits on the serial port, every MAVLink endpoint and a signal wake-up pipe at once, with a
-timeout to the next timer (HEARTBEAT 1 Hz, ACF_STATUS, device session upkeep, link retries, record sync,
-watchdog). When MTi bytes arrive they are parsed, each sample goes through the estimator and, decimated to the
-output rate by the device's own clock, out as ATTITUDE_QUATERNION + ATTITUDE on every link before the loop
-looks at anything else: a sample's latency is its parse, one estimator step, two packs and sends. The only
-other thread is ``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search).
-The garbage collector is kept out of the sample path (frozen after start, young generation collected by a
-1 s timer).
+timeout to the next timer (HEARTBEAT 1 Hz, ACF_STATUS, TIMESYNC requests, device session upkeep, link
+retries, record sync, signing timestamps, watchdog). When MTi bytes arrive they are parsed, each sample goes
+through the estimator, is stamped with its own device time on the boot clock (``clock``) and handed to
+``telemetry`` (the monitoring pair and ODOMETRY at their rates) before the loop looks at anything else: a
+sample's latency is its parse, one estimator step and, when due, the packs and sends. The only other thread is
+``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search). The garbage
+collector is kept out of the sample path (frozen after start, young generation collected by a 1 s timer).
+
+The loop knows no wire format: incoming messages are routed by type to the microservice modules
+(``parameters``, ``commands``, ``timesync``, ``status``), outgoing ones are built there.
 
 Device life: the port vanishing (unplugged, EIO, HUP) is reported (log + STATUSTEXT), the port is retried
 by ``bridge.xsens.session.MtiSession`` with its backoff, and the stream resumes with the estimator's state
@@ -34,7 +40,7 @@ import time
 import numpy as np
 
 from . import config as config_mod
-from . import messages as M
+from . import status as S
 
 log = logging.getLogger("bridge.daemon")
 
@@ -67,7 +73,6 @@ def _setup_journal_logging() -> None:
 
 
 # --- the MTi: bridge.xsens.session.MtiSession (wake-up, configuration, reconnects, events) --------------------
-_EVENT_SEVERITY = {"info": M.MAV_SEVERITY_NOTICE, "warning": M.MAV_SEVERITY_WARNING, "error": M.MAV_SEVERITY_ERROR}
 _AGGREGATED_EVENTS = ("gap", "corrupt")  # frequent under a bad line: summarised, not one STATUSTEXT each
 DEVICE_POLL_INTERVAL_S = 0.2  # poll the session this often even without bytes (reconnects, stall checks)
 CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in its thread
@@ -81,24 +86,47 @@ class Daemon:
         from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
 
+        from .clock import SampleClock
+        from .commands import CommandServer
         from .mavlink_io import Links
-        from .params import ParamServer, StateFile
+        from .parameters import ParamServer, StateFile
         from .sdnotify import Notifier
-        from .signing import SigningPolicy, load_key
+        from .signing import SigningPolicy, TimestampStore, load_key
+        from .telemetry import Telemetry
+        from .timesync import TimeSync
 
         self.cfg = cfg
-        self.configured_rate_hz = cfg.rate_hz
         self.t0 = time.monotonic()
-        self.dialect = mavlink_defs.load()
+        self.dialect = d = mavlink_defs.load()
         self.estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
         self.component_id = cfg.component_id_effective
-        self.signing = SigningPolicy(load_key(cfg.signing_key_file) if cfg.signing_key_file else None)
-        self.links = Links(cfg.outputs, self.dialect, cfg.system_id, self.component_id, baud=cfg.serial_baud,
-                           signing=self.signing, on_report=self.report)
-        self.params = ParamServer(self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
-                                  self.component_id, notify=self.report, set_interval=self.set_message_interval)
+        self.vehicle = (cfg.system_id, self.component_id)
+        protected = frozenset({d.MAVLINK_MSG_ID_PARAM_SET, d.MAVLINK_MSG_ID_COMMAND_LONG, d.MAVLINK_MSG_ID_COMMAND_INT})
+        self.signing = SigningPolicy(load_key(cfg.signing_key_file) if cfg.signing_key_file else None,
+                                     TimestampStore(cfg.signing_state_path), protected)
+        self.links = Links(cfg.outputs, d, cfg.system_id, self.component_id, baud=cfg.serial_baud,
+                           signing=self.signing, on_report=self.report, allow_peers=cfg.allow_peers)
+        self.health = S.Health(d, STALE_AFTER_S)
+        self.autopilot = S.AutopilotWatch(d, cfg.system_id, self.component_id)
+        self.clock = SampleClock()
+        self.timesync = TimeSync(d, self.boot_ns)
+        self.telemetry = Telemetry(d, self.links, system_id=cfg.system_id, component_id=self.component_id,
+                                   monitor_system_id=cfg.monitor_system_id, standalone=cfg.standalone,
+                                   attitude_rate_hz=cfg.rate_hz, odometry_rate_hz=cfg.odometry_rate_hz,
+                                   odometry=cfg.odometry, odometry_frame=cfg.odometry_frame,
+                                   max_rate_hz=cfg.device_rate_hz, mavlink_us=self.mavlink_us)
+        self.params = ParamServer(d, self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
+                                  self.component_id, notify=self.report)
         self.params.restore()
-        self._warm_up()
+        self.commands = CommandServer(d, cfg.system_id, self.component_id, reset=self.reset_estimator,
+                                      interval_us=self.interval_us, set_interval=self.telemetry.set_interval,
+                                      notify=self.report)
+        self._handlers = {
+            "HEARTBEAT": self._on_heartbeat,
+            "TIMESYNC": self._on_timesync,
+            "PARAM_REQUEST_LIST": self._on_param, "PARAM_REQUEST_READ": self._on_param, "PARAM_SET": self._on_param,
+            "COMMAND_LONG": self._on_command, "COMMAND_INT": self._on_command,
+        }
         self.recorder = None
         if cfg.record_dir:
             from .record import Recorder
@@ -118,11 +146,8 @@ class Daemon:
         self.last_sample_s: float | None = None
         self.prev_t_s: float | None = None
         self.dt_nominal_s = 1.0 / cfg.device_rate_hz
-        self.phase = 1.0  # >= 1: the first sample goes out
         self.samples_received = 0
-        self.samples_sent = 0
         self.bad_samples = 0
-        self.nonfinite_outputs = 0
         self.estimator_errors = 0
         self._pending_summary: dict[str, list] = {k: [0, 0, ""] for k in (*_AGGREGATED_EVENTS, "bad", "estimator")}
         self._last_summary_s: dict[str, float] = {}
@@ -133,26 +158,58 @@ class Daemon:
         self.next_timer_s = 0.0  # the earliest of the deadlines above
         self.next_gc_s = 0.0
 
-    def _warm_up(self) -> None:
-        """Compile the estimator's kernel now (numba), not on the first sample: then reset it."""
+    @property
+    def samples_sent(self) -> int:
+        return self.telemetry.sent
+
+    # --- start-up: the kernels compile while HEARTBEAT says BOOT ---
+    def compile_kernels(self) -> None:
+        """Compile the estimator's kernel now (numba), not on the first sample, then reset it; HEARTBEAT
+        MAV_STATE_BOOT goes out once a second from a helper thread meanwhile, however long it takes."""
+        import threading
+
+        done = threading.Event()
+
+        def booting() -> None:
+            while not done.is_set():
+                self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_BOOT, self.cfg.standalone))
+                done.wait(HEARTBEAT_INTERVAL_S)
+
+        beat = threading.Thread(target=booting, name="boot-heartbeat", daemon=True)
         t = time.monotonic()
-        self.estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
-        self.estimator.reset()
-        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, time.monotonic() - t)
+        beat.start()
+        try:
+            self.estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
+            self.estimator.reset()
+        finally:
+            done.set()
+            beat.join()
+        now = time.monotonic()
+        self.health.kernels_ready_s = now
+        self.next_heartbeat_s = now + HEARTBEAT_INTERVAL_S
+        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, now - t)
 
     # --- time & reports ---
     def time_boot_ms(self, now_s: float) -> int:
         return int((now_s - self.t0) * 1000.0)
 
+    def boot_ns(self) -> int:
+        return int((time.monotonic() - self.t0) * 1e9)
+
+    def mavlink_us(self, stamp_s: float) -> int:
+        """A boot-clock stamp on the bridge's MAVLink clock (the autopilot's once TIMESYNC converged), µs."""
+        return self.timesync.to_mavlink_ns(int(stamp_s * 1e9)) // 1000
+
     def report(self, severity: int, text: str) -> None:
         """STATUSTEXT on every link (the log line is the caller's)."""
         self._text_id = self._text_id % 65535 + 1
-        for msg in M.statustexts(self.dialect, severity, text, self._text_id):
+        for msg in S.statustexts(self.dialect, severity, text, self._text_id):
             self.links.send(msg)
 
     def _say(self, severity: int, text: str) -> None:
-        level = {M.MAV_SEVERITY_CRITICAL: logging.CRITICAL, M.MAV_SEVERITY_ERROR: logging.ERROR,
-                 M.MAV_SEVERITY_WARNING: logging.WARNING}.get(severity, logging.INFO)
+        d = self.dialect
+        level = {d.MAV_SEVERITY_CRITICAL: logging.CRITICAL, d.MAV_SEVERITY_ERROR: logging.ERROR,
+                 d.MAV_SEVERITY_WARNING: logging.WARNING}.get(severity, logging.INFO)
         log.log(level, "%s", text)
         self.report(severity, text)
 
@@ -161,15 +218,21 @@ class Daemon:
         return self.last_sample_s is not None and now_s - self.last_sample_s < STALE_AFTER_S
 
     def system_status(self, now_s: float) -> int:
-        """HEARTBEAT system_status from the sensor's health."""
-        if not self.session.is_open or not self.samples_flowing(now_s):
-            # never seen a sample and still trying: booting; had one, or the port failed: critical
-            if self.last_sample_s is None and not (self.ever_connected and not self.session.is_open):
-                return M.MAV_STATE_BOOT if now_s - self.t0 < 10.0 else M.MAV_STATE_CRITICAL
-            return M.MAV_STATE_CRITICAL
-        if not self.estimator.diagnostics().get("initialised", True):
-            return M.MAV_STATE_STANDBY
-        return M.MAV_STATE_ACTIVE
+        """HEARTBEAT system_status from the kernels, the port and the samples (``status.Health``)."""
+        initialised = bool(self.estimator.diagnostics().get("initialised", True))
+        return self.health.state(now_s, self.session.is_open, self.ever_connected, self.last_sample_s, initialised)
+
+    def reset_estimator(self) -> None:
+        self.estimator.reset()
+        self.telemetry.daemon_resets += 1
+
+    def interval_us(self, msg_id: int) -> int | None:
+        d = self.dialect
+        if msg_id == d.MAVLINK_MSG_ID_HEARTBEAT:
+            return int(HEARTBEAT_INTERVAL_S * 1e6)
+        if msg_id == d.MAVLINK_MSG_ID_ACF_STATUS:
+            return int(1e6 / self.cfg.status_rate_hz) if self.cfg.status_rate_hz > 0 else -1
+        return self.telemetry.interval_us(msg_id)
 
     # --- the device ---
     def _poll_device(self, now_s: float) -> None:
@@ -187,13 +250,16 @@ class Daemon:
                 self._on_event(item, now_s)
 
     def _on_event(self, ev, now_s: float) -> None:
-        severity = _EVENT_SEVERITY.get(ev.severity, M.MAV_SEVERITY_INFO)
+        d = self.dialect
+        severity = {"info": d.MAV_SEVERITY_NOTICE, "warning": d.MAV_SEVERITY_WARNING,
+                    "error": d.MAV_SEVERITY_ERROR}.get(ev.severity, d.MAV_SEVERITY_INFO)
         if ev.kind in _AGGREGATED_EVENTS:
             self._aggregate(ev.kind, severity, ev.message, int(ev.data.get("missing", ev.data.get("bytes", 1))))
             return
         if ev.kind == "connected":
             self.ever_connected = True
             self.prev_t_s = None  # do not integrate across the outage
+            self.clock.restart()  # the device clock may have restarted
             self.notifier.status(f"streaming from {self.cfg.device_port}")
         elif ev.kind == "lost":
             self.notifier.status(f"MTi lost, reconnecting")
@@ -243,75 +309,97 @@ class Daemon:
         self.samples_received += 1
         self.last_sample_s = now_s
         dt = self._sample_dt(s.t_s)
-        if not math.isfinite(s.gyr_rad_s.sum() + s.acc_m_s2.sum()):  # NaN and ±inf propagate through the sum
+        gyr, acc, mag = s.gyr_rad_s, s.acc_m_s2, s.mag
+        if not math.isfinite(gyr.sum() + acc.sum()):  # NaN and ±inf propagate through the sum
             # the estimator skips what it cannot use (its contract); the operator hears about it
             self.bad_samples += 1
-            self._aggregate("bad", M.MAV_SEVERITY_WARNING,
+            self._aggregate("bad", self.dialect.MAV_SEVERITY_WARNING,
                             f"MTi: a sample with NaN/inf gyro or accelerometer values (counter "
                             f"{s.packet_counter}): the estimator skipped it", 1, now_s)
         try:
-            att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+            att = self.estimator.update(gyr, acc, mag, dt)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
             self.estimator_errors += 1
-            self._aggregate("estimator", M.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}", 1, now_s)
+            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
+                            1, now_s)
             if self.estimator_errors == 1:
                 log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
             return
-        tb = self.time_boot_ms(now_s)
+        # the sample's own time on the boot clock: its device time, not when its bytes were read
+        stamp_s = self.clock.stamp(s.t_s, now_s - self.t0)
         if self.recorder is not None:
-            self.recorder.estimate(s.t_s, tb, s.packet_counter, s.gap, att)
-        # decimation by the device clock: out when a whole output interval has accumulated
-        # (a device without a clock: count samples at the nominal rate instead)
-        self.phase += self.cfg.rate_hz * (dt if math.isfinite(s.t_s) else self.dt_nominal_s)
-        if self.phase < 1.0 - 1e-6:
-            return
-        self.phase = self.phase - 1.0 if self.phase < 2.0 else 0.0
-        pair = M.attitude_pair(self.dialect, tb, att)
-        if pair is None:
-            self.nonfinite_outputs += 1
-            return
-        self.links.send(pair[0])
-        self.links.send(pair[1])
-        self.samples_sent += 1
+            self.recorder.estimate(s.t_s, int(stamp_s * 1000.0), s.packet_counter, s.gap, att)
+        # decimation by the device clock (a device without a clock: count samples at the nominal rate)
+        self.telemetry.on_estimate(stamp_s, dt if s.t_s == s.t_s else self.dt_nominal_s, att,
+                                   self.estimator.diagnostics, mag[0] == mag[0])
 
-    def set_message_interval(self, msg_id: int, interval_us: float) -> int:
-        """MAV_CMD_SET_MESSAGE_INTERVAL for ATTITUDE (30) / ATTITUDE_QUATERNION (31): they share one output rate,
-        at most the sensor rate; 0 restores the configured rate. Returns a MAV_RESULT."""
-        if msg_id not in (30, 31):
-            return 3  # MAV_RESULT_UNSUPPORTED: the other messages have fixed rates
-        if interval_us == 0:
-            rate = self.configured_rate_hz
-        elif interval_us > 0:
-            rate = min(1e6 / interval_us, self.cfg.device_rate_hz)
-        else:
-            return 2  # MAV_RESULT_DENIED: ATTITUDE is what the bridge is for; it is not switched off
-        log.info("output rate set to %g Hz by MAV_CMD_SET_MESSAGE_INTERVAL (message %d)", rate, msg_id)
-        self.cfg.rate_hz = rate
-        return 0  # MAV_RESULT_ACCEPTED
-
-    # --- MAVLink input ---
+    # --- MAVLink input: routed by type to the microservices ---
     def _on_link_readable(self, ep) -> None:
+        now_s = time.monotonic()
         for msg in ep.read_messages():
+            handler = self._handlers.get(msg.get_type())
+            if handler is None:
+                continue
             try:
-                self.params.handle(msg, self.dialect, reply=ep.send, broadcast=self.links.send)
+                handler(msg, ep, now_s)
             except Exception:  # one odd message from a ground station must not end the bridge
                 log.exception("MAVLink %s: handling %s failed; ignored", ep.url, msg.get_type())
 
+    def _on_heartbeat(self, msg, ep, now_s: float) -> None:
+        if self.cfg.standalone:
+            return
+        if self.autopilot.on_heartbeat(msg, now_s):
+            self.telemetry.autopilot_present = True
+            source = self.telemetry.monitor_source
+            where = (f"monitoring ATTITUDE now under system id {source[0]}" if source else
+                     "monitoring ATTITUDE stays on the vehicle's id (mavlink.monitor_system_id = system_id)")
+            self._say(self.dialect.MAV_SEVERITY_INFO,
+                      f"autopilot {msg.get_srcSystem()}/{msg.get_srcComponent()} seen: "
+                      f"ODOMETRY {'on' if self.telemetry.odometry_on else 'off'}, {where}")
+
+    def _on_timesync(self, msg, ep, now_s: float) -> None:
+        answer = self.timesync.handle(msg, *self.vehicle)
+        if answer is not None:
+            ep.send(answer)
+
+    def _on_param(self, msg, ep, now_s: float) -> None:
+        self.params.handle(msg, reply=ep.send, broadcast=self.links.send)
+
+    def _on_command(self, msg, ep, now_s: float) -> None:
+        self.commands.handle(msg, reply=ep.send)
+
+    # --- MAVLink input ---
     # --- timers ---
     def _timers(self, now_s: float) -> None:
+        d = self.dialect
+        if not self.cfg.standalone:
+            present = self.autopilot.present(now_s)
+            if present != self.telemetry.autopilot_present:
+                self.telemetry.autopilot_present = present
+                if not present:
+                    self.timesync.reset()
+                    self._say(d.MAV_SEVERITY_WARNING, "autopilot silent for 5 s: monitoring ATTITUDE back on "
+                                                      "the vehicle's id, ODOMETRY as configured")
         if now_s >= self.next_heartbeat_s:
             self.next_heartbeat_s = _next_tick(self.next_heartbeat_s, HEARTBEAT_INTERVAL_S, now_s)
-            self.links.send(M.heartbeat(self.dialect, self.system_status(now_s), self.cfg.standalone))
+            state = self.system_status(now_s)
+            self.links.send(S.heartbeat(d, state, self.cfg.standalone))
+            monitor = self.telemetry.monitor_source
+            if monitor is not None:  # the monitoring stream's own vehicle
+                self.links.send(S.heartbeat(d, state, as_autopilot=True), source=monitor)
+        if self.telemetry.autopilot_present and self.timesync.request_due(now_s):
+            self.links.send(self.timesync.request(self.cfg.system_id, self.autopilot.component or 0))
         if self.cfg.status_rate_hz > 0 and now_s >= self.next_status_s:
             self.next_status_s = _next_tick(self.next_status_s, 1.0 / self.cfg.status_rate_hz, now_s)
             b = self.session.builder
-            self.links.send(M.acf_status(self.dialect, self.time_boot_ms(now_s), self.estimator.diagnostics(),
+            self.links.send(S.acf_status(d, self.time_boot_ms(now_s), self.estimator.diagnostics(),
                                          self.samples_received, b.missing, b.gap_events, self.signing.rejected))
+        self.signing.tick(now_s)
         if now_s >= self.next_device_poll_s:
             self._poll_device(now_s)
         for kind in self._pending_summary:
             if now_s - self._last_summary_s.get(kind, -1e9) >= STREAM_REPORT_INTERVAL_S:
-                self._flush_summary(kind, M.MAV_SEVERITY_WARNING, now_s)
+                self._flush_summary(kind, d.MAV_SEVERITY_WARNING, now_s)
         self.links.open_due(now_s)
         if self.recorder is not None:
             self.recorder.tick(now_s)
@@ -330,6 +418,11 @@ class Daemon:
         due = [self.next_heartbeat_s, self.next_device_poll_s, self.next_gc_s]
         if self.cfg.status_rate_hz > 0:
             due.append(self.next_status_s)
+        if self.telemetry.autopilot_present:
+            due.append(self.timesync.next_request_s())
+        signing_due = self.signing.next_due_s()
+        if signing_due is not None:
+            due.append(signing_due)
         retry = self.links.next_retry_s()
         if retry is not None:
             due.append(retry)
@@ -349,13 +442,14 @@ class Daemon:
         wake_w.setblocking(False)
         old_wakeup = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
         old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-        now = time.monotonic()
-        self.links.open_due(now)
+        self.links.open_due(time.monotonic())
+        self.compile_kernels()
         log.info("acf-bridge running: config %s, MTi %s at %d baud / %g Hz, estimator %s, output %g Hz to %s "
                  "as %d/%d%s%s", self.cfg.source, self.cfg.device_port, self.cfg.device_baud,
                  self.cfg.device_rate_hz, self.cfg.estimator, self.cfg.rate_hz, ", ".join(self.cfg.outputs),
                  self.cfg.system_id, self.component_id,
-                 " (standalone: generic autopilot)" if self.cfg.standalone else "",
+                 " (standalone: generic autopilot)" if self.cfg.standalone else
+                 f" (monitoring under system id {self.cfg.monitor_system_id} once an autopilot is seen)",
                  ", signing on" if self.signing.enabled else "")
         self.notifier.ready(f"running; MTi on {self.cfg.device_port}")
         poller = select.poll()
@@ -408,14 +502,15 @@ class Daemon:
             gc.enable()
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
             b = self.session.builder
-            log.info("stopping (%s): %d samples received, %d sent, %d with NaN, %d gaps (%d missing), "
+            log.info("stopping (%s): %d samples received, %d sent, %d ODOMETRY, %d with NaN, %d gaps (%d missing), "
                      "%d unsigned commands ignored", signame, self.samples_received, self.samples_sent,
-                     self.bad_samples, b.gap_events, b.missing, self.signing.rejected)
+                     self.telemetry.odometry_sent, self.bad_samples, b.gap_events, b.missing, self.signing.rejected)
             self.notifier.stopping()
             try:
-                self.links.send(M.heartbeat(self.dialect, M.MAV_STATE_POWEROFF, self.cfg.standalone))
+                self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_POWEROFF, self.cfg.standalone))
             except Exception:
                 pass
+            self.signing.persist()
             self.session.close()
             self.links.close()
             if self.recorder is not None:

@@ -9,6 +9,17 @@ STATUSTEXT on the other links), retried every few seconds, and never stops the o
 UDP writes go straight to the socket: pymavlink's ``mavudp.write`` swallows every error, and a refused or
 unroutable destination is exactly what the operator needs to hear about. ``udpout`` sockets are connected so
 that the kernel reports an ICMP port-unreachable as ``ECONNREFUSED`` on the next send or receive.
+
+Sources: a link sends as several (system, component) pairs (the bridge on the vehicle's id, the monitoring
+stream on its own id), each with its own pymavlink ``MAVLink`` object (its own sequence numbers) and one
+signing state shared per link. Incoming bytes are parsed by a separate ``MAVLink`` object without the key:
+signatures are checked by ``signing.SigningPolicy.accept`` before anything about them is stored.
+
+``allow_peers`` (IP addresses): datagrams from any other address are dropped unread on UDP links — without
+signing, anyone who can reach a ``udpin`` port could otherwise set parameters.
+
+A message whose packing fails on a value its field cannot carry (``OverflowError``, ``struct.error``) is
+clamped field by field (``wire.sanitize``) and sent again: no value can raise out of ``send``.
 """
 from __future__ import annotations
 
@@ -16,8 +27,11 @@ import errno
 import logging
 import os
 import socket
+import struct
 import time
 from typing import Callable, Iterable
+
+from .wire import sanitize
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +44,8 @@ class Endpoint:
     """One MAVLink link. ``write`` is what pymavlink's ``MAVLink.send`` calls with packed bytes."""
 
     def __init__(self, url: str, dialect, system_id: int, component_id: int, baud: int = 57600,
-                 link_id: int = 1, on_report: Callable[[int, str], None] | None = None):
+                 link_id: int = 1, on_report: Callable[[int, str], None] | None = None, signing=None,
+                 allow_peers: Iterable[str] = ()):
         self.url = url
         self.dialect = dialect
         self.system_id = system_id
@@ -39,8 +54,17 @@ class Endpoint:
         self.link_id = link_id
         self.on_report = on_report or (lambda severity, text: None)
         self.conn = None  # the pymavlink mavfile (transport)
-        self.mav = dialect.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
-        self.mav.robust_parsing = True
+        self.policy = signing  # signing.SigningPolicy or None
+        self.signing_state = dialect.MAVLinkSigning()  # shared by every source of this link
+        if signing is not None:
+            signing.apply(self.signing_state, link_id)
+        self.sources: dict[tuple[int, int], object] = {}
+        self.mav = self.source(system_id, component_id)
+        self.parser = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.parser.robust_parsing = True  # no key: signatures are the policy's to check
+        self.allow_peers = frozenset(allow_peers)
+        self.refused_peers = 0
+        self.refused_by_policy = 0
         self.kind = url.split(":", 1)[0] if ":" in url and not url.startswith("/") else "serial"
         self.next_retry_s = 0.0
         self.sent = 0
@@ -196,9 +220,34 @@ class Endpoint:
         del backlog[:n]
         return n
 
-    def send(self, msg) -> None:
-        if self.conn is not None:
-            self.mav.send(msg)
+    def source(self, system_id: int, component_id: int):
+        """The pymavlink ``MAVLink`` object sending as ``(system_id, component_id)`` on this link."""
+        key = (system_id, component_id)
+        mav = self.sources.get(key)
+        if mav is None:
+            mav = self.dialect.MAVLink(self, srcSystem=system_id, srcComponent=component_id)
+            mav.signing = self.signing_state
+            self.sources[key] = mav
+        return mav
+
+    def send(self, msg, source: tuple[int, int] | None = None) -> None:
+        if self.conn is None:
+            return
+        mav = self.mav if source is None else self.source(*source)
+        try:
+            mav.send(msg)
+        except (OverflowError, struct.error, ValueError) as exc:
+            # a value its field cannot carry (from a sensor): clamp every field and send that instead
+            log.warning("MAVLink %s: %s could not be packed (%s): sent with its values clamped", self.url,
+                        msg.get_type(), exc)
+            sanitize(msg)
+            mav.send(msg)
+
+    def send_frame(self, packer, values: tuple, source: tuple[int, int] | None = None) -> None:
+        """A message packed by ``wire.FramePacker`` (the per-sample path) from ``source``."""
+        if self.conn is None:
+            return
+        self.write(packer.frame(self.mav if source is None else self.source(*source), values))
 
     def read_messages(self) -> list:
         """Every complete message the transport has now (non-blocking)."""
@@ -213,6 +262,12 @@ class Endpoint:
                         data, addr = conn.port.recvfrom(65535)
                     except BlockingIOError:
                         break
+                    if self.allow_peers and addr[0] not in self.allow_peers:
+                        self.refused_peers += 1
+                        if self.refused_peers == 1 or self.refused_peers % 1000 == 0:
+                            log.warning("MAVLink %s: %d datagrams from peers outside mavlink.allow_peers dropped "
+                                        "(last from %s)", self.url, self.refused_peers, addr[0])
+                        continue
                     if getattr(conn, "udp_server", False):
                         conn.clients.add(addr)
                         conn.clients_last_alive[addr] = time.time()
@@ -228,13 +283,18 @@ class Endpoint:
             if isinstance(data, str):
                 data = data.encode("latin-1")
             try:
-                msgs = self.mav.parse_buffer(data) or []
+                msgs = self.parser.parse_buffer(data) or []
             except Exception as exc:  # a pymavlink MAVError on a garbled buffer: drop it, keep the link
                 log.debug("MAVLink %s: unparsable input dropped: %s", self.url, exc)
                 msgs = []
+            policy = self.policy
             for m in msgs:
-                if m.get_type() != "BAD_DATA":
-                    out.append(m)
+                if m.get_type() == "BAD_DATA":
+                    continue
+                if policy is not None and not policy.accept(m):
+                    self.refused_by_policy += 1
+                    continue
+                out.append(m)
             self.received += len(data)
             if self.kind == "serial":
                 if len(data) < 4096:
@@ -246,14 +306,14 @@ class Links:
     """All endpoints; ``send`` packs a message for each open one."""
 
     def __init__(self, urls: Iterable[str], dialect, system_id: int, component_id: int, baud: int = 57600,
-                 signing=None, on_report: Callable[[int, str], None] | None = None):
+                 signing=None, on_report: Callable[[int, str], None] | None = None,
+                 allow_peers: Iterable[str] = ()):
+        allow = tuple(allow_peers)
         self.endpoints = [
-            Endpoint(url, dialect, system_id, component_id, baud=baud, link_id=i + 1, on_report=on_report)
+            Endpoint(url, dialect, system_id, component_id, baud=baud, link_id=i + 1, on_report=on_report,
+                     signing=signing, allow_peers=allow)
             for i, url in enumerate(urls)
         ]
-        for ep in self.endpoints:
-            if signing is not None:
-                signing.apply(ep.mav, ep.link_id)
         self._open_seen: set = set()
 
     def open_due(self, now_s: float) -> None:
@@ -265,10 +325,15 @@ class Links:
         due = [ep.next_retry_s for ep in self.endpoints if ep.conn is None]
         return min(due) if due else None
 
-    def send(self, msg) -> None:
+    def send(self, msg, source: tuple[int, int] | None = None) -> None:
         for ep in self.endpoints:
             if ep.conn is not None:
-                ep.mav.send(msg)
+                ep.send(msg, source)
+
+    def send_frame(self, packer, values: tuple, source: tuple[int, int] | None = None) -> None:
+        for ep in self.endpoints:
+            if ep.conn is not None:
+                ep.write(packer.frame(ep.mav if source is None else ep.source(*source), values))
 
     def changed(self) -> bool:
         """Whether an endpoint opened or closed since the last ``fds()``."""

@@ -269,3 +269,59 @@ def offline_estimates(raw: bytes, estimator: str = ESTIMATOR, mounting: str = "z
     out = est.batch(np.array([s.gyr_rad_s for s in samples]), np.array([s.acc_m_s2 for s in samples]),
                     np.array([s.mag for s in samples]), dt)
     return samples, out
+
+
+# --- a simulated autopilot (fake_autopilot.py, its own process) and MAVSDK's raw ODOMETRY -------------------
+class FakeAutopilot:
+    """``fake_autopilot.py`` as a process: PX4's side of the link on a UDP port (``url`` for the daemon)."""
+
+    def __init__(self, tmp: Path, gcs_port: int, clock_offset_s: float = 5000.0, roll_rad: float = 0.5):
+        port_file = tmp / "autopilot.port"
+        self.clock_offset_s = clock_offset_s
+        self.roll_rad = roll_rad
+        self.proc = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name("fake_autopilot.py")), "--port-file", str(port_file),
+             "--gcs-port", str(gcs_port), "--clock-offset-s", str(clock_offset_s), "--roll", str(roll_rad)],
+            stdout=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 30
+        while not (port_file.exists() and port_file.read_text()):
+            assert time.monotonic() < deadline and self.proc.poll() is None, "the simulated autopilot did not start"
+            time.sleep(0.05)
+        self.url = f"udpout:127.0.0.1:{int(port_file.read_text())}"
+
+    def finish(self) -> dict:
+        """Stop it; what it measured (``timesync`` errors, ``odometry`` received)."""
+        import json
+
+        self.proc.send_signal(signal.SIGTERM)
+        out, _ = self.proc.communicate(timeout=20)
+        return json.loads(out.strip().splitlines()[-1])
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5)
+
+
+def subscribe_odometry_raw(telemetry, out: list) -> None:
+    """MAVSDK's ``telemetry.odometry()`` as its C library decodes it. The Python wrapper converts ``frame_id``
+    into an enum that lacks MAV_FRAME_LOCAL_FRD (20) and MAV_FRAME_BODY_FRD (12) (it prints "Error in odometry
+    callback" and drops them), so the C structure is read here with the wrapper's own ctypes types."""
+    import ctypes
+
+    from mavsdk.plugins.telemetry import telemetry as tm
+
+    lib = telemetry._lib
+
+    def on_odometry(c, _ud):
+        cov = c.pose_covariance
+        out.append({"t": time.monotonic(), "time_usec": int(c.time_usec), "frame_id": int(c.frame_id),
+                    "child_frame_id": int(c.child_frame_id), "q": (c.q.w, c.q.x, c.q.y, c.q.z),
+                    "rates": (c.angular_velocity_body.roll_rad_s, c.angular_velocity_body.pitch_rad_s,
+                              c.angular_velocity_body.yaw_rad_s),
+                    "pose_covariance": [cov.covariance_matrix[i] for i in range(cov.covariance_matrix_size)]})
+        lib.mavsdk_telemetry_odometry_destroy(ctypes.byref(c))
+
+    callback = tm.OdometryCallback(on_odometry)
+    handle = lib.mavsdk_telemetry_subscribe_odometry(telemetry._require_handle(), callback, None)
+    telemetry._subscriptions[handle] = (callback, lib.mavsdk_telemetry_unsubscribe_odometry)

@@ -1,21 +1,19 @@
-"""The MAVLink parameter microservice over the estimator's parameters, and the reset command.
+"""The parameter microservice (MAVLink guide, "Parameter Protocol") over the estimator's parameters.
 
-PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered with PARAM_VALUE (MAVLink guide,
-"Parameter protocol"), as QGroundControl expects from any component:
+PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET are answered with PARAM_VALUE, as QGroundControl and
+MAVSDK expect from any component:
 
-- ids are the estimator's field names upper-cased, shortened word by word to the protocol's 16 characters
-  (``_shorten``; a clash gets a two-digit suffix); the map is logged at start;
+- ids: ``ACF_`` and the field name with its unit dropped and its words abbreviated (``param_ids``; the unit
+  is in the docs table, docs/parameters.md, made by ``python -m bridge.daemon.parameters``): ACF_KP,
+  ACF_KI, ACF_HP_CORNER, ACF_ACC_NORM_THR… within the protocol's 16 characters;
 - every value travels as MAV_PARAM_TYPE_REAL32: booleans as 0/1, integers as their float value. One type
   avoids the bytewise-versus-C-cast ambiguity for integer parameters between ground stations;
 - an accepted PARAM_SET is applied to the running estimator, persisted (atomically, fsynced) in the state
-  file and announced on every link; a rejected one is answered with the old value, and the reason goes out
-  as STATUSTEXT.
-
-COMMAND_LONG with ``MAV_CMD_ACF_RESET_ESTIMATOR`` (43100, acf.xml) resets the estimator; a request for
-AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE 148, or the older REQUEST_AUTOPILOT_CAPABILITIES) is answered with
-the capabilities PARAM_FLOAT | MAVLINK2; MAV_CMD_SET_MESSAGE_INTERVAL for ATTITUDE / ATTITUDE_QUATERNION sets
-the output rate (both messages share it); every command is acknowledged with COMMAND_ACK (unknown ones with
-MAV_RESULT_UNSUPPORTED).
+  file and announced with PARAM_VALUE on every link;
+- a rejected one (unknown id, a value out of range or not finite) is answered with PARAM_ERROR (345:
+  MAV_PARAM_ERROR_DOES_NOT_EXIST / _VALUE_OUT_OF_RANGE), then, for a known id, PARAM_VALUE with the value
+  kept (ground stations that predate PARAM_ERROR read the refusal from it), and the reason goes out as
+  STATUSTEXT.
 """
 from __future__ import annotations
 
@@ -29,28 +27,46 @@ from typing import Any, Callable
 
 log = logging.getLogger(__name__)
 
-MAV_PARAM_TYPE_REAL32 = 9
 PARAM_ID_LEN = 16
-MAV_CMD_ACF_RESET_ESTIMATOR = 43100
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-MSG_ID_AUTOPILOT_VERSION = 148
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
+PREFIX = "ACF_"
 STATE_FORMAT = 1
 
+# unit suffixes of the field names (the unit is in the docs table, not in the 16 characters)
+_UNITS = ("_rad_s2", "_rad_s", "_1_s2", "_1_s", "_m_s2", "_rad", "_deg", "_hz", "_g2", "_g", "_s")
+# words as ground-station users read them (ArduPilot/PX4 habits: NSE, THR, HDG)
+_WORDS = {
+    "highpass": "HP", "lowpass": "LP", "threshold": "THR", "observer": "OBS", "heading": "HDG", "error": "ERR",
+    "noise": "NSE", "gyro": "GYR", "accel": "ACC", "angular": "ANG", "attitude": "ATT", "inclination": "INCL",
+    "std": "SD", "kinematics": "KIN", "switch": "SW", "gravity": "GRAVITY",
+}
+# whole names that the word rule would make longer than 16 characters, or less clear
+_NAMES = {"lowpass_corner_mag_rad_s": "MAG_CORNER", "cos_pitch_min": "COSPITCH_MIN",
+          "switch_pitch_rad": "SWITCH_PITCH", "angular_accel_noise_rad_s2": "ANG_ACC_NSE"}
 
-def _shorten(name: str) -> str:
-    """``name`` upper-cased within 16 characters: the longest word loses its last letter until it fits,
-    so every word (and the unit at the end) keeps its start: lowpass_corner_rad_s -> LOWP_CORNE_RAD_S."""
-    words = name.upper().split("_")
-    while len("_".join(words)) > PARAM_ID_LEN and max(len(w) for w in words) > 1:
+
+def _strip_unit(name: str) -> str:
+    for unit in _UNITS:
+        if name.endswith(unit) and len(name) > len(unit):
+            return name[: -len(unit)]
+    return name
+
+
+def _shorten(words: list[str], room: int) -> str:
+    """``words`` joined within ``room`` characters: the longest word loses its last letter until it fits."""
+    words = list(words)
+    while len("_".join(words)) > room and max(len(w) for w in words) > 1:
         i = max(range(len(words)), key=lambda k: (len(words[k]), -k))
         words[i] = words[i][:-1]
-    return "_".join(words)[:PARAM_ID_LEN]
+    return "_".join(words)[:room]
+
+
+def param_id(name: str) -> str:
+    """The MAVLink id of an estimator field: ``ACF_`` + the name without its unit, words abbreviated."""
+    room = PARAM_ID_LEN - len(PREFIX)
+    if name in _NAMES:
+        return PREFIX + _NAMES[name]
+    words = [_WORDS.get(w, w.upper()) for w in _strip_unit(name).split("_") if w]
+    return PREFIX + _shorten(words or [name.upper()], room)
 
 
 def param_ids(names: list[str]) -> dict[str, str]:
@@ -58,7 +74,7 @@ def param_ids(names: list[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     used: set[str] = set()
     for name in names:
-        pid = _shorten(name)
+        pid = param_id(name)
         if pid in used:
             n = 1
             while True:
@@ -140,17 +156,15 @@ class StateFile:
 class ParamServer:
     """Answers the parameter protocol for one estimator, persisting accepted values."""
 
-    def __init__(self, estimator, estimator_name: str, state: StateFile, system_id: int, component_id: int,
-                 notify: Callable[[int, str], None] | None = None,
-                 set_interval: Callable[[int, float], int] | None = None):
+    def __init__(self, dialect, estimator, estimator_name: str, state: StateFile, system_id: int,
+                 component_id: int, notify: Callable[[int, str], None] | None = None):
+        self.dialect = dialect
         self.estimator = estimator
         self.estimator_name = estimator_name
         self.state = state
         self.system_id = system_id
         self.component_id = component_id
         self.notify = notify or (lambda severity, text: None)
-        # MAV_CMD_SET_MESSAGE_INTERVAL handler: (message id, interval µs) -> MAV_RESULT
-        self.set_interval = set_interval
         self.names: list[str] = []
         skipped = []
         for name, value in _items(estimator):
@@ -195,10 +209,11 @@ class ParamServer:
     def value(self, name: str) -> float:
         return _scalar(self.current(name))  # type: ignore[return-value]
 
-    def param_value_msg(self, dialect, name: str):
+    def param_value_msg(self, name: str):
         index = self.names.index(name)
-        return dialect.MAVLink_param_value_message(
-            self.ids[name].encode("ascii"), self.value(name), MAV_PARAM_TYPE_REAL32, len(self.names), index
+        return self.dialect.MAVLink_param_value_message(
+            self.ids[name].encode("ascii"), self.value(name), self.dialect.MAV_PARAM_TYPE_REAL32,
+            len(self.names), index
         )
 
     def _for_me(self, msg) -> bool:
@@ -213,41 +228,41 @@ class ParamServer:
         return raw.split("\0", 1)[0]
 
     # --- the protocol -------------------------------------------------------------------------------------
-    def handle(self, msg, dialect, reply: Callable[[Any], None], broadcast: Callable[[Any], None]) -> bool:
-        """Handle ``msg`` if it belongs to the parameter or command protocol; True when it did."""
+    def handle(self, msg, reply: Callable[[Any], None], broadcast: Callable[[Any], None]) -> None:
+        """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (the caller routes by type)."""
+        if not self._for_me(msg):
+            return
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
-            if self._for_me(msg):
-                for name in self.names:
-                    reply(self.param_value_msg(dialect, name))
-            return True
-        if kind == "PARAM_REQUEST_READ":
-            if self._for_me(msg):
-                name = None
-                if msg.param_index >= 0:
-                    if msg.param_index < len(self.names):
-                        name = self.names[msg.param_index]
-                else:
-                    name = self.by_id.get(self._decode_id(msg.param_id))
-                if name is not None:
-                    reply(self.param_value_msg(dialect, name))
-            return True
-        if kind == "PARAM_SET":
-            if self._for_me(msg):
-                self._set(msg, dialect, reply, broadcast)
-            return True
-        if kind == "COMMAND_LONG":
-            if self._for_me(msg):
-                self._command(msg, dialect, reply)
-            return True
-        return False
+            for name in self.names:
+                reply(self.param_value_msg(name))
+        elif kind == "PARAM_REQUEST_READ":
+            name = None
+            if msg.param_index >= 0:
+                if msg.param_index < len(self.names):
+                    name = self.names[msg.param_index]
+            else:
+                name = self.by_id.get(self._decode_id(msg.param_id))
+            if name is not None:
+                reply(self.param_value_msg(name))
+            else:
+                reply(self._error(msg, msg.param_id, msg.param_index, self.dialect.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+        elif kind == "PARAM_SET":
+            self._set(msg, reply, broadcast)
 
-    def _set(self, msg, dialect, reply, broadcast) -> None:
+    def _error(self, msg, param_id, param_index: int, error: int):
+        raw = param_id if isinstance(param_id, bytes) else str(param_id).encode("ascii", "replace")
+        return self.dialect.MAVLink_param_error_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                        raw[:PARAM_ID_LEN], param_index, error)
+
+    def _set(self, msg, reply, broadcast) -> None:
+        d = self.dialect
         pid = self._decode_id(msg.param_id)
         name = self.by_id.get(pid)
         if name is None:
-            log.warning("PARAM_SET for unknown parameter %r ignored", pid)
-            self.notify(4, f"unknown parameter {pid}")
+            log.warning("PARAM_SET for unknown parameter %r refused", pid)
+            reply(self._error(msg, pid, -1, d.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            self.notify(d.MAV_SEVERITY_WARNING, f"unknown parameter {pid}")
             return
         old = self.current(name)
         value: Any = float(msg.param_value)
@@ -261,8 +276,9 @@ class ParamServer:
             self.estimator.set_param(name, value)
         except (ValueError, TypeError) as exc:
             log.warning("PARAM_SET %s = %r rejected: %s; keeping %r", pid, msg.param_value, exc, old)
-            self.notify(4, f"{pid} rejected: {exc}")
-            reply(self.param_value_msg(dialect, name))
+            reply(self._error(msg, pid, self.names.index(name), d.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE))
+            reply(self.param_value_msg(name))
+            self.notify(d.MAV_SEVERITY_WARNING, f"{pid} rejected: {exc}")
             return
         log.info("parameter %s (%s) set to %r (was %r)", pid, name, self.current(name), old)
         try:
@@ -270,40 +286,32 @@ class ParamServer:
         except OSError as exc:
             log.error("cannot persist parameters to %s: %s — make its directory writable (StateDirectory=)",
                       self.state.path, exc)
-            self.notify(3, f"param not saved: {exc.strerror or exc}")
-        broadcast(self.param_value_msg(dialect, name))
+            self.notify(d.MAV_SEVERITY_ERROR, f"param not saved: {exc.strerror or exc}")
+        broadcast(self.param_value_msg(name))
 
-    def _autopilot_version(self, dialect):
-        try:
-            from importlib.metadata import version
 
-            major, minor, patch = (int(x) for x in (version("acf-bridge").split(".") + ["0", "0"])[:3])
-        except Exception:
-            major = minor = patch = 0
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # 0xFF: an official release (MAVLink guide)
-        return dialect.MAVLink_autopilot_version_message(
-            # what ground stations read from it: parameters are plain floats, MAVLink 2 is spoken
-            dialect.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | dialect.MAV_PROTOCOL_CAPABILITY_MAVLINK2, sw, 0, 0, 0,
-            [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
+def markdown_table(estimator_names) -> str:
+    """docs/parameters.md: every estimator's fields, their MAVLink ids, units and docs."""
+    import estimators
 
-    def _command(self, msg, dialect, reply) -> None:
-        result = MAV_RESULT_UNSUPPORTED
-        asks_version = (msg.command == MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == MSG_ID_AUTOPILOT_VERSION) or (
-            msg.command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)
-        if asks_version:
-            # ground stations ask every component: tells them the parameters are floats (no bytewise encoding)
-            reply(self._autopilot_version(dialect))
-            result = MAV_RESULT_ACCEPTED
-        elif msg.command == MAV_CMD_SET_MESSAGE_INTERVAL and self.set_interval is not None:
-            result = self.set_interval(int(msg.param1), float(msg.param2))
-        elif msg.command == MAV_CMD_ACF_RESET_ESTIMATOR:
-            try:
-                self.estimator.reset()
-                result = MAV_RESULT_ACCEPTED
-                log.info("estimator reset by COMMAND_LONG from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
-                self.notify(5, "estimator reset")
-            except Exception as exc:  # a failing reset must not end the daemon
-                log.error("estimator reset failed: %s", exc)
-                result = MAV_RESULT_FAILED
-        reply(dialect.MAVLink_command_ack_message(
-            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+    lines = ["# MAVLink parameters", "",
+             "Made by `python -m bridge.daemon.parameters > docs/parameters.md` from the estimators' own "
+             "parameter lists (`bridge/daemon/parameters.py`: `ACF_` + the field name without its unit, words "
+             "abbreviated). Every value travels as MAV_PARAM_TYPE_REAL32; the unit is the field name's.", ""]
+    for est_name in estimator_names:
+        est = estimators.make(est_name)
+        items = [it for it in est.param_items() if _scalar(it[1]) is not None]
+        ids = param_ids([it[0] for it in items])
+        lines += [f"## `{est_name}`", "", "| MAVLink id | field (unit in the name) | default | description |",
+                  "|---|---|---|---|"]
+        for it in items:
+            doc = str(getattr(it, "doc", "") or "").replace("|", "\\|")
+            lines.append(f"| `{ids[it[0]]}` | `{it[0]}` | {getattr(it, 'default', it[1])!r} | {doc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover - the docs generator
+    import estimators
+
+    print(markdown_table(estimators.NAMES), end="")
