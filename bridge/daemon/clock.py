@@ -8,7 +8,9 @@ its device time mapped onto the boot clock (``time.monotonic()`` − the daemon'
     stamp_s = t_device_s + offset_s,   offset_s = the lower envelope of (read_s − t_device_s)
 
 The lower envelope is the least delay seen: every read can only be late, never early, so the smallest
-``read − device`` is the closest to the true offset. It may rise by at most ``MAX_DRIFT`` (200 ppm: two
+``read − device`` is the closest to the true offset. It is taken once per read, from the newest sample of
+the burst (``observe``), before any sample of the burst is stamped: the older ones were read later than
+they were taken, not earlier. It may rise by at most ``MAX_DRIFT`` (200 ppm: two
 quartz clocks of ±50 ppm apart, with margin) per second of device time, so it follows a device clock
 that runs slower than the host's, and drops at once when a shorter delay is seen. Hence:
 
@@ -39,23 +41,32 @@ class SampleClock:
         self.offset_s = None
         self._last_device_s = None
 
+    def observe(self, t_device_s: float, read_s: float) -> None:
+        """A read at ``read_s`` whose newest sample has device time ``t_device_s``: the envelope's new point."""
+        if t_device_s != t_device_s:
+            return
+        raw = read_s - t_device_s
+        offset = self.offset_s
+        last = self._last_device_s
+        if offset is None or last is None or t_device_s < last:
+            offset = raw  # first read, or the device clock went back: start again
+        else:
+            offset += MAX_DRIFT * (t_device_s - last)
+            if raw < offset:
+                offset = raw
+        self.offset_s = offset
+        self._last_device_s = t_device_s
+
     def stamp(self, t_device_s: float, read_s: float) -> float:
-        """The stamp of a sample with device time ``t_device_s`` read at boot-clock time ``read_s``."""
+        """The stamp of a sample with device time ``t_device_s`` read at boot-clock time ``read_s`` (after
+        ``observe`` for its burst; without it, the sample is its own burst)."""
         if t_device_s != t_device_s:  # NaN: no device clock
             stamp = read_s
         else:
-            raw = read_s - t_device_s
-            offset = self.offset_s
             last = self._last_device_s
-            if offset is None or last is None or t_device_s <= last:
-                offset = raw  # first sample, or the device clock went back: start again
-            else:
-                offset += MAX_DRIFT * (t_device_s - last)
-                if raw < offset:
-                    offset = raw
-            self.offset_s = offset
-            self._last_device_s = t_device_s
-            stamp = t_device_s + offset
+            if self.offset_s is None or last is None or t_device_s > last or t_device_s < last - 1.0:
+                self.observe(t_device_s, read_s)
+            stamp = t_device_s + self.offset_s
         if stamp <= self._last_stamp_s:
             stamp = self._last_stamp_s + MIN_STEP_S
         self._last_stamp_s = stamp

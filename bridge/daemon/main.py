@@ -243,8 +243,13 @@ class Daemon:
                                            else DEVICE_POLL_INTERVAL_S)
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
+        observed = False
         for item in items:
             if isinstance(item, ImuSample):
+                if not observed:  # the burst's newest sample fixes the clock mapping for all of them
+                    observed = True
+                    last = next(x for x in reversed(items) if isinstance(x, ImuSample))
+                    self.clock.observe(last.t_s, now_s - self.t0)
                 self._on_sample(item, now_s)
             else:
                 self._on_event(item, now_s)

@@ -85,16 +85,32 @@ def test_dialect_generated_with_acf_status_clear_of_common():
     assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
 
 
-def test_param_ids_fit_16_chars_unique_and_keep_each_word_start():
-    from bridge.daemon.params import param_ids
+def test_param_ids_are_readable_under_one_prefix_within_16_chars():
+    import estimators
+    from bridge.daemon.parameters import param_ids
 
-    names = ["kp_1_s", "lowpass_corner_rad_s", "lowpass_corner_mag_rad_s", "observer_growth_1_s",
+    names = ["kp_1_s", "ki_1_s2", "highpass_corner_rad_s", "lowpass_corner_mag_rad_s", "acc_norm_threshold",
              "a_very_long_parameter_name_x", "a_very_long_parameter_name_y"]
     ids = param_ids(names)
-    assert ids["kp_1_s"] == "KP_1_S"
-    assert ids["lowpass_corner_rad_s"] == "LOWP_CORNE_RAD_S"
-    assert all(len(v) <= 16 for v in ids.values()) and len(set(ids.values())) == len(names)
+    assert [ids[n] for n in names[:5]] == ["ACF_KP", "ACF_KI", "ACF_HP_CORNER", "ACF_MAG_CORNER", "ACF_ACC_NORM_THR"]
+    assert all(len(v) <= 16 and v.startswith("ACF_") for v in ids.values()) and len(set(ids.values())) == len(names)
     assert param_ids(names) == ids  # the same ids at every start: QGC's cache and the state file agree
+    for name in estimators.NAMES:  # every estimator's parameters fit
+        fields = [it[0] for it in estimators.make(name).param_items()]
+        got = param_ids(fields)
+        assert len(set(got.values())) == len(fields) and all(len(v) <= 16 for v in got.values()), got
+
+
+def test_the_docs_table_is_the_code_s():
+    """docs/parameters.md is made by ``python -m bridge.daemon.parameters``: regenerate it after a change."""
+    from pathlib import Path
+
+    import estimators
+    from bridge.daemon.parameters import markdown_table
+
+    doc = Path(__file__).resolve().parents[3] / "docs" / "parameters.md"
+    assert doc.read_text(encoding="utf-8") == markdown_table(estimators.NAMES), (
+        "docs/parameters.md is stale: run .venv/bin/python -m bridge.daemon.parameters > docs/parameters.md")
 
 
 def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
@@ -104,9 +120,7 @@ def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
 
     import numpy as np
 
-    from bridge.daemon import messages as M
     from bridge.daemon.mavlink_io import Endpoint
-    from estimators.base import Attitude
 
     master, slave = os.openpty()  # an autopilot that reads nothing
     tty.setraw(slave)
@@ -115,11 +129,10 @@ def test_a_stuck_serial_link_never_blocks_and_drops_whole_messages():
         reports = []
         ep = Endpoint(f"{os.ttyname(slave)},57600", d, 1, 200, on_report=lambda sev, text: reports.append(text))
         assert ep.open(time.monotonic())
-        att = Attitude(np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
         t0 = time.monotonic()
         for i in range(2000):  # ~150 kB: far more than the pty and the backlog hold
-            for msg in M.attitude_pair(d, i, att):
-                ep.send(msg)
+            ep.send(d.MAVLink_attitude_quaternion_message(i, 1.0, 0, 0, 0, 0, 0, 0, [0.0] * 4))
+            ep.send(d.MAVLink_attitude_message(i, 0, 0, 0, 0, 0, 0))
         assert time.monotonic() - t0 < 5.0
         assert ep.dropped > 0 and any("saturated" in r for r in reports)
         # what did go out is whole messages: the reader decodes them without a single bad one
