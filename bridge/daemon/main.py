@@ -169,9 +169,11 @@ class Daemon:
         import threading
 
         done = threading.Event()
+        last_beat = [time.monotonic()]
 
         def booting() -> None:
             while not done.is_set():
+                last_beat[0] = time.monotonic()
                 self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_BOOT, self.cfg.standalone))
                 done.wait(HEARTBEAT_INTERVAL_S)
 
@@ -186,7 +188,7 @@ class Daemon:
             beat.join()
         now = time.monotonic()
         self.health.kernels_ready_s = now
-        self.next_heartbeat_s = now + HEARTBEAT_INTERVAL_S
+        self.next_heartbeat_s = _next_tick(last_beat[0], HEARTBEAT_INTERVAL_S, now)  # the same 1 Hz grid
         log.debug("estimator %s ready in %.2f s", self.cfg.estimator, now - t)
 
     # --- time & reports ---

@@ -107,3 +107,25 @@ def test_wrong_config_values_stop_the_daemon_naming_key_and_fix(tmp_path):
     done = _run("--estimator", ESTIMATOR, "--mavlink", "udp-out:1.2.3.4", env={"JOURNAL_STREAM": "8:1234"})
     assert done.returncode == 2
     assert done.stderr.splitlines()[-1].startswith("<3>bridge.daemon: configuration error: mavlink output")
+
+
+def test_no_sensor_value_ends_the_process(made, tmp_path):
+    """Issue 13: accelerometer and gyro vectors at float32's limit (norm above float32's maximum) used to end
+    the daemon with OverflowError in ACF_STATUS packing, on every restart."""
+    rec = synthetic_recording(800, 100.0)
+    rec.acc_m_s2[200:260] = 3.0e38  # each axis representable on the wire, the norm is not (5.2e38)
+    rec.gyr_rad_s[230:240] = -3.0e38
+    rec.acc_m_s2[400] = (1e-45, -1e-45, 0.0)  # and the other end: subnormal, a zero norm
+    b = Bench(tmp_path, rate_hz=100.0, recording=rec)
+    made.append(b)
+    d = b.start_daemon("--rate", "100", "--status-rate", "10", "--odometry", "on", "--odometry-rate", "100")
+    b.wait_finished()
+    assert d.alive(), d.log()
+    assert "Traceback" not in d.log() and "OverflowError" not in d.log()
+    statuses = [m for _, m in b.rx.of_type("ACF_STATUS")]
+    assert len(statuses) >= 50 and statuses[-1].samples_received == 800
+    for m in statuses:  # every field a value its type carries (pymavlink decoded them)
+        assert all(abs(x) <= 3.5e38 for x in m.gyro_bias if x == x)
+    odo = [m for _, m in b.rx.of_type("ODOMETRY")]
+    assert len(odo) >= 700  # the estimates kept going out around the hostile stretch
+    assert d.terminate() == 0

@@ -49,3 +49,22 @@ def test_an_estimator_failure_skips_the_sample_and_is_reported(daemon, monkeypat
     d._on_sample(_sample(0), 0.0)  # does not raise
     assert d.estimator_errors == 1 and d.samples_sent == 0
     assert rx.wait_text("estimator failed", 3) is not None
+
+
+def test_heartbeat_says_boot_while_the_kernels_compile_however_long(daemon, monkeypatch):
+    import time
+
+    d, rx = daemon
+    real = d.estimator.update
+
+    def slow_compile(*a, **k):  # a Pi-class first start: the compile outlasts several heartbeats
+        time.sleep(3.2)
+        return real(*a, **k)
+
+    monkeypatch.setattr(d.estimator, "update", slow_compile)
+    t0 = time.monotonic()
+    d.compile_kernels()
+    beats = [m for t, m in rx.of_type("HEARTBEAT") if t >= t0]
+    assert len(beats) >= 3 and all(m.system_status == d.dialect.MAV_STATE_BOOT for m in beats)
+    # compiled: BOOT while waiting for the first sample, for 10 s from now, not from the daemon's start
+    assert d.system_status(time.monotonic() + 5.0) == d.dialect.MAV_STATE_BOOT

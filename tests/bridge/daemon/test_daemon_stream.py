@@ -67,7 +67,10 @@ def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimat
         d = (np.array([ma.roll, ma.pitch, ma.yaw]) - rpy + np.pi) % (2 * np.pi) - np.pi
         assert np.abs(d).max() < 1e-4
         assert [ma.rollspeed, ma.pitchspeed, ma.yawspeed] == [mq.rollspeed, mq.pitchspeed, mq.yawspeed]
-    assert np.all(np.diff([m.time_boot_ms for _, m in quats]) >= 0)
+    # each message carries its own sample's time (the MTi's clock on the boot clock), not the read time:
+    # every 4th sample of 200 Hz is 20 ms on, whatever the bursts the bytes arrived in (ms rounding: ±1)
+    steps = np.diff([m.time_boot_ms for _, m in quats])
+    assert set(steps[10:].tolist()) <= {19, 20, 21}, np.unique(steps, return_counts=True)
 
     # the recording holds the byte stream as the MTi sent it: every sample, carrying the recording's values
     raw = b"".join(p.read_bytes() for p in sorted(rec.glob("*.bin")))
@@ -165,13 +168,11 @@ outputs = ["udpout:127.0.0.1:{port}"]
         b.wait_finished()
         assert _rate_hz([t for t, _ in quats]) == pytest.approx(50.0, rel=0.05)
         assert _rate_hz([t for t, _ in atts]) == pytest.approx(50.0, rel=0.05)
-        # as MAVSDK decodes them, the two messages of one sample agree
-        # time_boot_ms is the read time: samples read in one burst share it, so pair the k-th ATTITUDE of a
-        # stamp with the k-th ATTITUDE_QUATERNION of that stamp (the daemon sends a sample's two back to back)
-        by_time: dict[int, list] = {}
-        for _, a in atts:
-            by_time.setdefault(a["time_boot_ms"], []).append(a)
-        pairs = [(q, by_time[q["time_boot_ms"]].pop(0)) for _, q in quats if by_time.get(q["time_boot_ms"])]
+        # as MAVSDK decodes them, the two messages of one sample agree: paired by their stamp alone (each
+        # sample has its own, 20 ms apart)
+        by_time = {a["time_boot_ms"]: a for _, a in atts}
+        assert len(by_time) == len(atts)
+        pairs = [(q, by_time[q["time_boot_ms"]]) for _, q in quats if q["time_boot_ms"] in by_time]
         assert len(pairs) >= 100
         for q, a in pairs[-100:]:
             rpy = rot.quat_to_euler(np.array([q["q1"], q["q2"], q["q3"], q["q4"]]))
