@@ -317,7 +317,9 @@ class Daemon:
         self.last_sample_s = now_s
         dt = self._sample_dt(s.t_s)
         gyr, acc, mag = s.gyr_rad_s, s.acc_m_s2, s.mag
-        if not math.isfinite(gyr.sum() + acc.sum()):  # NaN and ±inf propagate through the sum
+        # one C call: NaN and ±inf propagate through the dot product (inf·0 is NaN), and float32 values from the
+        # wire cannot overflow it in float64 (3.4e38² · 3 < 1.8e308)
+        if not math.isfinite(gyr.dot(acc)):
             # the estimator skips what it cannot use (its contract); the operator hears about it
             self.bad_samples += 1
             self._aggregate("bad", self.dialect.MAV_SEVERITY_WARNING,
