@@ -1,13 +1,17 @@
 """The bridge daemon: ``acf-bridge run`` (MTi in, ACF attitude out as MAVLink) and its service life.
 
 - ``main``: the single-threaded poll loop (``acf-bridge run``), the device through
-  ``bridge.xsens.session.MtiSession``, decimation by the device clock, health for HEARTBEAT.
+  ``bridge.xsens.session.MtiSession``, messages routed by type to the microservices below.
+- one module per MAVLink microservice: ``telemetry`` (ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY; monitoring
+  under its own system id beside an autopilot), ``parameters`` (PARAM_* and PARAM_ERROR over the
+  estimator's parameters, persisted), ``commands`` (COMMAND_LONG / COMMAND_INT: reset, message intervals,
+  AUTOPILOT_VERSION), ``status`` (HEARTBEAT in and out, STATUSTEXT, ACF_STATUS, health), ``timesync``
+  (TIMESYNC both ways, the autopilot's clock).
+- ``clock``: each sample's stamp from the MTi's own clock; ``wire``: safe field values and the fast packer.
 - ``config``: the TOML file and the flags over it; every key and its default are in its docstring.
 - ``mavlink_io``: several pymavlink connection strings at once (serial TELEM and UDP to a GCS), each
-  retried and reported, none fatal.
-- ``messages``: HEARTBEAT, ATTITUDE, ATTITUDE_QUATERNION, STATUSTEXT (chunked), ACF_STATUS (``mavlink_defs``).
-- ``params``: the parameter microservice over the estimator's parameters, persisted; the reset command.
-- ``signing``: MAVLink 2 signing with a key file; unsigned PARAM_SET / COMMAND_LONG ignored and counted.
+  retried and reported, none fatal; the peers allow-list.
+- ``signing``: MAVLink 2 signing with a key file, verified before anything is stored, timestamps persisted.
 - ``sdnotify``: READY / WATCHDOG / STATUS / STOPPING to ``$NOTIFY_SOCKET``.
 - ``record``: ``--record DIR``, raw bytes and estimates, crash-safe, rotated.
 - ``service``: ``acf-bridge install-service`` writes ``bridge/acf-bridge.service``.

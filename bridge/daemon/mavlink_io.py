@@ -118,7 +118,7 @@ class Endpoint:
         self.conn = conn
         if self._failing:
             self._failing = False
-            self.on_report(5, f"MAVLink {self.url}: open again")
+            self.on_report(self.dialect.MAV_SEVERITY_NOTICE, f"MAVLink {self.url}: open again")
         log.info("MAVLink endpoint %s open", self.url)
         return True
 
@@ -147,7 +147,7 @@ class Endpoint:
             self._errors_since_report = 0
             log.warning("MAVLink %s: %s (retrying every %.0f s; the other links carry on)",
                         self.url, text, RETRY_INTERVAL_S)
-            self.on_report(4, f"MAVLink {self.url}: {text}")
+            self.on_report(self.dialect.MAV_SEVERITY_WARNING, f"MAVLink {self.url}: {text}")
         elif now_s - self._last_error_report_s >= ERROR_REPORT_INTERVAL_S:
             log.warning("MAVLink %s: still failing (%d errors in %.0f s, last: %s)", self.url,
                         self._errors_since_report, now_s - self._last_error_report_s, text)
@@ -169,7 +169,7 @@ class Endpoint:
         if self._failing and self.conn is not None:
             self._failing = False
             log.info("MAVLink %s: sending again", self.url)
-            self.on_report(5, f"MAVLink {self.url}: reachable again")
+            self.on_report(self.dialect.MAV_SEVERITY_NOTICE, f"MAVLink {self.url}: reachable again")
 
     # --- I/O -------------------------------------------------------------------------------------------
     def write(self, buf) -> int:
@@ -210,7 +210,7 @@ class Endpoint:
                 self._last_drop_report_s = now_s
                 log.warning("MAVLink %s: link saturated, %d messages dropped so far — lower the output rate "
                             "(--rate) or raise the link's baud rate", self.url, self.dropped)
-                self.on_report(4, f"MAVLink {self.url}: saturated, messages dropped")
+                self.on_report(self.dialect.MAV_SEVERITY_WARNING, f"MAVLink {self.url}: saturated, messages dropped")
         else:
             backlog += buf
         try:

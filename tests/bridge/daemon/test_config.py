@@ -46,6 +46,12 @@ rate_hz = 30
     ('[estimator]\nname = "kalman9000"\n', "estimator.name", "choose one of"),
     ('[record]\nmax_file_mb = -1\n', "record.max_file_mb", "must be > 0"),
     ('[logging]\nlevel = 1\n', "[logging]", "valid sections"),
+    ('[mavlink]\nodometry = "yes"\n', "mavlink.odometry", '"auto"'),
+    ('[mavlink]\nodometry_frame = "enu"\n', "mavlink.odometry_frame", '"frd"'),
+    ('[device]\nrate_hz = 20\n[mavlink]\nrate_hz = 20\nodometry_rate_hz = 50\n', "mavlink.odometry_rate_hz",
+     "--odometry-rate"),
+    ('[mavlink]\nallow_peers = ["gcs.local"]\n', "mavlink.allow_peers", "IP addresses"),
+    ('[mavlink]\nmonitor_system_id = 0\n', "mavlink.monitor_system_id", "1..255"),
 ])
 def test_each_wrong_value_names_its_key_and_the_fix(tmp_path, toml, key, fix):
     f = tmp_path / "c.toml"
