@@ -32,13 +32,13 @@ class CommandServer:
         self.set_interval = set_interval
         self.notify = notify
 
-    def _for_me(self, msg) -> bool:
-        return (msg.target_system in (0, self.system_id)
-                and msg.target_component in (0, self.component_id))
+    def _for_me(self, msg, ids: tuple[int, int] | None) -> bool:
+        system_id, component_id = ids or (self.system_id, self.component_id)
+        return msg.target_system in (0, system_id) and msg.target_component in (0, component_id)
 
-    def handle(self, msg, reply: Callable[[Any], None]) -> None:
-        """COMMAND_LONG or COMMAND_INT (the caller routes by type)."""
-        if not self._for_me(msg):
+    def handle(self, msg, reply: Callable[[Any], None], ids: tuple[int, int] | None = None) -> None:
+        """COMMAND_LONG or COMMAND_INT (the caller routes by type), addressed to the bridge or to ``ids``."""
+        if not self._for_me(msg, ids):
             return
         if msg.get_type() == "COMMAND_INT":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)

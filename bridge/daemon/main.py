@@ -371,11 +371,28 @@ class Daemon:
         if answer is not None:
             ep.send(answer)
 
+    def _monitor_addressed(self, msg) -> tuple[int, int] | None:
+        """The monitoring system's ids when ``msg`` is addressed to it (QGroundControl asks that vehicle for
+        its parameters and AUTOPILOT_VERSION too): the bridge answers as it."""
+        monitor = self.telemetry.monitor_source
+        if monitor is not None and getattr(msg, "target_system", 0) == monitor[0]:
+            return monitor
+        return None
+
     def _on_param(self, msg, ep, now_s: float) -> None:
-        self.params.handle(msg, reply=ep.send, broadcast=self.links.send)
+        monitor = self._monitor_addressed(msg)
+        if monitor is None:
+            self.params.handle(msg, reply=ep.send, broadcast=self.links.send)
+        else:
+            self.params.handle(msg, reply=lambda m: ep.send(m, monitor),
+                               broadcast=lambda m: self.links.send(m, monitor), ids=monitor)
 
     def _on_command(self, msg, ep, now_s: float) -> None:
-        self.commands.handle(msg, reply=ep.send)
+        monitor = self._monitor_addressed(msg)
+        if monitor is None:
+            self.commands.handle(msg, reply=ep.send)
+        else:
+            self.commands.handle(msg, reply=lambda m: ep.send(m, monitor), ids=monitor)
 
     # --- MAVLink input ---
     # --- timers ---

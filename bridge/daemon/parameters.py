@@ -216,10 +216,11 @@ class ParamServer:
             len(self.names), index
         )
 
-    def _for_me(self, msg) -> bool:
+    def _for_me(self, msg, ids: tuple[int, int] | None = None) -> bool:
+        system_id, component_id = ids or (self.system_id, self.component_id)
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
-        return ts in (0, self.system_id) and tc in (0, self.component_id)
+        return ts in (0, system_id) and tc in (0, component_id)
 
     @staticmethod
     def _decode_id(raw) -> str:
@@ -228,9 +229,11 @@ class ParamServer:
         return raw.split("\0", 1)[0]
 
     # --- the protocol -------------------------------------------------------------------------------------
-    def handle(self, msg, reply: Callable[[Any], None], broadcast: Callable[[Any], None]) -> None:
-        """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (the caller routes by type)."""
-        if not self._for_me(msg):
+    def handle(self, msg, reply: Callable[[Any], None], broadcast: Callable[[Any], None],
+               ids: tuple[int, int] | None = None) -> None:
+        """PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (the caller routes by type), addressed to the
+        bridge or to ``ids`` (the monitoring system, which ground stations treat as a vehicle of its own)."""
+        if not self._for_me(msg, ids):
             return
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":

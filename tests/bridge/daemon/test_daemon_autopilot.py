@@ -63,6 +63,12 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     vehicle_tel.subscribe_attitude_euler(lambda a, _ud: vehicle_att.append((time.monotonic(), a.roll_deg)))
     monitor_tel.subscribe_attitude_quaternion(lambda q, _ud: monitor_q.append((time.monotonic(), (q.w, q.x, q.y, q.z))))
     subscribe_odometry_raw(vehicle_tel, odometry)
+    # a ground station treats the monitoring system as a vehicle: it answers the parameter protocol as it
+    d = bench.rx.dialect
+    since = time.monotonic()
+    bench.rx.send(d.MAVLink_param_request_read_message(MONITOR_ID, 1, b"ACF_KP", -1))
+    kp = bench.rx.wait_for("PARAM_VALUE", 5, cond=lambda m: m.param_id == "ACF_KP", since=since)
+    assert kp is not None and (kp.get_srcSystem(), kp.get_srcComponent()) == (MONITOR_ID, 1)
     bench.wait_finished()
     measured = ap.finish()
     rx = bench.rx
