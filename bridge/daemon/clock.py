@@ -10,21 +10,21 @@ its device time mapped onto the boot clock (``time.monotonic()`` − the daemon'
 The lower envelope is the least delay seen: every read can only be late, never early, so the smallest
 ``read − device`` is the closest to the true offset. It is taken once per read, from the newest sample of
 the burst (``observe``), before any sample of the burst is stamped: the older ones were read later than
-they were taken, not earlier. It may rise by at most ``MAX_DRIFT`` (200 ppm: two
-quartz clocks of ±50 ppm apart, with margin) per second of device time, so it follows a device clock
+they were taken, not earlier. It may rise by at most ``MAX_DRIFT`` (100 ppm: two
+quartz clocks of ±50 ppm apart) per second of device time, so it follows a device clock
 that runs slower than the host's, and drops at once when a shorter delay is seen. Hence:
 
 - samples read in one burst keep their device spacing (each its own stamp);
 - stamps never lie in the future (``stamp ≤ read time``) and strictly increase;
 - the spacing of stamps equals the spacing of device times except while the envelope moves (at most
-  200 µs per second), so a receiver can match a message to its sample by stamp alone.
+  100 µs per second), so a receiver can match a message to its sample by stamp alone.
 
 Without a device time (``t_s`` NaN: a legacy MTi configured without SampleTimeFine) the read time is
 the stamp. After a reconnect (the device clock may restart) the envelope starts again.
 """
 from __future__ import annotations
 
-MAX_DRIFT = 200e-6  # s of envelope rise per s of device time
+MAX_DRIFT = 100e-6  # s of envelope rise per s of device time
 MIN_STEP_S = 1e-6  # stamps strictly increase by at least this
 
 

@@ -35,10 +35,10 @@ def test_samples_read_in_one_burst_keep_their_device_spacing():
 
 def test_the_envelope_follows_a_slower_device_clock():
     clock = SampleClock()
-    t_dev = np.arange(20000) / 100.0  # 200 s at 100 Hz, device clock 100 ppm slow
-    stamps = [clock.stamp(t, t * (1 + 100e-6) + 0.002) for t in t_dev]
-    lag = t_dev * (1 + 100e-6) + 0.002 - np.array(stamps)  # read time - stamp: the delay it attributes
-    assert lag.min() >= 0 and lag[-1] < 0.002 + 1e-4 and MAX_DRIFT > 100e-6
+    t_dev = np.arange(20000) / 100.0  # 200 s at 100 Hz, device clock 80 ppm slow
+    stamps = [clock.stamp(t, t * (1 + 80e-6) + 0.002) for t in t_dev]
+    lag = t_dev * (1 + 80e-6) + 0.002 - np.array(stamps)  # read time - stamp: the delay it attributes
+    assert lag.min() >= 0 and lag[-1] < 0.002 + 1e-4 and MAX_DRIFT > 80e-6
 
 
 def test_timesync_takes_the_sharpest_round_trip():

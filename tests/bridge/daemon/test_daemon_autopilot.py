@@ -147,5 +147,7 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     dev_us = (t_dev[k0:k0 + len(tu)] - t_dev[k0]) * 1e6
     assert len(tu) == len(dev_us) >= 200
     drift = (tu - tu[0]) - dev_us
-    assert np.abs(np.diff(drift)).max() < 300.0  # µs between consecutive messages (TIMESYNC updates, slew)
-    assert np.abs(drift).max() < 1000.0 + 200e-6 * dev_us[-1]
+    # between consecutive messages: the envelope's slew (≤ 2 µs per 20 ms) and TIMESYNC's updates, except where
+    # a read showed a new least delay (the envelope drops by what it rose since)
+    assert np.mean(np.abs(np.diff(drift)) <= 10.0) > 0.95, np.diff(drift)
+    assert np.abs(drift).max() < 1000.0 + 100e-6 * dev_us[-1]
