@@ -24,12 +24,22 @@ How the blocks are wired (Fig. 5.7 is not in the text; this is the reading of 5.
    ``F_AG = C'_AG·G_LA``, down (heading) with ``F_MG = C_MG·G_LM``; the output is ``Exp(F e + H ω_e) ⊗ q_G``.
    For one axis this is exactly ``O' = C'(G_L A + G_H G) = G + F (A − G) + H Ġ`` (estimators.design), the
    thesis's transfer functions; with ideal models ``H = 0`` and this is system.md's ``G + F (A − G)``.
-   **Non-ideal sensor models** (``sensor_models="thesis-mti"`` or a file) are honoured through ``H =
-   (C'(G_L + G_H) − 1)/s``, applied to the earth-frame rate ``ω_e = R(q_G) (ω − b̂)`` — the one term of the
-   per-angle chain that acts on G itself rather than on ``A − G``; it is exact for small errors about one
-   axis and an approximation (rates in the earth frame instead of Euler rates) when several axes move.
-   Note that the models describe the sensor-derived angles; A here is the PCF's attitude, which is already a
-   blend, so the models' correction is applied as the thesis did, on its assumption that A behaves like G_A.
+   **Non-ideal sensor models** (``sensor_models="thesis-mti"``, ``"thesis-mti-rig"`` or a file) are honoured
+   through ``H = (C'(G_L + G_H) − 1)/s``, applied to the earth-frame rate ``ω_e = R(q_G) (ω − b̂)`` — the one
+   term of the per-angle chain that acts on G itself rather than on ``A − G``; it is exact for small errors
+   about one axis and an approximation (rates in the earth frame instead of Euler rates) when several axes move.
+   **Which path C' inverts** (issue 9): the filter is fed the PCF's attitude as A and the PCF-bias-corrected
+   gyro as G, not the raw sensor angles the thesis's (4.3) assumes; per axis those are
+   ``A = [s²G_G + (k_P s + k_I)G_A]/Δ·θ`` and ``G = [(s² + k_P s)G_G + k_I G_A]/Δ·θ``, ``Δ = s² + k_P s + k_I``.
+   We keep this wiring and design C for it (``Design.path_models``, ``ACF.design``: P = G_L·A/θ + G_H·G/θ,
+   C' = D/P), rather than feeding C' the accelerometer/magnetometer attitude. Why: the observer's attitude is
+   what makes the ACF adaptive (while the observer flags external acceleration, A follows the gyro, at every
+   orientation), and the raw accelerometer attitude would carry the external acceleration straight into the
+   compensator, whose C' amplifies exactly the band the accelerometer's G_A lags in; with ideal models A and G
+   are θ for both wirings, so the filters (and BROAD's figures) are unchanged to the bit, and with the
+   thesis's models the chain ``C'·P`` is again exactly 1 (0 dB, 0°) for the sensor it is designed for, as
+   ``Design.chain_response`` computes and tests/estimators/test_chain_response.py measures on a pitch sine.
+   ``acf-euler`` shares the design.
 4. **Re-anchoring** every sample: ``q_G`` is moved onto the output and the F filters' input history is shifted
    by the same rotation vector (``filters.bank_shift``). For one axis this leaves the output exactly unchanged
    (superposition), and it keeps ``e`` at the size of one step's difference, so the per-axis linear filtering
@@ -66,11 +76,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
+from ._kernels import Layout, Slot
 from .base import param
 from .cf import CFParams, DesignedEstimator
-from .design import design_from_params
+from .design import Design, design_from_params
 from .filters import DT_REL_TOL, FilterBank, bank_ensure_dt, bank_reset, bank_shift, bank_size, bank_step
-from .pcf import P_HEAD, PCF, PCF_STATE_SIZE, pcf_core
+from .pcf import P_HEAD, PCF, PCF_COEFFS, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
 inline_kernel = K.inline_kernel
@@ -122,21 +133,55 @@ class ACFParams(CFParams, PCF.Params):
                                               "them out.", lo_open=True, lo=0.0, hi=math.pi)
 
 
-# --- coefficient layout ---------------------------------------------------------------------------------
-(C_KP, C_KI, C_BMAX, C_WINDUP, C_DECL, C_DELTA, C_GROW, C_DECAY, C_G, C_SWITCH, C_DTTOL, C_MAXERR, C_MAXHEAD,
- C_BANK) = range(14)
+# --- coefficient layout (the filter bank's block follows at C_BANK) ------------------------------------------
+ACF_COEFFS = Layout("acf coefficients", [
+    *PCF_COEFFS.slots,  # the PCF's, first (k_P, k_I, bias bound, anti-windup, declination)
+    Slot("acc_norm_threshold", 1, "δ of Suh's test (5.3)"),
+    Slot("observer_growth_1_s", 1, "α₂ of (5.4), per s per g"),
+    Slot("observer_decay_s", 1, "τ of α₁ = exp(−Δt/τ) in (5.4), (5.5), s"),
+    Slot("gravity_m_s2", 1, "g of the observer (5.3), m/s²"),
+    Slot("switch_pitch_rad", 1, "|pitch| from which gimbal_branch is reported, rad"),
+    Slot("dt_rel_tol", 1, "relative change of dt that rediscretises the filters"),
+    Slot("max_tilt_error_rad", 1, "largest tilt by which the output may lag the observer, rad"),
+    Slot("max_heading_error_rad", 1, "the same for the heading, rad"),
+], kind="coefficients")
+C_KP = ACF_COEFFS.kp_1_s
+C_KI = ACF_COEFFS.ki_1_s2
+C_BMAX = ACF_COEFFS.gyro_bias_max_rad_s
+C_WINDUP = ACF_COEFFS.bias_windup_rad
+C_DECL = ACF_COEFFS.declination_rad
+C_DELTA = ACF_COEFFS.acc_norm_threshold
+C_GROW = ACF_COEFFS.observer_growth_1_s
+C_DECAY = ACF_COEFFS.observer_decay_s
+C_G = ACF_COEFFS.gravity_m_s2
+C_SWITCH = ACF_COEFFS.switch_pitch_rad
+C_DTTOL = ACF_COEFFS.dt_rel_tol
+C_MAXERR = ACF_COEFFS.max_tilt_error_rad
+C_MAXHEAD = ACF_COEFFS.max_heading_error_rad
+C_BANK = ACF_COEFFS.end
 
-# --- state layout after the header ----------------------------------------------------------------------
-S_REINIT = K.S_HEADER          # restart the filters at the next step (a design parameter changed)
-S_R = K.S_HEADER + 1           # observer: accelerometer noise ratio r ≥ 1 ((5.4), (5.5))
-S_DIST = K.S_HEADER + 2        # observer: 1.0 while (5.3) flags external acceleration
-S_EXT = K.S_HEADER + 3         # observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²
-S_BRANCH = K.S_HEADER + 4      # ±1 while |pitch| ≥ switch_pitch_rad, else 0
-S_A1 = K.S_HEADER + 5          # 2: observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (a cache)
-S_QG = K.S_HEADER + 7          # 4: gyro-propagated reference attitude q_G
-S_PCF = K.S_HEADER + 11        # the PCF's own state (PCF_STATE_SIZE entries)
-S_DT = S_PCF + PCF_STATE_SIZE  # the last sample's interval (``_step`` passes its dt to ``_batch`` through it)
-S_BANK = S_DT + 1
+# --- state layout after the header (the filter bank's block follows at S_BANK) -------------------------------
+ACF_STATE = Layout("acf state", [
+    Slot("reinit", 1, "1.0: restart the filters at the next step (a design parameter changed)"),
+    Slot("noise_ratio", 1, "observer: accelerometer noise ratio r ≥ 1 ((5.4), (5.5))"),
+    Slot("observer_disturbed", 1, "observer: 1.0 while (5.3) flags external acceleration", diag="bool"),
+    Slot("external_acceleration", 1, "observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²", diag="float"),
+    Slot("gimbal_branch", 1, "±1 while |pitch| ≥ switch_pitch_rad, else 0", diag="int"),
+    Slot("alpha1", 2, "observer: α₁ = exp(−Δt/τ) and the Δt it was computed for", role="derived"),
+    Slot("qg_wxyz", 4, "gyro-propagated reference attitude q_G"),
+    Slot("pcf", PCF_STATE_SIZE, "the PCF's own state: its header, then pcf.PCF_STATE"),
+    Slot("dt", 1, "the sample's interval (``_step`` passes its dt to ``_batch`` through it)", role="scratch"),
+], start=K.S_HEADER)
+S_REINIT = ACF_STATE.reinit
+S_R = ACF_STATE.noise_ratio
+S_DIST = ACF_STATE.observer_disturbed
+S_EXT = ACF_STATE.external_acceleration
+S_BRANCH = ACF_STATE.gimbal_branch
+S_A1 = ACF_STATE.alpha1
+S_QG = ACF_STATE.qg_wxyz
+S_PCF = ACF_STATE.pcf
+S_DT = ACF_STATE.dt
+S_BANK = ACF_STATE.end
 
 
 def error_form_bank(design) -> FilterBank:
@@ -297,6 +342,7 @@ class ACF(DesignedEstimator):
 
     name = "acf"
     Params = ACFParams
+    STATE = ACF_STATE  # then the filter bank (DesignedEstimator._state_size)
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -308,11 +354,17 @@ class ACF(DesignedEstimator):
                 p.switch_pitch_rad, DT_REL_TOL, p.max_tilt_error_rad, p.max_heading_error_rad]
 
     def _coefficients(self, p) -> np.ndarray:
-        self._bank_cache = error_form_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
-                                                              p.lowpass_corner_mag_rad_s, p.highpass_corner_rad_s))
+        self._bank_cache = error_form_bank(self.design(p))
         head = self._head_coefficients(p)
-        assert len(head) == C_BANK
+        assert len(head) == ACF_COEFFS.size
         return np.concatenate([head, self._bank_cache.coeff_block()])
+
+    @staticmethod
+    def design(p) -> "Design":
+        """The chapter-4 design for the path this filter runs: the PCF with ``p``'s k_P, k_I feeds A and G
+        (module docstring, 3), so ``C' = D/P`` inverts that path (``Design.path_models``)."""
+        return design_from_params(p.sensor_models, p.lowpass_corner_rad_s, p.lowpass_corner_mag_rad_s,
+                                  p.highpass_corner_rad_s, observer_kp_1_s=p.kp_1_s, observer_ki_1_s2=p.ki_1_s2)
 
     def set_param(self, name, value) -> None:
         super().set_param(name, value)
@@ -341,6 +393,6 @@ class ACF(DesignedEstimator):
         error_form_reset(state, self._coeffs, S_QG, S_BANK, C_BANK, q)
 
     def _diagnostics(self, state) -> dict:
-        return {"observer_disturbed": bool(state[S_DIST]), "external_acceleration": float(state[S_EXT]),
-                "accelerometer_weight": float(1.0 / state[S_R]), "gimbal_branch": int(state[S_BRANCH]),
+        # observer_disturbed, external_acceleration, gimbal_branch: from ACF_STATE (base.diagnostics)
+        return {"accelerometer_weight": float(1.0 / state[S_R]),
                 "pcf_quat_wxyz": tuple(float(v) for v in state[S_PCF:S_PCF + 4])}

@@ -59,6 +59,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MAV_COMP_ID_AUTOPILOT1 = 1
+#: The one configuration path: the unit's ExecStart, the README and ``--config``'s default (read when it exists).
+DEFAULT_PATH = "/etc/acf-bridge/config.toml"
 MAV_COMP_ID_IMU = 200
 
 
@@ -148,6 +150,9 @@ def _from_toml(cfg: Config, path: Path) -> None:
         raise ConfigError(f"config file {path}: {exc.strerror} — check its path and permissions") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:  # binary bytes: not a text file at all
+        raise ConfigError(f"config file {path} is not a text file — give a TOML file (see 'acf-bridge run --help')"
+                          ) from None
     for section, table in data.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] — valid sections: {', '.join(_KEYS)}")
@@ -182,7 +187,8 @@ def _apply_flags(cfg: Config, args) -> None:
     for item in get("param") or []:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param k_p=0.5")
+            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param kp_1_s=0.5 "
+                              "('acf-bridge replay --list-params' lists them)")
         cfg.estimator_params[name.strip()] = _parse_scalar(value.strip())
     if get("mavlink"):
         cfg.outputs = list(args.mavlink)
@@ -336,6 +342,10 @@ def _check_estimator_params(cfg: Config) -> None:
             raise ConfigError(
                 f"estimator.params.{name} is not a parameter of {cfg.estimator} — valid: {', '.join(sorted(known))}"
             )
+        info = next(p for p in est.param_items() if p.name == name)
+        if isinstance(value, str) and info.kind != "str":  # TOML "0.5": text where a number belongs (issue 13)
+            raise ConfigError(f"estimator.params.{name} = {value!r} is text, but {name} is a {info.kind} — "
+                              f"write the value without quotes, e.g. {name} = {info.default!r}")
         try:
             est.set_param(name, value)
         except (ValueError, TypeError) as exc:
@@ -353,6 +363,8 @@ def load(args) -> Config:
     """The configuration from ``args.config`` (if given) with the command-line flags over it, validated."""
     cfg = Config()
     path = getattr(args, "config", None)
+    if path is None and Path(DEFAULT_PATH).is_file():
+        path = DEFAULT_PATH
     if path:
         _from_toml(cfg, Path(path))
     _apply_flags(cfg, args)
@@ -366,7 +378,8 @@ def add_arguments(parser) -> None:
     doc = __doc__ or ""
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = "configuration file (TOML; flags override it):\n" + doc[doc.index("    [device]"):].rstrip()
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration file (flags override it)")
+    parser.add_argument("--config", metavar="FILE",
+                        help=f"TOML configuration file (flags override it); default {DEFAULT_PATH} when it exists")
     parser.add_argument("--device", metavar="PORT", help="the MTi's serial port (device.port)")
     parser.add_argument("--baud", type=int, metavar="N", help="the MTi's baud rate (device.baud)")
     parser.add_argument("--sensor-rate", type=float, metavar="HZ",

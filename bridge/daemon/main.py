@@ -82,7 +82,6 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 class Daemon:
     def __init__(self, cfg: config_mod.Config):
         import estimators
-        import mavlink_defs
         from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
 
@@ -91,13 +90,20 @@ class Daemon:
         from .mavlink_io import Links
         from .parameters import ParamServer, StateFile
         from .sdnotify import Notifier
+        from .lean import lean_pymavlink
         from .signing import SigningPolicy, TimestampStore, load_key
         from .telemetry import Telemetry
         from .timesync import TimeSync
+        from .warmup import dialect_bytecode
 
         self.cfg = cfg
         self.t0 = time.monotonic()
-        self.dialect = d = mavlink_defs.load()
+        self.notifier = Notifier()
+        # sd_notify hook (issue 12): a first start generates the dialect and compiles the kernels for tens of
+        # seconds; EXTEND_TIMEOUT_USEC keeps systemd's start timeout away meanwhile
+        with self.notifier.extending("generating the MAVLink dialect (first start after an install)"):
+            self.dialect = d = dialect_bytecode()
+        lean_pymavlink(self.dialect)  # memory hook (issue 12, bridge/daemon/lean.py): before mavutil's first import
         self.estimator = estimators.make(cfg.estimator, **cfg.estimator_params)
         self.component_id = cfg.component_id_effective
         self.vehicle = (cfg.system_id, self.component_id)
@@ -132,13 +138,13 @@ class Daemon:
             from .record import Recorder
 
             self.recorder = Recorder(cfg.record_dir, int(cfg.record_max_file_mb * (1 << 20)), cfg.record_max_files)
+            self.links.tap_into(self.recorder.mavlink_sent)
         from bridge.xsens.samples import ImuSample
 
         self._sample_type = ImuSample
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
-        self.notifier = Notifier()
         self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
@@ -165,8 +171,11 @@ class Daemon:
     # --- start-up: the kernels compile while HEARTBEAT says BOOT ---
     def compile_kernels(self) -> None:
         """Compile the estimator's kernel now (numba), not on the first sample, then reset it; HEARTBEAT
-        MAV_STATE_BOOT goes out once a second from a helper thread meanwhile, however long it takes."""
+        MAV_STATE_BOOT goes out once a second from a helper thread meanwhile, however long it takes (the
+        thread ends with the compile: none is left behind), and systemd's start timeout is extended."""
         import threading
+
+        from .warmup import compile_estimator
 
         done = threading.Event()
         last_beat = [time.monotonic()]
@@ -178,18 +187,17 @@ class Daemon:
                 done.wait(HEARTBEAT_INTERVAL_S)
 
         beat = threading.Thread(target=booting, name="boot-heartbeat", daemon=True)
-        t = time.monotonic()
         beat.start()
         try:
-            self.estimator.update(np.zeros(3), np.array([0.0, 0.0, -9.81]), np.full(3, np.nan), 0.01)
-            self.estimator.reset()
+            with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
+                took_s = compile_estimator(self.estimator)
         finally:
             done.set()
             beat.join()
         now = time.monotonic()
         self.health.kernels_ready_s = now
         self.next_heartbeat_s = _next_tick(last_beat[0], HEARTBEAT_INTERVAL_S, now)  # the same 1 Hz grid
-        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, now - t)
+        log.debug("estimator %s ready in %.2f s", self.cfg.estimator, took_s)
 
     # --- time & reports ---
     def time_boot_ms(self, now_s: float) -> int:
@@ -477,7 +485,10 @@ class Daemon:
                  " (standalone: generic autopilot)" if self.cfg.standalone else
                  f" (monitoring under system id {self.cfg.monitor_system_id} once an autopilot is seen)",
                  ", signing on" if self.signing.enabled else "")
-        self.notifier.ready(f"running; MTi on {self.cfg.device_port}")
+        # READY once the kernels are ready and the links open, the MTi there or not (STATUS says which): a board
+        # that boots without its sensor must not be killed by the start timeout
+        self.notifier.ready(f"running; MTi on {self.cfg.device_port} " +
+                            ("streaming" if self.samples_received else "not streaming yet (waiting for it)"))
         poller = select.poll()
         registered: dict[int, object] = {}
         IN = select.POLLIN | select.POLLPRI
@@ -570,7 +581,7 @@ def run(args) -> int:
         return 2
     except OSError as exc:
         log.error("cannot start: %s", exc)
-        return 1
+        return 2  # a path or device the configuration names: the CLI's input-error status (issue 13)
     return daemon.run()
 
 

@@ -40,6 +40,8 @@ from __future__ import annotations
 import math
 from typing import Callable
 
+from estimators.angles import wrap_pi as _wrap_pi  # the code base's one angle wrap
+
 from .wire import FramePacker, f32
 
 NAN = math.nan
@@ -52,15 +54,11 @@ ODOMETRY_MODES = ("auto", "on", "off")
 ODOMETRY_FRAMES = ("frd", "ned")
 QUALITY_FAILED, QUALITY_WORST, QUALITY_DISTURBED, QUALITY_BEST = -1, 1, 50, 100
 
-_ATTITUDE_ORDER = ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
-_ATTITUDE_Q_ORDER = ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed", "repr_offset_q")
-_ODOMETRY_ORDER = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed",
+ATTITUDE_ORDER = ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
+ATTITUDE_Q_ORDER = ("time_boot_ms", "q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed", "repr_offset_q")
+ODOMETRY_ORDER = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed",
                    "pose_covariance", "velocity_covariance", "frame_id", "child_frame_id", "reset_counter",
                    "estimator_type", "quality")
-
-
-def _wrap_pi(a: float) -> float:
-    return a if -math.pi <= a < math.pi else (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def pose_covariance(attitude_var_rad2) -> tuple:
@@ -130,9 +128,9 @@ class Telemetry:
         self.frame_id = d.MAV_FRAME_LOCAL_NED if odometry_frame == "ned" else d.MAV_FRAME_LOCAL_FRD
         self.child_frame_id = d.MAV_FRAME_BODY_FRD
         self.estimator_type = d.MAV_ESTIMATOR_TYPE_VISION
-        self._att = FramePacker(d, "ATTITUDE", _ATTITUDE_ORDER)
-        self._att_q = FramePacker(d, "ATTITUDE_QUATERNION", _ATTITUDE_Q_ORDER)
-        self._odom = FramePacker(d, "ODOMETRY", _ODOMETRY_ORDER)
+        self._att = FramePacker(d, "ATTITUDE", ATTITUDE_ORDER)
+        self._att_q = FramePacker(d, "ATTITUDE_QUATERNION", ATTITUDE_Q_ORDER)
+        self._odom = FramePacker(d, "ODOMETRY", ODOMETRY_ORDER)
         self.autopilot_present = False
         self.daemon_resets = 0
         self.sent = 0  # monitoring pairs

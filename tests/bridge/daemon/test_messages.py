@@ -47,11 +47,11 @@ def test_the_fast_packer_makes_pymavlink_s_bytes(signed):
     _, theirs = _mav(signed)
     theirs.signing.timestamp = ours.signing.timestamp
     cases = [
-        ("ATTITUDE", T._ATTITUDE_ORDER, (123456, 0.1, -0.2, 3.0, 0.01, 0.0, -0.03),
+        ("ATTITUDE", T.ATTITUDE_ORDER, (123456, 0.1, -0.2, 3.0, 0.01, 0.0, -0.03),
          d.MAVLink_attitude_message(123456, 0.1, -0.2, 3.0, 0.01, 0.0, -0.03)),
-        ("ATTITUDE_QUATERNION", T._ATTITUDE_Q_ORDER, (7, 0.5, -0.5, 0.5, -0.5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0),
+        ("ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER, (7, 0.5, -0.5, 0.5, -0.5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0),
          d.MAVLink_attitude_quaternion_message(7, 0.5, -0.5, 0.5, -0.5, 0.1, 0.2, 0.3, [0.0] * 4)),
-        ("ODOMETRY", T._ODOMETRY_ORDER,
+        ("ODOMETRY", T.ODOMETRY_ORDER,
          (5_000_123_456, math.nan, math.nan, math.nan, 1.0, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.1, 0.2,
           0.3, *T.pose_covariance((1e-4, 2e-4, 3e-3)), *T._NAN21, 20, 12, 3, 2, 100),
          d.MAVLink_odometry_message(5_000_123_456, 20, 12, math.nan, math.nan, math.nan, [1.0, 0, 0, 0], math.nan,
@@ -64,7 +64,7 @@ def test_the_fast_packer_makes_pymavlink_s_bytes(signed):
             theirs.seq = (theirs.seq + 1) % 256
     assert ours.seq == theirs.seq == 6
     if signed:
-        back = _decode(FramePacker(d, "ATTITUDE", T._ATTITUDE_ORDER).frame(ours, cases[0][2]), key=bytes(range(32)))
+        back = _decode(FramePacker(d, "ATTITUDE", T.ATTITUDE_ORDER).frame(ours, cases[0][2]), key=bytes(range(32)))
         assert back.get_signed()
 
 
