@@ -30,3 +30,14 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "shared" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _warm_estimator_kernels():
+    """Compile (or load from the cache) the default estimator's kernels once, before any test starts a daemon:
+    after a change in estimators/ the first daemon would otherwise compile them itself, which takes minutes
+    on a busy 2-core machine, longer than a daemon test waits for its first sample (issue 12's warm-up)."""
+    import estimators
+    from bridge.daemon.warmup import compile_estimator
+
+    compile_estimator(estimators.make(estimators.DEFAULT), batch=True)
