@@ -108,8 +108,14 @@ def test_the_runtime_names_no_tooling_command():
 
 def test_the_runtime_runs_without_the_tooling_registered(monkeypatch, capsys):
     """Without sitl's entry point (a runtime-only install), the daemon's commands still work."""
+    from bridge.daemon import service
+
     monkeypatch.setattr(cli, "_entry_points", lambda: [])
-    assert set(cli.commands()) == {"run", "install-service", "xsens"}
+    assert set(cli.commands()) == {"run", "install-service", "warm-up", "xsens"}
+    # the unit's placement check refuses an interpreter its protections hide (tested in test_service_units);
+    # here only the command's registration is under test
+    monkeypatch.setattr(service, "place", lambda paths, python, check_permissions=True:
+                        service.Placement(python, paths, "yes", "placement not under test"))
     assert cli.main(["install-service", "--stdout"]) == 0
     assert "ExecStart=" in capsys.readouterr().out
     assert cli.main(["replay"]) == 2
