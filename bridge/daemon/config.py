@@ -23,7 +23,13 @@ Every wrong value stops the daemon with a ``ConfigError`` naming the key and the
     rate_hz = 50.0               # ATTITUDE / ATTITUDE_QUATERNION rate, decimated from device.rate_hz (≤ it)
     status_rate_hz = 1.0         # ACF_STATUS rate
     standalone = false           # announce a generic autopilot (a ground station on a bench)
-    signing_key_file = ""        # 64 hex digits or 32 bytes: sign outgoing, require signed PARAM_SET/COMMAND_LONG
+    monitor_system_id = 101      # ATTITUDE* go out under this id while an autopilot shares system_id
+                                 # (= system_id: on the vehicle's id, mixing two estimates on one vehicle)
+    odometry = "auto"            # ODOMETRY for the autopilot: "auto" (while one is on the link), "on", "off"
+    odometry_rate_hz = 50.0      # ODOMETRY rate (≤ device.rate_hz)
+    odometry_frame = "frd"       # "frd": heading from an arbitrary origin (ArduPilot needs it); "ned": north
+    signing_key_file = ""        # 64 hex digits or 32 bytes: sign outgoing, require signed PARAM_SET/COMMAND_*
+    allow_peers = []             # UDP: only these IP addresses are heard (empty: everyone who reaches the port)
 
     [state]
     file = ""                    # parameter state; default $STATE_DIRECTORY/params.json or ~/.local/state/acf-bridge/
@@ -53,6 +59,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MAV_COMP_ID_AUTOPILOT1 = 1
+#: The one configuration path: the unit's ExecStart, the README and ``--config``'s default (read when it exists).
+DEFAULT_PATH = "/etc/acf-bridge/config.toml"
 MAV_COMP_ID_IMU = 200
 
 
@@ -76,6 +84,11 @@ class Config:
     rate_hz: float = 50.0
     status_rate_hz: float = 1.0
     standalone: bool = False
+    monitor_system_id: int = 101
+    odometry: str = "auto"
+    odometry_rate_hz: float = 50.0
+    odometry_frame: str = "frd"
+    allow_peers: list[str] = field(default_factory=list)
     signing_key_file: str = ""
     state_file: str = ""
     record_dir: str = ""
@@ -99,6 +112,11 @@ class Config:
         xdg = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
         return Path(xdg) / "acf-bridge" / "params.json"
 
+    @property
+    def signing_state_path(self) -> Path:
+        """The signing timestamps (replay protection across restarts), beside the parameter state."""
+        return self.state_path.with_name(self.state_path.stem + ".signing.json")
+
 
 # TOML key -> (Config attribute, expected types)
 _KEYS: dict[str, dict[str, tuple[str, tuple[type, ...]]]] = {
@@ -110,6 +128,9 @@ _KEYS: dict[str, dict[str, tuple[str, tuple[type, ...]]]] = {
         "system_id": ("system_id", (int,)), "component_id": ("component_id", (int,)),
         "rate_hz": ("rate_hz", (int, float)), "status_rate_hz": ("status_rate_hz", (int, float)),
         "standalone": ("standalone", (bool,)), "signing_key_file": ("signing_key_file", (str,)),
+        "monitor_system_id": ("monitor_system_id", (int,)), "odometry": ("odometry", (str,)),
+        "odometry_rate_hz": ("odometry_rate_hz", (int, float)), "odometry_frame": ("odometry_frame", (str,)),
+        "allow_peers": ("allow_peers", (list,)),
     },
     "state": {"file": ("state_file", (str,))},
     "record": {"dir": ("record_dir", (str,)), "max_file_mb": ("record_max_file_mb", (int, float)),
@@ -129,6 +150,9 @@ def _from_toml(cfg: Config, path: Path) -> None:
         raise ConfigError(f"config file {path}: {exc.strerror} — check its path and permissions") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:  # binary bytes: not a text file at all
+        raise ConfigError(f"config file {path} is not a text file — give a TOML file (see 'acf-bridge run --help')"
+                          ) from None
     for section, table in data.items():
         if section not in _KEYS:
             raise ConfigError(f"{path}: unknown section [{section}] — valid sections: {', '.join(_KEYS)}")
@@ -163,7 +187,8 @@ def _apply_flags(cfg: Config, args) -> None:
     for item in get("param") or []:
         name, sep, value = item.partition("=")
         if not sep or not name:
-            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param k_p=0.5")
+            raise ConfigError(f"--param {item!r}: write it as NAME=VALUE, e.g. --param kp_1_s=0.5 "
+                              "('acf-bridge replay --list-params' lists them)")
         cfg.estimator_params[name.strip()] = _parse_scalar(value.strip())
     if get("mavlink"):
         cfg.outputs = list(args.mavlink)
@@ -179,6 +204,14 @@ def _apply_flags(cfg: Config, args) -> None:
         cfg.component_id = args.component_id
     if get("signing_key") is not None:
         cfg.signing_key_file = args.signing_key
+    if get("monitor_system_id") is not None:
+        cfg.monitor_system_id = args.monitor_system_id
+    if get("odometry"):
+        cfg.odometry = args.odometry
+    if get("odometry_rate") is not None:
+        cfg.odometry_rate_hz = args.odometry_rate
+    if get("allow_peer"):
+        cfg.allow_peers = list(args.allow_peer)
     if get("state_file"):
         cfg.state_file = args.state_file
     if get("record"):
@@ -221,7 +254,8 @@ def validate(cfg: Config) -> None:
         if not isinstance(url, str) or not url.strip():
             raise ConfigError(f"mavlink.outputs has {url!r} — each output is a pymavlink connection string")
         _check_url(url)
-    for key, value in (("mavlink.system_id", cfg.system_id), ("mavlink.component_id", cfg.component_id_effective)):
+    for key, value in (("mavlink.system_id", cfg.system_id), ("mavlink.component_id", cfg.component_id_effective),
+                       ("mavlink.monitor_system_id", cfg.monitor_system_id)):
         if not 1 <= value <= 255:
             raise ConfigError(f"{key} = {value} is out of range — MAVLink ids are 1..255")
     if not 1200 <= cfg.serial_baud <= 4_000_000:
@@ -235,6 +269,33 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"mavlink.rate_hz = {cfg.rate_hz:g} exceeds the sensor rate device.rate_hz = "
                           f"{cfg.device_rate_hz:g} — lower the output rate (--rate) or raise the sensor rate "
                           "(--sensor-rate)")
+    if cfg.odometry not in ("auto", "on", "off"):
+        raise ConfigError(f"mavlink.odometry = {cfg.odometry!r} — use \"auto\" (while an autopilot is on the "
+                          "link), \"on\" or \"off\"")
+    if cfg.odometry_frame not in ("frd", "ned"):
+        raise ConfigError(f"mavlink.odometry_frame = {cfg.odometry_frame!r} — use \"frd\" (heading from an "
+                          "arbitrary origin) or \"ned\" (heading referenced to magnetic north)")
+    if not (math.isfinite(cfg.odometry_rate_hz) and 0.1 <= cfg.odometry_rate_hz):
+        raise ConfigError(f"mavlink.odometry_rate_hz = {cfg.odometry_rate_hz} is out of range — use 0.1 Hz up to "
+                          "device.rate_hz")
+    if cfg.odometry_rate_hz > cfg.device_rate_hz * (1 + 1e-9):
+        raise ConfigError(f"mavlink.odometry_rate_hz = {cfg.odometry_rate_hz:g} exceeds the sensor rate "
+                          f"device.rate_hz = {cfg.device_rate_hz:g} — lower it (--odometry-rate) or raise the "
+                          "sensor rate (--sensor-rate)")
+    import ipaddress
+
+    for peer in cfg.allow_peers:
+        try:
+            ipaddress.ip_address(peer)
+        except (ValueError, TypeError):
+            raise ConfigError(f"mavlink.allow_peers has {peer!r} — list IP addresses, e.g. [\"127.0.0.1\", "
+                              "\"192.168.1.10\"]") from None
+    if cfg.monitor_system_id == cfg.system_id and not cfg.standalone:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "mavlink.monitor_system_id = system_id = %d: with an autopilot on the link, ground stations will mix "
+            "the bridge's ATTITUDE with the autopilot's", cfg.system_id)
     if not (math.isfinite(cfg.status_rate_hz) and 0 <= cfg.status_rate_hz <= 10):
         raise ConfigError(f"mavlink.status_rate_hz = {cfg.status_rate_hz} is out of range — use 0 (off) .. 10 Hz")
     if cfg.signing_key_file:
@@ -281,6 +342,10 @@ def _check_estimator_params(cfg: Config) -> None:
             raise ConfigError(
                 f"estimator.params.{name} is not a parameter of {cfg.estimator} — valid: {', '.join(sorted(known))}"
             )
+        info = next(p for p in est.param_items() if p.name == name)
+        if isinstance(value, str) and info.kind != "str":  # TOML "0.5": text where a number belongs (issue 13)
+            raise ConfigError(f"estimator.params.{name} = {value!r} is text, but {name} is a {info.kind} — "
+                              f"write the value without quotes, e.g. {name} = {info.default!r}")
         try:
             est.set_param(name, value)
         except (ValueError, TypeError) as exc:
@@ -298,6 +363,8 @@ def load(args) -> Config:
     """The configuration from ``args.config`` (if given) with the command-line flags over it, validated."""
     cfg = Config()
     path = getattr(args, "config", None)
+    if path is None and Path(DEFAULT_PATH).is_file():
+        path = DEFAULT_PATH
     if path:
         _from_toml(cfg, Path(path))
     _apply_flags(cfg, args)
@@ -311,7 +378,8 @@ def add_arguments(parser) -> None:
     doc = __doc__ or ""
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = "configuration file (TOML; flags override it):\n" + doc[doc.index("    [device]"):].rstrip()
-    parser.add_argument("--config", metavar="FILE", help="TOML configuration file (flags override it)")
+    parser.add_argument("--config", metavar="FILE",
+                        help=f"TOML configuration file (flags override it); default {DEFAULT_PATH} when it exists")
     parser.add_argument("--device", metavar="PORT", help="the MTi's serial port (device.port)")
     parser.add_argument("--baud", type=int, metavar="N", help="the MTi's baud rate (device.baud)")
     parser.add_argument("--sensor-rate", type=float, metavar="HZ",
@@ -326,6 +394,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--system-id", type=int, metavar="ID", help="MAVLink system id (mavlink.system_id)")
     parser.add_argument("--component-id", type=int, metavar="ID", help="MAVLink component id (mavlink.component_id)")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (mavlink.signing_key_file)")
+    parser.add_argument("--monitor-system-id", type=int, metavar="ID",
+                        help="system id of ATTITUDE* while an autopilot is on the link (mavlink.monitor_system_id)")
+    parser.add_argument("--odometry", choices=("auto", "on", "off"),
+                        help="ODOMETRY for the autopilot (mavlink.odometry)")
+    parser.add_argument("--odometry-rate", type=float, metavar="HZ", help="ODOMETRY rate, Hz (mavlink.odometry_rate_hz)")
+    parser.add_argument("--allow-peer", action="append", metavar="IP",
+                        help="hear UDP peers at this address only; repeat for several (mavlink.allow_peers)")
     parser.add_argument("--estimator", metavar="NAME", help="estimator (estimator.name)")
     parser.add_argument("--param", action="append", metavar="NAME=VALUE",
                         help="estimator parameter; repeat for several (estimator.params)")
