@@ -3,9 +3,11 @@
 Prints frames/s for: the parser fed the whole stream at once, in 4 KiB chunks (a serial read) and
 byte by byte; MTData2 decoding; the full path to ImuSample; and, as a peer measured in the same run, a
 plain scan that only finds preambles and checks checksums with nothing else. Target: > 100,000 frames/s
-(fifty times a 2 kHz MTi) for the parser.
+(fifty times a 2 kHz MTi) for the parser. Then the crafted streams of the resynchronisation tests (issue
+13: 2048-byte frames each followed by a junk byte, at several read sizes) and, with ``--fuzz N``, the
+fuzzer over N corrupted streams (crashes, frames not on the wire, chunking-dependent results, memory).
 
-    .venv/bin/python benchmarks/bench_xbus.py [--repeat N]
+    .venv/bin/python benchmarks/bench_xbus.py [--repeat N] [--fuzz 100000]
 """
 from __future__ import annotations
 
@@ -20,6 +22,9 @@ sys.path.insert(0, str(ROOT))
 
 from bridge.xsens import codec, mtdata2  # noqa: E402
 from bridge.xsens.samples import SampleBuilder  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tests" / "bridge" / "xsens"))
+from xbus_streams import big_frames_with_junk, fuzz, parse_in_chunks, recovered  # noqa: E402
 
 FIXTURES = ROOT / "tests" / "fixtures" / "xsens"
 
@@ -51,6 +56,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--copies", type=int, default=50, help="the recordings are concatenated this many times")
+    ap.add_argument("--fuzz", type=int, default=0, metavar="N", help="also run the fuzzer over N corrupted streams")
     args = ap.parse_args()
     logging.disable(logging.WARNING)  # the concatenated copies make the counter jump back: expected here
     one = b"".join((d / "output.bin").read_bytes() for d in sorted(FIXTURES.iterdir()) if (d / "output.bin").is_file())
@@ -106,6 +112,28 @@ def main() -> int:
         print(f"{name:<36}{rate:>14,.0f}{rate / peer:>10.2f}")
     parser_rate = rows[1][2] / rows[1][1]
     print(f"target > 100,000 frames/s (4 KiB chunks): {'met' if parser_rate > 100_000 else 'NOT met'}")
+
+    print("\ncrafted streams (510 frames of 2048 data bytes, one junk byte after each): frames recovered, garbage")
+    for kind in ("embedded", "sparse", "dense"):
+        wire, real = big_frames_with_junk(510, seed=1, fake_headers=kind)
+        cells = []
+        for size in (1, 512, 4096, len(wire)):
+            if size == 1 and kind == "dense":
+                cells.append("   (skipped)")
+                continue
+            t0 = time.perf_counter()
+            hits, extra = recovered(parse_in_chunks(codec.FrameParser, wire, [size]), real)
+            cells.append(f"{hits:>4}/510 +{extra} {time.perf_counter() - t0:4.1f}s")
+        print(f"  {kind:<9} reads of 1, 512, 4096 B, whole: " + " | ".join(cells))
+
+    if args.fuzz:
+        t0 = time.perf_counter()
+        totals = fuzz(args.fuzz, seed=1)
+        dt = time.perf_counter() - t0
+        print(f"\nfuzzer: {totals['streams']:,} corrupted streams, {totals['bytes'] / 1e6:.1f} MB in {dt:.0f} s: "
+              f"{totals['frames']:,} frames out, {totals['not_on_wire']} not on the wire or with a bad checksum, "
+              f"{totals['chunking_differs']} streams whose frames depended on the chunking, at most "
+              f"{totals['max_pending']:,} bytes held (bound {codec.MAX_LOOKAHEAD_BYTES:,}); 0 exceptions")
     return 0
 
 

@@ -16,7 +16,9 @@ Events are plain data (kind, severity, message, data) the daemon turns into STAT
 missing per the packet counter), ``restarted`` (WakeUp during measurement), ``baudrate`` (the device
 answered at another baud rate than configured), ``corrupt`` (bytes dropped by the parser), ``stalled`` and
 ``resumed`` (no sample for ``stall_timeout_s``; after ``reconnect_after_stall_s`` of silence the session
-reconnects as if the device had been lost).
+reconnects as if the device had been lost), ``corrupt_frames`` (messages dropped because their counter or
+clock does not fit the elapsed time) and ``implausible`` (samples out of the sensor's range dropped), the
+last two at most once per ``COUNT_REPORT_INTERVAL_S`` with the counts since the previous report.
 """
 from __future__ import annotations
 
@@ -30,9 +32,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 from . import codec, legacy, messages as xm, mtdata2
-from .samples import ImuSample, SampleBuilder
+from .samples import ImuSample, SampleBuilder, limits_for_product
 
 log = logging.getLogger(__name__)
+
+COUNT_REPORT_INTERVAL_S = 1.0  # corrupt-frame and implausible-sample events: at most one of each this often
 
 
 class XsensError(Exception):
@@ -72,7 +76,7 @@ class DeviceInfo:
 
 @dataclass(frozen=True)
 class Event:
-    kind: str  # connected, lost, error, gap, restarted, baudrate, corrupt, stalled, resumed
+    kind: str  # connected, lost, error, gap, restarted, baudrate, corrupt, stalled, resumed, corrupt_frames, implausible
     severity: str  # info, warning, error
     message: str
     data: dict = field(default_factory=dict)
@@ -157,6 +161,9 @@ class MtiSession:
         self._last_sample_s: float | None = None
         self._stalled = False
         self._reported_dropped = 0
+        self._reported_corrupt = 0
+        self._reported_implausible = 0
+        self._last_count_report_s = -1e9
         self.connects = 0
 
     # ------------------------------------------------------------------------------------------ the port
@@ -401,6 +408,7 @@ class MtiSession:
             self.close()
             raise
         self.info = info
+        self.builder.limits = limits_for_product(info.product_code)
         self.connects += 1
         self._last_sample_s = time.monotonic()
         self._stalled = False
@@ -460,7 +468,7 @@ class MtiSession:
             frames = self._pending + self.parser.feed(chunk)
             self._pending = []
             for frame in frames:
-                self._on_frame(frame, out)
+                self._on_frame(frame, out, now)
         self._check_stream(now, out)
         return out
 
@@ -494,7 +502,7 @@ class MtiSession:
                              f"set the device baud rate to {info.baudrate} in the configuration",
                              {"found": info.baudrate, "configured": self.baudrate}))
 
-    def _on_frame(self, frame: codec.Frame, out: list) -> None:
+    def _on_frame(self, frame: codec.Frame, out: list, now_s: float | None = None) -> None:
         mid = frame.mid
         if mid == xm.MTDATA2:
             packets = mtdata2.decode(frame.data)
@@ -515,7 +523,7 @@ class MtiSession:
             return
         else:
             return
-        sample = self.builder.build(packets)
+        sample = self.builder.build(packets, now_s)
         if sample is None:
             return
         if sample.gap:
@@ -541,6 +549,25 @@ class MtiSession:
             out.append(Event("lost", "error", f"MTi restarted and could not be configured: {exc}; reconnecting",
                              {"retry_in_s": delay}))
 
+    def _report_counts(self, now: float, out: list) -> None:
+        b = self.builder
+        corrupt = b.corrupt_frames - self._reported_corrupt
+        implausible = b.implausible - self._reported_implausible
+        if not (corrupt or implausible) or now - self._last_count_report_s < COUNT_REPORT_INTERVAL_S:
+            return
+        self._last_count_report_s = now
+        if corrupt > 0:
+            out.append(Event("corrupt_frames", "warning",
+                             f"MTi: {corrupt} message(s) with a counter or clock that does not fit the elapsed time "
+                             f"dropped as corrupt ({b.corrupt_frames} so far)", {"frames": corrupt}))
+        if implausible > 0:
+            per = ", ".join(f"{k} {v}" for k, v in b.implausible_by_sensor.items() if v)
+            out.append(Event("implausible", "warning",
+                             f"MTi: {implausible} sample(s) outside the sensor's range dropped ({per} so far)",
+                             {"samples": implausible}))
+        self._reported_corrupt = b.corrupt_frames
+        self._reported_implausible = b.implausible
+
     def _check_stream(self, now: float, out: list) -> None:
         dropped = self.parser.bytes_dropped
         if dropped > self._reported_dropped:
@@ -548,6 +575,7 @@ class MtiSession:
                                                    f"outside valid frames ({self.parser.bad_checksums} bad "
                                                    "checksums so far)", {"bytes": dropped - self._reported_dropped}))
             self._reported_dropped = dropped
+        self._report_counts(now, out)
         if self._last_sample_s is None:
             return
         silent_s = now - self._last_sample_s

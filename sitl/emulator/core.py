@@ -515,7 +515,7 @@ class Emulator:
     # ------------------------------------------------------------------------------------------ streaming
     def _prepare_raw(self) -> list[tuple[bytes, float | None, int | None]]:
         """Raw replay: (frame bytes, recording time of the frame, sample index or None) per recorded frame."""
-        frames = codec.FrameParser(bid=None).feed(self.recording.raw_bytes)
+        frames = codec.parse_stream(self.recording.raw_bytes, bid=None)
         out = []
         index = 0
         last_ticks = None
@@ -567,7 +567,7 @@ class Emulator:
         if legacy_format is not None:
             self._raw_spans = (0, 0)  # legacy frames are replayed as recorded, also when looping
             return out
-        counters = [mtdata2.decode(codec.FrameParser(bid=None).feed(b)[0].data).get("PacketCounter")
+        counters = [mtdata2.decode(codec.decode(b).data).get("PacketCounter")
                     for b, _, _ in out if b[2] == xm.MTDATA2]
         counters = [c for c in counters if c is not None]
         counter_span = ((counters[-1] - counters[0]) % (1 << 16)) + 1 if counters else 0
@@ -729,7 +729,7 @@ class Emulator:
 
     def _flip_raw(self, frame: bytes) -> bytes:
         """A recorded MTData2 frame with the sign error of ``Faults.flip_axes`` in its inertial packets."""
-        f = codec.FrameParser(bid=None).feed(frame)[0]
+        f = codec.decode(frame)
         if f.mid != xm.MTDATA2:
             return frame
         by_group = {0x8020: self._signs["gyr"], 0x8040: self._signs["gyr"], 0x4020: self._signs["acc"],
@@ -772,7 +772,7 @@ class Emulator:
         """A recorded frame on a later loop: counter and SampleTimeFine moved on, so the stream stays
         continuous (a loop is not a device restart)."""
         counter_span, ticks_span = self._raw_spans
-        f = codec.FrameParser(bid=None).feed(frame)[0]
+        f = codec.decode(frame)
         packets = []
         for p in mtdata2.parse(f.data):
             group = p.data_id & 0xFFF0

@@ -74,7 +74,7 @@ def load_xsens(path: Path) -> Recording:
     """Decode an MTi byte stream into a Recording (keeping the bytes for replay)."""
     raw = path.read_bytes()
     parser = codec.FrameParser(bid=None)
-    frames = parser.feed(raw)
+    frames = parser.feed(raw) + parser.flush()
     ticks: list[int] = []
     gyr: list[tuple] = []
     acc: list[tuple] = []

@@ -70,11 +70,11 @@ def _same(a, b):
 @given(st.lists(packets(), max_size=12))
 def test_mtdata2_encode_then_decode_returns_the_same_packets(items):
     data = mtdata2.encode_packets(items)
-    frames = codec.FrameParser().feed(codec.encode(0x36, data)) if len(data) <= 2048 else None
-    if frames is None:
+    if len(data) > 2048:
         return
-    assert len(frames) == 1 and frames[0].mid == 0x36
-    back = mtdata2.parse(frames[0].data)
+    frame = codec.decode(codec.encode(0x36, data))
+    assert frame.mid == 0x36
+    back = mtdata2.parse(frame.data)
     assert [p.data_id for p in back] == [d for d, _ in items]
     for p, (did, value) in zip(back, items):
         assert _same(p.value, value), (hex(did), p.value, value)
@@ -90,6 +90,9 @@ def test_frames_survive_any_chunking(bid, mid, data, chunk):
     got = []
     for i in range(0, len(wire), chunk):
         got += parser.feed(wire[i : i + chunk])
+    # a frame with a plausible header inside waits for the bytes after it (codec's rule 3): the end of
+    # this finite input tells it that none come
+    got += parser.flush()
     assert got == [codec.Frame(mid, data, bid)] * 2
     assert parser.pending == 0 and parser.bytes_dropped == 0
 
