@@ -8,7 +8,8 @@ per number (``Acceleration.x``, ``UtcTime.ns``, ``Quaternion.w`` …), over the 
 Legacy MTData (0x32) needs its layout: ``--legacy-mode`` and ``--legacy-settings`` (hex), as configured.
 
 ``info`` wakes the device into config mode (finding its baud rate), prints its id, product code, firmware
-and output configuration, and puts it back into measurement.
+and output configuration, and puts it back into measurement. Exit status: 0, 2 for a port that is missing
+or cannot be opened (like ``dump``'s missing input), 1 for a device that does not answer as an MTi.
 """
 from __future__ import annotations
 
@@ -176,8 +177,13 @@ def _dump(args) -> int:
 
 
 def _info(args) -> int:
-    from .session import MtiSession, XsensError
+    from .session import MtiSession, PortError, XsensError
 
+    if not os.path.exists(args.port):
+        # a wrong input, like dump's missing file: status 2
+        log.error("serial port %s: does not exist — check that the MTi is plugged in and the path "
+                  "(ls -l /dev/serial/by-id/ shows the names of USB serial devices)", args.port)
+        return 2
     session = MtiSession(args.port, baudrate=args.baud, timeout_s=args.timeout)
     try:
         session._open(args.baud)
@@ -202,7 +208,10 @@ def _info(args) -> int:
                 print(f"  0x{did:04X} {mtdata2.packet_name(did):<18} {fmt_name:<8} "
                       f"{'every sample' if rate == 0xFFFF else f'{rate} Hz'}")
         session.go_to_measurement()
-    except XsensError as exc:
+    except PortError as exc:  # the port cannot be used (permissions, busy, not a serial port): the input
+        log.error("%s", exc)
+        return 2
+    except XsensError as exc:  # the port is fine, the device does not answer as an MTi
         log.error("%s", exc)
         return 1
     finally:

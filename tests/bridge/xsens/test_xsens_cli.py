@@ -110,7 +110,9 @@ def test_info_and_dump_on_a_port(tmp_path):
 def test_info_on_a_missing_port_fails_with_the_fix(tmp_path):
     out = subprocess.run([sys.executable, "-m", "bridge.cli", "xsens", "info", "--port", str(tmp_path / "ttyX")],
                          cwd=ROOT, capture_output=True, text=True, timeout=30)
-    assert out.returncode == 1 and "does not exist" in out.stderr
+    assert out.returncode == 2 and "does not exist" in out.stderr  # like dump's missing input
+    lines = [l for l in out.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and str(tmp_path) in lines[0] and "plugged in" in lines[0]
 
 
 def test_flush_recovers_frames_behind_a_lying_length_at_the_end_of_a_file():
