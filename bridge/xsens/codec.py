@@ -47,6 +47,10 @@ _NO_FRAME = -1  # FrameParser._extent: no plausible header here
 _SHORT = -2  # FrameParser._extent: the header runs past the bytes looked at
 _RUN = 3  # frames back to back inside a candidate that outweigh it (rule 3)
 _LOOKAHEAD = MAX_DATA_LENGTH + 7  # how far a contested candidate's resynchronisation distance is measured
+# A live reader calls flush() once the line has been silent this long with bytes pending: a frame held for
+# its look-ahead is then released (in config mode no bytes follow an answer; within a frame bytes never
+# pause this long). Timing, not read sizes, decides only there.
+IDLE_RELEASE_S = 0.03
 # the most a parser holds back: a candidate and its look-ahead (rule 3), five longest frames
 MAX_LOOKAHEAD_BYTES = 5 * (MAX_DATA_LENGTH + 7)
 

@@ -203,10 +203,14 @@ IMU_OUTPUT_MODE = MODE_CALIBRATED | MODE_STATUS
 IMU_OUTPUT_SETTINGS = SETTINGS_SAMPLE_COUNTER
 
 
+PERIOD_TICKS_RANGE = (225, 0xFFFF)  # SetPeriod values an MTi / MTi-G accepts: 512 Hz … 1.76 Hz
+
+
 def period_ticks(rate_hz: float) -> int:
     """SetPeriod value for an output rate (u16 ticks of 1/115200 s)."""
     ticks = round(TICKS_PER_S / rate_hz)
-    if not 225 <= ticks <= 0xFFFF:  # 512 Hz … 1.76 Hz on an MTi / MTi-G
+    lo, hi = PERIOD_TICKS_RANGE
+    if not lo <= ticks <= hi:
         raise ValueError(f"output rate {rate_hz} Hz is outside what a legacy MTi supports (1.76 to 512 Hz)")
     return ticks
 

@@ -60,6 +60,11 @@ def mid_name(mid: int) -> str:
 
 
 # --- error codes (MT0101P, "Error") -------------------------------------------------------------------
+ERR_PERIOD_INVALID = 0x03
+ERR_MESSAGE_INVALID = 0x04
+ERR_TIMER_OVERFLOW = 0x1E
+ERR_BAUDRATE_INVALID = 0x20
+ERR_PARAMETER_INVALID = 0x21
 # code -> (name, meaning, what to do about it)
 ERROR_CODES: dict[int, tuple[str, str, str]] = {
     0x03: ("PeriodInvalid", "the sample period sent is out of range",

@@ -74,6 +74,28 @@ PACKETS: dict[int, tuple[str, str, int]] = {
     0xE090: ("LocationId", "u16", 0),
 }
 GROUP_BY_NAME: dict[str, int] = {name: gid for gid, (name, _, _) in PACKETS.items()}
+# the group ids the driver and the emulator name in code (``data_id & 0xFFF0``)
+TEMPERATURE = GROUP_BY_NAME["Temperature"]
+UTC_TIME = GROUP_BY_NAME["UtcTime"]
+PACKET_COUNTER = GROUP_BY_NAME["PacketCounter"]
+SAMPLE_TIME_FINE = GROUP_BY_NAME["SampleTimeFine"]
+SAMPLE_TIME_COARSE = GROUP_BY_NAME["SampleTimeCoarse"]
+QUATERNION = GROUP_BY_NAME["Quaternion"]
+ACCELERATION = GROUP_BY_NAME["Acceleration"]
+ACCELERATION_HR = GROUP_BY_NAME["AccelerationHR"]
+RATE_OF_TURN = GROUP_BY_NAME["RateOfTurn"]
+RATE_OF_TURN_HR = GROUP_BY_NAME["RateOfTurnHR"]
+MAGNETIC_FIELD = GROUP_BY_NAME["MagneticField"]
+STATUS_BYTE = GROUP_BY_NAME["StatusByte"]
+STATUS_WORD = GROUP_BY_NAME["StatusWord"]
+EVERY_SAMPLE = 0xFFFF  # SetOutputConfiguration rate: output with every sample
+GROUP_MASK = 0xFFF0  # data id & GROUP_MASK: the packet, without format and coordinate bits
+STATUS_SELFTEST_OK_FILTER_VALID = 0x3  # StatusWord / StatusByte bits 0 and 1
+
+
+def group(did: int) -> int:
+    """The packet a data id names, without its format and coordinate bits."""
+    return did & GROUP_MASK
 
 # u-blox NAV-PVT as the MTi forwards it (MT0101P, "GnssPvtData"): field name, struct code
 _PVT_FIELDS = (

@@ -32,11 +32,10 @@ import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, quat_to_matrix
 
+from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S, inertial
+
 log = logging.getLogger(__name__)
 
-TICKS_PER_S = 10_000.0  # SampleTimeFine resolution (MT0101P)
-STF_MODULUS = 1 << 32  # SampleTimeFine is a u32
-COUNTER_MODULUS = 1 << 16  # PacketCounter is a u16
 CLIPPING_MASK = 0x1FF00  # StatusWord bits 8–16: clipping of acc x/y/z, gyr x/y/z, mag x/y/z
 MAG_UNIT = "a.u. (normalised to the field at calibration)"
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -283,13 +282,8 @@ class SampleBuilder:
         """The sample a decoded message carries, or None. ``now_s``: when its bytes arrived (monotonic
         seconds), which bounds the counter jumps of a device that sends no clock."""
         counter = packets.get("PacketCounter")
-        acc = packets.get("Acceleration")
-        if acc is None:
-            acc = packets.get("AccelerationHR")
-        gyr = packets.get("RateOfTurn")
-        if gyr is None:
-            gyr = packets.get("RateOfTurnHR")
-        imu = acc is not None and gyr is not None
+        acc_gyr = inertial(packets)
+        imu = acc_gyr is not None
         ticks = packets.get("SampleTimeFine")
         if counter is not None or (imu and ticks is not None):
             if not self._continuity_holds(counter, ticks, imu, now_s):
@@ -298,6 +292,7 @@ class SampleBuilder:
             # not an inertial message (GNSS-only messages carry the GNSS sample's older time): only the
             # counter above matters
             return None
+        acc, gyr = acc_gyr
         mag = packets.get("MagneticField", _NAN3)
         bad = implausible(acc, gyr, mag, self.limits)
         if bad is not None:

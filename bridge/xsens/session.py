@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
-from . import codec, legacy, messages as xm, mtdata2
+from . import codec, legacy, messages as xm, mtdata2, stream
 from .samples import ImuSample, SampleBuilder, limits_for_product
 
 log = logging.getLogger(__name__)
@@ -87,10 +87,11 @@ def imu_outputs(rate_hz: float, magnetometer: bool = True, fmt: int = mtdata2.FL
     rate = int(round(rate_hz))
     if not 1 <= rate <= 0xFFFE:
         raise ValueError(f"output rate {rate_hz} Hz: give a rate between 1 Hz and the device's maximum")
-    out = [(0x1020, 0xFFFF), (0x1060, 0xFFFF), (0xE020, 0xFFFF),
-           (0x4020 | fmt, rate), (0x8020 | fmt, rate)]
+    every = mtdata2.EVERY_SAMPLE
+    out = [(mtdata2.PACKET_COUNTER, every), (mtdata2.SAMPLE_TIME_FINE, every), (mtdata2.STATUS_WORD, every),
+           (mtdata2.ACCELERATION | fmt, rate), (mtdata2.RATE_OF_TURN | fmt, rate)]
     if magnetometer:
-        out.append((0xC020 | fmt, rate))
+        out.append((mtdata2.MAGNETIC_FIELD | fmt, rate))
     return out
 
 
@@ -161,6 +162,7 @@ class MtiSession:
         self._last_sample_s: float | None = None
         self._stalled = False
         self._reported_dropped = 0
+        self._last_rx_s = 0.0
         self._reported_corrupt = 0
         self._reported_implausible = 0
         self._last_count_report_s = -1e9
@@ -251,6 +253,15 @@ class MtiSession:
             self.raw_sink(chunk)
         return chunk
 
+    def _frames(self, chunk: bytes) -> list[codec.Frame]:
+        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle."""
+        if chunk:
+            self._last_rx_s = time.monotonic()
+            return self.parser.feed(chunk)
+        if self.parser.pending and time.monotonic() - self._last_rx_s >= codec.IDLE_RELEASE_S:
+            return self.parser.flush()
+        return []
+
     def _write(self, data: bytes) -> None:
         if self._fd is None:
             raise PortError(f"serial port {self.port}: not open")
@@ -294,7 +305,7 @@ class MtiSession:
             if left <= 0:
                 raise NoResponse(f"{self.port}: no answer to {xm.mid_name(mid)} within "
                                  f"{self.timeout_s if timeout_s is None else timeout_s:.2f} s")
-            self._pending += self.parser.feed(self._read_chunk(min(left, 0.05)))
+            self._pending += self._frames(self._read_chunk(min(left, 0.05)))
 
     def go_to_config(self, tries: int | None = None, timeout_s: float | None = None) -> None:
         tries = self.retries if tries is None else tries
@@ -352,7 +363,7 @@ class MtiSession:
                                 xm.decode_output_configuration(ack.data))
                 return info
             except DeviceErrorReply as exc:
-                if exc.code != 0x04:
+                if exc.code != xm.ERR_MESSAGE_INVALID:
                     raise
                 log.info("%s: SetOutputConfiguration not supported: configuring as a legacy MTi", self.port)
                 info = DeviceInfo(info.device_id, info.product_code, info.firmware, True, info.baudrate)
@@ -367,9 +378,8 @@ class MtiSession:
 
     def read_legacy_format(self) -> legacy.LegacyFormat:
         """The layout a legacy device is in (ReqConfiguration), when the session does not configure it."""
-        cfg = legacy.decode_configuration(self.request(xm.CONFIGURATION_REQ).data)
-        fmt = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
-        self.builder.rate_hz = legacy.TICKS_PER_S / cfg["period_ticks"] / (cfg["skip_factor"] + 1)
+        fmt, period_s, _ = stream.legacy_layout(self.request(xm.CONFIGURATION_REQ).data)
+        self.builder.rate_hz = 1.0 / period_s
         return fmt
 
     def output_configuration(self) -> list[tuple[int, int]]:
@@ -464,8 +474,9 @@ class MtiSession:
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
-        if chunk:
-            frames = self._pending + self.parser.feed(chunk)
+        frames = self._frames(chunk)
+        if frames or self._pending:
+            frames = self._pending + frames
             self._pending = []
             for frame in frames:
                 self._on_frame(frame, out, now)

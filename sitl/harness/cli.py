@@ -29,7 +29,7 @@ def _window(text: str) -> tuple[float, float]:
 
 
 def _axes(text: str) -> tuple[str, ...]:
-    from sitl.emulator.core import parse_axis
+    from sitl.emulator.faults import parse_axis
 
     axes = tuple(a.strip() for a in text.split(",") if a.strip())
     try:

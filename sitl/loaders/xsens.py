@@ -1,7 +1,8 @@
 """Raw Xsens MTi byte streams (``.bin``: the bytes read from the serial port, e.g. ``acf-bridge run --record``).
 
-The stream is cut into XBus frames and each data frame decoded by ``bridge.xsens`` (the driver's own codec,
-so that a recording loads exactly as the daemon would read it):
+The stream is cut into XBus frames and each data frame decoded by ``bridge.xsens.stream`` (the driver's own
+codec and time base, which the emulator's raw replay uses too, so that a recording loads exactly as the
+daemon would read it):
 
 - MTData2 (MID 0x36, MTi 1/10/100/600 families): a frame becomes a sample when it carries ``Acceleration``
   and ``RateOfTurn`` (or their ``HR`` variants); time from ``SampleTimeFine`` (10 kHz ticks, a u32 that
@@ -27,14 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.xsens import codec, legacy, mtdata2
-from bridge.xsens.messages import CONFIGURATION, MTDATA, MTDATA2
+from bridge.xsens import mtdata2, stream
+from bridge.xsens.messages import MTDATA, MTDATA2
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat, euler_to_quat, quat_mul
 from sitl.loaders import Recording, RecordingError
 
 log = logging.getLogger(__name__)
 
-TICK_S = 1e-4  # SampleTimeFine counts 10 kHz ticks (xbus.md)
 Q_NED_FROM_NWU = np.array([0.0, 1.0, 0.0, 0.0])  # 180° about north: NWU → NED
 NAN3 = (np.nan,) * 3
 NAN4 = (np.nan,) * 4
@@ -59,22 +59,9 @@ def _orientation(values: dict, coord: int) -> tuple[tuple, str | None]:
     return NAN4, None
 
 
-def _unwrap_ticks(ticks: np.ndarray) -> np.ndarray:
-    """SampleTimeFine (u32) as seconds from the first sample: wraps unwrapped, restarts bridged by one period."""
-    d = np.diff(ticks) % (1 << 32)
-    restart = d > (1 << 31)  # the clock went back: the device restarted
-    if restart.any():
-        log.warning("SampleTimeFine went back %d time(s): the device restarted; time continues", int(restart.sum()))
-        ok = (d > 0) & ~restart
-        d[restart] = int(np.median(d[ok])) if ok.any() else 1
-    return np.concatenate(([0.0], np.cumsum(d) * TICK_S))
-
-
 def load_xsens(path: Path) -> Recording:
     """Decode an MTi byte stream into a Recording (keeping the bytes for replay)."""
     raw = path.read_bytes()
-    parser = codec.FrameParser(bid=None)
-    frames = parser.feed(raw) + parser.flush()
     ticks: list[int] = []
     gyr: list[tuple] = []
     acc: list[tuple] = []
@@ -84,63 +71,47 @@ def load_xsens(path: Path) -> Recording:
     status: list[int] = []
     ref_kind = None
     skipped = legacy_unknown = 0
-    legacy_format: legacy.LegacyFormat | None = None
     legacy_period_s = None
     kinds: set[str] = set()
     spans: list[tuple[int, int, int]] = []  # start byte, end byte, sample index (−1: no sample)
-    pos = 0
-    for frame in frames:
-        wire = codec.encode_frame(frame)
-        start = raw.find(wire, pos)
-        if start >= 0:
-            pos = start + len(wire)
-            spans.append((start, pos, -1))
-        if frame.mid == CONFIGURATION:
-            try:
-                cfg = legacy.decode_configuration(frame.data)
-                legacy_format = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
-                legacy_period_s = cfg["period_ticks"] * (cfg["skip_factor"] + 1) / legacy.TICKS_PER_S
-            except ValueError as exc:
-                log.warning("%s: Configuration message not understood (%s)", path, exc)
+    n_frames = 0
+    for msg in stream.messages(raw):
+        n_frames += 1
+        if msg.start >= 0:
+            spans.append((msg.start, msg.end, -1))
+        mid = msg.frame.mid
+        if mid not in (MTDATA, MTDATA2):
             continue
-        if frame.mid == MTDATA2:
-            packets = mtdata2.parse(frame.data)
-            values = {p.name: p.value for p in packets}
-            coord = next((mtdata2.coordinate_system(p.data_id) for p in packets
-                          if p.name in ("Quaternion", "EulerAngles")), mtdata2.ENU)
-            if "SampleTimeFine" not in values:
-                skipped += 1
-                continue
-        elif frame.mid == MTDATA:
-            if legacy_format is None:
+        values = msg.packets
+        if values is None:
+            if mid == MTDATA and msg.legacy is None:
                 legacy_unknown += 1
-                continue
-            try:
-                values = legacy_format.decode(frame.data)
-            except ValueError as exc:
-                log.debug("%s: %s", path, exc)
+            else:
                 skipped += 1
-                continue
-            coord = mtdata2.NED if legacy_format.ned else mtdata2.NWU
-        else:
             continue
-        a = values.get("Acceleration", values.get("AccelerationHR"))
-        w = values.get("RateOfTurn", values.get("RateOfTurnHR"))
-        if a is None or w is None:
+        if mid == MTDATA2 and "SampleTimeFine" not in values:
             skipped += 1
             continue
-        if start >= 0:
+        if mid == MTDATA:
+            legacy_period_s = msg.legacy_period_s
+        acc_gyr = stream.inertial(values)
+        if acc_gyr is None:
+            skipped += 1
+            continue
+        if msg.start >= 0:
             spans[-1] = (spans[-1][0], spans[-1][1], len(gyr))
-        kinds.add("MTData2" if frame.mid == MTDATA2 else "MTData")
+        kinds.add("MTData2" if mid == MTDATA2 else "MTData")
         ticks.append(int(values.get("SampleTimeFine", -1)))
-        acc.append(tuple(a))
-        gyr.append(tuple(w))
+        acc.append(tuple(acc_gyr[0]))
+        gyr.append(tuple(acc_gyr[1]))
         mag.append(tuple(values["MagneticField"]) if "MagneticField" in values else NAN3)
         counters.append(int(values.get("PacketCounter", -1)))
         status.append(int(values.get("StatusWord", values.get("StatusByte", 0))))
-        q, kind = _orientation(values, coord)
+        q, kind = _orientation(values, msg.coord)
         ref_kind = ref_kind or kind
         ref.append(q)
+    frames_count = n_frames
+    parser_dropped = len(raw) - sum(b - a for a, b, _ in spans)
     if not gyr:
         if legacy_unknown:
             raise RecordingError(
@@ -149,8 +120,8 @@ def load_xsens(path: Path) -> Recording:
                 "switch the device to MTData2 output"
             )
         raise RecordingError(
-            f"{path}: no data frame with time, Acceleration and RateOfTurn among {len(frames)} frame(s) "
-            f"({parser.bytes_dropped} byte(s) outside frames); configure the MTi to output SampleTimeFine, "
+            f"{path}: no data frame with time, Acceleration and RateOfTurn among {frames_count} frame(s) "
+            f"({parser_dropped} byte(s) outside frames); configure the MTi to output SampleTimeFine, "
             "Acceleration and RateOfTurn (acf-bridge xsens info shows the output configuration)"
         )
     if len(kinds) > 1:
@@ -158,11 +129,11 @@ def load_xsens(path: Path) -> Recording:
     cnt = np.asarray(counters, dtype=np.int64)
     tick_arr = np.asarray(ticks, dtype=np.int64)
     if (tick_arr >= 0).all():
-        t_s = _unwrap_ticks(tick_arr)
-        t0_s = float(tick_arr[0] * TICK_S)
+        t_s = stream.unwrap_ticks(tick_arr)
+        t0_s = float(tick_arr[0] / stream.TICKS_PER_S)
         time_source = "SampleTimeFine"
     elif (cnt >= 0).all() and legacy_period_s:
-        steps = np.diff(cnt) % (1 << 16)
+        steps = np.diff(cnt) % stream.COUNTER_MODULUS
         steps[steps == 0] = 1  # a repeated counter: keep time moving; it is reported as a duplicate below
         t_s = np.concatenate(([0.0], np.cumsum(steps) * legacy_period_s))
         t0_s = 0.0
@@ -177,7 +148,7 @@ def load_xsens(path: Path) -> Recording:
         log.warning("%s: dropped %d frame(s) repeating the previous sample time", path, int((~keep).sum()))
     gaps = 0
     if (cnt >= 0).all() and cnt.size > 1:
-        gaps = int(((np.diff(cnt) % (1 << 16)) - 1).clip(min=0).sum())
+        gaps = int(((np.diff(cnt) % stream.COUNTER_MODULUS) - 1).clip(min=0).sum())
     dt = np.diff(t_s[keep])
     rate_hz = float(np.round(1.0 / np.median(dt), 3)) if dt.size else float("nan")
     new_index = np.cumsum(keep) - 1
@@ -202,9 +173,9 @@ def load_xsens(path: Path) -> Recording:
             "time_source": time_source,
             "t0_s": t0_s,
             "reference": f"MTi {ref_kind} (the device's own filter)" if ref_kind else None,
-            "frames": len(frames),
+            "frames": frames_count,
             "frames_without_imu": skipped,
-            "bytes_dropped": parser.bytes_dropped,
+            "bytes_dropped": parser_dropped,
             "packet_counter_gaps": gaps,
             "packet_counter": cnt[keep],
             "status_word": np.asarray(status, dtype=np.int64)[keep],
