@@ -113,6 +113,38 @@ def main() -> int:
     parser_rate = rows[1][2] / rows[1][1]
     print(f"target > 100,000 frames/s (4 KiB chunks): {'met' if parser_rate > 100_000 else 'NOT met'}")
 
+    print("\nper-sample stages, one frame per read (what a 400 Hz stream gives), the daemon's output layout:")
+    per_read = [mtdata2.encode_frame([
+        (mtdata2.PACKET_COUNTER, k % 65536), (mtdata2.SAMPLE_TIME_FINE, 1_000_000 + 25 * k), (mtdata2.STATUS_WORD, 3),
+        (mtdata2.ACCELERATION, (0.01 * (k % 7), -0.02, 9.81)), (mtdata2.RATE_OF_TURN, (0.001, 0.002 * (k % 5), -0.003)),
+        (mtdata2.MAGNETIC_FIELD, (0.4, 0.1, -0.9))]) for k in range(20_000)]
+    one_each = [codec.decode(f) for f in per_read]
+    decoded = [mtdata2.decode(f.data) for f in one_each]
+
+    def feed_each():
+        p = codec.FrameParser()
+        for f in per_read:
+            p.feed(f)
+
+    def decode_each():
+        for f in one_each:
+            mtdata2.decode(f.data)
+
+    def build_each():
+        b = SampleBuilder(rate_hz=400)
+        for d in decoded:
+            b.build(d)
+
+    def whole_each():
+        p, b = codec.FrameParser(), SampleBuilder(rate_hz=400)
+        for f in per_read:
+            for fr in p.feed(f):
+                b.build(mtdata2.decode(fr.data))
+
+    stages = [("parse (feed one frame)", feed_each), ("decode MTData2", decode_each), ("build ImuSample", build_each),
+              ("bytes -> ImuSample", whole_each)]
+    print("  " + "   ".join(f"{name} {_best(fn, args.repeat) / len(per_read) * 1e6:.2f} µs" for name, fn in stages))
+
     print("\ncrafted streams (510 frames of 2048 data bytes, one junk byte after each): frames recovered, garbage")
     for kind in ("embedded", "sparse", "dense"):
         wire, real = big_frames_with_junk(510, seed=1, fake_headers=kind)

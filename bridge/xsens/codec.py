@@ -43,6 +43,7 @@ EXTENDED_LENGTH = 0xFF  # LEN value announcing a 2-byte length
 MAX_DATA_LENGTH = 2048  # MT0101P: extended messages carry at most 2048 data bytes
 _PREAMBLE_BYTE = b"\xfa"
 _SUM_MAX = 48  # frames shorter than this are summed directly; longer ones use a running sum of the buffer
+_CUMSUM_MIN_BUFFER = 2048  # ... unless the buffer is this short (a read of one frame: numpy costs more)
 _NO_FRAME = -1  # FrameParser._extent: no plausible header here
 _SHORT = -2  # FrameParser._extent: the header runs past the bytes looked at
 _RUN = 3  # frames back to back inside a candidate that outweigh it (rule 3)
@@ -210,7 +211,7 @@ class FrameParser:
                 # incomplete: wait for more bytes (the checksum decides later, never the length)
                 pos, need = i, end + 1
                 break
-            if end - i < _SUM_MAX:
+            if end - i < _SUM_MAX or n < _CUMSUM_MIN_BUFFER:
                 bad_sum = sum(buf[i + 1 : end + 1]) & 0xFF
             else:
                 if sums is None:
@@ -253,7 +254,7 @@ class FrameParser:
         return self._sums
 
     def _checksum_holds(self, buf: bytearray, i: int, end: int) -> bool:
-        if end - i < _SUM_MAX:
+        if end - i < _SUM_MAX or len(buf) < _CUMSUM_MIN_BUFFER:
             return not sum(buf[i + 1 : end + 1]) & 0xFF
         sums = self._sums or self._running_sums()
         return sums[end] == sums[i]

@@ -291,8 +291,65 @@ def parse(data: bytes) -> list[Packet]:
     return list(iter_packets(data))
 
 
+class _Layout(NamedTuple):
+    """A whole message of fixed-size packets read by one struct: a device repeats its layout every sample."""
+
+    unpack: Any  # struct.Struct.unpack_from of headers and payloads
+    headers: Any  # operator.itemgetter of the header values in the unpacked tuple
+    expected: tuple  # those values
+    fields: tuple  # (name, first index, last index + 1, scalar)
+
+
+_LAYOUTS: dict[tuple[int, bytes], _Layout | None] = {}
+_MAX_LAYOUTS = 64  # garbage that passed a checksum must not grow the cache without bound
+_FIXED_CODES = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q"}
+
+
+def _compile_layout(data: bytes) -> _Layout | None:
+    import operator
+
+    code, header_idx, expected, fields = [">"], [], [], []
+    n, off, k = len(data), 0, 0
+    while off < n:
+        if off + 3 > n:
+            return None
+        did, size = _HEADER.unpack_from(data, off)
+        spec = PACKETS.get(did & 0xFFF0)
+        if spec is None or off + 3 + size > n:
+            return None
+        name, kind, count = spec
+        if kind == "num" and did & 3 in (FLOAT32, FLOAT64) and _NUMBER_SIZE[did & 3] * count == size:
+            item, items = ("f" if did & 3 == FLOAT32 else "d"), count
+        elif kind in _FIXED_CODES and struct.calcsize(">" + _FIXED_CODES[kind]) == size:
+            item, items = _FIXED_CODES[kind], 1
+        else:
+            return None
+        code.append(f"HB{items}{item}")
+        header_idx += [k, k + 1]
+        expected += [did, size]
+        fields.append((name, k + 2, k + 2 + items, items == 1))
+        k += 2 + items
+        off += 3 + size
+    if not fields:
+        return None
+    return _Layout(struct.Struct("".join(code)).unpack_from, operator.itemgetter(*header_idx), tuple(expected),
+                   tuple(fields))
+
+
 def decode(data: bytes) -> dict[str, Any]:
     """MTData2 data -> ``{packet name: value}`` (the names of xbus.md; unknown ids as ``"0xID": bytes``)."""
+    key = (len(data), bytes(data[:3]))
+    layout = _LAYOUTS.get(key, 0)
+    if layout == 0 and len(_LAYOUTS) < _MAX_LAYOUTS:
+        layout = _LAYOUTS[key] = _compile_layout(data)
+    if layout:
+        vals = layout.unpack(data)
+        if layout.headers(vals) == layout.expected:  # the same layout as the message it was compiled for
+            return {name: vals[a] if scalar else vals[a:b] for name, a, b, scalar in layout.fields}
+    return _decode_packets(data)
+
+
+def _decode_packets(data: bytes) -> dict[str, Any]:
     out: dict[str, Any] = {}
     n = len(data)
     off = 0

@@ -175,6 +175,16 @@ class SampleBuilder:
         Updates the references and the gap counters when they do."""
         last = self._last_counter
         ref_ticks = self._ref_ticks if imu else None
+        if (counter is not None and last is not None and ref_ticks is not None and ticks is not None
+                and (counter - last) % COUNTER_MODULUS == 1 and self._period_ticks
+                and 0 < (ticks - ref_ticks) % STF_MODULUS <= 2 * self._period_ticks):
+            # the next sample, one period or so later: nothing to check (the common case, kept cheap)
+            self._rejected_in_a_row = 0
+            self._last_counter = counter
+            self._ref_ticks = ticks
+            if now_s is not None:
+                self._ref_arrival_s = now_s
+            return True
         d_ticks = None
         if ticks is not None and ref_ticks is not None:
             d_ticks = (ticks - ref_ticks) % STF_MODULUS
@@ -294,7 +304,18 @@ class SampleBuilder:
             return None
         acc, gyr = acc_gyr
         mag = packets.get("MagneticField", _NAN3)
-        bad = implausible(acc, gyr, mag, self.limits)
+        lim = self.limits
+        a, g, m = lim.acc_m_s2, lim.gyr_rad_s, lim.mag
+        ax, ay, az = acc
+        gx, gy, gz = gyr
+        mx, my, mz = mag
+        # the common case in one expression (False for NaN too); implausible() says which when it fails
+        if (-a <= ax <= a and -a <= ay <= a and -a <= az <= a and -g <= gx <= g and -g <= gy <= g
+                and -g <= gz <= g and ((-m <= mx <= m and -m <= my <= m and -m <= mz <= m)
+                                       or (mx != mx and my != my and mz != mz))):
+            bad = None
+        else:
+            bad = implausible(acc, gyr, mag, lim)
         if bad is not None:
             self.implausible += 1
             self.implausible_by_sensor[bad] += 1
@@ -307,7 +328,7 @@ class SampleBuilder:
         flat: list[float] = []
         for x, y, z in (gyr, acc, mag):
             flat += (r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z)
-        body = np.array(flat).reshape(3, 3)
+        body = np.array(flat)
         status = packets.get("StatusWord")
         if status is None:
             status = packets.get("StatusByte", 0)
@@ -319,9 +340,9 @@ class SampleBuilder:
         return ImuSample(
             t_s=t_s,
             packet_counter=counter,
-            gyr_rad_s=body[0],
-            acc_m_s2=body[1],
-            mag=body[2],
+            gyr_rad_s=body[0:3],
+            acc_m_s2=body[3:6],
+            mag=body[6:9],
             status_word=int(status),
             clipping=clipping,
             gap=gap,
