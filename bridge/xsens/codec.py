@@ -265,10 +265,10 @@ class FrameParser:
         runs past ``limit``."""
         if buf[j] != PREAMBLE:
             return _NO_FRAME
+        if self._bid is not None and j + 1 < limit and buf[j + 1] != self._bid:
+            return _NO_FRAME  # decided by the byte after the preamble: no need to wait for the rest
         if j + 4 > limit:
             return _SHORT
-        if self._bid is not None and buf[j + 1] != self._bid:
-            return _NO_FRAME
         length = buf[j + 3]
         if length != EXTENDED_LENGTH:
             return j + 4 + length
@@ -278,6 +278,12 @@ class FrameParser:
         if length > self.max_length or length < EXTENDED_LENGTH:
             return _NO_FRAME
         return j + 6 + length
+
+    def _short_need(self, j: int, n: int) -> int:
+        """The buffer length that completes what ``_extent`` needs of the header at ``j`` (n bytes now)."""
+        if self._bid is not None and j + 1 >= n:
+            return j + 2  # the bus id alone may rule it out
+        return j + 4 if j + 4 > n else j + 6
 
     def _resync_distance(self, buf: bytearray, s: int, n: int, final: bool) -> int | None:
         """Bytes from ``s`` to the first pair of frames back to back (checksums holding, plain scan) at or
@@ -320,7 +326,7 @@ class FrameParser:
         if e2 == _SHORT or e2 >= n:
             if final:
                 return _NO_FRAME
-            self._need = (j + 4 if n < j + 4 else j + 6) if e2 == _SHORT else e2 + 1
+            self._need = self._short_need(j, n) if e2 == _SHORT else e2 + 1
             return None
         return e2 if self._checksum_holds(buf, j, e2) else _NO_FRAME
 
@@ -345,7 +351,7 @@ class FrameParser:
             e2 = self._extent(buf, j, n)
             if e2 == _SHORT:
                 if not final:
-                    self._need = j + 4 if n < j + 4 else j + 6
+                    self._need = self._short_need(j, n)
                     return None
             elif e2 > end:
                 straddlers.append((j, e2))

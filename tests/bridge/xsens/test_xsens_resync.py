@@ -105,3 +105,12 @@ def test_fuzzer_a_few_thousand_corrupted_streams():
     assert totals["streams"] == 2000 and totals["frames"] > 0
     assert totals["not_on_wire"] == 0 and totals["chunking_differs"] == 0
     assert totals["max_pending"] <= codec.MAX_LOOKAHEAD_BYTES
+
+
+def test_a_frame_whose_checksum_byte_is_a_preamble_waits_for_one_byte_only():
+    # the checksum byte 0xFA could start a frame: the next byte (not the bus id) says it does not
+    data = next(bytes([k]) + bytes(6) for k in range(256) if codec.encode(0x36, bytes([k]) + bytes(6))[-1] == 0xFA)
+    frame = codec.encode(0x36, data)
+    parser = codec.FrameParser()
+    assert parser.feed(frame) == []
+    assert parser.feed(b"\xfa") == [codec.decode(frame)]
