@@ -44,7 +44,7 @@ from bridge.xsens import codec, legacy, messages as xm, mtdata2, stream
 
 from . import encoder
 from .device import DEFAULT_OUTPUTS, LEGACY_MAX_RATE_HZ, DeviceBehaviour, DeviceProfile
-from .faults import FaultQueue, Faults, corrupt_bytes, parse_axis
+from .faults import FaultBehaviour, FaultQueue, Faults, parse_axis
 from .playback import Playback, prepare_raw, recorded_outputs
 from .pty import OVERFLOW, PtyLine
 
@@ -62,7 +62,7 @@ class WriteLog(NamedTuple):
     t_write_s: np.ndarray  # (N,) CLOCK_MONOTONIC time its last byte was written
 
 
-class Emulator(DeviceBehaviour):
+class Emulator(DeviceBehaviour, FaultBehaviour):
     """An MTi on a pseudo-terminal, run in a thread (``start()``/``stop()``, or as a context manager)."""
 
     def __init__(
@@ -269,23 +269,6 @@ class Emulator(DeviceBehaviour):
         gyr, acc, mag = pb.rows
         return self._encode_sample(t_s, gyr[idx], acc[idx], mag[idx], quat), idx
 
-    def _emit(self, frame: bytes, sample: int | None) -> None:
-        """Apply the faults to one frame and write it; log it when it went out intact or not."""
-        self._counter += 1
-        if self._stall_until_s is not None:
-            return
-        take = self._manual.take_one
-        if take("drop") or (self.faults.drop_prob and self._rng.random() < self.faults.drop_prob):
-            self._event("dropped", sample=sample)
-            return
-        if take("corrupt") or (self.faults.corrupt_prob and self._rng.random() < self.faults.corrupt_prob):
-            frame = corrupt_bytes(frame, self._rng)
-            self._event("corrupted", sample=sample)
-        if self._write(frame) and sample is not None:
-            with self._lock:
-                self._log_index.append(sample)
-                self._log_t.append(time.monotonic())
-
     # --------------------------------------------------------------------------------------------- thread
     def _run(self) -> None:
         try:
@@ -296,17 +279,6 @@ class Emulator(DeviceBehaviour):
         finally:
             if self.recording is not None:
                 self.finished.set()
-
-    def _vanish_now(self, seconds: float) -> None:
-        self._event("vanished", seconds=seconds)
-        self.mode = "vanished"
-        self.measuring.clear()
-        self._line.close(unlink=True)
-        if self._stop.wait(seconds):
-            return
-        self._open_pty()
-        self._event("reappeared")
-        self._power_up()
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -380,12 +352,3 @@ class Emulator(DeviceBehaviour):
             frame, sample = self._frame_for(what, t_s)
             self._playback.advance(what, self.rate_hz)
             self._emit(frame, sample)
-
-    def _check_scheduled_faults(self, t_s: float) -> None:
-        f = self.faults
-        if f.stall_at_s is not None and not self._stall_done and t_s >= f.stall_at_s:
-            self._stall_done = True
-            self._manual.request("stall", f.stall_s)
-        if f.vanish_at_s is not None and not self._vanish_done and t_s >= f.vanish_at_s:
-            self._vanish_done = True
-            self._vanish_now(f.vanish_s)

@@ -1,10 +1,12 @@
-"""What the emulated MTi can do wrong, on purpose: the ``Faults`` to inject while measuring, and the
-queue of faults requested at run time (``Emulator.drop()``, ``corrupt()``, ``stall()``, ``vanish()``,
-``restart()``). The one ``Faults`` of the project: the SITL harness passes it through."""
+"""What the emulated MTi can do wrong, on purpose: the ``Faults`` to inject while measuring, the queue of
+faults requested at run time (``Emulator.drop()``, ``corrupt()``, ``stall()``, ``vanish()``, ``restart()``),
+and ``FaultBehaviour``, the emulator's part that applies them. The one ``Faults`` of the project: the SITL
+harness is to pass it through."""
 from __future__ import annotations
 
 import random
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 
@@ -89,3 +91,45 @@ class FaultQueue:
                     del self._items[i]
                     return v
         return None
+
+
+class FaultBehaviour:
+    """The ``Emulator``'s part that applies the faults: to each frame on its way out, at their scheduled
+    recording times, and the vanishing port; it uses the emulator's ``_write``, ``_event`` and state."""
+
+    def _emit(self, frame: bytes, sample: int | None) -> None:
+        """Apply the faults to one frame and write it; log it when it went out intact or not."""
+        self._counter += 1
+        if self._stall_until_s is not None:
+            return
+        take = self._manual.take_one
+        if take("drop") or (self.faults.drop_prob and self._rng.random() < self.faults.drop_prob):
+            self._event("dropped", sample=sample)
+            return
+        if take("corrupt") or (self.faults.corrupt_prob and self._rng.random() < self.faults.corrupt_prob):
+            frame = corrupt_bytes(frame, self._rng)
+            self._event("corrupted", sample=sample)
+        if self._write(frame) and sample is not None:
+            with self._lock:
+                self._log_index.append(sample)
+                self._log_t.append(time.monotonic())
+
+    def _vanish_now(self, seconds: float) -> None:
+        self._event("vanished", seconds=seconds)
+        self.mode = "vanished"
+        self.measuring.clear()
+        self._line.close(unlink=True)
+        if self._stop.wait(seconds):
+            return
+        self._open_pty()
+        self._event("reappeared")
+        self._power_up()
+
+    def _check_scheduled_faults(self, t_s: float) -> None:
+        f = self.faults
+        if f.stall_at_s is not None and not self._stall_done and t_s >= f.stall_at_s:
+            self._stall_done = True
+            self._manual.request("stall", f.stall_s)
+        if f.vanish_at_s is not None and not self._vanish_done and t_s >= f.vanish_at_s:
+            self._vanish_done = True
+            self._vanish_now(f.vanish_s)
