@@ -574,8 +574,8 @@ class MtiSession:
         if implausible > 0:
             per = ", ".join(f"{k} {v}" for k, v in b.implausible_by_sensor.items() if v)
             out.append(Event("implausible", "warning",
-                             f"MTi: {implausible} sample(s) outside the sensor's range dropped ({per} so far)",
-                             {"samples": implausible}))
+                             f"MTi: {implausible} sample(s) dropped: not finite (NaN/inf) or outside the sensor's "
+                             f"range ({per} so far)", {"samples": implausible}))
         self._reported_corrupt = b.corrupt_frames
         self._reported_implausible = b.implausible
 

@@ -46,8 +46,9 @@ def test_garbage_nan_gaps_and_an_unreachable_destination(made, tmp_path):
     quats = [m for _, m in b.rx.of_type("ATTITUDE_QUATERNION")]
     q = np.array([[m.q1, m.q2, m.q3, m.q4] for m in quats])
     assert np.isfinite(q).all()
-    # every sample that reached the daemon intact went out (1200 written, 3 dropped, ≤ 5 corrupted)
-    assert 1200 - 3 - 5 <= len(quats) <= 1200 - 3
+    # every sample that reached the daemon intact went out (1200 written, 3 dropped, ≤ 5 corrupted, the NaN
+    # one dropped by the driver's plausibility check before the daemon: issue 13)
+    assert 1200 - 3 - 5 - 1 <= len(quats) <= 1200 - 3 - 1
     status = b.rx.wait_for("ACF_STATUS", 3, cond=lambda m: m.samples_missing >= 3)
     assert status is not None and status.gap_events >= 1
     log = d.log()
