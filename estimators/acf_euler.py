@@ -11,7 +11,8 @@ Euler angles, per angle, as in Figs. 4.1, 4.4 and 4.5 (``cf.chain_step``):
   ``ψ = atan2(−c_x, c_y)`` with ``c = R(q_P)·Rx(−φ)·e_y`` (defined even at exactly ±90°);
 - G = the Euler angles integrated by (2.17) (corrected) and (2.18) from the PCF's bias-corrected gyro, with
   |cos θ| floored at ``cos_pitch_min`` (bounded tan θ and 1/cos θ);
-- O' = F_low·A + F_high·G with ``F_low = C'·G_L``, ``F_high = C'·G_H`` (4.1)–(4.7), (6.1).
+- O' = F_low·A + F_high·G with ``F_low = C'·G_L``, ``F_high = C'·G_H`` (4.1)–(4.7), (6.1), C' designed for the
+  PCF-fed paths as in ``acf`` (``ACF.design``: the compensator inverts the path it is fed).
 
 It reproduces the thesis's design and inherits the kinematic singularity of (2.17) at ±90° pitch (expected;
 system.md's implementers' notes): use ``acf`` when the vehicle can flip. Within ±45° of pitch both
@@ -29,7 +30,7 @@ from .acf import (C_BMAX, C_DECL, C_DTTOL, C_MAXHEAD, C_KI, C_KP, C_SWITCH, C_WI
                   S_A1, S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
 from .cf import CH_BANK, CH_O, DesignedEstimator, chain_reinit, chain_reset, chain_step, euler_chain_bank
 from .base import param
-from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S, design_from_params
+from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S
 from .pcf import P_HEAD, PCF_STATE_SIZE, pcf_core
 
 kernel = K.kernel
@@ -121,9 +122,7 @@ class ACFEuler(DesignedEstimator):
     batch_kernel = staticmethod(_batch)
 
     def _coefficients(self, p) -> np.ndarray:
-        self._bank_cache = euler_chain_bank(design_from_params(p.sensor_models, p.lowpass_corner_rad_s,
-                                                               p.lowpass_corner_mag_rad_s,
-                                                               p.highpass_corner_rad_s))
+        self._bank_cache = euler_chain_bank(ACF.design(p))  # C' for the PCF-fed path, as acf
         head = ACF._head_coefficients(p) + [p.cos_pitch_min]
         assert len(head) == C_BANK
         return np.concatenate([head, self._bank_cache.coeff_block()])

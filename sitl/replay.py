@@ -20,14 +20,18 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from sitl.loaders import Recording, RecordingError, load
+from bridge.errors import InputError, check_writable
+from sitl.loaders import check_input, load
+from sitl.recording import Recording
+from sitl.run_estimator import make_estimator, run_estimator
 
 log = logging.getLogger(__name__)
 
@@ -45,56 +49,79 @@ class ReplayResult:
     info: dict = field(default_factory=dict)
 
 
-def parse_params(items: list[str] | None) -> dict[str, str]:
+def parse_params(items: list[str] | None, estimator: str = "acf") -> dict[str, str]:
     """``["k=v", ...]`` → ``{"k": "v"}`` (values stay text; the estimator's parameters validate them)."""
     out: dict[str, str] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ValueError(f"--param {item!r}: write KEY=VALUE, e.g. --param k_p=1.0")
+            raise InputError(f"--param {item!r}", "not KEY=VALUE", f"write it as {example_param(estimator)}")
         out[key.strip()] = value.strip()
     return out
 
 
-def make_estimator(name: str, params: dict):
-    """``estimators.make`` with errors that list the valid estimator names and parameters."""
+def example_param(estimator: str) -> str:
+    """``--param NAME=VALUE`` with the first numeric parameter of ``estimator`` at its default: a real one."""
     import estimators
 
-    names = list(getattr(estimators, "NAMES", ()))
-    if names and name not in names:
-        raise ValueError(f"unknown estimator {name!r}; valid: {', '.join(names)}")
     try:
-        return estimators.make(name, **params)
-    except (ValueError, TypeError, KeyError) as exc:
-        raise ValueError(f"estimator {name}: {exc}") from exc
+        items = estimators.make(estimator).param_items()
+    except ValueError:
+        items = estimators.make(estimators.DEFAULT).param_items()
+    p = next((p for p in items if p.kind in ("float", "int")), items[0])
+    return f"--param {p.name}={p.default:g}" if p.kind in ("float", "int") else f"--param {p.name}={p.default}"
+
+
+def checked_estimator(name: str, params: dict):
+    """``make_estimator`` (ours only) with its refusals as InputError naming the flag and the fix."""
+    import estimators
+
+    if name not in estimators.NAMES:
+        raise InputError(f"--estimator {name}", f"unknown estimator {name!r}",
+                         f"choose one of {', '.join(estimators.NAMES)}")
+    try:
+        return make_estimator(name, params, peers=False)
+    except ValueError as exc:
+        raise InputError(f"--param (estimator {name})", str(exc),
+                         f"'acf-bridge replay --estimator {name} --list-params' lists the parameters") from exc
+
+
+def params_table(est, name: str) -> str:
+    """The parameters of one estimator: name, value, unit and doc, range; columns aligned to the widest."""
+    items = est.param_items()
+    rows = [(p.name, repr(p.value), p.doc, "" if p.lo is None and p.hi is None else f"[{p.lo}, {p.hi}]")
+            for p in items]
+    w_name = max([len("parameter")] + [len(r[0]) for r in rows])
+    w_value = max([len("value")] + [len(r[1]) for r in rows])
+    lines = [f"estimator {name}: {len(rows)} parameter(s); set one with {example_param(name)}",
+             f"{'parameter':<{w_name}}  {'value':<{w_value}}  doc [range]"]
+    lines += [f"{a:<{w_name}}  {b:<{w_value}}  {c}{' ' + d if d else ''}" for a, b, c, d in rows]
+    return "\n".join(lines)
 
 
 def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
-           mounting: np.ndarray | None = None) -> ReplayResult:
-    """Run one estimator over a recording (batch) and compare with its reference when it has one."""
-    from estimators.metrics import broad_errors_rad, broad_rmse_deg
-    from estimators.rotations import body_to_sensor_quat, sensor_to_body
+           mounting: np.ndarray | None = None, built=None) -> ReplayResult:
+    """Run one estimator over a recording (batch, ``run_estimator``) and score it against its reference.
 
-    est = make_estimator(estimator, dict(params or {}))
-    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
-    # the one frame change of the replay: sensor → body
-    gyr = sensor_to_body(recording.gyr_rad_s, q_bs)
-    acc = sensor_to_body(recording.acc_m_s2, q_bs)
-    mag = sensor_to_body(recording.mag, q_bs)
-    start = time.perf_counter()
-    series = est.batch(gyr, acc, mag, recording.dt_s())
-    seconds = time.perf_counter() - start
-    q_sensor = body_to_sensor_quat(series.quat_wxyz, q_bs)
+    ``built``: the estimator ``estimator`` already made with ``params`` (not made twice)."""
+    from estimators.metrics import broad_errors_rad, broad_rmse_deg
+
+    log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
+              dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
+              "yes" if recording.has_mag else "none (heading unobservable)")
+    run = run_estimator(recording, estimator, params, mounting, estimator=built)
     result = ReplayResult(
-        t_s=recording.t_s, quat_wxyz=q_sensor, euler_rpy_rad=np.asarray(series.euler_rpy_rad),
-        rates_rad_s=np.asarray(series.rates_rad_s), q_body_from_sensor=q_bs, seconds=seconds,
+        t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
+        rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,
+        seconds=run.seconds,
         info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
-              "samples": len(recording)},
+              "samples": len(recording), "heading_observable": recording.has_mag},
     )
     if recording.ref_quat_wxyz is not None:
-        result.errors_rad = broad_errors_rad(q_sensor, recording.ref_quat_wxyz)
-        result.rmse_deg = broad_rmse_deg(q_sensor, recording.ref_quat_wxyz, mask=recording.movement)
-    log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), seconds)
+        result.errors_rad = broad_errors_rad(run.quat_wxyz, recording.ref_quat_wxyz)
+        result.rmse_deg = broad_rmse_deg(run.quat_wxyz, recording.ref_quat_wxyz, mask=recording.movement,
+                                         errors_rad=result.errors_rad)
+    log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), run.seconds)
     return result
 
 
@@ -109,7 +136,9 @@ def write_npz(result: ReplayResult, path: Path) -> None:
         arrays.update(error_total_deg=np.degrees(total), error_heading_deg=np.degrees(heading),
                       error_inclination_deg=np.degrees(incl))
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **arrays)
+    # Uncompressed: deflating ~100 MB of float64 noise per million samples took longer than everything else
+    # together (3.8 s of 6.8 s) and saved little; np.load reads both alike.
+    np.savez(path, **arrays)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -133,48 +162,75 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--list-params", action="store_true", help="list the estimator's parameters and exit")
 
 
+def seconds_since_process_start() -> float | None:
+    """Wall time since this process started (Linux /proc; None elsewhere): what a user waits for."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        start_s = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # starttime, field 22 of proc(5)
+        return float(Path("/proc/uptime").read_text().split()[0]) - start_s
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
+    t_run = time.perf_counter()
     if args.list_scenarios:
         from sitl.scenarios import list_scenarios
 
         for name, text in list_scenarios():
             print(f"{name:<20} {text}")
         return 0
-    try:
-        params = parse_params(args.param)
-        if args.list_params:
-            est = make_estimator(args.estimator, params)
-            for p in est.param_items():
-                rng = "" if p.lo is None and p.hi is None else f" [{p.lo}, {p.hi}]"
-                print(f"{p.name:<28} {p.value!r:<12} {p.doc}{rng}")
-            return 0
-        if not args.input:
-            raise ValueError("give an INPUT to replay (a recording path, scenario:NAME, or default)")
-        if args.output is None:
-            raise ValueError("give --output OUT.npz: where to write the attitude")
-        make_estimator(args.estimator, params)  # a wrong name or parameter fails before any loading
-        mounting = None
-        if args.mounting:
-            from estimators.rotations import parse_mounting
+    params = parse_params(args.param, args.estimator)
+    if args.list_params:
+        print(params_table(checked_estimator(args.estimator, params), args.estimator))
+        return 0
+    if not args.input:
+        raise InputError("INPUT", "missing", "give a recording path, scenario:NAME, or default")
+    if args.output is None:
+        raise InputError("--output", "missing", "give --output OUT.npz: where to write the attitude")
+    check_writable(args.output, "--output")
+    check_input(args.input)  # a wrong path: said before the estimator's kernels load
+    est = checked_estimator(args.estimator, params)  # a bad name or parameter: before loading
+    mounting = None
+    if args.mounting:
+        from estimators.rotations import parse_mounting
 
+        try:
             mounting = parse_mounting(args.mounting)
-        recording = load(args.input)
-        if args.start_s > 0 or np.isfinite(args.stop_s):
-            recording = recording.slice(args.start_s, args.stop_s)
-        result = replay(recording, args.estimator, params, mounting)
-        write_npz(result, args.output)
-    except (RecordingError, ValueError, OSError) as exc:
-        print(f"acf-bridge replay: {exc}", file=sys.stderr)
-        return 2
-    rate = len(recording) / result.seconds if result.seconds > 0 else float("inf")
-    print(f"{recording.name}: {len(recording)} samples, {recording.duration_s:.1f} s, estimator {args.estimator} "
-          f"({rate:,.0f} samples/s) -> {args.output}")
+        except ValueError as exc:
+            raise InputError(f"--mounting {args.mounting!r}", str(exc),
+                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+    # The recording is read in a thread while this one loads the estimator's kernel (numba's start-up, half
+    # a second of CPU): file reads release the GIL, and so do numba's LLVM calls for the most part.
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        loading = pool.submit(load, args.input)
+        if hasattr(est, "load_kernels"):
+            est.load_kernels()
+        recording = loading.result()
+    if args.start_s > 0 or np.isfinite(args.stop_s):
+        recording = recording.slice(args.start_s, args.stop_s)
+    result = replay(recording, args.estimator, params, mounting, built=est)
+    write_npz(result, args.output)
+    # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,
+    # scoring, write), not the kernel's alone (given beside it).
+    since_start = seconds_since_process_start()
+    wall_s = since_start if since_start is not None else time.perf_counter() - t_run
+    n = len(recording)
+    print(f"{recording.name}: {n} samples, {recording.duration_s:.1f} s, estimator {args.estimator}: "
+          f"{wall_s:.2f} s wall from start to written ({n / wall_s:,.0f} samples/s; the estimator alone "
+          f"{result.seconds:.2f} s) -> {args.output}")
     if result.rmse_deg is not None:
         r = result.rmse_deg
         where = "movement" if recording.movement is not None else "all samples"
         ref = recording.meta.get("reference") or "reference"
-        print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total {r['total_rmse_deg']:.2f}°, "
-              f"heading {r['heading_rmse_deg']:.2f}°, inclination {r['inclination_rmse_deg']:.2f}°")
+        if recording.has_mag:
+            print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total "
+                  f"{r['total_rmse_deg']:.2f}°, heading {r['heading_rmse_deg']:.2f}°, inclination "
+                  f"{r['inclination_rmse_deg']:.2f}°")
+        else:
+            print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): inclination (tilt) "
+                  f"{r['inclination_rmse_deg']:.2f}°; heading not scored: the recording has no magnetometer data, "
+                  "so heading is not observable (it drifts with the gyro)")
     else:
         print("no reference in this recording: no error computed")
     return 0

@@ -8,8 +8,9 @@ per number (``Acceleration.x``, ``UtcTime.ns``, ``Quaternion.w`` …), over the 
 Legacy MTData (0x32) needs its layout: ``--legacy-mode`` and ``--legacy-settings`` (hex), as configured.
 
 ``info`` wakes the device into config mode (finding its baud rate), prints its id, product code, firmware
-and output configuration, and puts it back into measurement. Exit status: 0, 2 for a port that is missing
-or cannot be opened (like ``dump``'s missing input), 1 for a device that does not answer as an MTi.
+and output configuration, and puts it back into measurement. Exit status 2, with one line naming the port
+and the fix, for a port that is missing or cannot be opened or a device that does not answer (like
+``dump``'s missing input).
 """
 from __future__ import annotations
 
@@ -89,14 +90,27 @@ def _port_chunks(args) -> Iterator[bytes]:
         session.close()
 
 
-def messages(chunks: Iterator[bytes], legacy_format: legacy.LegacyFormat | None) -> Iterator[dict[str, Any]]:
+def messages(chunks: Iterator[bytes], legacy_format: legacy.LegacyFormat | None,
+             source: str = "input") -> Iterator[dict[str, Any]]:
     """``{"mid", "packets"}`` per data message of a byte stream."""
     parser = codec.FrameParser(bid=None)
+    decoded = 0
     for chunk in chunks:
         for frame in parser.feed(chunk):
-            yield from _message(frame, legacy_format)
+            for msg in _message(frame, legacy_format):
+                decoded += 1
+                yield msg
+    cut = parser.pending
     for frame in parser.flush():
         yield from _message(frame, legacy_format)
+    if cut:
+        log.warning("%s: the stream ends inside a frame: the tail (%d bytes) was cut; read %d bytes, %d data "
+                    "messages", source, cut, parser.bytes_fed - cut, decoded)
+    if decoded == 0 and parser.bytes_fed:
+        from bridge.errors import InputError
+
+        raise InputError(source, f"no XBus data message in {parser.bytes_fed} bytes",
+                         "give the raw bytes an MTi sends (e.g. a file of 'acf-bridge run --record')")
     if parser.bytes_dropped:
         log.warning("%d byte(s) outside valid frames (%d bad checksums)", parser.bytes_dropped,
                     parser.bad_checksums)
@@ -147,7 +161,10 @@ def _dump(args) -> int:
         fmt = legacy.LegacyFormat(args.legacy_mode or 0, args.legacy_settings or 0)
     if _is_port(args.input):
         chunks = _port_chunks(args)
-    elif os.path.isfile(args.input):
+    elif os.path.exists(args.input):
+        from bridge.errors import check_readable_file
+
+        check_readable_file(args.input, "byte stream")  # a folder, no permission, 0 bytes: one line, exit 2
         chunks = _file_chunks(args.input)
     else:
         log.error("%s: no such file or serial port — give a file of raw MTi bytes or a port like /dev/ttyUSB0",
@@ -156,12 +173,12 @@ def _dump(args) -> int:
     out = open(args.output, "w", newline="") if args.output else sys.stdout
     try:
         if args.format == "jsonl":
-            for msg in messages(chunks, fmt):
+            for msg in messages(chunks, fmt, args.input):
                 out.write(json.dumps({"mid": msg["mid"], "packets": mtdata2.to_jsonable(msg["packets"])}) + "\n")
         else:
             rows = []
             columns: dict[str, None] = {"mid": None}
-            for msg in messages(chunks, fmt):
+            for msg in messages(chunks, fmt, args.input):
                 row = {"mid": msg["mid"], **flatten(msg["packets"])}
                 columns.update(dict.fromkeys(row))
                 rows.append(row)
@@ -177,7 +194,7 @@ def _dump(args) -> int:
 
 
 def _info(args) -> int:
-    from .session import MtiSession, PortError, XsensError
+    from .session import MtiSession, XsensError
 
     if not os.path.exists(args.port):
         # a wrong input, like dump's missing file: status 2
@@ -208,12 +225,9 @@ def _info(args) -> int:
                 print(f"  0x{did:04X} {mtdata2.packet_name(did):<18} {fmt_name:<8} "
                       f"{'every sample' if rate == 0xFFFF else f'{rate} Hz'}")
         session.go_to_measurement()
-    except PortError as exc:  # the port cannot be used (permissions, busy, not a serial port): the input
+    except XsensError as exc:  # the port or the device the user named: as for 'xsens dump' (issue 13)
         log.error("%s", exc)
         return 2
-    except XsensError as exc:  # the port is fine, the device does not answer as an MTi
-        log.error("%s", exc)
-        return 1
     finally:
         session.close()
     return 0
