@@ -8,7 +8,9 @@ per number (``Acceleration.x``, ``UtcTime.ns``, ``Quaternion.w`` …), over the 
 Legacy MTData (0x32) needs its layout: ``--legacy-mode`` and ``--legacy-settings`` (hex), as configured.
 
 ``info`` wakes the device into config mode (finding its baud rate), prints its id, product code, firmware
-and output configuration, and puts it back into measurement.
+and output configuration, and puts it back into measurement. Exit status 2, with one line naming the port
+and the fix, for a port that is missing or cannot be opened or a device that does not answer (like
+``dump``'s missing input).
 """
 from __future__ import annotations
 
@@ -194,6 +196,11 @@ def _dump(args) -> int:
 def _info(args) -> int:
     from .session import MtiSession, XsensError
 
+    if not os.path.exists(args.port):
+        # a wrong input, like dump's missing file: status 2
+        log.error("serial port %s: does not exist — check that the MTi is plugged in and the path "
+                  "(ls -l /dev/serial/by-id/ shows the names of USB serial devices)", args.port)
+        return 2
     session = MtiSession(args.port, baudrate=args.baud, timeout_s=args.timeout)
     try:
         session._open(args.baud)
@@ -218,9 +225,9 @@ def _info(args) -> int:
                 print(f"  0x{did:04X} {mtdata2.packet_name(did):<18} {fmt_name:<8} "
                       f"{'every sample' if rate == 0xFFFF else f'{rate} Hz'}")
         session.go_to_measurement()
-    except XsensError as exc:
+    except XsensError as exc:  # the port or the device the user named: as for 'xsens dump' (issue 13)
         log.error("%s", exc)
-        return 2  # the port or the device the user named: as for 'xsens dump' (issue 13)
+        return 2
     finally:
         session.close()
     return 0

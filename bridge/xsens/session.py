@@ -16,7 +16,9 @@ Events are plain data (kind, severity, message, data) the daemon turns into STAT
 missing per the packet counter), ``restarted`` (WakeUp during measurement), ``baudrate`` (the device
 answered at another baud rate than configured), ``corrupt`` (bytes dropped by the parser), ``stalled`` and
 ``resumed`` (no sample for ``stall_timeout_s``; after ``reconnect_after_stall_s`` of silence the session
-reconnects as if the device had been lost).
+reconnects as if the device had been lost), ``corrupt_frames`` (messages dropped because their counter or
+clock does not fit the elapsed time) and ``implausible`` (samples out of the sensor's range dropped), the
+last two at most once per ``COUNT_REPORT_INTERVAL_S`` with the counts since the previous report.
 """
 from __future__ import annotations
 
@@ -29,10 +31,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
-from . import codec, legacy, messages as xm, mtdata2
-from .samples import ImuSample, SampleBuilder
+from . import codec, legacy, messages as xm, mtdata2, stream
+from .samples import ImuSample, SampleBuilder, limits_for_product
 
 log = logging.getLogger(__name__)
+
+COUNT_REPORT_INTERVAL_S = 1.0  # corrupt-frame and implausible-sample events: at most one of each this often
 
 
 class XsensError(Exception):
@@ -72,7 +76,7 @@ class DeviceInfo:
 
 @dataclass(frozen=True)
 class Event:
-    kind: str  # connected, lost, error, gap, restarted, baudrate, corrupt, stalled, resumed
+    kind: str  # connected, lost, error, gap, restarted, baudrate, corrupt, stalled, resumed, corrupt_frames, implausible
     severity: str  # info, warning, error
     message: str
     data: dict = field(default_factory=dict)
@@ -83,10 +87,11 @@ def imu_outputs(rate_hz: float, magnetometer: bool = True, fmt: int = mtdata2.FL
     rate = int(round(rate_hz))
     if not 1 <= rate <= 0xFFFE:
         raise ValueError(f"output rate {rate_hz} Hz: give a rate between 1 Hz and the device's maximum")
-    out = [(0x1020, 0xFFFF), (0x1060, 0xFFFF), (0xE020, 0xFFFF),
-           (0x4020 | fmt, rate), (0x8020 | fmt, rate)]
+    every = mtdata2.EVERY_SAMPLE
+    out = [(mtdata2.PACKET_COUNTER, every), (mtdata2.SAMPLE_TIME_FINE, every), (mtdata2.STATUS_WORD, every),
+           (mtdata2.ACCELERATION | fmt, rate), (mtdata2.RATE_OF_TURN | fmt, rate)]
     if magnetometer:
-        out.append((0xC020 | fmt, rate))
+        out.append((mtdata2.MAGNETIC_FIELD | fmt, rate))
     return out
 
 
@@ -157,6 +162,10 @@ class MtiSession:
         self._last_sample_s: float | None = None
         self._stalled = False
         self._reported_dropped = 0
+        self._last_rx_s = 0.0
+        self._reported_corrupt = 0
+        self._reported_implausible = 0
+        self._last_count_report_s = -1e9
         self.connects = 0
 
     # ------------------------------------------------------------------------------------------ the port
@@ -244,6 +253,15 @@ class MtiSession:
             self.raw_sink(chunk)
         return chunk
 
+    def _frames(self, chunk: bytes) -> list[codec.Frame]:
+        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle."""
+        if chunk:
+            self._last_rx_s = time.monotonic()
+            return self.parser.feed(chunk)
+        if self.parser.pending and time.monotonic() - self._last_rx_s >= codec.IDLE_RELEASE_S:
+            return self.parser.flush()
+        return []
+
     def _write(self, data: bytes) -> None:
         if self._fd is None:
             raise PortError(f"serial port {self.port}: not open")
@@ -287,7 +305,7 @@ class MtiSession:
             if left <= 0:
                 raise NoResponse(f"{self.port}: no answer to {xm.mid_name(mid)} within "
                                  f"{self.timeout_s if timeout_s is None else timeout_s:.2f} s")
-            self._pending += self.parser.feed(self._read_chunk(min(left, 0.05)))
+            self._pending += self._frames(self._read_chunk(min(left, 0.05)))
 
     def go_to_config(self, tries: int | None = None, timeout_s: float | None = None) -> None:
         tries = self.retries if tries is None else tries
@@ -345,7 +363,7 @@ class MtiSession:
                                 xm.decode_output_configuration(ack.data))
                 return info
             except DeviceErrorReply as exc:
-                if exc.code != 0x04:
+                if exc.code != xm.ERR_MESSAGE_INVALID:
                     raise
                 log.info("%s: SetOutputConfiguration not supported: configuring as a legacy MTi", self.port)
                 info = DeviceInfo(info.device_id, info.product_code, info.firmware, True, info.baudrate)
@@ -360,9 +378,8 @@ class MtiSession:
 
     def read_legacy_format(self) -> legacy.LegacyFormat:
         """The layout a legacy device is in (ReqConfiguration), when the session does not configure it."""
-        cfg = legacy.decode_configuration(self.request(xm.CONFIGURATION_REQ).data)
-        fmt = legacy.LegacyFormat(cfg["output_mode"], cfg["output_settings"])
-        self.builder.rate_hz = legacy.TICKS_PER_S / cfg["period_ticks"] / (cfg["skip_factor"] + 1)
+        fmt, period_s, _ = stream.legacy_layout(self.request(xm.CONFIGURATION_REQ).data)
+        self.builder.rate_hz = 1.0 / period_s
         return fmt
 
     def output_configuration(self) -> list[tuple[int, int]]:
@@ -401,6 +418,7 @@ class MtiSession:
             self.close()
             raise
         self.info = info
+        self.builder.limits = limits_for_product(info.product_code)
         self.connects += 1
         self._last_sample_s = time.monotonic()
         self._stalled = False
@@ -456,11 +474,12 @@ class MtiSession:
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
-        if chunk:
-            frames = self._pending + self.parser.feed(chunk)
+        frames = self._frames(chunk)
+        if frames or self._pending:
+            frames = self._pending + frames
             self._pending = []
             for frame in frames:
-                self._on_frame(frame, out)
+                self._on_frame(frame, out, now)
         self._check_stream(now, out)
         return out
 
@@ -494,7 +513,7 @@ class MtiSession:
                              f"set the device baud rate to {info.baudrate} in the configuration",
                              {"found": info.baudrate, "configured": self.baudrate}))
 
-    def _on_frame(self, frame: codec.Frame, out: list) -> None:
+    def _on_frame(self, frame: codec.Frame, out: list, now_s: float | None = None) -> None:
         mid = frame.mid
         if mid == xm.MTDATA2:
             packets = mtdata2.decode(frame.data)
@@ -515,7 +534,7 @@ class MtiSession:
             return
         else:
             return
-        sample = self.builder.build(packets)
+        sample = self.builder.build(packets, now_s)
         if sample is None:
             return
         if sample.gap:
@@ -541,6 +560,25 @@ class MtiSession:
             out.append(Event("lost", "error", f"MTi restarted and could not be configured: {exc}; reconnecting",
                              {"retry_in_s": delay}))
 
+    def _report_counts(self, now: float, out: list) -> None:
+        b = self.builder
+        corrupt = b.corrupt_frames - self._reported_corrupt
+        implausible = b.implausible - self._reported_implausible
+        if not (corrupt or implausible) or now - self._last_count_report_s < COUNT_REPORT_INTERVAL_S:
+            return
+        self._last_count_report_s = now
+        if corrupt > 0:
+            out.append(Event("corrupt_frames", "warning",
+                             f"MTi: {corrupt} message(s) with a counter or clock that does not fit the elapsed time "
+                             f"dropped as corrupt ({b.corrupt_frames} so far)", {"frames": corrupt}))
+        if implausible > 0:
+            per = ", ".join(f"{k} {v}" for k, v in b.implausible_by_sensor.items() if v)
+            out.append(Event("implausible", "warning",
+                             f"MTi: {implausible} sample(s) dropped: not finite (NaN/inf) or outside the sensor's "
+                             f"range ({per} so far)", {"samples": implausible}))
+        self._reported_corrupt = b.corrupt_frames
+        self._reported_implausible = b.implausible
+
     def _check_stream(self, now: float, out: list) -> None:
         dropped = self.parser.bytes_dropped
         if dropped > self._reported_dropped:
@@ -548,6 +586,7 @@ class MtiSession:
                                                    f"outside valid frames ({self.parser.bad_checksums} bad "
                                                    "checksums so far)", {"bytes": dropped - self._reported_dropped}))
             self._reported_dropped = dropped
+        self._report_counts(now, out)
         if self._last_sample_s is None:
             return
         silent_s = now - self._last_sample_s
