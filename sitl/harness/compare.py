@@ -30,9 +30,12 @@ Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
     share the stamp). In fast motion the rates decide alone; at rest the clock does, and the attitude does
     not depend on the pick there.
     Each message is thereby tied to one sample of the recording.
-    ``align_by_stamp`` is the matching by time stamp alone (no rates, no read order) that replaces all of the
-    above once the daemon stamps each message with its own sample's device time (issue 11, item 2); it is
-    tested on synthetic streams and waits for that daemon.
+    At ``--speed 1`` none of this is used: the daemon stamps each message with its own sample's device time
+    mapped onto its clock (issue 11, item 2), and ``align_by_stamp`` ties messages to samples by time stamp
+    alone (no rates, no read order), per run of messages on one clock (``clock_segments``: ODOMETRY's
+    ``time_usec`` moves to the autopilot's clock once TIMESYNC converges). Faster than real time the
+    daemon's stamps of a burst collapse to its read time (its clock follows a device clock at most 100 ppm
+    off the host's, and the emulated one runs ``speed`` times faster), so the heuristics above stay for now.
 
 Latency
     Over the messages whose sample the rates identified alone (when at least 20 are; otherwise all). From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
@@ -332,8 +335,17 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     gyr_body = None
     if getattr(recording, "gyr_rad_s", None) is not None:
         gyr_body = rot.sensor_to_body(recording.gyr_rad_s, recording.q_body_from_sensor)
-    sample, clock, offset, certain = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body, rate_hz)
-    details["alignment"] = {"clock": clock, "offset_s": offset}
+    if abs(speed - 1.0) < 1e-9:
+        # at real time the daemon's per-sample stamps carry the device clock's spacing: matched by stamp alone
+        sample, slope, offset = align_by_stamp(t_rec, log, t_recv, tbm / 1000.0, speed)
+        certain = np.ones(t_recv.shape, dtype=bool)
+        details["alignment"] = {"by": "time stamp", "clocks": len(clock_segments(t_recv, tbm / 1000.0, speed)),
+                                "slope": slope, "offset_s": offset}
+    else:
+        # faster than real time the daemon's clock (its offset may rise 100 ppm only) collapses a burst's stamps
+        # to the read time: the clock and rate matching above
+        sample, clock, offset, certain = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body, rate_hz)
+        details["alignment"] = {"clock": clock, "offset_s": offset}
     mapped = sample >= 0
 
     # rate, in the recording's time so that it compares with --rate at any --speed

@@ -126,7 +126,10 @@ class Chain:
                                  faults=self.faults, baudrate=BAUD).start()
         self.daemon = DaemonProcess(self._workdir, str(link), mavlink_url, self.rate_hz,
                                     self.mounting,
-                                    extra_args=["--baud", str(BAUD), "--sensor-rate", f"{sensor_rate:g}"]).start()
+                                    extra_args=["--baud", str(BAUD), "--sensor-rate", f"{sensor_rate:g}",
+                                                # the vehicle flies on ODOMETRY: at the output rate asked for
+                                                *(["--odometry-rate", f"{self.rate_hz:g}"] if self.want_autopilot
+                                                  else [])]).start()
         self._wait_ready()
 
     def _wait_ready(self) -> None:

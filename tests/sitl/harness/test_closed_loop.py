@@ -27,8 +27,12 @@ def _check_flight(result):
 def test_short_flight_settles_each_step_and_holds_the_gust():
     result = runner.run_closed_loop(ClosedLoopConfig(short=True))
     _check_flight(result)
-    # the daemon's peer was the simulated autopilot: it heard the daemon's heartbeat every second
+    # the daemon's peer was the simulated autopilot: it heard the daemon's heartbeat every second, and the
+    # vehicle flew on the daemon's ODOMETRY, judged on it by time stamp (boot clock, then the autopilot's)
     assert result.stream["autopilot_peer"]["heartbeats"] >= 4
+    assert result.stream["flown_on"] == "ODOMETRY"
+    assert result.stream["autopilot_peer"]["odometry"] >= 0.9 * 100 * 6  # 100 Hz for 6 s
+    assert result.comparison.details["alignment"]["by"] == "time stamp"
 
 
 def test_full_flight_steps_on_every_axis_and_holds_gusts_and_a_shove():
