@@ -341,6 +341,10 @@ ROWS: list[Row] = [
     Row("run", "--mounting", ("run", "--mounting", "{in}"), _value("sideways"), "sideways", label="unknown"),
     Row("run", "--param", ("run", "--param", "{in}"), _value("nokey=1"), "nokey", label="unknown"),
     Row("run", "--estimator", ("run", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
+    # ---- warm-up (the daemon's configuration, read the same way)
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("missing", ".toml"), label="missing"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
+    Row("warm-up", "--estimator", ("warm-up", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
     # ---- install-service
     Row("install-service", "--output", ("install-service", "--output", "{in}"),
         lambda tmp: _file_in_place_of_folder(tmp) + "/acf-bridge.service", label="under a file"),
@@ -352,6 +356,10 @@ NOT_CHECKED = {
     ("run", "--state-file"): "an unreadable state file is logged and the daemon starts from the configured values",
     ("run", "--record"): "checked when the daemon starts the recorder (after the estimator warm-up); "
                          "tests/bridge/daemon covers recording",
+    ("warm-up", "--device"): "warm-up compiles the kernels and opens no device",
+    ("warm-up", "--state-file"): "warm-up compiles the kernels and reads no parameter state",
+    ("warm-up", "--record"): "warm-up records nothing",
+    ("warm-up", "--signing-key"): "warm-up signs nothing: the key is read by the daemon (its rows above)",
     ("install-service", "--config"): "need not exist yet: the command says to create it",
     ("install-service", "--python"): "written into the unit verbatim; --verify runs systemd-analyze on it",
 }

@@ -202,6 +202,10 @@ def _warm_up(python: str, config: str, protect_home: str) -> None:
 
 def run(args) -> int:
     python = args.python or sys.executable
+    if not args.stdout:
+        from bridge.errors import check_writable
+
+        check_writable(args.output, "--output")  # a wrong path: one line and exit 2, before anything is shown
     try:
         placement = place(_installation_paths(python), python)
     except ServiceError as exc:
