@@ -263,7 +263,8 @@ def _frames(rate_hz: float, n: int) -> list[bytes]:
 def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
     """Median µs per sample of each stage of the daemon's sample path."""
     import estimators
-    from bridge.daemon import messages as M
+    from bridge.daemon import telemetry as T  # (mav branch: the daemon's own packer for the per-sample pair)
+    from bridge.daemon.wire import FramePacker
     from bridge.daemon.warmup import dialect_bytecode
     from bridge.xsens import codec, mtdata2
     from bridge.xsens.samples import SampleBuilder
@@ -295,6 +296,8 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     est = estimators.make(estimator)
     dialect = dialect_bytecode()
     mav = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
+    pack_q = FramePacker(dialect, "ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER)
+    pack_a = FramePacker(dialect, "ATTITUDE", T.ATTITUDE_ORDER)
     udp_rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     udp_rx.bind(("127.0.0.1", 0))
     udp_rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -319,8 +322,8 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
                 cost["estimator"].append(t1 - t0)
                 if k % every == 0:
                     t0 = clock()
-                    pair = M.attitude_pair(dialect, k, att)
-                    bufs = [m.pack(mav) for m in pair] if pair else []
+                    q, e, w = att.quat_wxyz.tolist(), att.euler_rpy_rad.tolist(), att.rates_rad_s.tolist()
+                    bufs = [pack_q.frame(mav, (k, *q, *w, 0.0, 0.0, 0.0, 0.0)), pack_a.frame(mav, (k, *e, *w))]
                     t1 = clock()
                     for b in bufs:
                         udp.send(b)

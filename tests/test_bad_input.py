@@ -241,8 +241,6 @@ ROWS: list[Row] = [
     Row("sitl", "--json", ("sitl", "default", "--json", "{in}"), lambda tmp: str(folder(tmp, Path("x.json"))),
         label="folder"),
     Row("sitl", "--report", ("sitl", "default", "--report", "{in}"), _file_in_place_of_folder, label="a file"),
-    Row("sitl", "--inject-mounting", ("sitl", "default", "--inject-mounting", "{in}"), _value("sideways"), "sideways",
-        label="unknown"),
     Row("sitl", "--inject-sign", ("sitl", "default", "--inject-sign", "{in}"), _value("gyr_q"), "gyr_q",
         label="unknown axis"),
     Row("sitl", "--inject-drop", ("sitl", "default", "--inject-drop", "{in}"), _value("5"), "5",
@@ -341,9 +339,13 @@ ROWS: list[Row] = [
     Row("run", "--mounting", ("run", "--mounting", "{in}"), _value("sideways"), "sideways", label="unknown"),
     Row("run", "--param", ("run", "--param", "{in}"), _value("nokey=1"), "nokey", label="unknown"),
     Row("run", "--estimator", ("run", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
-    # ---- warm-up (the daemon's configuration, read the same way)
+    # ---- warm-up (the daemon's configuration, checked as the daemon checks it)
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("missing", ".toml"), label="missing"),
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'),
+        "kp_1_s", label="text for a number"),
+    Row("warm-up", "--signing-key", ("warm-up", "--signing-key", "{in}"), _defect("missing", ".key"),
+        label="missing"),
     Row("warm-up", "--estimator", ("warm-up", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
     # ---- install-service
     Row("install-service", "--output", ("install-service", "--output", "{in}"),
@@ -356,11 +358,12 @@ NOT_CHECKED = {
     ("run", "--state-file"): "an unreadable state file is logged and the daemon starts from the configured values",
     ("run", "--record"): "checked when the daemon starts the recorder (after the estimator warm-up); "
                          "tests/bridge/daemon covers recording",
-    ("warm-up", "--device"): "warm-up compiles the kernels and opens no device",
-    ("warm-up", "--state-file"): "warm-up compiles the kernels and reads no parameter state",
-    ("warm-up", "--record"): "warm-up records nothing",
-    ("warm-up", "--signing-key"): "warm-up signs nothing: the key is read by the daemon (its rows above)",
+    ("warm-up", "--device"): "warm-up compiles; it opens no device",
+    ("warm-up", "--state-file"): "warm-up compiles; it reads no parameter state",
+    ("warm-up", "--record"): "warm-up compiles; it records nothing",
     ("install-service", "--config"): "need not exist yet: the command says to create it",
+    ("sitl", "--inject-mounting"): "a fault injected on purpose: handed to the daemon verbatim, whose refusal ends the "
+                                   "run with its own message (tests/sitl/harness/test_harness_replay.py)",
     ("install-service", "--python"): "written into the unit verbatim; --verify runs systemd-analyze on it",
 }
 
