@@ -201,6 +201,10 @@ def _warm_up(python: str, config: str, protect_home: str) -> None:
 
 
 def run(args) -> int:
+    if not args.stdout:  # a typo in the output path: said first, as one line and exit 2 (bridge.errors)
+        from bridge.errors import check_writable
+
+        check_writable(args.output, "--output")
     python = args.python or sys.executable
     try:
         placement = place(_installation_paths(python), python)

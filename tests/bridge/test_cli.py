@@ -106,12 +106,15 @@ def test_the_runtime_names_no_tooling_command():
         "sitl's commands are not registered: reinstall (python3 dev.py setup) so the entry points exist"
 
 
-def test_the_runtime_runs_without_the_tooling_registered(monkeypatch, capsys):
+def test_the_runtime_runs_without_the_tooling_registered(monkeypatch, capsys, tmp_path):
     """Without sitl's entry point (a runtime-only install), the daemon's commands still work."""
+    from bridge import commands as runtime
+
     monkeypatch.setattr(cli, "_entry_points", lambda: [])
-    assert set(cli.commands()) == {"run", "install-service", "xsens"}
-    assert cli.main(["install-service", "--stdout"]) == 0
-    assert "ExecStart=" in capsys.readouterr().out
+    assert set(cli.commands()) == set(runtime.COMMANDS) >= {"run", "install-service", "xsens"}
+    out = tmp_path / "dump.jsonl"
+    assert cli.main(["xsens", "dump", str(FIXTURES / "xsens" / "1" / "output.bin"), "--output", str(out)]) == 0
+    assert out.read_text().count("\n") == 100  # the fixture's 100 data messages
     assert cli.main(["replay"]) == 2
     assert "unknown command 'replay'" in capsys.readouterr().err
 
