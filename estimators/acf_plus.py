@@ -230,7 +230,7 @@ class ACFPlusParams:
                                        "(dimensionless): an apparent bias of this fraction of the rate "
                                        "enters the in-motion bias measurement's noise.", lo=0.0, hi=1.0)
     bias_max_rad_s: float = param(0.05, "Bound on each axis of the bias estimate, rad/s.", lo=0.0, hi=10.0)
-    mag_norm_sd: float = param(0.027, "1σ spread of an undisturbed field's norm over orientations, relative "
+    mag_norm_sd: float = param(0.027, "1σ spread of an undisturbed field's norm over orientations, relative, dimensionless "
                                       "(a calibration figure; 2.7 %: with the default false-alarm probability "
                                       "the test rejects beyond 3.7σ, 10 %, the threshold VQF publishes).",
                                lo_open=True, lo=0.0, hi=1.0)

@@ -139,7 +139,7 @@ def test_diagnostics_carry_the_daemon_contract():
 
 def test_registered_and_parameters_within_the_mavlink_id_length():
     import estimators
-    from bridge.daemon.params import param_ids
+    from bridge.daemon.parameters import param_ids
 
     assert "acf-plus" in estimators.NAMES
     est = estimators.make("acf-plus")
