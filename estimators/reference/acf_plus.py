@@ -14,6 +14,7 @@ import numpy as np
 import scipy.linalg
 
 from estimators.acf_plus import ACFPlusParams
+from estimators.angles import wrap_pi  # the code base's one angle wrap
 
 __all__ = ["AcfPlusReference", "RefState"]
 
@@ -35,13 +36,6 @@ def exp_so3(v: np.ndarray) -> np.ndarray:
 def rot_z(angle: float) -> np.ndarray:
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def wrap_pi(a: float) -> float:
-    x = a + math.pi
-    if 0.0 <= x < 2.0 * math.pi:
-        return x - math.pi
-    return x % (2.0 * math.pi) - math.pi
 
 
 def usable_norm(v: np.ndarray) -> float:
