@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import re
 import time
 
 import numpy as np
@@ -61,8 +62,9 @@ def test_device_unplugged_and_plugged_back_then_sigterm(made, tmp_path):
     d = b.start_daemon("--rate", "50")
     assert b.rx.wait_for("ATTITUDE_QUATERNION", 10) is not None
     t_unplug = time.monotonic()
-    b.emu.vanish(2.0)
-    assert b.rx.wait_for("STATUSTEXT", 5, cond=lambda m: "lost" in m.text and "MTi" in m.text, since=t_unplug)
+    b.emu.vanish(3.0)
+    lost = b.rx.wait_for("STATUSTEXT", 5, cond=lambda m: "lost" in m.text and "MTi" in m.text, since=t_unplug)
+    assert lost is not None, d.log()
     time.sleep(1.2)
     assert d.alive()
     beat = b.rx.wait_for("HEARTBEAT", 3, since=time.monotonic())
@@ -124,7 +126,11 @@ def test_no_sensor_value_ends_the_process(made, tmp_path):
     assert d.alive(), d.log()
     assert "Traceback" not in d.log() and "OverflowError" not in d.log()
     statuses = [m for _, m in b.rx.of_type("ACF_STATUS")]
-    assert len(statuses) >= 50 and statuses[-1].samples_received == 800
+    # what the driver's plausibility check (issue 13) drops never reaches the daemon: it says how many
+    dropped = sum(int(re.search(r"MTi: (\d+) sample\(s\) dropped", t).group(1))
+                  for t in b.rx.texts() if re.search(r"MTi: \d+ sample\(s\) dropped", t))
+    assert len(statuses) >= 50 and dropped >= 10  # at least the ten gyro rows beyond any MTi's range
+    assert statuses[-1].samples_received + dropped == 800
     for m in statuses:  # every field a value its type carries (pymavlink decoded them)
         assert all(abs(x) <= 3.5e38 for x in m.gyro_bias if x == x)
     odo = [m for _, m in b.rx.of_type("ODOMETRY")]
