@@ -32,9 +32,10 @@ import logging
 import os
 import stat
 import struct
-import tempfile
 import time
 from pathlib import Path
+
+from .durable import write_durably
 
 log = logging.getLogger(__name__)
 
@@ -117,20 +118,7 @@ class TimestampStore:
             return
         text = json.dumps({"format": STATE_FORMAT, "own": own,
                            "streams": {f"{a},{b},{c}": t for (a, b, c), t in streams.items()}})
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".signing-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        write_durably(self.path, text, ".signing-")
 
 
 class SigningPolicy:

@@ -30,7 +30,8 @@ def _at_duration(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, e.g. 2.5:1.0") from None
 
 
-def _probability(text: str) -> float:
+def probability(text: str) -> float:
+    """argparse type: a probability from 0 to 1 (the fault options of ``emulate`` and ``sitl``)."""
     try:
         p = float(text)
     except ValueError:
@@ -73,8 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--loop", action="store_true", help="start again at the end of the recording")
     parser.add_argument("--baud", type=int, default=115200, help="the emulated device's baud rate")
     parser.add_argument("--legacy", action="store_true", help="emulate a legacy MTi (MTData 0x32)")
-    parser.add_argument("--drop", type=_probability, default=0.0, metavar="P", help="drop each frame with probability P")
-    parser.add_argument("--corrupt", type=_probability, default=0.0, metavar="P",
+    parser.add_argument("--drop", type=probability, default=0.0, metavar="P", help="drop each frame with probability P")
+    parser.add_argument("--corrupt", type=probability, default=0.0, metavar="P",
                         help="flip bytes in each frame with probability P")
     parser.add_argument("--stall", type=_at_duration, default=None, metavar="AT:SECONDS",
                         help="stop streaming at AT s (recording time) for SECONDS")

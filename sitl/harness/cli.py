@@ -19,18 +19,9 @@ import math
 import sys
 
 from bridge.errors import InputError, check_writable
+from sitl.emulator.cli import probability
 
 log = logging.getLogger(__name__)
-
-
-def _probability(text: str) -> float:
-    try:
-        p = float(text)
-    except ValueError:
-        p = math.nan
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a probability from 0 to 1, e.g. 0.01")
-    return p
 
 
 def _positive(text: str) -> float:
@@ -93,8 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the emulated MTi stops sending at AT_S (recording time) for FOR_S seconds")
     faults.add_argument("--inject-vanish", type=_window, metavar="AT_S:FOR_S",
                         help="the emulated MTi's port disappears at AT_S for FOR_S seconds")
-    faults.add_argument("--inject-drop", type=_probability, metavar="P", help="drop each frame with probability P")
-    faults.add_argument("--inject-corrupt", type=_probability, metavar="P", help="corrupt each frame with probability P")
+    faults.add_argument("--inject-drop", type=probability, metavar="P", help="drop each frame with probability P")
+    faults.add_argument("--inject-corrupt", type=probability, metavar="P", help="corrupt each frame with probability P")
     faults.add_argument("--stop-daemon-at", type=float, metavar="S",
                         help="stop the daemon at S seconds (recording or simulated time)")
 
