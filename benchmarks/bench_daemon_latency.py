@@ -2,7 +2,7 @@
 
 The real daemon process (``python -m bridge.cli run``, warmed first with ``acf-bridge warm-up`` as
 ``install-service`` does) reads an emulated MTi (``sitl.emulator``, playing the thesis's dual-axis experiment
-from ``sitl.scenarios``) on a pseudo-terminal and sends ATTITUDE_QUATERNION + ATTITUDE to a UDP receiver in
+from ``sitl.sim.scenarios``) on a pseudo-terminal and sends ATTITUDE_QUATERNION + ATTITUDE to a UDP receiver in
 its own process. Two cases: 400 Hz in / 50 Hz out (a flight controller's usual input) and 2 kHz in / 50 Hz
 out (an MTi 600-series at its top rate).
 

@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"- data: BROAD (Laidig et al., Data 6(7), 2021, CC BY 4.0), the {n_trials} trials in `{rel(args.data)}` "
         "of the benchmark's 39: the figures are indicative, not the benchmark's full score; the chapter-6 "
-        "experiments are simulated (`sitl.scenarios`, MTi-class noise and bias, truth as the reference)",
+        "experiments are simulated (`sitl.sim.scenarios`, MTi-class noise and bias, truth as the reference)",
         *header,
         "- parameters: every estimator with its defaults (one set for all trials), unless a TAGP section follows"
         + ("" if not missing else f"; not installed and left out: {', '.join(missing)}"),

@@ -1,6 +1,6 @@
 """`Recording`: one IMU stream in the sensor frame, with its mounting and optional reference.
 
-The plain type every input becomes (``sitl.loaders.load``, ``sitl.scenarios.generate``) and every tool reads
+The plain type every input becomes (``sitl.loaders.load``, ``sitl.sim.scenarios.generate``) and every tool reads
 (replay, the emulator, the harness, the evaluation). It lives alone so that the loaders and the scenarios,
 which both make Recordings, do not import each other.
 

@@ -175,7 +175,7 @@ def seconds_since_process_start() -> float | None:
 def run(args: argparse.Namespace) -> int:
     t_run = time.perf_counter()
     if args.list_scenarios:
-        from sitl.scenarios import list_scenarios
+        from sitl.sim.scenarios import list_scenarios
 
         for name, text in list_scenarios():
             print(f"{name:<20} {text}")

@@ -126,9 +126,9 @@ def stepped_sine_segments(t_s: np.ndarray, ref: np.ndarray, freqs_hz, min_cycles
 
 
 def schedule_segments(t_s: np.ndarray, sweep_params: dict) -> list[tuple[float, np.ndarray]]:
-    """(f, mask) of each segment of the ``sweep`` scenario from its own schedule (sitl.scenarios), less the
+    """(f, mask) of each segment of the ``sweep`` scenario from its own schedule (sitl.sim.scenarios), less the
     first and last cycle (its ramps)."""
-    from sitl.scenarios import _sweep_segments
+    from sitl.sim.scenarios import _sweep_segments
 
     out = []
     for start, length, f in _sweep_segments(sweep_params):

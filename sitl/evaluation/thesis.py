@@ -1,6 +1,6 @@
 """The thesis's chapter-6 experiments through each estimator, with the thesis's metrics per row.
 
-Rows (each a simulated experiment of ``sitl.scenarios``, with the truth as the reference):
+Rows (each a simulated experiment of ``sitl.sim.scenarios``, with the truth as the reference):
 
 - ``sine-<axis>-<f>hz`` (section 6.3, rotary table): ±10° single-axis sine about the platform's y (pitch) or
   x (roll) axis at several frequencies. Metric: the amplitude response ``20·log10(A_est / A_ref)`` in dB and
@@ -103,7 +103,7 @@ def _spec(name: str, common: dict[str, Any], **params: Any) -> str:
 
 def list_rows(rate_hz: float = 100.0, imu: str = "mti", sensor_models: str = "ideal") -> list[Row]:
     """Every row of the evaluation, in the thesis's order."""
-    from sitl import scenarios
+    from sitl.sim import scenarios
 
     common = {"rate_hz": f"{rate_hz:g}", "imu": imu, "sensor_models": sensor_models}
     rows: list[Row] = []

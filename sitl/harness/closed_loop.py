@@ -15,7 +15,7 @@ Each simulation step (``dt = 1/imu_rate_hz``, paced on the wall clock at ``speed
 2. the vehicle integrates one step under that torque, the gusts and the external accelerations;
 3. the IMU sample is synthesised from the vehicle's true state (body frame → the MTi's z-up sensor frame by
    ``MOUNTING_Z_UP``, which the daemon undoes with its configured mounting), with the MTi-class noise, bias
-   and drift of ``sitl.imu_model``, and written by the emulator as an MTData2 frame to the daemon.
+   and drift of ``sitl.sim.imu_model``, and written by the emulator as an MTData2 frame to the daemon.
 
 The daemon runs as its own process (as systemd would start it) and its MAVLink peer is a simulated PX4
 autopilot (``sitl.autopilot_sim``, as on a vehicle: the daemon sends it what it sends an autopilot), so every
@@ -193,14 +193,14 @@ class ClosedLoopResult:
 
 
 def _imu_model(seed: int, rate_hz: float, n: int):
-    """The MTi-class IMU model of ``sitl.imu_model`` (preset ``mti``: noise, bias, bias drift, ranges) as a
+    """The MTi-class IMU model of ``sitl.sim.imu_model`` (preset ``mti``: noise, bias, bias drift, ranges) as a
     per-step function ``(k, gyr, acc, mag) -> (gyr, acc, mag)``.
 
     ``imu_model.measure`` works on whole arrays; with ideal sensor dynamics its errors are additive, so they are
     drawn once for the flight (``measure`` on zero signals) and added step by step, then clipped at the
     model's ranges as ``measure`` would.
     """
-    from sitl import imu_model
+    from sitl.sim import imu_model
 
     model = imu_model.ImuModel.preset("mti")
     zeros = np.zeros((n, 3))

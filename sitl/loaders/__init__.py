@@ -9,7 +9,7 @@
 | ``*.bin`` | raw Xsens MTi byte stream (`sitl.loaders.xsens`) | ``MOUNTING_Z_UP`` | the MTi's own quaternion, if recorded |
 | ``*.bin`` / ``*.BIN`` starting with a DataFlash FMT record | ArduPilot DataFlash log (`sitl.loaders.dataflash`) | identity (ArduPilot is FRD) | ``ATT`` (ArduPilot's AHRS) |
 | ``*.csv`` | documented columns (`sitl.loaders.csvfile`) | from the file's header, default identity | optional ``q_*`` columns |
-| ``scenario:NAME[?k=v&...]`` | simulated chapter-6 experiment (`sitl.scenarios`) | ``MOUNTING_Z_UP`` (an MTi) | the truth |
+| ``scenario:NAME[?k=v&...]`` | simulated chapter-6 experiment (`sitl.sim.scenarios`) | ``MOUNTING_Z_UP`` (an MTi) | the truth |
 | ``default`` | the bundled demo recording (`sitl/data/`) | as BROAD | as BROAD |
 
 Contract (docs/architecture.md): the IMU arrays stay in the **sensor frame** as recorded; the loader declares
@@ -94,7 +94,7 @@ def load(input: str) -> Recording:
     """Load a recording or generate a scenario; see the module docstring for the accepted inputs."""
     text = str(input)
     if text.startswith("scenario:"):
-        from sitl import scenarios
+        from sitl.sim import scenarios
 
         return scenarios.generate(text[len("scenario:"):])
     path = check_input(text)

@@ -1,4 +1,4 @@
-"""sitl.scenarios and sitl.imu_model: exact kinematics of the chapter-6 experiments, and the IMU's errors."""
+"""sitl.sim.scenarios and sitl.sim.imu_model: exact kinematics of the chapter-6 experiments, and the IMU's errors."""
 from __future__ import annotations
 
 import math
@@ -16,8 +16,8 @@ from estimators.rotations import (
     quat_to_euler,
     sensor_to_body,
 )
-from sitl import scenarios
-from sitl.imu_model import ImuModel, field_ned
+from sitl.sim import scenarios
+from sitl.sim.imu_model import ImuModel, field_ned
 from sitl.loaders import RecordingError, load
 
 G = 9.81

@@ -102,7 +102,7 @@ def test_identify_writes_a_file_the_design_accepts(tmp_path, monkeypatch, capsys
 
 
 def test_identify_recovers_the_simulated_mti_from_a_scenario_sweep():
-    """End to end with sitl.scenarios: a yaw sweep of an MTi with the thesis's dynamics (3.1)–(3.3)."""
+    """End to end with sitl.sim.scenarios: a yaw sweep of an MTi with the thesis's dynamics (3.1)–(3.3)."""
     from sitl.loaders import load
 
     rec = load("scenario:sweep?sensor_models=thesis-mti&imu=ideal&axis=z&amp_deg=5"
@@ -114,7 +114,7 @@ def test_identify_recovers_the_simulated_mti_from_a_scenario_sweep():
 
 @pytest.fixture(scope="module")
 def mti_sweeps():
-    """Stepped-sine sweeps of a simulated thesis-mti MTi (sitl.scenarios), pitch and yaw, every frequency fitted."""
+    """Stepped-sine sweeps of a simulated thesis-mti MTi (sitl.sim.scenarios), pitch and yaw, every frequency fitted."""
     from sitl.loaders import load
 
     spec = "scenario:sweep?sensor_models=thesis-mti&imu=ideal&amp_deg=5&freqs_hz=0.1,0.2,0.3,0.5,1,2,3&cycles=6"

@@ -8,13 +8,13 @@ attitude), and so is the sensor's position. From them:
   ``ω_P = R_Pᵀ a θ̇`` (exact, no differentiation);
 - specific force ``f = Rᵀ(p̈ − g)``, ``g = (0, 0, +g)`` NED: the rail's linear acceleration, and on the
   turntable the centripetal ``−R ψ̇² e_r`` and tangential ``R ψ̈ e_ψ`` terms of (6-2);
-- the magnetic field ``m = Rᵀ m_ned`` (strength, inclination, declination: ``sitl.imu_model.field_ned``).
+- the magnetic field ``m = Rᵀ m_ned`` (strength, inclination, declination: ``sitl.sim.imu_model.field_ned``).
 
 Frames: the platform P is FRD and level at rest, heading north (``yaw_deg`` turns the whole rig); the
 sensor's body frame B is P tilted by a table-6.2 state (``tilt``, ``tilt_deg``, see ``tilt_quat``); the
 sensor frame S is B through the mounting (``mounting``, default ``z-up``: an MTi, whose z points up, like
 the thesis's sensor). The IMU arrays are in S, ``q_body_from_sensor`` is the mounting, and the reference is
-the true ``q_ned_from_S``. Samples then go through ``sitl.imu_model`` (noise, bias, drift, saturation,
+the true ``q_ned_from_S``. Samples then go through ``sitl.sim.imu_model`` (noise, bias, drift, saturation,
 optional sensor dynamics G_A, G_M, G_G, applied to the motion's angle, see ``sampled_signals``; each gyro
 sample is the mean rate over the interval that ends at its time stamp). Motion starts after ``rest_s`` at
 rest, so estimators can align first; ``movement`` marks the samples after it. Every value comes from the seed:
@@ -25,7 +25,7 @@ Common parameters (any scenario): ``duration_s``, ``rate_hz`` (100), ``seed`` (0
 ``tilt_deg`` (0), ``yaw_deg`` (0), ``mounting`` (``z-up``), ``rest_s`` (2), ``field_ut`` (50),
 ``inclination_deg`` (35), ``declination_deg`` (0), ``gravity_m_s2`` (9.81), ``oversample`` (10: the
 refinement of the sample grid on which a sensor model's poles are integrated), and any
-``sitl.imu_model.ImuModel`` field (e.g. ``gyr_bias_rad_s=0``) to override the IMU preset.
+``sitl.sim.imu_model.ImuModel`` field (e.g. ``gyr_bias_rad_s=0``) to override the IMU preset.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ from estimators.rotations import (
     quat_mul,
     quat_rotate,
 )
-from sitl import imu_model
+from sitl.sim import imu_model
 from sitl.recording import Recording, RecordingError
 
 log = logging.getLogger(__name__)

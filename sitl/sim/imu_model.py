@@ -6,7 +6,7 @@ Per sensor (gyroscope, accelerometer, magnetometer), in this order:
    ``estimators.design`` (a preset name such as ``"thesis-mti"`` or a sensor-models file). The thesis
    identified them on the angle each sensor path gives, so they are applied to the motion's angle
    (:func:`angle_through`, exactly, without far poles), and each sensor measures the attitude its path's angle
-   gives (``sitl.scenarios``): the accelerometer gravity and the linear acceleration in the frame of
+   gives (``sitl.sim.scenarios``): the accelerometer gravity and the linear acceleration in the frame of
    ``G_A·θ``, the magnetometer the field in that of ``G_M·θ``, the gyro the mean rate of ``G_G·θ`` over its
    interval. A rig residual 1/D (the ``[correction]`` of a sensor-models file, ``thesis-mti-rig``'s D_AG
    (6.1)) is applied to the angle of a tilt (horizontal-axis) motion before G_A and G_G;
