@@ -35,7 +35,7 @@ class DeviceProfile:
     """What the emulated device says it is."""
 
     device_id: int = 0x03782A5B
-    product_code: str = "MTi-G-710-2A8G4"
+    product_code: str = "MTi-680G"  # a 600-series MTi: ±2000 °/s, the range gyr_range_rad_s says and recordings need
     firmware: tuple = (1, 8, 2, 47, 53476)  # major, minor, revision, build, svn
     legacy: bool = False  # an MTi / MTi-G of the thesis's generation: MTData 0x32, OutputMode/Settings
     max_rate_hz: float = 400.0

@@ -98,7 +98,7 @@ def test_info_and_dump_on_a_port(tmp_path):
                             "MagneticField.x", "MagneticField.y", "MagneticField.z"}
     assert {int(b["SampleTimeFine"]) - int(a["SampleTimeFine"]) for a, b in zip(rows, rows[1:])} == {200}
     assert info.returncode == 0, info.stderr
-    assert "MTi-G-710-2A8G4" in info.stdout and "03782A5B" in info.stdout
+    assert "MTi-680G" in info.stdout and "03782A5B" in info.stdout
     assert "EulerAngles" in info.stdout  # the recorded device's output configuration
     assert dump.returncode == 0, dump.stderr
     msgs = [json.loads(line) for line in dump.stdout.splitlines()]

@@ -94,7 +94,7 @@ def test_config_mode_answers_and_refuses_like_a_device(link):
         c = Client(link)
         assert c.ask(xm.GO_TO_CONFIG).mid == xm.GO_TO_CONFIG_ACK
         assert struct.unpack(">I", c.ask(xm.REQ_DID).data)[0] == 0x0123ABCD
-        assert xm.decode_product_code(c.ask(xm.REQ_PRODUCT_CODE).data) == "MTi-G-710-2A8G4"
+        assert xm.decode_product_code(c.ask(xm.REQ_PRODUCT_CODE).data) == "MTi-680G"
         assert xm.decode_firmware(c.ask(xm.REQ_FW_REV).data).startswith("1.8.2")
         # errors a device gives: unknown message, unknown data id, invalid baud code
         assert c.ask(0x77).data == b"\x04"
