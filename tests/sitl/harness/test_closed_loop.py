@@ -36,7 +36,9 @@ def test_short_flight_settles_each_step_and_holds_the_gust():
 
 
 def test_full_flight_steps_on_every_axis_and_holds_gusts_and_a_shove():
-    result = runner.run_closed_loop(ClosedLoopConfig(speed=1.5))
+    # at real time: faster, the emulated device clock outruns the host's and the daemon's per-sample stamps
+    # collapse onto read times (bridge/daemon/clock.py follows ≤ 100 ppm), which the harness then misreads
+    result = runner.run_closed_loop(ClosedLoopConfig(speed=1.0))
     _check_flight(result)
     assert {tuple(s["target_rpy_deg"]) for s in result.steps} >= {(20, 0, 0), (0, 20, 0), (0, 0, 20)}
 
