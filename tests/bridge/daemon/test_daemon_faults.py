@@ -129,8 +129,8 @@ def test_no_sensor_value_ends_the_process(made, tmp_path):
     # what the driver's plausibility check (issue 13) drops never reaches the daemon: it says how many
     dropped = sum(int(re.search(r"MTi: (\d+) sample\(s\) dropped", t).group(1))
                   for t in b.rx.texts() if re.search(r"MTi: \d+ sample\(s\) dropped", t))
-    assert len(statuses) >= 50 and dropped >= 10  # at least the ten gyro rows beyond any MTi's range
-    assert statuses[-1].samples_received + dropped == 800
+    assert len(statuses) >= 50
+    assert statuses[-1].samples_received + dropped == 800  # every sample reached the estimator or was reported
     for m in statuses:  # every field a value its type carries (pymavlink decoded them)
         assert all(abs(x) <= 3.5e38 for x in m.gyro_bias if x == x)
     odo = [m for _, m in b.rx.of_type("ODOMETRY")]

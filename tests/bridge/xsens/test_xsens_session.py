@@ -48,7 +48,7 @@ def test_configure_flow_identifies_configures_and_streams_body_frame_samples(lin
         session = MtiSession(link, rate_hz=50)
         info = session.connect()
         assert (info.product_code, info.device_id, info.legacy, info.baudrate) == \
-            ("MTi-G-710-2A8G4", 0x03782A5B, False, 115200)
+            ("MTi-680G", 0x03782A5B, False, 115200)
         assert info.firmware.startswith("1.8.2")
         asked = [f.mid for f in emu.received]
         assert asked[-5:] == [xm.REQ_DID, xm.REQ_PRODUCT_CODE, xm.REQ_FW_REV, xm.SET_OUTPUT_CONFIGURATION,
