@@ -69,10 +69,14 @@ def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimat
         assert [ma.rollspeed, ma.pitchspeed, ma.yawspeed] == [mq.rollspeed, mq.pitchspeed, mq.yawspeed]
     # each message carries its own sample's time (the MTi's clock on the boot clock), not the read time:
     # every 4th sample of 200 Hz is 20 ms on, whatever the bursts the bytes arrived in (ms rounding: ±1)
-    # (a read that shows a new least delay moves the mapping back by what it rose since: a step of a ms or so)
+    # A read that shows a new least delay moves the mapping back at once: by what it rose since (a ms or
+    # so), or, while the daemon still works off the backlog of its start on a loaded machine, by that
+    # backlog's delay (17 ms seen in CI). So a step may be shorter than 20 ms a few times, never longer
+    # (the mapping rises by 100 ppm at most), and never zero (stamps strictly increase).
     steps = np.diff([m.time_boot_ms for _, m in quats])
-    assert np.mean(np.isin(steps[10:], (19, 20, 21))) > 0.98 and np.all(np.abs(steps[10:] - 20) <= 3), \
-        np.unique(steps, return_counts=True)
+    counts = np.unique(steps, return_counts=True)
+    assert np.mean(np.isin(steps[10:], (19, 20, 21))) > 0.98, counts
+    assert np.all(steps[10:] <= 21) and np.all(steps >= 1) and np.sum(steps[10:] < 19) <= 3, counts
 
     # the recording holds the byte stream as the MTi sent it: every sample, carrying the recording's values
     raw = b"".join(p.read_bytes() for p in sorted(rec.glob("*.bin")))
