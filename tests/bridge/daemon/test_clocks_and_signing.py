@@ -5,40 +5,102 @@ import numpy as np
 import pytest
 
 import mavlink_defs
-from bridge.daemon.clock import MAX_DRIFT, SampleClock
+from bridge.daemon.clock import SampleClock
 from bridge.daemon.signing import SigningPolicy, TimestampStore
 from bridge.daemon.timesync import TimeSync
 
 KEY = bytes(range(1, 33))
 
 
-def test_samples_read_in_one_burst_keep_their_device_spacing():
-    """400 Hz samples read in bursts of 8 every 20 ms, 1-4 ms late: the stamps follow the device clock."""
-    rng = np.random.default_rng(3)
-    clock = SampleClock()
-    t_dev = 100.0 + np.arange(4000) / 400.0  # the device clock has its own origin
-    stamps, reads = [], []
-    for burst in range(500):
-        read = 5.0 + t_dev[burst * 8 + 7] - 100.0 + rng.uniform(0.001, 0.004)
-        clock.observe(t_dev[burst * 8 + 7], read)
-        for k in range(burst * 8, burst * 8 + 8):
-            stamps.append(clock.stamp(t_dev[k], read))
-            reads.append(read)
-    stamps, reads = np.array(stamps), np.array(reads)
-    assert np.all(np.diff(stamps) > 0) and np.all(stamps <= reads + 1e-9)  # own stamps, never in the future
-    spacing_error = np.diff(stamps) - np.diff(t_dev)
-    # the device's spacing, to within the envelope's slew, except when a read shows a new least delay
-    assert np.mean(np.abs(spacing_error[100:]) < 1e-5) > 0.99 and np.abs(spacing_error).max() < 3e-3
-    late = stamps - (t_dev - 95.0)  # the stamp's error: the least delay seen (≥ 1 ms here) plus the slew
-    assert late.min() >= 1e-3 - 1e-9 and late[100:].max() < 2e-3 and late[-800:].max() < 1.3e-3
+def _reads(rate: float, seed: int, *, seconds: float = 12.0, fs_hz: float = 400.0, backlog_s: float = 0.5,
+           restart_at_s: float | None = None):
+    """An MTi and a host, generated independently of the clock under test.
+
+    Sample k is taken at host time ``2 + k / (fs_hz · rate)`` (``rate``: device seconds per host second) and
+    carries device time ``77 + k / fs_hz`` (from ``restart_at_s`` on, the device clock restarts at 0.01 s).
+    The host reads what the device took in the first ``backlog_s`` (host time) at once, then bursts of 1–12 samples, each read 0.2–4 ms
+    after its newest sample was taken, with now and then a read 15–40 ms late (a loaded machine); reads
+    never go back. Returns the device times, the true host times, the read times and a burst id."""
+    rng = np.random.default_rng(seed)
+    n = int((seconds + backlog_s) * fs_hz * rate)
+    t_true = 2.0 + np.arange(n) / (fs_hz * rate)
+    t_dev = 77.0 + np.arange(n) / fs_hz
+    cut = n if restart_at_s is None else int(np.searchsorted(t_true, 2.0 + restart_at_s))
+    t_dev[cut:] = 0.01 + np.arange(n - cut) / fs_hz
+    reads, burst = np.empty(n), np.empty(n, dtype=np.int64)
+    i, b, last = 0, 0, 0.0
+    while i < n:
+        j = min(n, i + (int(backlog_s * fs_hz * rate) if i == 0 else int(rng.integers(1, 13))))
+        if i < cut < j:
+            j = cut  # the restart is read on its own
+        late = rng.uniform(0.015, 0.040) if rng.random() < 0.01 else rng.uniform(0.0002, 0.004)
+        last = max(t_true[j - 1] + late, last + 2e-5)
+        reads[i:j], burst[i:j], i, b = last, b, j, b + 1
+    return t_dev, t_true, reads, burst
 
 
-def test_the_envelope_follows_a_slower_device_clock():
+def _stamp_all(t_dev, reads, burst, restart_burst: int | None = None):
+    clock, stamps = SampleClock(), np.empty(t_dev.size)
+    for b in range(burst[-1] + 1):
+        (members,) = np.nonzero(burst == b)
+        if b == restart_burst:
+            clock.restart()  # the daemon's reconnect
+        clock.observe(t_dev[members[-1]], reads[members[-1]])  # the burst's newest sample first
+        for k in members:
+            stamps[k] = clock.stamp(t_dev[k], reads[k])
+    return clock, stamps
+
+
+@pytest.mark.parametrize("rate", [1 + 100e-6, 1 - 100e-6, 0.25, 2.0, 4.0])
+def test_stamps_follow_the_device_clock_at_its_own_rate(rate):
+    """Quartz 100 ppm off, and the emulator at --speed 0.25/2/4: after the first second each stamp is its
+    sample's true time plus about the least read delay, spaced as the device spaced the samples."""
+    t_dev, t_true, reads, burst = _reads(rate, seed=int(rate * 1000))
+    clock, stamps = _stamp_all(t_dev, reads, burst)
+    assert np.all(np.diff(stamps) > 0)  # strictly increasing
+    assert np.all(stamps <= reads)  # never in the future
+    settled = t_true >= t_true[0] + 0.5 + 1.0  # the start's backlog, then a second to learn the rate
+    # the delay attributed to each sample: about the least read delay (0.2 ms), never more than an
+    # ordinary read's (4 ms), never much less than none
+    late = (stamps - t_true)[settled]
+    assert late.min() > -0.2e-3 and np.median(late) < 1e-3 and late.max() < 4e-3, (late.min(), late.max())
+    assert abs(clock.rate * rate - 1.0) < 2e-4, clock.rate  # host s per device s
+    # each sample's own spacing, the device's scaled by the rate: within 2 % but where a read showed a new
+    # least delay (the stamps step back by it) or the line rose
+    ratio = np.diff(stamps)[settled[1:]] / np.diff(t_true)[settled[1:]]
+    assert np.mean(np.abs(ratio - 1.0) < 0.02) > 0.99 and np.median(np.abs(ratio - 1.0)) < 1e-3
+
+
+def test_a_backlog_at_start_keeps_its_spacing_and_the_rate_is_learnt_within_a_second():
+    """The daemon starts late: half a second of a 4x device is read at once, stamped back from the newest
+    at the prior rate (1), each sample its own stamp; the rate is learnt from the next reads."""
+    t_dev, t_true, reads, burst = _reads(4.0, seed=5, seconds=4.0)
+    clock, stamps = _stamp_all(t_dev, reads, burst)
+    first = burst == 0
+    assert first.sum() == 800 and np.all(stamps[first] <= reads[first])
+    np.testing.assert_allclose(np.diff(stamps[first]), np.diff(t_dev[first]), rtol=1e-9)  # the prior rate
+    after = t_true >= t_true[0] + 0.5 + 1.0  # a second of host time after the backlog
+    assert np.all(np.abs((stamps - t_true)[after]) < 4e-3)
+    assert np.all(np.diff(stamps) > 0)
+
+
+@pytest.mark.parametrize("tell_the_clock", [True, False])
+def test_a_device_clock_restart_starts_the_envelope_again(tell_the_clock):
+    """The device clock restarts mid-run (the daemon's reconnect calls ``restart``; without it, a device
+    time going back says so): stamps keep increasing, never lie in the future, and follow the new clock."""
+    t_dev, t_true, reads, burst = _reads(2.0, seed=8, seconds=8.0, restart_at_s=4.0)
+    cut = int(np.argmax(np.diff(t_dev) < 0)) + 1
+    clock, stamps = _stamp_all(t_dev, reads, burst, restart_burst=burst[cut] if tell_the_clock else None)
+    assert np.all(np.diff(stamps) > 0) and np.all(stamps <= reads)
+    # no jump beyond the correction needed: the first stamp after the restart is near its sample's time
+    assert -5e-3 < stamps[cut] - t_true[cut] < 5e-3
+    after = t_true >= t_true[cut] + 1.0
+    assert np.all(np.abs((stamps - t_true)[after]) < 4e-3) and abs(clock.rate * 2.0 - 1.0) < 1e-3
+
+
+def test_a_device_without_a_clock_is_stamped_at_read_time():
     clock = SampleClock()
-    t_dev = np.arange(20000) / 100.0  # 200 s at 100 Hz, device clock 80 ppm slow
-    stamps = [clock.stamp(t, t * (1 + 80e-6) + 0.002) for t in t_dev]
-    lag = t_dev * (1 + 80e-6) + 0.002 - np.array(stamps)  # read time - stamp: the delay it attributes
-    assert lag.min() >= 0 and lag[-1] < 0.002 + 1e-4 and MAX_DRIFT > 80e-6
+    assert [clock.stamp(float("nan"), r) for r in (1.0, 1.0, 2.5)] == [1.0, 1.0 + 1e-6, 2.5]
 
 
 def test_timesync_takes_the_sharpest_round_trip():
