@@ -5,42 +5,30 @@ Inputs are plain arrays: the recording (its time axis, mounting and reference), 
 last byte was written), and what the receiver got (ATTITUDE_QUATERNION rows stamped with their monotonic
 receipt time and the daemon's ``time_boot_ms``).
 
-Alignment (the daemon's ``time_boot_ms`` ↔ the recording's time)
-    The daemon stamps each message with ``time_boot_ms``. Two clocks are possible and the data says which:
-    the **sample clock** (the device's SampleTimeFine carried through, so ``time_boot_ms`` advances with the
-    recording whatever ``--speed`` is) or the **daemon clock** (its own monotonic time since start, advancing
-    with the wall clock). The slope of ``time_boot_ms`` against the recording time of the freshest sample
-    written before each receipt tells them apart (1 for the sample clock, 1/speed for the daemon clock).
-    The offset is then fixed by causality: a message cannot reflect a sample written after it was received.
-    - sample clock: ``t_rec = time_boot_ms/1000 − a`` with ``a = max_i(time_boot_ms_i/1000 − r_i)``, ``r_i``
-      the recording time of the freshest sample written before receipt ``i``. This is the freshest alignment
-      that no message contradicts; it equals the true one as soon as one message arrived before the next
-      sample was written (latency under one sample interval), and otherwise errs by whole samples towards
-      fresher, i.e. it can only *under*-state latency.
-    - daemon clock: the daemon's send time on our clock is ``time_boot_ms/1000 + c`` with
-      ``c = min_i(t_recv_i − time_boot_ms_i/1000)`` (no message arrives before it was sent); a message
-      reflects the freshest sample written before its send time.
-    The daemon-clock stamp is the time the daemon *read* the bytes, and it reads what has accumulated: on a
-    busy machine, or at start-up, several samples share one stamp. Messages go out in sample order, so a
-    message reflects one of the samples written after the previous message's sample and before its stamp;
-    its body rates settle which: ATTITUDE_QUATERNION carries ``ω − b̂`` of its own sample, so the candidates
-    whose body-frame gyro, less the local median bias, is nearest to the message's rates (within
-    ``RATE_MATCH_RAD_S``) are kept, and of those the one nearest to where the clock puts it: the freshest
-    sample for the last message of a read, ``1/rate`` earlier for each later message of the same read (they
-    share the stamp). In fast motion the rates decide alone; at rest the clock does, and the attitude does
-    not depend on the pick there.
-    Each message is thereby tied to one sample of the recording.
-    At ``--speed 1`` none of this is used: the daemon stamps each message with its own sample's device time
-    mapped onto its clock (issue 11, item 2), and ``align_by_stamp`` ties messages to samples by time stamp
-    alone (no rates, no read order), per run of messages on one clock (``clock_segments``: ODOMETRY's
-    ``time_usec`` moves to the autopilot's clock once TIMESYNC converges). Faster than real time the
-    daemon's stamps of a burst collapse to its read time (its clock follows a device clock at most 100 ppm
-    off the host's, and the emulated one runs ``speed`` times faster), so the heuristics above stay for now.
+Alignment (the daemon's stamps ↔ the recording's time), by time stamp alone
+    The daemon stamps each message with its own sample's device time mapped onto its clock
+    (``bridge.daemon.clock``: offset and rate of the device clock estimated, so at ``--speed s`` a stamp
+    advances ``1/s`` of the recording's time), one stamp per sample, samples read in one burst each their
+    own. The emulated MTi's device time is the recording's, so ``stamp = offset + slope · t_rec`` for the
+    message's own sample. ``align_by_stamp`` splits the messages into runs on one clock
+    (``clock_segments``: ODOMETRY's ``time_usec`` moves to the autopilot's clock once TIMESYNC converges),
+    and for each run fits the slope and fixes the offset by causality (a message cannot reflect a sample
+    written after it was received: the freshest alignment no message contradicts), both from the messages
+    after the run's first ``STAMPS_SETTLE_S`` (the daemon's clock learns the rate in its first second),
+    then ties each message to the sample nearest to ``(stamp − offset)/slope`` (but never to one written
+    after the message was received). Nothing else is used (no
+    body rates, no receipt order): a gyro sign error changes the rates, never the match.
+    ``details["alignment"]`` reports the slope, the offset, the number of clocks, the sample interval, the
+    stamp's resolution in recording time (``stamp_unit_ms``: 1 ms of ``time_boot_ms`` is ``speed`` ms of
+    recording, so at ``--speed 4`` on a 286 Hz recording two neighbouring samples may share a stamp value and
+    a message is tied to its sample to within one sample), and ``distance_to_sample_ms`` (p50, p99: how far
+    each mapped stamp lies from the sample it was tied to; at most half a sample interval by construction,
+    small where the stamp resolution is finer than the samples).
 
 Latency
-    Over the messages whose sample the rates identified alone (when at least 20 are; otherwise all). From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
+    From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
     receiver's ``recvfrom`` returned the datagram of the ATTITUDE_QUATERNION computed from that sample
-    (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the compared messages.
+    (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the messages tied to a sample.
 
 Attitude error
     The reference is the recording's sensor orientation; the body's is ``q_ref ⊗ q_body_from_sensor⁻¹``.
@@ -60,6 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -142,81 +131,6 @@ def attitude_errors(q_est, q_ref) -> tuple[np.ndarray, np.ndarray, float]:
     return np.degrees(inclination), np.degrees(heading), math.degrees(offset)
 
 
-BIAS_NEIGHBOURS = 25
-RATE_MATCH_RAD_S = 0.01  # rates closer than this do not tell two samples apart (noise, bias error)
-
-
-def align(t_rec_s, log: WriteLog, t_recv_s, time_boot_ms, speed: float, rates_msg=None,
-          gyr_body=None, rate_hz: float = 50.0) -> tuple[np.ndarray, str, float, np.ndarray]:
-    """The recording sample index each message reflects, the clock found, the offset (s), and which
-    messages' samples the rates identified alone (no other candidate fitted)."""
-    order = np.argsort(log.t_write_s, kind="stable")
-    t_write = log.t_write_s[order]
-    idx_written = log.sample_index[order]
-    tbm = np.asarray(time_boot_ms, dtype=float) / 1000.0
-    t_recv = np.asarray(t_recv_s, dtype=float)
-    j = np.searchsorted(t_write, t_recv, side="right") - 1
-    ok = j >= 0
-    if ok.sum() < 2:
-        return np.full(t_recv.shape, -1, dtype=np.int64), "none", math.nan, np.zeros(t_recv.shape, dtype=bool)
-    freshest = np.full(t_recv.shape, math.nan)
-    freshest[ok] = t_rec_s[idx_written[j[ok]]]
-    slope = np.polyfit(freshest[ok], tbm[ok], 1)[0] if np.ptp(freshest[ok]) > 0 else 1.0
-    sample_clock = abs(slope - 1.0) <= abs(slope - 1.0 / speed) or abs(speed - 1.0) < 1e-9
-    out = np.full(t_recv.shape, -1, dtype=np.int64)
-    if sample_clock and abs(speed - 1.0) > 1e-9:
-        a = float(np.max(tbm[ok] - freshest[ok]))
-        # the recording sample nearest to time_boot_ms − a (the daemon's ms rounding is below half a sample)
-        target = tbm - a
-        k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
-        k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
-        out[ok] = k[ok]
-        return out, "sample-clock", a, np.ones(t_recv.shape, dtype=bool)
-    # daemon clock (at speed 1 the two are indistinguishable; the daemon-clock treatment is right for both)
-    c = float(np.min(t_recv - tbm))
-    stamp = tbm + c + 1e-3  # the millisecond stamp is truncated
-    js = np.searchsorted(t_write, stamp, side="right") - 1
-    good = js >= 0
-    out[good] = idx_written[js[good]]
-    if rates_msg is None or gyr_body is None or good.sum() <= 10:
-        return out, "daemon-clock", c, np.zeros(t_recv.shape, dtype=bool)
-    rates_msg = np.asarray(rates_msg, dtype=float)
-    # the estimator's bias b̂ moves slowly: take it locally, as the median over the neighbouring messages
-    diff = np.full(rates_msg.shape, np.nan)
-    diff[good] = gyr_body[out[good]] - rates_msg[good]
-    # the written samples in recording order (a sample the emulator wrote twice counts once)
-    written_sorted = np.unique(idx_written)
-    # messages of one read share their stamp; count, for each, the messages after it from the same read
-    later_in_read = np.zeros(t_recv.shape)
-    for i in range(len(tbm) - 2, -1, -1):
-        if tbm[i] == tbm[i + 1]:
-            later_in_read[i] = later_in_read[i + 1] + 1
-    certain = np.zeros(t_recv.shape, dtype=bool)
-    prev = -1
-    for i in np.flatnonzero(good):
-        newest = out[i]
-        lo = np.searchsorted(written_sorted, prev, side="right")
-        hi = np.searchsorted(written_sorted, newest, side="right")
-        cand = written_sorted[lo:hi]
-        if cand.size == 0:
-            continue  # out of order; keep the clock's pick
-        if cand.size > 1:
-            near = diff[max(0, i - BIAS_NEIGHBOURS):i + BIAS_NEIGHBOURS + 1]
-            bias = np.nanmedian(near, axis=0) if np.isfinite(near).any() else np.zeros(3)
-            resid = np.linalg.norm(gyr_body[cand] - bias - rates_msg[i], axis=1)
-            fits = cand[resid <= np.nanmin(resid) + RATE_MATCH_RAD_S] if np.isfinite(resid).any() else cand
-            # among the samples that fit, the one nearest to where the clock puts it: the freshest sample for
-            # the last message of a read, 1/rate earlier for each later message of the same read
-            expected = t_rec_s[newest] - later_in_read[i] / rate_hz
-            out[i] = fits[int(np.argmin(np.abs(t_rec_s[fits] - expected)))]
-            certain[i] = fits.size == 1
-        else:
-            out[i] = cand[0]
-            certain[i] = True
-        prev = out[i]
-    return out, "daemon-clock", c, certain
-
-
 CLOCK_JUMP_S = 1.0  # a stamp step this much beyond the receipt step (and the speed's): another clock
 
 
@@ -235,61 +149,95 @@ def clock_segments(t_recv_s, stamp_s, speed: float = 1.0) -> list[np.ndarray]:
     return np.split(np.arange(t_recv.size), cuts)
 
 
-def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0
-                   ) -> tuple[np.ndarray, float, float]:
-    """The recording sample each message reflects, from its time stamp alone; and the mapping (slope, offset)
-    of the longest run on one clock (``clock_segments``: each run is mapped on its own).
+class StampAlignment(NamedTuple):
+    sample: np.ndarray
+    """The recording sample index each message reflects (−1: received before any sample was written)."""
+    slope: float
+    """Stamp seconds per recording second of the longest run on one clock (1/speed for a daemon whose
+    stamps follow its host's clock)."""
+    offset_s: float
+    """The stamp of recording time 0 on that run's clock, s."""
+    distance_ms: np.ndarray
+    """For each message, how far its mapped stamp ``(stamp − offset)/slope`` lies from the recording time of
+    the sample it was tied to, in ms of recording time (NaN where not tied): well under half a sample
+    interval when the stamps carry their samples' times; spread up to half of it when they do not."""
+
+
+STAMPS_SETTLE_S = 1.0  # s of receipt time at a run's start that do not set the mapping (if enough remain)
+
+
+def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0,
+                   stamp_unit_s: float = 0.0) -> StampAlignment:
+    """The recording sample each message reflects, from its time stamp alone (the module docstring); each run
+    on one clock (``clock_segments``) is mapped on its own, the slope and offset reported are the longest's.
 
     The daemon stamps each message with its sample's device time mapped onto its boot clock, one stamp per
-    sample. The emulated MTi's device time is the recording's time, so ``stamp = offset + slope · t_rec`` for
-    the message's own sample: the slope is 1 when the mapping carries the device clock's spacing, and is fitted
-    here (least squares against the freshest sample written before each receipt, refitted on the messages at
-    the causal envelope, i.e. received before the next sample was written), so that a mapping that follows
-    the host clock (slope 1/speed) or drifts slowly is followed too. The offset is fixed by causality:
-    a message cannot reflect a sample written after it was received, so ``offset = max_i(stamp_i − slope·r_i)``
-    with ``r_i`` the recording time of the freshest sample written before receipt ``i``: the freshest alignment
-    no message contradicts (exact once one message arrived before the next sample was written; otherwise
-    fresher by whole samples, which can only under-state latency). Each message then goes to the sample
-    nearest to ``(stamp − offset) / slope``.
+    sample. The emulated MTi's device time is the recording's, so ``stamp = offset + slope · t_rec`` for the
+    message's own sample: the slope is fitted (least squares against the freshest sample written before
+    each receipt, refitted on the messages at the causal envelope, i.e. received before the next sample was
+    written), so that a daemon whose stamps follow its host's clock (slope 1/speed) or drift slowly is
+    followed too. The offset is fixed by causality: a message cannot reflect a sample written after it was
+    received, so ``offset = max_i(stamp_i − slope·r_i)`` with ``r_i`` the recording time of the freshest
+    sample written before receipt ``i``: the freshest alignment no message contradicts (exact once one
+    message arrived before the next sample was written; otherwise fresher by whole samples, which can only
+    under-state latency). ``stamp_unit_s``: the stamps' resolution (1 ms for ``time_boot_ms``); they are
+    truncated, so each maps half a unit later than its truncated value. Each message then goes to the
+    sample nearest to ``(stamp − offset) / slope``. Slope and offset come from the messages after the first
+    ``STAMPS_SETTLE_S`` of the run (the daemon's clock learns the device's rate in its first second; one
+    start-up stamp late by a backlog's delay would otherwise shift every match by that delay); all
+    messages are then matched.
     """
     stamp = np.asarray(stamp_s, dtype=float)
     t_recv = np.asarray(t_recv_s, dtype=float)
     out = np.full(t_recv.shape, -1, dtype=np.int64)
+    distance = np.full(t_recv.shape, math.nan)
     best = (-1, math.nan, math.nan)
     for seg in clock_segments(t_recv, stamp, speed):
-        out[seg], slope, offset = _align_one_clock(t_rec_s, log, t_recv[seg], stamp[seg])
+        out[seg], distance[seg], slope, offset = _align_one_clock(t_rec_s, log, t_recv[seg], stamp[seg],
+                                                                  stamp_unit_s)
         if seg.size > best[0]:
             best = (seg.size, slope, offset)
-    return out, best[1], best[2]
+    return StampAlignment(out, best[1], best[2], distance)
 
 
-def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp) -> tuple[np.ndarray, float, float]:
+def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float):
     order = np.argsort(log.t_write_s, kind="stable")
     t_write = log.t_write_s[order]
     idx_written = log.sample_index[order]
     out = np.full(t_recv.shape, -1, dtype=np.int64)
+    distance = np.full(t_recv.shape, math.nan)
     j = np.searchsorted(t_write, t_recv, side="right") - 1
     ok = j >= 0
     if ok.sum() < 2:
-        return out, math.nan, math.nan
-    freshest = t_rec_s[idx_written[j[ok]]]
-    s_ok = stamp[ok]
+        return out, distance, math.nan, math.nan
+    # the mapping from the messages after the daemon's first STAMPS_SETTLE_S (its clock learns the device's
+    # rate then, and a start-up backlog's stamps carry that read's delay), when that leaves enough of them
+    fit = ok & (t_recv >= t_recv[ok].min() + STAMPS_SETTLE_S)
+    if fit.sum() < max(20, 0.25 * ok.sum()):
+        fit = ok
+    freshest = t_rec_s[idx_written[j[fit]]]
+    s_ok = stamp[fit]
     slope = float(np.polyfit(freshest, s_ok, 1)[0]) if np.ptp(freshest) > 0 else 1.0
     # refit on the tight messages (received before the next sample was written: residual at the envelope),
     # which late (burst-read) messages would otherwise bias
     tight_s = 0.5 * float(np.median(np.diff(t_rec_s))) if len(t_rec_s) > 1 else 0.0
     for _ in range(3):
         resid = s_ok - slope * freshest
-        tight = resid >= resid.max() - tight_s * abs(slope)
+        tight = resid >= resid.max() - tight_s * abs(slope) - stamp_unit_s
         if tight.sum() < 2 or np.ptp(freshest[tight]) <= 0:
             break
         slope = float(np.polyfit(freshest[tight], s_ok[tight], 1)[0])
-    offset = float(np.max(s_ok - slope * freshest))
+    # the least-truncated tight stamp fixes the offset; the others map half a unit later than truncated
+    offset = float(np.max(s_ok - slope * freshest)) - 0.5 * stamp_unit_s
     target = (stamp - offset) / slope
     k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
     k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
+    # never a sample written after the message was received (where the stamp's resolution is coarser than
+    # the samples, the nearest may be the next one)
+    k[ok] = np.minimum(k[ok], idx_written[j[ok]])
     out[ok] = k[ok]
-    return out, slope, offset
+    distance[ok] = np.abs(target[ok] - t_rec_s[k[ok]]) * 1000.0
+    return out, distance, slope, offset
 
 
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
@@ -332,20 +280,20 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
 
     t_recv, tbm = quat_rows[:, 0], quat_rows[:, 1]
     q_est = quat_rows[:, 2:6]
-    gyr_body = None
-    if getattr(recording, "gyr_rad_s", None) is not None:
-        gyr_body = rot.sensor_to_body(recording.gyr_rad_s, recording.q_body_from_sensor)
-    if abs(speed - 1.0) < 1e-9:
-        # at real time the daemon's per-sample stamps carry the device clock's spacing: matched by stamp alone
-        sample, slope, offset = align_by_stamp(t_rec, log, t_recv, tbm / 1000.0, speed)
-        certain = np.ones(t_recv.shape, dtype=bool)
-        details["alignment"] = {"by": "time stamp", "clocks": len(clock_segments(t_recv, tbm / 1000.0, speed)),
-                                "slope": slope, "offset_s": offset}
-    else:
-        # faster than real time the daemon's clock (its offset may rise 100 ppm only) collapses a burst's stamps
-        # to the read time: the clock and rate matching above
-        sample, clock, offset, certain = align(t_rec, log, t_recv, tbm, speed, quat_rows[:, 6:9], gyr_body, rate_hz)
-        details["alignment"] = {"clock": clock, "offset_s": offset}
+    # ATTITUDE_QUATERNION's time_boot_ms is in whole ms; ODOMETRY's time_usec in µs (rows carry it in ms)
+    unit_s = 1e-6 if stream == "odometry" else 1e-3
+    aligned = align_by_stamp(t_rec, log, t_recv, tbm / 1000.0, speed, stamp_unit_s=unit_s)
+    sample = aligned.sample
+    dist = aligned.distance_ms[np.isfinite(aligned.distance_ms)]
+    interval_ms = 1000.0 * float(np.median(np.diff(t_rec))) if t_rec.size > 1 else math.nan
+    details["alignment"] = {
+        "by": "time stamp", "clocks": len(clock_segments(t_recv, tbm / 1000.0, speed)),
+        "slope": aligned.slope, "offset_s": aligned.offset_s,
+        # how well the stamps sit on the samples (recording ms): a faithful stamp is near its sample; the
+        # resolution (1 ms of stamp is 1/slope ms of recording) bounds it from below
+        "sample_interval_ms": interval_ms, "stamp_unit_ms": unit_s * 1000.0 / aligned.slope,
+        "distance_to_sample_ms": {"p50": float(np.percentile(dist, 50)) if dist.size else None,
+                                  "p99": float(np.percentile(dist, 99)) if dist.size else None}}
     mapped = sample >= 0
 
     # rate, in the recording's time so that it compares with --rate at any --speed
@@ -373,9 +321,6 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     lat_ms = np.full(n_q, math.nan)
     lat_ms[mapped] = (t_recv[mapped] - t_write_of[sample[mapped]]) * 1000.0
     fin = np.isfinite(lat_ms)
-    # latency from the messages whose sample the rates identified alone, when there are enough of them
-    if (certain & fin).sum() >= 20:
-        fin &= certain
     details["latency_messages"] = int(fin.sum())
     latency = {"p50": float(np.percentile(lat_ms[fin], 50)) if fin.any() else None,
                "p99": float(np.percentile(lat_ms[fin], 99)) if fin.any() else None}

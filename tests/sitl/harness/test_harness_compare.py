@@ -46,7 +46,8 @@ def test_a_faithful_stream_passes_and_its_latency_is_measured():
     log, received = _chain(rec, q)
     cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=2.0)
     assert cmp.passed, cmp.failures
-    assert cmp.details["alignment"]["clock"] == "daemon-clock"
+    assert cmp.details["alignment"]["by"] == "time stamp"
+    assert cmp.details["alignment"]["slope"] == pytest.approx(0.5, rel=1e-3)  # host-clock stamps at speed 2
     assert cmp.latency_ms["p50"] == pytest.approx(1.2, abs=0.05)
     assert cmp.attitude_error_deg["rmse"]["roll_pitch"] < 1e-3
     assert cmp.lost_samples == 0 and cmp.rate_hz == pytest.approx(RATE_OUT, rel=0.01)
@@ -92,21 +93,41 @@ def _bursty_stamped_chain(rec, speed=2.0, burst=12, slope=1.0, boot_offset_s=-42
     sent = np.arange(0, rec.t_s.size, step)
     busy = (rec.t_s[sent] % 2.0) >= 1.0
     burst_end = np.minimum((sent // burst + 1) * burst - 1, rec.t_s.size - 1)
-    t_recv = np.where(busy, t_write[burst_end], t_write[sent]) + 0.0015
+    # 1 ms after the write: within one write interval (1.25 ms at --speed 4), which fixes the offset exactly
+    t_recv = np.where(busy, t_write[burst_end], t_write[sent]) + 0.001
     stamp = np.floor((boot_offset_s + slope * rec.t_s[sent]) / stamp_unit_s) * stamp_unit_s
     return log, sent, t_recv, stamp
 
 
-@pytest.mark.parametrize("slope", [1.0, 0.5, 1.0 + 2e-4])
+@pytest.mark.parametrize("slope", [1.0, 0.5, 0.25, 1.0 + 2e-4])
 def test_stamps_alone_find_each_messages_sample_even_in_bursts(slope):
+    """Slope 0.25: a daemon whose stamps follow its host's clock at --speed 4, where 1 ms of time_boot_ms
+    is 4 ms of recording (the samples are 5 ms apart): the truncated stamps still find their samples."""
     from sitl.harness.compare import align_by_stamp
 
     rec, _ = _recording()
-    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, slope=slope)
+    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, speed=1.0 / slope if slope < 1 else 2.0, slope=slope)
     assert np.unique(t_recv).size < 0.8 * t_recv.size  # bursts share receipt times: the clock cannot tell
-    sample, fitted, _ = align_by_stamp(rec.t_s, log, t_recv, stamp)
-    np.testing.assert_array_equal(sample, sent)
-    assert fitted == pytest.approx(slope, rel=1e-3)
+    aligned = align_by_stamp(rec.t_s, log, t_recv, stamp, stamp_unit_s=1e-3)
+    np.testing.assert_array_equal(aligned.sample, sent)
+    assert aligned.slope == pytest.approx(slope, rel=1e-3)
+    # within a stamp unit of the sample (half of it from the truncation, the rest the fitted slope's error)
+    assert np.nanmax(aligned.distance_ms) < 1.0 / slope
+
+
+def test_a_gyro_sign_error_loses_no_sample():
+    """The match uses the stamps alone: rates of the wrong sign (and stamps read in bursts at --speed 4)
+    change nothing in the alignment, so no sample is reported lost (the rate heuristics did)."""
+    rec, q = _recording()
+    log, sent, t_recv, stamp = _bursty_stamped_chain(rec, speed=4.0, slope=0.25)
+    gyr = np.cos(np.arange(rec.t_s.size))[:, None] * np.array([[1.0, -0.5, 0.2]])
+    received = Received()
+    for k, t, s in zip(sent, t_recv, stamp):
+        received.att_quat.append((t, round(s * 1000.0), *q[k], *(-gyr[k])))  # the gyro's sign flipped
+    received.counts.update(ATTITUDE_QUATERNION=len(sent), ATTITUDE=len(sent), HEARTBEAT=int(rec.t_s[-1] / 4) + 1)
+    rec.gyr_rad_s = gyr
+    cmp = compare(rec, log, received, rate_hz=RATE_OUT, speed=4.0)
+    assert cmp.lost_samples == 0 and cmp.attitude_error_deg["rmse"]["roll_pitch"] < 1e-3, cmp.failures
 
 
 def test_stamps_in_microseconds_are_matched_the_same_way():
@@ -114,8 +135,8 @@ def test_stamps_in_microseconds_are_matched_the_same_way():
 
     rec, _ = _recording()
     log, sent, t_recv, stamp = _bursty_stamped_chain(rec, stamp_unit_s=1e-6, boot_offset_s=7.5)
-    sample, _, _ = align_by_stamp(rec.t_s, log, t_recv, stamp)
-    np.testing.assert_array_equal(sample, sent)
+    aligned = align_by_stamp(rec.t_s, log, t_recv, stamp, stamp_unit_s=1e-6)
+    np.testing.assert_array_equal(aligned.sample, sent)
 
 
 def test_the_odometry_stream_is_compared_on_its_own_stamps():
@@ -142,5 +163,5 @@ def test_a_stream_that_moves_to_the_autopilots_clock_is_matched_on_both_clocks()
     log, sent, t_recv, stamp = _bursty_stamped_chain(rec, stamp_unit_s=1e-6)
     stamp = np.where(np.arange(stamp.size) >= 40, stamp + 3034.0, stamp)
     assert [len(s) for s in clock_segments(t_recv, stamp, speed=2.0)] == [40, stamp.size - 40]
-    sample, _, _ = align_by_stamp(rec.t_s, log, t_recv, stamp, speed=2.0)
-    np.testing.assert_array_equal(sample, sent)
+    aligned = align_by_stamp(rec.t_s, log, t_recv, stamp, speed=2.0, stamp_unit_s=1e-6)
+    np.testing.assert_array_equal(aligned.sample, sent)
