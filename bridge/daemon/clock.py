@@ -55,7 +55,7 @@ the stamp (the samples of one burst ``MIN_STEP_S`` apart).
 from __future__ import annotations
 
 WINDOW_S = 30.0  # s of read time: hull vertices older than this drop out
-MIN_BASELINE_S = 0.05  # s of read time the hull must span before its slope replaces the prior rate
+MIN_BASELINE_S = 0.01  # s of read time the hull must span before its slope replaces the prior rate
 MAX_RISE = 0.01  # the emitted line rises by at most this many s per s of read time ...
 SETTLED_S = 1.0  # ... once the hull spans this much read time (before: at once, by the correction needed)
 JUMP_AHEAD_S = 0.5  # a point this far below the fitted line is another clock (no read is that early)

@@ -28,7 +28,8 @@ Alignment (the daemon's stamps ↔ the recording's time), by time stamp alone
 Latency
     From the moment the emulator finished writing a sample's frame to the pseudo-terminal to the moment the
     receiver's ``recvfrom`` returned the datagram of the ATTITUDE_QUATERNION computed from that sample
-    (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the messages tied to a sample.
+    (both on CLOCK_MONOTONIC). Percentiles p50 and p99 in ms over the messages tied to a sample after the
+    start-up.
 
 Attitude error
     The reference is the recording's sensor orientation; the body's is ``q_ref ⊗ q_body_from_sensor⁻¹``.
@@ -39,8 +40,15 @@ Attitude error
     frames, EKF declination) is removed first, as the circular mean of the signed heading error, and
     reported; a constant cannot hide a sign error or a mix-up, which vary with the motion.
 
+Start-up
+    The messages received in the run's first ``STAMPS_SETTLE_S`` (0.5 s; a quarter of a shorter run):
+    the daemon's clock learns the device's rate from its first reads (its first burst is stamped at the
+    prior rate, back from its read time), and the emulator may still catch up with its own start, so their
+    stamps lie off the line the rest follow. They are matched like the others but neither set the mapping
+    nor count for latency or lost samples (``details["startup_messages"]``).
+
 Lost samples
-    Samples of the compared window (from the first attitude received to the end of the recording) whose attitude (or a later one) did not reach the receiver within
+    Samples of the compared window (from the first attitude after the start-up to the end of the recording) whose attitude (or a later one) did not reach the receiver within
     ``2.5`` output intervals of recording time: a dropped datagram costs nothing, a stall costs every sample
     it swallows, and a stream that ends early costs the rest.
 """
@@ -157,13 +165,15 @@ class StampAlignment(NamedTuple):
     stamps follow its host's clock)."""
     offset_s: float
     """The stamp of recording time 0 on that run's clock, s."""
+    settled: np.ndarray
+    """Messages received after the start-up (``settle_time``): the ones that set the mapping."""
     distance_ms: np.ndarray
     """For each message, how far its mapped stamp ``(stamp − offset)/slope`` lies from the recording time of
     the sample it was tied to, in ms of recording time (NaN where not tied): well under half a sample
     interval when the stamps carry their samples' times; spread up to half of it when they do not."""
 
 
-STAMPS_SETTLE_S = 1.0  # s of receipt time at a run's start that do not set the mapping (if enough remain)
+STAMPS_SETTLE_S = 0.5  # s of receipt time at a run's start (a quarter of a shorter run): the daemon's clock still learns
 
 
 def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0,
@@ -191,16 +201,26 @@ def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0
     t_recv = np.asarray(t_recv_s, dtype=float)
     out = np.full(t_recv.shape, -1, dtype=np.int64)
     distance = np.full(t_recv.shape, math.nan)
+    settled = t_recv >= settle_time(t_recv)
     best = (-1, math.nan, math.nan)
     for seg in clock_segments(t_recv, stamp, speed):
         out[seg], distance[seg], slope, offset = _align_one_clock(t_rec_s, log, t_recv[seg], stamp[seg],
-                                                                  stamp_unit_s)
+                                                                  stamp_unit_s, settled[seg])
         if seg.size > best[0]:
             best = (seg.size, slope, offset)
-    return StampAlignment(out, best[1], best[2], distance)
+    return StampAlignment(out, best[1], best[2], settled, distance)
 
 
-def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float):
+def settle_time(t_recv_s) -> float:
+    """When the start-up ends (monotonic): ``STAMPS_SETTLE_S`` after the first message, or a quarter of a
+    shorter run."""
+    t = np.asarray(t_recv_s, dtype=float)
+    if t.size == 0:
+        return math.inf
+    return float(t.min() + min(STAMPS_SETTLE_S, 0.25 * float(np.ptp(t))))
+
+
+def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float, settled):
     order = np.argsort(log.t_write_s, kind="stable")
     t_write = log.t_write_s[order]
     idx_written = log.sample_index[order]
@@ -210,25 +230,15 @@ def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float)
     ok = j >= 0
     if ok.sum() < 2:
         return out, distance, math.nan, math.nan
-    # the mapping from the messages after the daemon's first STAMPS_SETTLE_S (its clock learns the device's
-    # rate then, and a start-up backlog's stamps carry that read's delay), when that leaves enough of them
-    fit = ok & (t_recv >= t_recv[ok].min() + STAMPS_SETTLE_S)
-    if fit.sum() < max(20, 0.25 * ok.sum()):
+    # the mapping from the messages after the start-up (the daemon's clock learns the device's rate from its
+    # first reads, a start-up backlog's stamps carry that read's delay, the emulator catches up its start)
+    fit = ok & settled
+    if fit.sum() < 2:
         fit = ok
     freshest = t_rec_s[idx_written[j[fit]]]
-    s_ok = stamp[fit]
-    slope = float(np.polyfit(freshest, s_ok, 1)[0]) if np.ptp(freshest) > 0 else 1.0
-    # refit on the tight messages (received before the next sample was written: residual at the envelope),
-    # which late (burst-read) messages would otherwise bias
-    tight_s = 0.5 * float(np.median(np.diff(t_rec_s))) if len(t_rec_s) > 1 else 0.0
-    for _ in range(3):
-        resid = s_ok - slope * freshest
-        tight = resid >= resid.max() - tight_s * abs(slope) - stamp_unit_s
-        if tight.sum() < 2 or np.ptp(freshest[tight]) <= 0:
-            break
-        slope = float(np.polyfit(freshest[tight], s_ok[tight], 1)[0])
+    slope = _upper_envelope_slope(freshest, stamp[fit])
     # the least-truncated tight stamp fixes the offset; the others map half a unit later than truncated
-    offset = float(np.max(s_ok - slope * freshest)) - 0.5 * stamp_unit_s
+    offset = float(np.max(stamp[fit] - slope * freshest)) - 0.5 * stamp_unit_s
     target = (stamp - offset) / slope
     k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
     k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
@@ -238,6 +248,32 @@ def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float)
     out[ok] = k[ok]
     distance[ok] = np.abs(target[ok] - t_rec_s[k[ok]]) * 1000.0
     return out, distance, slope, offset
+
+
+def _upper_envelope_slope(x, y) -> float:
+    """The slope of the upper convex hull of ``(x, y)`` over the middle of ``x``: every message lies on or
+    below ``offset + slope · (freshest recording time)`` (it reflects a sample no fresher than that), the
+    ones received at once with the least-truncated stamps on it; a least-squares fit would be tilted by the
+    late ones and by the stamps' truncation."""
+    order = np.lexsort((-y, x))
+    hull: list[tuple[float, float]] = []
+    last_x = None
+    for xi, yi in zip(x[order].tolist(), y[order].tolist()):
+        if xi == last_x:
+            continue  # the highest of the messages with the same freshest sample came first
+        last_x = xi
+        while len(hull) >= 2:
+            (x0, y0), (x1, y1) = hull[-2], hull[-1]
+            if (x1 - x0) * (yi - y0) - (y1 - y0) * (xi - x0) < 0:
+                break
+            hull.pop()
+        hull.append((xi, yi))
+    if len(hull) < 2:
+        return 1.0
+    mid = 0.5 * (hull[0][0] + hull[-1][0])
+    k = next((i for i in range(1, len(hull)) if hull[i][0] >= mid), len(hull) - 1)
+    (x0, y0), (x1, y1) = hull[k - 1], hull[k]
+    return (y1 - y0) / (x1 - x0)
 
 
 def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float = 1.0,
@@ -320,8 +356,10 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     t_write_of[log.sample_index] = log.t_write_s  # a sample written twice keeps its last write
     lat_ms = np.full(n_q, math.nan)
     lat_ms[mapped] = (t_recv[mapped] - t_write_of[sample[mapped]]) * 1000.0
-    fin = np.isfinite(lat_ms)
+    # over the messages after the start-up (their stamps set the mapping), when there are any
+    fin = np.isfinite(lat_ms) & (aligned.settled if (aligned.settled & np.isfinite(lat_ms)).any() else True)
     details["latency_messages"] = int(fin.sum())
+    details["startup_messages"] = int(np.sum(~aligned.settled))
     latency = {"p50": float(np.percentile(lat_ms[fin], 50)) if fin.any() else None,
                "p99": float(np.percentile(lat_ms[fin], 99)) if fin.any() else None}
     if latency["p99"] is None or latency["p99"] > th.latency_p99_ms:
@@ -330,9 +368,12 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
     # lost samples over the window the emulator was asked to play
     written = log.sample_index if stream_start_s is None else log.sample_index[log.t_write_s >= stream_start_s]
     first = int(written.min()) if written.size else int(log.sample_index.min())
-    if mapped.any():  # counted from the first attitude on: the start-up is the daemon's, not a loss
-        details["startup_samples"] = max(0, int(sample[mapped].min()) - first)
-        first = max(first, int(sample[mapped].min()))
+    # counted from the first attitude after the start-up on: the start-up is the daemon's, not a loss (its
+    # first messages' stamps are those of a clock that has not yet seen the device's rate)
+    counted = mapped & aligned.settled if (mapped & aligned.settled).any() else mapped
+    if counted.any():
+        details["startup_samples"] = max(0, int(sample[counted].min()) - first)
+        first = max(first, int(sample[counted].min()))
     window = np.arange(first, len(t_rec))
     msg_times = np.sort(t_rec[sample[mapped]])
     allowance = 2.5 / rate_hz

@@ -51,7 +51,7 @@ def replay_table(name: str, cmp, *, speed: float, rate_hz: float, samples: int |
     lines += [
         f"  {'heading offset removed':<30}{_fmt(cmp.details.get('heading_offset_deg'), '°', 1)}",
         f"  {'lost datagrams (MAVLink seq)':<30}{cmp.details.get('lost_datagrams', 0)}",
-        f"  {'start-up samples (not lost)':<30}{cmp.details.get('startup_samples', 0)} (before the daemon's first attitude)",
+        f"  {'start-up samples (not lost)':<30}{cmp.details.get('startup_samples', 0)} (before the daemon's first attitude after its start-up)",
         f"  {'compared messages':<30}{cmp.details.get('compared_messages', 0)} (after {cmp.details.get('warmup_s', 0):g} s of start-up)",
     ]
     events = [e for e in cmp.details.get("events") or [] if not e.endswith(AFTER_END)]
