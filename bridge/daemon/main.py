@@ -120,7 +120,8 @@ class Daemon:
                                    monitor_system_id=cfg.monitor_system_id, standalone=cfg.standalone,
                                    attitude_rate_hz=cfg.rate_hz, odometry_rate_hz=cfg.odometry_rate_hz,
                                    odometry=cfg.odometry, odometry_frame=cfg.odometry_frame,
-                                   max_rate_hz=cfg.device_rate_hz, mavlink_us=self.mavlink_us)
+                                   max_rate_hz=cfg.device_rate_hz, mavlink_us=self.mavlink_us,
+                                   time_base_epoch=lambda: self.timesync.time_base_epoch)
         self.params = ParamServer(d, self.estimator, cfg.estimator, StateFile(cfg.state_path), cfg.system_id,
                                   self.component_id, notify=self.report)
         self.params.restore()

@@ -26,7 +26,8 @@ Two streams, each decimated to its own rate by the sample stamps:
   element that is a number: ArduPilot reads the angle error only then), or NaN in the first element
   when the estimator gives no variances; an axis the estimator marks NaN goes out as π² (no information);
   ``velocity_covariance`` NaN first (unknown); ``reset_counter`` the estimator's ``reset_counter`` plus the
-  daemon's own resets (reset command); ``estimator_type`` MAV_ESTIMATOR_TYPE_VISION (the type PX4 routes to
+  daemon's own resets (reset command) plus the changes of ``time_usec``'s time base (``timesync``:
+  ``time_base_epoch``, boot clock ↔ the autopilot's, where ``time_usec`` jumps); ``estimator_type`` MAV_ESTIMATOR_TYPE_VISION (the type PX4 routes to
   EKF2's external-vision fusion: it drops NAIVE and the others; ArduPilot ignores it); ``quality`` −1 before
   the estimator is aligned, 100 nominal, 50 while the observer flags external acceleration or a disturbed
   field, 1 while no magnetometer data arrive (heading from the gyro alone).
@@ -110,7 +111,8 @@ class Telemetry:
     def __init__(self, dialect, links, *, system_id: int, component_id: int, monitor_system_id: int,
                  standalone: bool, attitude_rate_hz: float, odometry_rate_hz: float, odometry: str = "auto",
                  odometry_frame: str = "frd", max_rate_hz: float = math.inf,
-                 mavlink_us: Callable[[float], int] = lambda stamp_s: int(stamp_s * 1e6)):
+                 mavlink_us: Callable[[float], int] = lambda stamp_s: int(stamp_s * 1e6),
+                 time_base_epoch: Callable[[], int] = lambda: 0):
         d = dialect
         self.dialect = d
         self.links = links
@@ -120,6 +122,7 @@ class Telemetry:
         self.standalone = standalone
         self.max_rate_hz = max_rate_hz
         self.mavlink_us = mavlink_us  # boot-clock stamp (s) -> the MAVLink clock (µs): timesync
+        self.time_base_epoch = time_base_epoch  # changes of that clock's base so far: timesync
         self.configured_attitude_rate_hz = attitude_rate_hz
         self.configured_odometry_rate_hz = odometry_rate_hz
         self.attitude = Decimator(attitude_rate_hz)
@@ -211,7 +214,7 @@ class Telemetry:
                 self.nonfinite += 1
         if odom:
             diag = diagnostics()
-            reset = (int(diag.get("reset_counter", 0) or 0) + self.daemon_resets) & 0xFF
+            reset = (int(diag.get("reset_counter", 0) or 0) + self.daemon_resets + self.time_base_epoch()) & 0xFF
             values = (self.mavlink_us(stamp_s), NAN, NAN, NAN, w, x, y, z, NAN, NAN, NAN, wx, wy, wz,
                       *pose_covariance(diag.get("attitude_var_rad2")), *_NAN21,
                       self.frame_id, self.child_frame_id, reset, self.estimator_type,

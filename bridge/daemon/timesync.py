@@ -22,6 +22,15 @@ every ODOMETRY ``time_usec`` through its own TIMESYNC estimate of the sender's c
 (``MavlinkReceiver::handle_message_odometry`` → ``sync_stamp``), so an answer in the autopilot's clock makes
 PX4's estimate ≈ 0 and its mapping the identity, consistent with the stamps it receives; ArduPilot maps
 ODOMETRY stamps by its own jitter correction (any monotonic clock works).
+
+The time base changes, and ODOMETRY's ``time_usec`` jumps by the two clocks' offset (backwards when the
+autopilot's clock is behind the bridge's boot clock), each time ``converged`` flips: on convergence (boot →
+autopilot), when the autopilot's clock jumps (autopilot → boot until synchronised again) and when the
+autopilot falls silent (``reset``). ``time_base_epoch`` counts these changes; telemetry adds it to
+ODOMETRY's ``reset_counter``, which both autopilots read as a discontinuity: PX4's EKF2 treats a changed
+counter as an external-vision reset (``ev_control``: ``ev_reset``), ArduPilot's ``AP_VisualOdom`` backend
+ignores the stream for a second after a change (``VISUALODOM_RESET_IGNORE_DURATION_MS``) rather than fuse
+across the jump.
 """
 from __future__ import annotations
 
@@ -53,6 +62,7 @@ class TimeSync:
         self._far_in_a_row = 0
         self._next_request_s = 0.0
         self.peer: tuple[int, int] | None = None  # whose clock: the autopilot's (system, component)
+        self.time_base_epoch = 0  # changes of the MAVLink clock's base (boot ↔ autopilot) so far
 
     @property
     def converged(self) -> bool:
@@ -68,6 +78,8 @@ class TimeSync:
         return boot_ns
 
     def reset(self) -> None:
+        if self.converged:
+            self.time_base_epoch += 1  # back on the boot clock
         self.offset_ns = None
         self.good_samples = 0
         self._window.clear()
@@ -105,8 +117,13 @@ class TimeSync:
         rtt = now_ns - ts1
         if not 0 <= rtt <= MAX_RTT_NS:
             return  # not our stamp (an old request from before a restart) or a useless round trip
+        was = self.converged
+        self._add_sample(tc1 - (ts1 + now_ns) / 2.0, rtt)
+        if self.converged != was:
+            self.time_base_epoch += 1
+
+    def _add_sample(self, sample: float, rtt: int) -> None:
         self.last_rtt_ns = rtt
-        sample = tc1 - (ts1 + now_ns) / 2.0
         if self.offset_ns is not None and abs(sample - self.offset_ns) > RESET_NS:
             self._far_in_a_row += 1
             if self._far_in_a_row < RESET_AFTER:

@@ -134,6 +134,70 @@ def test_timesync_takes_the_sharpest_round_trip():
     assert ts.offset_ns == before
 
 
+class _Odometry:
+    """A ``Links`` stand-in: packs each ODOMETRY telemetry sends and decodes it with pymavlink."""
+
+    def __init__(self, d):
+        self.mav, self.parser, self.got = d.MAVLink(None, srcSystem=1, srcComponent=200), d.MAVLink(None), []
+
+    def send_frame(self, packer, values, source=None):
+        msg = self.parser.decode(bytearray(packer.frame(self.mav, values)))
+        if msg.get_type() == "ODOMETRY":
+            self.got.append((msg.time_usec, msg.reset_counter))
+
+
+def test_odometry_reset_counter_marks_every_change_of_its_time_base():
+    """ODOMETRY's time_usec moves from the boot clock to the autopilot's when TIMESYNC converges (back by 60 s
+    here: the autopilot booted after the bridge), back to the boot clock while it re-synchronises after the
+    autopilot's clock jumped (a reboot) and when the autopilot falls silent: each such step comes with a new
+    reset_counter, and the counter changes nowhere else."""
+    from bridge.daemon.telemetry import Telemetry
+
+    d = mavlink_defs.load()
+    boot = [100_000_000_000]  # the bridge's boot clock, ns
+    ts = TimeSync(d, lambda: boot[0])
+    links = _Odometry(d)
+    tel = Telemetry(d, links, system_id=1, component_id=200, monitor_system_id=101, standalone=False,
+                    attitude_rate_hz=0.0, odometry_rate_hz=50.0, odometry="on",
+                    mavlink_us=lambda stamp_s: ts.to_mavlink_ns(int(stamp_s * 1e9)) // 1000,
+                    time_base_epoch=lambda: ts.time_base_epoch)
+    att = type("Att", (), {"quat_wxyz": np.array([1.0, 0, 0, 0]), "rates_rad_s": np.zeros(3),
+                           "euler_rpy_rad": np.zeros(3)})()
+    autopilot_minus_boot_ns = [-60_000_000_000]
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def step(answers: int = 0, silent: bool = False):
+        for _ in range(answers):  # a request and the autopilot's answer 0.4 ms later
+            ts1 = boot[0]
+            ts.request(1, 1)
+            boot[0] += 200_000
+            tc1 = boot[0] + autopilot_minus_boot_ns[0]
+            boot[0] += 200_000
+            ts.handle(mav.decode(bytearray(d.MAVLink_timesync_message(tc1, ts1, 1, 200).pack(mav))), 1, 200)
+        if silent:
+            ts.reset()
+        boot[0] += 20_000_000
+        tel.on_estimate(boot[0] / 1e9, 0.02, att, dict, True)
+
+    for _ in range(5):
+        step()
+    step(answers=5)  # converged: on the autopilot's clock
+    for _ in range(5):
+        step()
+    autopilot_minus_boot_ns[0] += 3_000_000_000  # the autopilot rebooted: its clock jumps
+    step(answers=5)  # five far answers in a row: synchronising again, on the boot clock meanwhile
+    step(answers=5)  # converged again
+    step()
+    step(silent=True)  # the autopilot fell silent
+    step()
+    stamps = np.array([t for t, _ in links.got], dtype=np.int64)
+    resets = np.array([r for _, r in links.got])
+    jumps = np.abs(np.diff(stamps) - 20_000) > 1_000_000  # a step of the clock, not of the 20 ms (+ requests)
+    assert jumps.sum() == 4 and np.diff(stamps)[np.flatnonzero(jumps)[0]] < -59e6  # backwards, by 60 s
+    np.testing.assert_array_equal(np.diff(resets) != 0, jumps)
+    assert list(np.diff(resets)[jumps]) == [1, 1, 1, 1] and ts.time_base_epoch == 4
+
+
 def _signed(d, key: bytes, timestamp: int, link_id: int = 7, msg=None):
     gcs = d.MAVLink(None, srcSystem=255, srcComponent=190)
     gcs.signing.secret_key = key

@@ -138,6 +138,10 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     # stamped, by the read and processing delay), and spaced as the MTi's own clock spaced the samples
     offset_us = measured["offset_ns"] / 1e3
     synced = [o for o in measured["odometry"] if o["time_usec"] > offset_us]
+    # the step of time_usec onto the autopilot's clock is a discontinuity, and ODOMETRY says so
+    k_sync = next(k for k, m in enumerate(odom_rx) if m.time_usec > offset_us)
+    if k_sync > 0:
+        assert odom_rx[k_sync].reset_counter == (odom_rx[k_sync - 1].reset_counter + 1) % 256
     assert len(synced) >= 200
     age_ms = np.array([o["arrival_ns"] / 1e3 - o["time_usec"] for o in synced]) / 1e3
     assert age_ms.min() > -1.0 and np.median(age_ms) < 20.0, (age_ms.min(), np.median(age_ms))
