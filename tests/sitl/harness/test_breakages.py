@@ -43,11 +43,14 @@ def test_a_gyro_sign_error_in_the_sensor_data_fails(recording):
 
 
 def test_a_sign_error_on_a_less_exercised_gyro_axis_still_fails(recording):
-    # z carries only 0.75 rad/s RMS here: the error is smaller, still well out of the thresholds
+    # z carries only 0.75 rad/s RMS here: the error is smaller, still out of both roll/pitch thresholds
+    # (the estimator run offline on the flipped excerpt: RMSE 4.2°, max 13.6°; matched by stamp the harness
+    # measures the same; the rate heuristics it replaced tied messages to wrong samples and reported > 20°)
     result = _run(recording, flip_axes=("gyr_z",))
     assert not result.passed
-    assert result.attitude_error_deg["max"]["roll_pitch"] > 20
+    assert result.attitude_error_deg["max"]["roll_pitch"] > 10 and result.attitude_error_deg["rmse"]["roll_pitch"] > 3
     assert any("roll/pitch" in f for f in result.failures)
+    assert result.lost_samples == 0  # a sign error loses nothing: the stamps, not the rates, find the samples
 
 
 def test_a_stalled_stream_fails_and_the_stall_is_reported_then_recovers(recording):
