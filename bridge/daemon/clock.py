@@ -19,10 +19,13 @@ Estimate: the lower envelope
     kept vertex and the newest point): of the lines below all points it is (nearly) the one closest to them
     on average, the linear-programming estimate of clock skew over one-way delays, which a few late reads
     cannot tilt. The hull is kept incrementally (Andrew's monotone chain: points arrive in device-time order;
-    a point above the hull is never needed again), and vertices older than ``WINDOW_S`` of read time drop
-    out, so the rate follows a quartz that drifts with temperature. While the hull spans less than
-    ``MIN_BASELINE_S`` of read time (the start, and after a restart) the rate is the previous estimate
-    (1 at the first start): a slope from two reads a few ms apart would be mostly their delays' jitter.
+    a point above the hull is never needed again, so a read costs O(1) amortised), and vertices older than
+    ``WINDOW_S`` of read time drop out (the window then starts at the oldest vertex left), so the rate
+    follows a quartz that drifts with temperature. While the hull spans less than ``MIN_BASELINE_S`` (10 ms)
+    of read time (the start, and after a restart) the rate is the previous estimate (1 at the first start).
+    The first slopes, from a short baseline, carry the reads' jitter (a few % over the first tens of ms),
+    and that is the better choice: at the emulator's ``--speed 4`` a prior rate held for longer makes the
+    first stamps collapse onto the read times.
 
 Stamps: what moves and how fast
     The stamps follow a second line of the fitted slope, the **emitted** line, kept continuous at the newest

@@ -14,9 +14,12 @@ Alignment (the daemon's stamps ↔ the recording's time), by time stamp alone
     (``clock_segments``: ODOMETRY's ``time_usec`` moves to the autopilot's clock once TIMESYNC converges),
     and for each run fits the slope and fixes the offset by causality (a message cannot reflect a sample
     written after it was received: the freshest alignment no message contradicts), both from the messages
-    after the run's first ``STAMPS_SETTLE_S`` (the daemon's clock learns the rate in its first second),
-    then ties each message to the sample nearest to ``(stamp − offset)/slope`` (but never to one written
-    after the message was received). Nothing else is used (no
+    after the start-up (below). The slope is the run's; the offset is found for each message over the
+    messages received within ``LOCAL_S`` (2 s) of it, so that a device clock that wanders against the host's
+    (the closed loop's simulation falling behind the wall clock on a busy machine, which the daemon's clock
+    follows) or a reconnect's backlog moves the match only there. Each message is then tied to the sample
+    nearest to ``(stamp − offset)/slope`` (but never to one written after the message was received), and
+    ``local_offset_ms`` reports how far the local offsets wandered. Nothing else is used (no
     body rates, no receipt order): a gyro sign error changes the rates, never the match.
     ``details["alignment"]`` reports the slope, the offset, the number of clocks, the sample interval, the
     stamp's resolution in recording time (``stamp_unit_ms``: 1 ms of ``time_boot_ms`` is ``speed`` ms of
@@ -171,8 +174,12 @@ class StampAlignment(NamedTuple):
     """For each message, how far its mapped stamp ``(stamp − offset)/slope`` lies from the recording time of
     the sample it was tied to, in ms of recording time (NaN where not tied): well under half a sample
     interval when the stamps carry their samples' times; spread up to half of it when they do not."""
+    local_offset_ms: np.ndarray
+    """For each message, its local offset (within ``LOCAL_S``) less its run's, ms of stamp: 0 for a device
+    clock at a constant rate; how far the mapping wandered where it is not."""
 
 
+LOCAL_S = 2.0  # s of receipt time either side of a message over which its offset is found
 STAMPS_SETTLE_S = 0.5  # s of receipt time at a run's start (a quarter of a shorter run): the daemon's clock still learns
 
 
@@ -202,13 +209,14 @@ def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0
     out = np.full(t_recv.shape, -1, dtype=np.int64)
     distance = np.full(t_recv.shape, math.nan)
     settled = t_recv >= settle_time(t_recv)
+    wander = np.zeros(t_recv.shape)
     best = (-1, math.nan, math.nan)
     for seg in clock_segments(t_recv, stamp, speed):
-        out[seg], distance[seg], slope, offset = _align_one_clock(t_rec_s, log, t_recv[seg], stamp[seg],
-                                                                  stamp_unit_s, settled[seg])
+        out[seg], distance[seg], slope, offset, wander[seg] = _align_one_clock(
+            t_rec_s, log, t_recv[seg], stamp[seg], stamp_unit_s, settled[seg])
         if seg.size > best[0]:
             best = (seg.size, slope, offset)
-    return StampAlignment(out, best[1], best[2], settled, distance)
+    return StampAlignment(out, best[1], best[2], settled, distance, wander * 1000.0)
 
 
 def settle_time(t_recv_s) -> float:
@@ -229,7 +237,7 @@ def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float,
     j = np.searchsorted(t_write, t_recv, side="right") - 1
     ok = j >= 0
     if ok.sum() < 2:
-        return out, distance, math.nan, math.nan
+        return out, distance, math.nan, math.nan, np.zeros(t_recv.shape)
     # the mapping from the messages after the start-up (the daemon's clock learns the device's rate from its
     # first reads, a start-up backlog's stamps carry that read's delay, the emulator catches up its start)
     fit = ok & settled
@@ -237,9 +245,18 @@ def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float,
         fit = ok
     freshest = t_rec_s[idx_written[j[fit]]]
     slope = _upper_envelope_slope(freshest, stamp[fit])
-    # the least-truncated tight stamp fixes the offset; the others map half a unit later than truncated
-    offset = float(np.max(stamp[fit] - slope * freshest)) - 0.5 * stamp_unit_s
-    target = (stamp - offset) / slope
+    # the least-truncated tight stamp fixes the offset; the others map half a unit later than truncated.
+    # Locally: within LOCAL_S of each message's receipt (a device clock that wanders against the host's, as a
+    # lagging simulation does, moves the daemon's mapping slowly; a start-up or reconnect backlog's late
+    # stamps then reach no further than that)
+    resid = stamp[fit] - slope * freshest
+    offset = float(np.max(resid)) - 0.5 * stamp_unit_s
+    t_fit = t_recv[fit]
+    lo = np.searchsorted(t_fit, t_recv - LOCAL_S, side="left")
+    hi = np.searchsorted(t_fit, t_recv + LOCAL_S, side="right")
+    local = np.array([resid[a:b].max() if b > a else math.nan for a, b in zip(lo, hi)]) - 0.5 * stamp_unit_s
+    local = np.where(np.isfinite(local), local, offset)
+    target = (stamp - local) / slope
     k = np.clip(np.searchsorted(t_rec_s, target), 1, len(t_rec_s) - 1)
     k = np.where(np.abs(t_rec_s[k - 1] - target) <= np.abs(t_rec_s[k] - target), k - 1, k)
     # never a sample written after the message was received (where the stamp's resolution is coarser than
@@ -247,7 +264,7 @@ def _align_one_clock(t_rec_s, log: WriteLog, t_recv, stamp, stamp_unit_s: float,
     k[ok] = np.minimum(k[ok], idx_written[j[ok]])
     out[ok] = k[ok]
     distance[ok] = np.abs(target[ok] - t_rec_s[k[ok]]) * 1000.0
-    return out, distance, slope, offset
+    return out, distance, slope, offset, local - offset
 
 
 def _upper_envelope_slope(x, y) -> float:
@@ -329,7 +346,10 @@ def compare(recording, log: WriteLog, received, *, rate_hz: float, speed: float 
         # resolution (1 ms of stamp is 1/slope ms of recording) bounds it from below
         "sample_interval_ms": interval_ms, "stamp_unit_ms": unit_s * 1000.0 / aligned.slope,
         "distance_to_sample_ms": {"p50": float(np.percentile(dist, 50)) if dist.size else None,
-                                  "p99": float(np.percentile(dist, 99)) if dist.size else None}}
+                                  "p99": float(np.percentile(dist, 99)) if dist.size else None},
+        # how far the local offsets wandered from the run's (ms of stamp; 0 for a steady device clock)
+        "local_offset_ms": {"min": float(aligned.local_offset_ms.min()) if n_q else None,
+                            "max": float(aligned.local_offset_ms.max()) if n_q else None}}
     mapped = sample >= 0
 
     # rate, in the recording's time so that it compares with --rate at any --speed
