@@ -151,7 +151,7 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     dev_us = (t_dev[k0:k0 + len(tu)] - t_dev[k0]) * 1e6
     assert len(tu) == len(dev_us) >= 200
     drift = (tu - tu[0]) - dev_us
-    # between consecutive messages: the envelope's slew (≤ 2 µs per 20 ms) and TIMESYNC's updates, except where
-    # a read showed a new least delay (the envelope drops by what it rose since)
+    # between consecutive messages: the sample clock's rate refits (µs per 20 ms) and TIMESYNC's updates,
+    # except where a read showed a new least delay (the mapping drops by it) or the mapping rose
     assert np.mean(np.abs(np.diff(drift)) <= 10.0) > 0.9, np.diff(drift)
     assert np.abs(drift).max() < 1000.0 + 100e-6 * dev_us[-1]

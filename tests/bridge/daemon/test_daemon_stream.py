@@ -72,7 +72,8 @@ def test_attitude_streams_at_the_configured_rate_and_matches_the_offline_estimat
     # A read that shows a new least delay moves the mapping back at once: by what it rose since (a ms or
     # so), or, while the daemon still works off the backlog of its start on a loaded machine, by that
     # backlog's delay (17 ms seen in CI). So a step may be shorter than 20 ms a few times, never longer
-    # (the mapping rises by 100 ppm at most), and never zero (stamps strictly increase).
+    # (after its first second the mapping rises by 1 % at most, 0.2 ms per 20 ms; in it the rate is still
+    # learnt, within the first 10 steps here), and never zero (stamps strictly increase).
     steps = np.diff([m.time_boot_ms for _, m in quats])
     counts = np.unique(steps, return_counts=True)
     assert np.mean(np.isin(steps[10:], (19, 20, 21))) > 0.98, counts
