@@ -27,6 +27,15 @@ Estimate: the lower envelope
     and that is the better choice: at the emulator's ``--speed 4`` a prior rate held for longer makes the
     first stamps collapse onto the read times.
 
+    A fitted rate within ``NEAR_ONE`` (20 %) of 1 is taken for a quartz: the rate is held within
+    ``QUARTZ_TOLERANCE`` (200 ppm) of 1 and the line is the one of that slope below every vertex (the least
+    delay). A real MTi is within 100 ppm; a fit several % off 1 is the reads' jitter over a short baseline or
+    a source that lags the wall clock for a while (the closed loop's simulation on a busy machine: 2–8 %
+    for a second, measured), and following it would bend the stamps with every lag instead of keeping the
+    device's spacing. The emulator's ``--speed`` is followed as fitted from 0.8 down and from 1.25 up
+    (0.25…4 in the tests); speeds in between are stamped as real time (device spacing within 200 ppm,
+    stamps on the least delay, like a fast quartz).
+
 Stamps: what moves and how fast
     The stamps follow a second line of the fitted slope, the **emitted** line, kept continuous at the newest
     point when the slope is refitted, and moved towards the fitted line:
@@ -63,6 +72,8 @@ MAX_RISE = 0.01  # the emitted line rises by at most this many s per s of read t
 SETTLED_S = 1.0  # ... once the hull spans this much read time (before: at once, by the correction needed)
 JUMP_AHEAD_S = 0.5  # a point this far below the fitted line is another clock (no read is that early)
 RATE_BOUNDS = (0.01, 100.0)  # host s per device s: a fit outside is noise (a stall between two reads)
+NEAR_ONE = 0.2  # a fitted rate this close to 1 is a quartz's ...
+QUARTZ_TOLERANCE = 2e-4  # ... and held within this of 1 (two ±50 ppm quartz apart, twice)
 MIN_STEP_S = 1e-6  # stamps strictly increase by at least this
 
 
@@ -154,11 +165,16 @@ class SampleClock:
                 k += 1
             (x0, y0), (x1, y1) = hull[k - 1], hull[k]
             slope = (y1 - y0) / (x1 - x0)
-            if RATE_BOUNDS[0] <= slope <= RATE_BOUNDS[1]:
+            if abs(slope - 1.0) <= NEAR_ONE:
+                # a quartz, seen through the reads' jitter or a source that lags the wall clock for a while
+                # (a busy simulation): the rate within the quartz's tolerance, under every vertex
+                rate = min(max(slope, 1.0 - QUARTZ_TOLERANCE), 1.0 + QUARTZ_TOLERANCE)
+            elif RATE_BOUNDS[0] <= slope <= RATE_BOUNDS[1]:
                 self.rate = slope
                 self.offset_s = y0 - slope * x0
                 return
-        # the prior rate: the line of that slope below every vertex
+        # the line of that rate below every vertex
+        self.rate = rate
         self.offset_s = min(y - rate * x for x, y in hull)
 
     def _emit(self, x_now: float, y_now: float) -> None:
