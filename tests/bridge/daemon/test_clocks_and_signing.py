@@ -98,6 +98,30 @@ def test_a_device_clock_restart_starts_the_envelope_again(tell_the_clock):
     assert np.all(np.abs((stamps - t_true)[after]) < 4e-3) and abs(clock.rate * 2.0 - 1.0) < 1e-3
 
 
+def test_a_source_that_lags_the_wall_clock_keeps_the_device_spacing():
+    """A simulation feeding the emulated MTi on a busy machine falls behind the wall clock and catches up
+    (here 40 ms behind within half a second, twice): its rate is not a device's, and the stamps keep the
+    device's spacing (within the 200 ppm a quartz may be off) instead of bending with every lag."""
+    rng = np.random.default_rng(11)
+    t_dev = np.arange(4000) / 400.0  # 10 s at 400 Hz
+    lag = 0.040 * np.clip(np.sin(2 * np.pi * t_dev / 5.0), 0.0, None) ** 2  # behind, then caught up
+    t_host = 3.0 + t_dev + lag
+    clock, stamps, k = SampleClock(), np.empty(t_dev.size), 0
+    while k < t_dev.size:
+        j = min(t_dev.size, k + int(rng.integers(1, 6)))
+        read = t_host[j - 1] + rng.uniform(0.0002, 0.002)
+        clock.observe(t_dev[j - 1], read)
+        for m in range(k, j):
+            stamps[m] = clock.stamp(t_dev[m], read)
+        k = j
+    after = t_dev >= 1.0
+    assert abs(clock.rate - 1.0) <= 2e-4
+    spacing = np.diff(stamps)[after[1:]] / np.diff(t_dev)[after[1:]]
+    assert np.mean(np.abs(spacing - 1.0) < 1e-3) > 0.99  # the device's spacing but where a read drops it
+    drift = (stamps - t_dev)[after]
+    assert np.ptp(drift) < 5e-3  # the mapping stays put: not 40 ms of bends
+
+
 def test_a_device_without_a_clock_is_stamped_at_read_time():
     clock = SampleClock()
     assert [clock.stamp(float("nan"), r) for r in (1.0, 1.0, 2.5)] == [1.0, 1.0 + 1e-6, 2.5]
