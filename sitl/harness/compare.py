@@ -44,7 +44,7 @@ Attitude error
     reported; a constant cannot hide a sign error or a mix-up, which vary with the motion.
 
 Start-up
-    The messages received in the run's first ``STAMPS_SETTLE_S`` (0.5 s; a quarter of a shorter run):
+    The messages received in the run's first ``STAMPS_SETTLE_S`` (0.25 s; a quarter of a shorter run):
     the daemon's clock learns the device's rate from its first reads (its first burst is stamped at the
     prior rate, back from its read time), and the emulator may still catch up with its own start, so their
     stamps lie off the line the rest follow. They are matched like the others but neither set the mapping
@@ -180,7 +180,7 @@ class StampAlignment(NamedTuple):
 
 
 LOCAL_S = 2.0  # s of receipt time either side of a message over which its offset is found
-STAMPS_SETTLE_S = 0.5  # s of receipt time at a run's start (a quarter of a shorter run): the daemon's clock still learns
+STAMPS_SETTLE_S = 0.25  # s of receipt time at a run's start (a quarter of a shorter run): the daemon's clock still learns
 
 
 def align_by_stamp(t_rec_s, log: WriteLog, t_recv_s, stamp_s, speed: float = 1.0,

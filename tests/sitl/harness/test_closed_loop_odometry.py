@@ -111,8 +111,7 @@ def _fly(receiver, config, send_odometry=True):
 
 @pytest.mark.slow
 def test_the_vehicle_flies_its_steps_on_odometry_and_not_on_the_monitoring_stream(receiver):
-    # at real time (see test_closed_loop: faster, the daemon's stamps collapse onto read times)
-    result = _fly(receiver, ClosedLoopConfig(short=True, speed=1.0, attitude_stream="auto"))
+    result = _fly(receiver, ClosedLoopConfig(short=True, speed=3.0, attitude_stream="auto"))
     assert result.steps, "the short plan has steps"
     assert result.passed, result.failures
     for step in result.steps:
