@@ -130,7 +130,10 @@ def test_stream_follows_the_configured_outputs_rate_and_formats(link):
     ticks = np.array([p[1].value for p in parsed])
     assert np.all(np.diff(ticks) == 200)  # 50 Hz on the 10 kHz clock
     assert np.all(np.diff(log.sample_index[-10:]) == 2)  # every other sample of the 100 Hz recording
-    i = log.sample_index[len(log.sample_index) - len([f for f in c.frames if f.mid == xm.MTDATA2])]
+    # the packet counter numbers the frames written (from 0, none dropped here), so the first frame received
+    # carries the sample of the log's entry of that number (the emulator may write more after the client
+    # stopped reading: counting back from the log's end is off on a loaded machine)
+    i = log.sample_index[counters[0]]
     values = {p.name: p.value for p in parsed[0]}
     np.testing.assert_allclose(values["Acceleration"], rec.acc_m_s2[i], atol=2**-31)  # 16.32 fixed point
     np.testing.assert_allclose(values["RateOfTurn"], rec.gyr_rad_s[i], atol=2**-20)  # 12.20 fixed point
