@@ -4,6 +4,10 @@
     .venv/bin/python scripts/make_readme_table.py --only demo,inject
     .venv/bin/python scripts/make_readme_table.py --reuse         rewrite the table from docs/measured.json
     .venv/bin/python scripts/make_readme_table.py --clean-clone   also the suite on a fresh clone without ../shared
+    .venv/bin/python scripts/make_readme_table.py --suite-log suite-clean=/tmp/ci.log
+                                              a suite row from the saved output of `python3 dev.py test`
+                                              run at this commit (CI's run, say): its counts and pytest's
+                                              own wall time, without running the suite again
 
 Each row runs its command, reads its figures from the command's own output (the JSON of ``acf-bridge sitl
 --json``, pytest's summary line, the benchmarks' printed summaries) and stores them with the date, the
@@ -116,6 +120,14 @@ def _suite_figures(text: str, code: int, seconds: float) -> dict:
     return {"exit": code, "counts": counts, "seconds": round(seconds)}
 
 
+def suite_from_log(path: Path) -> dict:
+    """A suite row's figures from a saved ``dev.py test`` output: pytest's summary line and its own seconds."""
+    text = path.read_text(errors="replace")
+    m = _find(r"^=*\s*\d+ (?:passed|failed|errors?)(?:, \d+ \w+)* in ([\d.]+)s", text, f"suite log {path}")
+    failed = re.search(r"^=*\s*\d+ failed|, \d+ failed|\d+ errors?", m.group(0))
+    return _suite_figures(text, 1 if failed else 0, float(m.group(1)))
+
+
 def suite_text(f: dict) -> str:
     c = f["counts"]
     parts = [f"{c.get('passed', 0)} passed"] + [f"{c[k]} {k}" for k in ("failed", "skipped", "xfailed", "xpassed",
@@ -194,7 +206,7 @@ ROWS: dict[str, RowSpec] = {
 DEFAULT_ROWS = [name for name in ROWS if name != "suite-clean"]
 
 
-def machine() -> str:
+def machine(load: bool = True) -> str:
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -203,8 +215,10 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    return f"{os.cpu_count()} CPUs, {cpu}, load average {load:.1f}"
+    if not load:  # figures read from a saved log: the load of that run is not known here
+        return f"{os.cpu_count()} CPUs, {cpu}, from a saved log (load during the run not recorded)"
+    avg = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{os.cpu_count()} CPUs, {cpu}, load average {avg:.1f}"
 
 
 def _commit() -> str:
@@ -244,10 +258,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", metavar="ROWS", help=f"comma-separated rows to measure: {', '.join(ROWS)}")
     parser.add_argument("--reuse", action="store_true", help="measure nothing: rewrite the table from the store")
     parser.add_argument("--clean-clone", action="store_true", help="also the suite on a fresh clone (slow)")
+    parser.add_argument("--suite-log", metavar="ROW=LOG", action="append", default=[],
+                        help="take a suite row (suite or suite-clean) from the saved output of `dev.py test` run "
+                             "at this commit, instead of running the suite")
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
     args = parser.parse_args(argv)
+    from_log: dict[str, Path] = {}
+    for item in args.suite_log:
+        row, sep, log = item.partition("=")
+        if not sep or row not in ("suite", "suite-clean") or not Path(log).is_file():
+            parser.error(f"--suite-log {item!r}: give suite=LOG or suite-clean=LOG with LOG a saved output of "
+                         "`python3 dev.py test`")
+        from_log[row] = Path(log)
     store = json.loads(STORE.read_text()) if STORE.exists() else {}
     names = [] if args.reuse else ([n.strip() for n in args.only.split(",")] if args.only else list(DEFAULT_ROWS))
+    if from_log:
+        names = [n for n in names if n not in from_log] + list(from_log) if (args.only or args.reuse) \
+            else list(from_log)
     if args.clean_clone and "suite-clean" not in names:
         names.append("suite-clean")
     unknown = [n for n in names if n not in ROWS]
@@ -256,13 +283,13 @@ def main(argv: list[str] | None = None) -> int:
     failed = []
     for name in names:
         try:
-            figures = ROWS[name].measure()
+            figures = suite_from_log(from_log[name]) if name in from_log else ROWS[name].measure()
         except (FigureMissing, subprocess.TimeoutExpired, KeyError) as exc:
             print(f"make_readme_table: {name}: {exc}", file=sys.stderr)
             failed.append(name)
             continue
         store[name] = {"figures": figures, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                       "machine": machine(), "commit": _commit()}
+                       "machine": machine(load=name not in from_log), "commit": _commit()}
         STORE.parent.mkdir(parents=True, exist_ok=True)
         STORE.write_text(json.dumps(store, indent=2, ensure_ascii=False) + "\n")  # kept after each row
     write_readme_section(args.readme, table(store))
