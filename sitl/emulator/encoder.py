@@ -34,6 +34,20 @@ def clip(acc, gyr, acc_range_m_s2: float, gyr_range_rad_s: float) -> tuple[tuple
     return tuple(acc_out), tuple(gyr_out), flags
 
 
+def field_to_au(mag, unit: str) -> np.ndarray:
+    """A recording's magnetic field in the MTi's arbitrary units: normalised to the field where the MTi was
+    calibrated, so that the local earth field reads about 1 (the driver's plausibility limit is ±8 G over
+    the weakest earth field, about 40 a.u.). An MTi is calibrated where it is used, so a field in µT or gauss
+    is divided by its own median strength; "a.u." and an absent field (NaN) pass unchanged. Sent as µT, the
+    earth's 49 µT would read 49 a.u.: beyond the limit on the axis the field lies along, and dropped."""
+    mag = np.asarray(mag, dtype=float)
+    if unit in ("a.u.", "") or mag.size == 0:
+        return mag
+    norm = np.linalg.norm(mag.reshape(-1, 3), axis=1)
+    norm = norm[np.isfinite(norm) & (norm > 0)]
+    return mag / float(np.median(norm)) if norm.size else mag
+
+
 def quat_in(did: int, q_ned) -> tuple:
     """The reference (NED from sensor) in the coordinate system the data id asks for."""
     from estimators.rotations import ned_to_enu_quat, quat_mul

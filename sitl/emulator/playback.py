@@ -12,6 +12,8 @@ import numpy as np
 from bridge.xsens import codec, mtdata2, stream
 from bridge.xsens.messages import CONFIGURATION, MTDATA, MTDATA2
 
+from . import encoder
+
 # the packets a device outputs with every sample whatever the rate (counters, clocks, status)
 _EVERY_SAMPLE_GROUPS = (mtdata2.UTC_TIME, mtdata2.PACKET_COUNTER, mtdata2.SAMPLE_TIME_FINE,
                         mtdata2.SAMPLE_TIME_COARSE, mtdata2.STATUS_BYTE, mtdata2.STATUS_WORD)
@@ -132,7 +134,7 @@ class Playback:
             self._t_rec = (np.asarray(rec.t_s, dtype=float) - float(rec.t_s[0])).tolist()
             self.rows = (np.asarray(rec.gyr_rad_s, dtype=float).tolist(),
                          np.asarray(rec.acc_m_s2, dtype=float).tolist(),
-                         np.asarray(rec.mag, dtype=float).tolist())
+                         encoder.field_to_au(rec.mag, getattr(rec, "mag_unit", "a.u.")).tolist())
         t_rec = self._t_rec
         n = len(t_rec)
         span = t_rec[-1] + 1.0 / max(rec.rate_hz, 1e-9) if math.isfinite(rec.rate_hz) else t_rec[-1]

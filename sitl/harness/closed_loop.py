@@ -51,9 +51,11 @@ import numpy as np
 
 from estimators import rotations as rot
 from sitl.sim.controller import AttitudeController, ControllerParams, Setpoint, default_plan
-from sitl.sim.vehicle import Pulse, Vehicle, VehicleParams
+from sitl.sim.vehicle import FIELD_NED_UT, Pulse, Vehicle, VehicleParams
 
 log = logging.getLogger(__name__)
+
+FIELD_UT = float(np.linalg.norm(FIELD_NED_UT))  # the simulated earth field's strength, µT
 
 
 def default_disturbances(short: bool = False) -> VehicleParams:
@@ -264,7 +266,8 @@ def fly(plan: list[Setpoint], duration_s: float, vehicle_params: VehicleParams, 
             gyr_s, acc_s, mag_s = rot.quat_rotate(q_sensor_from_body, np.stack([gyr, acc, mag]))  # body → sensor
             if model is not None:
                 gyr_s, acc_s, mag_s = model(n, gyr_s, acc_s, mag_s)
-            chain.feed(vehicle.state.t_s, gyr_s, acc_s, mag_s)
+            # the MTi reports the field in a.u. (the field at its calibration reads 1): the simulated earth's
+            chain.feed(vehicle.state.t_s, gyr_s, acc_s, mag_s / FIELD_UT)
             chain.receiver.sim_time_s = vehicle.state.t_s
             flight.gyr_sensor.append(gyr_s)
             # pace: the sample of simulated time t+dt leaves at wall0 + (t+dt)/speed

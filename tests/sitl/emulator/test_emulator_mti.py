@@ -1,6 +1,7 @@
 """The emulated MTi on a pseudo-terminal, seen from a plain serial client (not the driver under test)."""
 from __future__ import annotations
 
+import dataclasses
 import os
 import struct
 import subprocess
@@ -138,6 +139,26 @@ def test_stream_follows_the_configured_outputs_rate_and_formats(link):
     np.testing.assert_allclose(values["Acceleration"], rec.acc_m_s2[i], atol=2**-31)  # 16.32 fixed point
     np.testing.assert_allclose(values["RateOfTurn"], rec.gyr_rad_s[i], atol=2**-20)  # 12.20 fixed point
     np.testing.assert_array_equal(values["MagneticField"], rec.mag[i])  # float64
+
+
+def test_a_field_in_microtesla_goes_out_in_the_mtis_arbitrary_units(link):
+    """A recording in µT (BROAD, the scenarios) is sent as an MTi would report it, normalised to its local field
+    (49 µT reads 1 a.u.), not as 49 a.u., which the driver rightly drops as beyond an MTi's ±8 G range."""
+    rec = _recording()
+    field_ut = np.array([21.0, 3.0, -44.0])  # |B| = 48.8 µT, the field's down component beyond 40 a.u. if sent raw
+    rec = dataclasses.replace(rec, mag=np.tile(field_ut, (len(rec.t_s), 1)), mag_unit="uT")
+    outputs = [(0x1020, 0xFFFF), (0xC023, 100)]
+    with Emulator(rec, link) as emu:
+        c = Client(link)
+        c.ask(xm.GO_TO_CONFIG)
+        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
+        c.ask(xm.GO_TO_MEASUREMENT)
+        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 5)
+        c.close()
+    fields = [{p.name: p.value for p in mtdata2.parse(f.data)}["MagneticField"]
+              for f in c.frames if f.mid == xm.MTDATA2][:5]
+    assert len(fields) == 5
+    np.testing.assert_allclose(fields, np.tile(field_ut / np.linalg.norm(field_ut), (5, 1)), rtol=1e-12)
 
 
 def test_wrong_line_speed_gives_noise_and_no_answer(link):
