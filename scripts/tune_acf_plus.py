@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from estimators import metrics  # noqa: E402
 from sitl.evaluation import broad  # noqa: E402
+from sitl.run_estimator import run_estimator  # noqa: E402
 
 FOLD_GROUPS = {
     "A": ("rotation", "tapping", "attached_magnet"),
@@ -64,7 +65,7 @@ def fold_of(name: str, info) -> str:
 
 
 def score(recording, estimator: str, params: dict) -> dict:
-    q, _ = broad.run_on_recording(recording, estimator, params)
+    q = run_estimator(recording, estimator, params).quat_wxyz
     mov = recording.movement if recording.movement is not None else np.ones(len(recording), bool)
     r = metrics.broad_rmse_deg(q, recording.ref_quat_wxyz, mov)
     return {k: float(r[k]) for k in broad.METRICS}

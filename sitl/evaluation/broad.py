@@ -76,13 +76,6 @@ def _load(path: str):
     return load(path)
 
 
-def run_on_recording(recording, estimator: str, params: dict[str, Any] | None = None):
-    """``run_estimator`` as ``(q_ned_from_sensor, series)``: the spelling other modules used before there was one
-    ``sitl.run_estimator`` (kept so that their callers keep working; new code calls ``run_estimator``)."""
-    run = run_estimator(recording, estimator, params)
-    return run.quat_wxyz, run.series
-
-
 @dataclass(frozen=True)
 class TrialTask:
     """One (trial, estimator, parameter set): small and picklable, for any runner."""

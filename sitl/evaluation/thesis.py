@@ -32,6 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from estimators.angles import wrap_array  # the code base's one angle wrap
 from sitl.evaluation.runner import run_tasks
 
 log = logging.getLogger(__name__)
@@ -157,10 +158,6 @@ def select_rows(rows: list[Row], wanted: Sequence[str] | None) -> list[Row]:
 
 # ---------------------------------------------------------------------------------------------- metrics
 
-def _wrap_deg(a: np.ndarray) -> np.ndarray:
-    return (a + 180.0) % 360.0 - 180.0
-
-
 def error_stats(err_deg: np.ndarray, dt_s: np.ndarray) -> dict[str, float]:
     """The thesis's four numbers of one error signal (deg)."""
     good = np.isfinite(err_deg)
@@ -195,7 +192,7 @@ def amplitude_response(t_s, est_deg, ref_deg, freq_hz: float, start_s: float) ->
     a_ref, p_ref = sine_fit(t_s[sel], ref_deg[sel], freq_hz)
     return {
         "amplitude_db": float(20 * np.log10(a_est / a_ref)),
-        "phase_deg": float(_wrap_deg(np.degrees(p_est - p_ref))),
+        "phase_deg": float(wrap_array(np.degrees(p_est - p_ref), 180.0)),
         "amplitude_est_deg": a_est,
         "amplitude_ref_deg": a_ref,
     }
@@ -244,7 +241,7 @@ class RowTask:
 def run_row(task: RowTask) -> dict[str, Any]:
     """One row: generate the experiment once, run every estimator over it, compute the row's metrics."""
     from estimators import rotations
-    from sitl.evaluation.broad import run_on_recording
+    from sitl.run_estimator import run_estimator
     from sitl.loaders import load
 
     rec = load(task.spec)
@@ -258,9 +255,9 @@ def run_row(task: RowTask) -> dict[str, Any]:
     est_params = {name: dict(p) for name, p in task.params}
     out: dict[str, Any] = {}
     for est in task.estimators:
-        _, series = run_on_recording(rec, est, est_params.get(est))
+        series = run_estimator(rec, est, est_params.get(est)).series
         est_deg = np.degrees(np.unwrap(series.euler_rpy_rad, axis=0))
-        err = _wrap_deg(est_deg - ref_deg)
+        err = wrap_array(est_deg - ref_deg, 180.0)
         res: dict[str, Any] = {
             "pitch": error_stats(err[move, 1], dt[move]),
             "roll": error_stats(err[move, 0], dt[move]),
@@ -268,8 +265,8 @@ def run_row(task: RowTask) -> dict[str, Any]:
         for angle, i in (("pitch", 1), ("roll", 0)):
             # the seed's "mean": the mean estimated angle, compared with the initial angle (section 6.6)
             first = int(np.argmax(move)) if move.any() else 0
-            res[angle]["initial_deg"] = float(_wrap_deg(ref_deg[first, i]))
-            res[angle]["mean_angle_deg"] = float(_wrap_deg(ref_deg[first, i]) + res[angle]["mean_deg"]) \
+            res[angle]["initial_deg"] = float(wrap_array(ref_deg[first, i], 180.0))
+            res[angle]["mean_angle_deg"] = float(wrap_array(ref_deg[first, i], 180.0) + res[angle]["mean_deg"]) \
                 if math.isfinite(res[angle]["mean_deg"]) else math.nan
         if task.kind in ("sine", "dual"):
             i = AXIS_ANGLE[info["axis"]]
