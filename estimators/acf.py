@@ -144,6 +144,9 @@ ACF_COEFFS = Layout("acf coefficients", [
     Slot("dt_rel_tol", 1, "relative change of dt that rediscretises the filters"),
     Slot("max_tilt_error_rad", 1, "largest tilt by which the output may lag the observer, rad"),
     Slot("max_heading_error_rad", 1, "the same for the heading, rad"),
+    # Derived from the parameters and the sample interval, not from the samples: kept here, on the coefficients'
+    # side, and cached by the kernel (a changed parameter rebuilds the coefficients, and with them this cache).
+    Slot("alpha1", 2, "observer: α₁ = exp(−Δt/τ) and the Δt it was computed for (0: not yet)", role="derived"),
 ], kind="coefficients")
 C_KP = ACF_COEFFS.kp_1_s
 C_KI = ACF_COEFFS.ki_1_s2
@@ -158,6 +161,7 @@ C_SWITCH = ACF_COEFFS.switch_pitch_rad
 C_DTTOL = ACF_COEFFS.dt_rel_tol
 C_MAXERR = ACF_COEFFS.max_tilt_error_rad
 C_MAXHEAD = ACF_COEFFS.max_heading_error_rad
+C_A1 = ACF_COEFFS.alpha1
 C_BANK = ACF_COEFFS.end
 
 # --- state layout after the header (the filter bank's block follows at S_BANK) -------------------------------
@@ -167,20 +171,16 @@ ACF_STATE = Layout("acf state", [
     Slot("observer_disturbed", 1, "observer: 1.0 while (5.3) flags external acceleration", diag="bool"),
     Slot("external_acceleration", 1, "observer: unexplained specific force ‖a + R̂ᵀ g e_z‖, m/s²", diag="float"),
     Slot("gimbal_branch", 1, "±1 while |pitch| ≥ switch_pitch_rad, else 0", diag="int"),
-    Slot("alpha1", 2, "observer: α₁ = exp(−Δt/τ) and the Δt it was computed for", role="derived"),
     Slot("qg_wxyz", 4, "gyro-propagated reference attitude q_G"),
     Slot("pcf", PCF_STATE_SIZE, "the PCF's own state: its header, then pcf.PCF_STATE"),
-    Slot("dt", 1, "the sample's interval (``_step`` passes its dt to ``_batch`` through it)", role="scratch"),
 ], start=K.S_HEADER)
 S_REINIT = ACF_STATE.reinit
 S_R = ACF_STATE.noise_ratio
 S_DIST = ACF_STATE.observer_disturbed
 S_EXT = ACF_STATE.external_acceleration
 S_BRANCH = ACF_STATE.gimbal_branch
-S_A1 = ACF_STATE.alpha1
 S_QG = ACF_STATE.qg_wxyz
 S_PCF = ACF_STATE.pcf
-S_DT = ACF_STATE.dt
 S_BANK = ACF_STATE.end
 
 
@@ -195,7 +195,7 @@ def error_form_bank(design) -> FilterBank:
 
 
 @inline_kernel
-def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext, s_a1):
+def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext, c_a1):
     """Suh's test (5.3) and the adapted noise ratio (5.4), (5.5); returns the accelerometer weight 1/r.
 
     ``pcf`` is the PCF's state (its attitude before this sample's update gives the predicted gravity)."""
@@ -207,10 +207,10 @@ def observer_step(state, pcf, coeffs, acc, dt, s_r, s_dist, s_ext, s_a1):
     f = abs(an * an / (g * g) - 1.0)                                     # (5.3)
     up = K.quat_rotate_inv(K.state_quat(pcf), (0.0, 0.0, g))             # R̂ᵀ g e_z: −(expected specific force)
     ext = K.norm3((acc[0] + up[0], acc[1] + up[1], acc[2] + up[2]))
-    if dt != state[s_a1 + 1]:
-        state[s_a1] = math.exp(-dt / coeffs[C_DECAY])
-        state[s_a1 + 1] = dt
-    a1 = state[s_a1]
+    if dt != coeffs[c_a1 + 1]:                                          # α₁ for this Δt, cached
+        coeffs[c_a1] = math.exp(-dt / coeffs[C_DECAY])
+        coeffs[c_a1 + 1] = dt
+    a1 = coeffs[c_a1]
     r = state[s_r]
     if f > coeffs[C_DELTA]:
         r = max(a1 * r + coeffs[C_GROW] * dt * ext / g, 1.0)            # (5.4)
@@ -294,12 +294,11 @@ def _batch(state, coeffs, gyr, acc, mag, dt, out):
         a = (acc[i, 0], acc[i, 1], acc[i, 2])
         m = (mag[i, 0], mag[i, 1], mag[i, 2])
         h = dt[i]
-        state[S_DT] = h  # as _step leaves it: batch and streaming end in the same state
         if not (h > 0.0 and math.isfinite(h)):
             K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
             continue
         was_init = pcf[K.S_INIT] != 0.0
-        weight = observer_step(state, pcf, coeffs, a, h, S_R, S_DIST, S_EXT, S_A1)
+        weight = observer_step(state, pcf, coeffs, a, h, S_R, S_DIST, S_EXT, C_A1)
         pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
                  g, a, m, h)
         if pcf[K.S_INIT] == 0.0:
@@ -329,11 +328,12 @@ def _batch(state, coeffs, gyr, acc, mag, dt, out):
 
 @kernel
 def _step(state, coeffs, gyr, acc, mag, dt, out):
-    """One sample: ``_batch`` on (1, ·) views of the sample, with ``dt`` passed through the state's slot
-    ``S_DT`` (no allocation; ``_batch`` writes every sample's interval there too)."""
-    state[S_DT] = dt
-    _batch(state, coeffs, gyr.reshape((1, 3)), acc.reshape((1, 3)), mag.reshape((1, 3)),
-           state[S_DT:S_DT + 1], out.reshape((1, K.O_SIZE)))
+    """One sample: ``_batch`` on (1, ·) views of the sample and a one-entry array of its interval (scratch of
+    this call, not of the state)."""
+    dt1 = np.empty(1)
+    dt1[0] = dt
+    _batch(state, coeffs, gyr.reshape((1, 3)), acc.reshape((1, 3)), mag.reshape((1, 3)), dt1,
+           out.reshape((1, K.O_SIZE)))
 
 
 class ACF(DesignedEstimator):
@@ -348,10 +348,15 @@ class ACF(DesignedEstimator):
 
     @staticmethod
     def _head_coefficients(p) -> list:
-        """The coefficients before the filter bank (layout C_KP … C_DTTOL, shared with acf-euler)."""
-        return [p.kp_1_s, p.ki_1_s2, p.gyro_bias_max_rad_s, p.bias_windup_rad, p.declination_rad,
-                p.acc_norm_threshold, p.observer_growth_1_s, p.observer_decay_s, p.gravity_m_s2,
-                p.switch_pitch_rad, DT_REL_TOL, p.max_tilt_error_rad, p.max_heading_error_rad]
+        """The coefficients before the filter bank (``ACF_COEFFS``, shared with acf-euler); the derived α₁
+        not yet computed."""
+        return list(ACF_COEFFS.pack(
+            kp_1_s=p.kp_1_s, ki_1_s2=p.ki_1_s2, gyro_bias_max_rad_s=p.gyro_bias_max_rad_s,
+            bias_windup_rad=p.bias_windup_rad, declination_rad=p.declination_rad,
+            acc_norm_threshold=p.acc_norm_threshold, observer_growth_1_s=p.observer_growth_1_s,
+            observer_decay_s=p.observer_decay_s, gravity_m_s2=p.gravity_m_s2, switch_pitch_rad=p.switch_pitch_rad,
+            dt_rel_tol=DT_REL_TOL, max_tilt_error_rad=p.max_tilt_error_rad,
+            max_heading_error_rad=p.max_heading_error_rad, alpha1=(0.0, 0.0)))
 
     def _coefficients(self, p) -> np.ndarray:
         self._bank_cache = error_form_bank(self.design(p))
@@ -365,10 +370,6 @@ class ACF(DesignedEstimator):
         (module docstring, 3), so ``C' = D/P`` inverts that path (``Design.path_models``)."""
         return design_from_params(p.sensor_models, p.lowpass_corner_rad_s, p.lowpass_corner_mag_rad_s,
                                   p.highpass_corner_rad_s, observer_kp_1_s=p.kp_1_s, observer_ki_1_s2=p.ki_1_s2)
-
-    def set_param(self, name, value) -> None:
-        super().set_param(name, value)
-        self._state[S_A1 + 1] = 0.0  # the observer's cached α₁ may depend on the changed parameter
 
     def pcf_params(self) -> PCF.Params:
         """The parameters of this ACF's own PCF (for comparing with ``pcf`` alone)."""

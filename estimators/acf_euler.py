@@ -27,7 +27,7 @@ import numpy as np
 
 from . import _kernels as K
 from .acf import (C_BMAX, C_DECL, C_DTTOL, C_MAXHEAD, C_KI, C_KP, C_SWITCH, C_WINDUP, S_BRANCH, S_DIST, S_EXT,
-                  S_A1, S_PCF, S_R, S_REINIT, ACF, ACFParams, observer_step)
+                  C_A1, S_PCF, S_R, S_REINIT, ACF, ACF_COEFFS, ACFParams, observer_step)
 from .cf import CH_BANK, CH_O, DesignedEstimator, chain_reinit, chain_reset, chain_step, euler_chain_bank
 from .base import param
 from .design import THESIS_HIGHPASS_CORNER_RAD_S, THESIS_LOWPASS_CORNER_RAD_S
@@ -47,8 +47,8 @@ class ACFEulerParams(ACFParams):
                                             "(4.4), rad/s (the thesis's).", lo=0.001, hi=100.0)
 
 
-C_COSMIN = C_MAXHEAD + 1
-C_BANK = C_MAXHEAD + 2
+C_COSMIN = ACF_COEFFS.end  # after acf's coefficients (their derived α₁ included)
+C_BANK = C_COSMIN + 1
 S_CHAIN = S_PCF + PCF_STATE_SIZE
 
 
@@ -78,7 +78,7 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         return
     pcf = state[S_PCF:S_PCF + PCF_STATE_SIZE]
     was_init = pcf[K.S_INIT] != 0.0
-    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, S_A1)
+    weight = observer_step(state, pcf, coeffs, acc, dt, S_R, S_DIST, S_EXT, C_A1)
     pcf_core(pcf, coeffs[C_KP], coeffs[C_KI], coeffs[C_BMAX], coeffs[C_WINDUP], coeffs[C_DECL], weight,
              gyr, acc, mag, dt)
     if pcf[K.S_INIT] == 0.0:
@@ -138,10 +138,6 @@ class ACFEuler(DesignedEstimator):
 
     def pcf_params(self):
         return ACF.pcf_params(self)
-
-    def set_param(self, name, value) -> None:
-        super().set_param(name, value)
-        self._state[S_A1 + 1] = 0.0  # the observer's cached α₁ may depend on the changed parameter
 
     def _on_set_attitude(self, state) -> None:
         q = (state[0], state[1], state[2], state[3])
