@@ -1,4 +1,4 @@
-"""Throughput and latency of every estimator (issue 2, Speed): prints figures, asserts nothing.
+"""Throughput and latency of every estimator (issues 2 and 10, Speed): prints figures, asserts nothing.
 
     .venv/bin/python benchmarks/bench_estimators.py [--samples N] [--calls N] [--cpu K]
 
@@ -8,10 +8,14 @@
 - the same for ``vqf.VQF(...).updateBatch`` (9D) measured in the same run, pinned to the same CPU, its
   repetitions interleaved with the estimators' (each round times every peer once, so a load change on the
   machine affects all of them alike), and each estimator's ratio to it;
-- a streaming ``update()`` from Python: the median µs per call.
+- a streaming ``update()`` from Python: the median wall µs of single calls (perf_counter_ns around each), and
+  the process CPU µs per call over blocks of ``--calls`` calls (best block): on a loaded machine the first is
+  inflated when another process shares the core, the second is not;
+- the same two figures for VQF's streaming ``update`` (pure 9D, one sample from Python) beside them.
 
 Data: the first BROAD trial in ../shared/data/broad tiled to N samples if present, else a synthetic motion.
-Targets (issue 2): ACF batch ≥ 1,000,000 samples/s and ≥ VQF's; ``update`` ≤ 10 µs median.
+Targets: issue 2, ``acf`` batch ≥ 1,000,000 samples/s and ≥ VQF's; issue 10, ``acf-plus`` batch ≥ VQF's
+``updateBatch`` in the same run and ``update`` ≤ 10 µs median; printed at the end for acf-plus, acf, pcf and tsekf.
 """
 from __future__ import annotations
 
@@ -108,28 +112,40 @@ def main() -> int:
         ratio = (results[vqf_key][1] / cpu) if vqf_key in results else float("nan")
         print(f"{name:28s} {n / wall:18,.0f} {n / cpu:17,.0f} {ratio:12.2f}")
 
-    print(f"\n{'streaming update()':28s} {'median µs':>10s} {'p99 µs':>9s}")
+    print(f"\n{'streaming update()':28s} {'median µs':>10s} {'p99 µs':>9s} {'CPU µs/call':>12s}")
     m = min(args.calls, n)
-    medians = {}
-    for name in estimators.NAMES:
-        est = estimators.make(name)
-        est.update(gyr[0], acc[0], mag[0], dt)
+    medians, cpu_per_call = {}, {}
+    streams = {name: estimators.make(name).update for name in estimators.NAMES}
+    if vqf_key in results:
+        peer = vqf.VQF(dt)
+        streams["vqf (update, 9D)"] = lambda g, a, mg, h: peer.update(g, a, mg)
+    for name, update in streams.items():
+        update(gyr[0], acc[0], mag[0], dt)
         times = np.empty(m)
         for i in range(m):
             t0 = time.perf_counter_ns()
-            est.update(gyr[i], acc[i], mag[i], dt)
+            update(gyr[i], acc[i], mag[i], dt)
             times[i] = time.perf_counter_ns() - t0
-        print(f"{name:28s} {np.median(times) / 1e3:10.2f} {np.percentile(times, 99) / 1e3:9.2f}")
+        blocks = []
+        for _ in range(3):
+            c0 = time.process_time()
+            for i in range(m):
+                update(gyr[i], acc[i], mag[i], dt)
+            blocks.append((time.process_time() - c0) / m * 1e6)
         medians[name] = np.median(times) / 1e3
+        cpu_per_call[name] = min(blocks)
+        print(f"{name:28s} {medians[name]:10.2f} {np.percentile(times, 99) / 1e3:9.2f} {cpu_per_call[name]:12.2f}")
 
-    acf_rate = n / results["acf"][1]
-    print(f"\nissue 2 targets (CPU time, one core):")
-    print(f"  acf batch {acf_rate:,.0f} samples/s (target ≥ 1,000,000)")
-    if vqf_key in results:
-        vqf_rate = n / results[vqf_key][1]
-        print(f"  acf ÷ vqf updateBatch = {acf_rate:,.0f} / {vqf_rate:,.0f} = {acf_rate / vqf_rate:.2f} (target ≥ 1)")
-    print(f"  acf update() median {medians['acf']:.2f} µs (target ≤ 10)")
-    print(f"load average now {os.getloadavg()[0]:.1f} (1 min), {os.getloadavg()[1]:.1f} (5 min)")
+    print("\ntargets (batch: CPU time, one core, best of the rounds; update: median of single calls, and CPU per call):")
+    vqf_rate = n / results[vqf_key][1] if vqf_key in results else float("nan")
+    for name in ("acf-plus", "acf", "pcf", "tsekf"):
+        rate = n / results[name][1]
+        print(f"  {name:9s} batch {rate:11,.0f} samples/s = {rate / vqf_rate:5.2f} × vqf updateBatch "
+              f"({vqf_rate:,.0f}; target ≥ 1); update() median {medians[name]:5.2f} µs, "
+              f"{cpu_per_call[name]:5.2f} µs CPU/call (target ≤ 10)")
+    print(f"  acf batch {n / results['acf'][1]:,.0f} samples/s (issue 2 target ≥ 1,000,000)")
+    print(f"load average now {os.getloadavg()[0]:.1f} (1 min), {os.getloadavg()[1]:.1f} (5 min): the machine is shared; "
+          "figures of one run are comparable with each other, not with another run's")
     return 0
 
 

@@ -61,15 +61,9 @@ _new = object.__new__
 _set_q = Attitude.quat_wxyz.__set__
 _set_e = Attitude.euler_rpy_rad.__set__
 _set_r = Attitude.rates_rad_s.__set__
-
-
-def _attitude_from_out(out: np.ndarray) -> Attitude:
-    """An Attitude viewing a fresh kernel output buffer (O_SIZE,), without copies."""
-    a = _new(Attitude)
-    _set_q(a, out[0:4])
-    _set_e(a, out[4:7])
-    _set_r(a, out[7:10])
-    return a
+_empty = np.empty
+_NAN = math.nan
+_O_SIZE = K.O_SIZE
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,16 +252,23 @@ class Estimator:
     def update(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> Attitude:
         """One sample (body frame FRD): gyro rad/s, specific force m/s², field (any unit; None or NaN: 6D)
         and the interval since the previous sample in s. Returns the attitude after this sample."""
-        g, a, m = self._gyr, self._acc, self._mag
+        # The hot path of the daemon: every line here is paid per sample (about half of a call's time is this
+        # wrapper; benchmarks/bench_estimators.py). The sample is copied into arrays the kernel has seen before
+        # (numba's dispatcher types a known array faster than a fresh view), and the Attitude is built on the
+        # slot descriptors, without the dataclass's __init__.
+        g = self._gyr
         g[:] = gyr_rad_s
+        a = self._acc
         a[:] = acc_m_s2
-        if mag is None:
-            m[:] = np.nan
-        else:
-            m[:] = mag
-        out = np.empty(K.O_SIZE)  # fresh each sample: a returned Attitude never changes afterwards
+        m = self._mag
+        m[:] = _NAN if mag is None else mag
+        out = _empty(_O_SIZE)  # fresh each sample: a returned Attitude never changes afterwards
         self._step(self._state, self._coeffs, g, a, m, float(dt_s), out)
-        return _attitude_from_out(out)
+        att = _new(Attitude)
+        _set_q(att, out[0:4])
+        _set_e(att, out[4:7])
+        _set_r(att, out[7:10])
+        return att
 
     def batch(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> AttitudeSeries:
         """N samples at once ((N, 3) arrays; ``mag`` None for 6D; ``dt_s`` a float or (N,)), continuing
