@@ -11,7 +11,7 @@ in the same run and interleaved (each round runs both once, so a load change on 
   quaternions with ``np.savez`` (the contract of issue 10).
 
 Wall time is the best of ``--repeats`` rounds, after one untimed run of each (numba's on-disk cache and the page
-cache warm). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
+Cache warm). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
 """
 from __future__ import annotations
 
@@ -58,13 +58,17 @@ def make_recording(path: Path, n: int) -> str:
     return f"{src.name} tiled ×{reps}"
 
 
-def wall(cmd: list[str]) -> float:
+def wall(cmd: list[str]) -> tuple[float, float]:
+    """Wall seconds of one run of ``cmd`` as a subprocess, and its CPU seconds (user + system)."""
+    before = os.times()
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
+    after = os.times()
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
-    return seconds
+    cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
+    return seconds, cpu
 
 
 def main() -> int:
@@ -72,6 +76,7 @@ def main() -> int:
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--estimator", default="acf")
+    ap.add_argument("--score", action="store_true", help="run replay with --score (its scoring on its side)")
     args = ap.parse_args()
     try:
         import vqf  # noqa: F401
@@ -86,22 +91,30 @@ def main() -> int:
         script = tmp / "vqf_replay.py"
         script.write_text(VQF_SCRIPT)
         ours = [str(exe), "replay", str(rec), "--estimator", args.estimator, "--output", str(tmp / "ours.npz")]
+        ours += ["--score"] if args.score else []
         theirs = [sys.executable, str(script), str(rec), str(tmp / "vqf.npz")]
         print(f"recording: {args.samples:,} samples ({src}), {rec.stat().st_size / 1e6:.0f} MB")
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
         wall(ours), wall(theirs)  # warm: numba's cache, the page cache
-        t_ours, t_vqf = [], []
+        t_ours, t_vqf, c_ours, c_vqf = [], [], [], []
         for _ in range(args.repeats):
-            t_ours.append(wall(ours))
-            t_vqf.append(wall(theirs))
+            w, c = wall(ours)
+            t_ours.append(w)
+            c_ours.append(c)
+            w, c = wall(theirs)
+            t_vqf.append(w)
+            c_vqf.append(c)
         best_o, best_v = min(t_ours), min(t_vqf)
         n = args.samples
-        print(f"acf-bridge replay --estimator {args.estimator}: best {best_o:.3f} s of {args.repeats} "
-              f"(median {np.median(t_ours):.3f} s) = {n / best_o:,.0f} samples/s wall")
+        flags = " --score" if args.score else ""
+        print(f"acf-bridge replay --estimator {args.estimator}{flags}: best {best_o:.3f} s of {args.repeats} "
+              f"(median {np.median(t_ours):.3f} s) = {n / best_o:,.0f} samples/s wall; CPU best {min(c_ours):.3f} s")
         print(f"VQF script (load, updateBatch, np.savez):  best {best_v:.3f} s of {args.repeats} "
-              f"(median {np.median(t_vqf):.3f} s) = {n / best_v:,.0f} samples/s wall")
+              f"(median {np.median(t_vqf):.3f} s) = {n / best_v:,.0f} samples/s wall; CPU best {min(c_vqf):.3f} s")
         print(f"ratio replay / VQF (rate, best of each): {best_v / best_o:.2f} "
-              f"(median of each: {np.median(t_vqf) / np.median(t_ours):.2f}); target ≥ 1")
+              f"(median of each: {np.median(t_vqf) / np.median(t_ours):.2f}; CPU, best of each: "
+              f"{min(c_vqf) / min(c_ours):.2f}); target ≥ 1")
+        print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 

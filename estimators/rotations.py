@@ -50,6 +50,9 @@ def quat_mul(a, b) -> np.ndarray:
     a, b = _f64(a), _f64(b)
     _check_last(a, 4, "quat_mul a")
     _check_last(b, 4, "quat_mul b")
+    if (a.shape == (4,) and b.ndim == 2 and b.shape[0] > _MANY) or (b.shape == (4,) and a.ndim == 2
+                                                                     and a.shape[0] > _MANY):
+        return _quat_mul_one_by_many(a, b)
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
     bw, bx, by, bz = np.moveaxis(b, -1, 0)
     return np.stack([
@@ -58,6 +61,29 @@ def quat_mul(a, b) -> np.ndarray:
         aw * by - ax * bz + ay * bw + az * bx,
         aw * bz + ax * by - ay * bx + az * bw,
     ], axis=-1)
+
+
+def _quat_mul_one_by_many(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``quat_mul`` where one side is one quaternion and the other (N, 4): the same products and sums in the same
+    order (so the same bits), on contiguous columns into two reused buffers instead of 28 fresh temporaries and a
+    stack — half the general path's time for a million rows (a BROAD reference's ENU → NED change at load)."""
+    n = (a if a.ndim == 2 else b).shape[0]
+    aw, ax, ay, az = a if a.ndim == 1 else np.ascontiguousarray(a.T)
+    bw, bx, by, bz = b if b.ndim == 1 else np.ascontiguousarray(b.T)
+    out = np.empty((n, 4))
+    acc, tmp = np.empty(n), np.empty(n)
+    # (sign, left, right) of each term, in quat_mul's order
+    rows = (((1, aw, bw), (-1, ax, bx), (-1, ay, by), (-1, az, bz)),
+            ((1, aw, bx), (1, ax, bw), (1, ay, bz), (-1, az, by)),
+            ((1, aw, by), (-1, ax, bz), (1, ay, bw), (1, az, bx)),
+            ((1, aw, bz), (1, ax, by), (-1, ay, bx), (1, az, bw)))
+    for k, terms in enumerate(rows):
+        np.multiply(terms[0][1], terms[0][2], out=acc)
+        for sign, u, v in terms[1:]:
+            np.multiply(u, v, out=tmp)
+            (np.add if sign > 0 else np.subtract)(acc, tmp, out=acc)
+        out[:, k] = acc
+    return out
 
 
 def quat_conj(q) -> np.ndarray:

@@ -12,8 +12,13 @@ frame once, here, by the mounting (default: the one the loader declares), the es
   ``q_ned_from_body ⊗ q_body_from_sensor``, comparable with the recording's reference;
 - ``euler_rpy_rad`` (N, 3): roll, pitch, yaw (ZYX) of the **body** frame;
 - ``rates_rad_s`` (N, 3): the bias-corrected body rates; ``q_body_from_sensor`` (4,): the mounting used;
-- when the recording has a reference: ``error_total_deg``, ``error_heading_deg``, ``error_inclination_deg``
-  per sample, and the BROAD-style RMSE (over ``movement`` where the recording marks it) is printed.
+- with ``--score``, when the recording has a reference: ``error_total_deg``, ``error_heading_deg``,
+  ``error_inclination_deg`` per sample, and the BROAD-style RMSE (over ``movement`` where the recording marks it)
+  is printed. Scoring is asked for, not done by default: a long log replayed for its attitude should not pay for
+  it (half a second per million samples, and 24 MB more to write).
+
+The rate it prints is the wall rate: samples over the time from the process's start (imports, load, estimator,
+scoring, write) to the written file; ``benchmarks/bench_replay.py`` measures it against VQF behind the same contract.
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ import argparse
 import json
 import logging
 import os
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -100,24 +106,26 @@ def params_table(est, name: str) -> str:
 
 
 def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
-           mounting: np.ndarray | None = None, built=None) -> ReplayResult:
-    """Run one estimator over a recording (batch, ``run_estimator``) and score it against its reference.
+           mounting: np.ndarray | None = None, built=None, score: bool = True) -> ReplayResult:
+    """Run one estimator over a recording (batch, ``run_estimator``) and (``score``) score it against its
+    reference.
 
     ``built``: the estimator ``estimator`` already made with ``params`` (not made twice)."""
-    from estimators.metrics import broad_errors_rad, broad_rmse_deg
-
+    has_mag = recording.has_mag  # a scan of the whole field: once
     log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
               dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
-              "yes" if recording.has_mag else "none (heading unobservable)")
+              "yes" if has_mag else "none (heading unobservable)")
     run = run_estimator(recording, estimator, params, mounting, estimator=built)
     result = ReplayResult(
         t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
         rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,
         seconds=run.seconds,
         info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
-              "samples": len(recording), "heading_observable": recording.has_mag},
+              "samples": len(recording), "heading_observable": has_mag},
     )
-    if recording.ref_quat_wxyz is not None:
+    if score and recording.ref_quat_wxyz is not None:
+        from estimators.metrics import broad_errors_rad, broad_rmse_deg
+
         result.errors_rad = broad_errors_rad(run.quat_wxyz, recording.ref_quat_wxyz)
         result.rmse_deg = broad_rmse_deg(run.quat_wxyz, recording.ref_quat_wxyz, mask=recording.movement,
                                          errors_rad=result.errors_rad)
@@ -158,8 +166,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", "-o", type=Path, metavar="OUT.npz", help="where to write the attitude")
     parser.add_argument("--start-s", type=float, default=0.0, help="replay from this time (s)")
     parser.add_argument("--stop-s", type=float, default=float("inf"), help="replay up to this time (s)")
+    parser.add_argument("--score", action="store_true",
+                        help="score the attitude against the recording's reference (BROAD-style RMSE printed, "
+                             "per-sample errors written)")
     parser.add_argument("--list-scenarios", action="store_true", help="list the scenarios and exit")
     parser.add_argument("--list-params", action="store_true", help="list the estimator's parameters and exit")
+
+
+def seconds_waited(t_run: float) -> float:
+    """The wall time a user waited for this replay: from the process's start when the process is the
+    ``acf-bridge replay`` command (its start-up and imports are part of the wait), else (``bridge.cli.main`` called
+    in a longer-lived process: a test, a notebook) from ``run``'s start, ``t_run`` (``time.perf_counter()``)."""
+    if "replay" in sys.argv[1:4]:  # acf-bridge [--log-level L] replay ...
+        since_start = seconds_since_process_start()
+        if since_start is not None:
+            return since_start
+    return time.perf_counter() - t_run
 
 
 def seconds_since_process_start() -> float | None:
@@ -189,32 +211,35 @@ def run(args: argparse.Namespace) -> int:
     if args.output is None:
         raise InputError("--output", "missing", "give --output OUT.npz: where to write the attitude")
     check_writable(args.output, "--output")
-    check_input(args.input)  # a wrong path: said before the estimator's kernels load
-    est = checked_estimator(args.estimator, params)  # a bad name or parameter: before loading
-    mounting = None
-    if args.mounting:
-        from estimators.rotations import parse_mounting
+    check_input(args.input)  # a wrong path: said before anything loads
+    # The recording is read in a thread while this one imports the estimator (numba) and loads its kernel from
+    # the cache (numba's start-up: most of a second of CPU): file reads release the GIL, and so do numba's LLVM
+    # calls for the most part. A bad estimator name, parameter or mounting is still reported before the
+    # recording's own defects, as before.
+    import estimators  # noqa: F401  (the package, before the thread: its cache directory is chosen once)
 
-        try:
-            mounting = parse_mounting(args.mounting)
-        except ValueError as exc:
-            raise InputError(f"--mounting {args.mounting!r}", str(exc),
-                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
-    # The recording is read in a thread while this one loads the estimator's kernel (numba's start-up, half
-    # a second of CPU): file reads release the GIL, and so do numba's LLVM calls for the most part.
     with ThreadPoolExecutor(max_workers=1) as pool:
         loading = pool.submit(load, args.input)
+        est = checked_estimator(args.estimator, params)
+        mounting = None
+        if args.mounting:
+            from estimators.rotations import parse_mounting
+
+            try:
+                mounting = parse_mounting(args.mounting)
+            except ValueError as exc:
+                raise InputError(f"--mounting {args.mounting!r}", str(exc),
+                                 "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
         if hasattr(est, "load_kernels"):
             est.load_kernels()
         recording = loading.result()
     if args.start_s > 0 or np.isfinite(args.stop_s):
         recording = recording.slice(args.start_s, args.stop_s)
-    result = replay(recording, args.estimator, params, mounting, built=est)
+    result = replay(recording, args.estimator, params, mounting, built=est, score=args.score)
     write_npz(result, args.output)
     # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,
     # scoring, write), not the kernel's alone (given beside it).
-    since_start = seconds_since_process_start()
-    wall_s = since_start if since_start is not None else time.perf_counter() - t_run
+    wall_s = seconds_waited(t_run)
     n = len(recording)
     print(f"{recording.name}: {n} samples, {recording.duration_s:.1f} s, estimator {args.estimator}: "
           f"{wall_s:.2f} s wall from start to written ({n / wall_s:,.0f} samples/s; the estimator alone "
@@ -223,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
         r = result.rmse_deg
         where = "movement" if recording.movement is not None else "all samples"
         ref = recording.meta.get("reference") or "reference"
-        if recording.has_mag:
+        if result.info["heading_observable"]:
             print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total "
                   f"{r['total_rmse_deg']:.2f}°, heading {r['heading_rmse_deg']:.2f}°, inclination "
                   f"{r['inclination_rmse_deg']:.2f}°")
@@ -231,6 +256,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): inclination (tilt) "
                   f"{r['inclination_rmse_deg']:.2f}°; heading not scored: the recording has no magnetometer data, "
                   "so heading is not observable (it drifts with the gyro)")
-    else:
+    elif recording.ref_quat_wxyz is None:
         print("no reference in this recording: no error computed")
+    else:
+        print("the recording has a reference: add --score for the error against it")
     return 0

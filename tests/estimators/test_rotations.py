@@ -150,3 +150,23 @@ def test_functions_are_vectorised_over_leading_axes():
                        R.quat_canonical(q), atol=1e-12)
     assert R.quat_log(q).shape == (3, 4, 3) and R.enu_to_ned_quat(q).shape == (3, 4, 4)
     assert np.allclose(R.quat_rotate(q[1, 2], v[1, 2]), R.quat_rotate(q, v)[1, 2])
+
+
+def test_one_quaternion_times_many_is_the_rowwise_product():
+    # quat_mul's one-by-many path (a whole recording's frame change) against the product of each row alone
+    rng = np.random.default_rng(3)
+    many = rng.normal(size=(200, 4))
+    one = rng.normal(size=4)
+    rows_left = np.array([R.quat_mul(one, q) for q in many])
+    rows_right = np.array([R.quat_mul(q, one) for q in many])
+    np.testing.assert_array_equal(R.quat_mul(one, many), rows_left)
+    np.testing.assert_array_equal(R.quat_mul(many, one), rows_right)
+
+
+def test_wrap_array_is_wrap_pi_over_an_array_and_in_degrees():
+    from estimators.angles import wrap_array, wrap_pi
+
+    a = np.array([-7.0, -np.pi, -1.0, 0.0, np.pi - 1e-9, np.pi, 4.0, 100.0])
+    np.testing.assert_allclose(wrap_array(a), [wrap_pi(x) for x in a], rtol=0, atol=1e-12)
+    deg = np.array([-540.0, -181.0, -180.0, 179.5, 180.0, 725.0])
+    np.testing.assert_array_equal(wrap_array(deg, 180.0), [-180.0, 179.0, -180.0, 179.5, -180.0, 5.0])

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import json
+import re
+import time
 
 import numpy as np
 import pytest
@@ -23,10 +25,11 @@ def run_cli(capsys, *argv) -> tuple[int, str, str]:
 
 def test_replay_writes_the_contract_arrays_and_prints_the_broad_error(tmp_path, capsys, fixtures_dir):
     out = tmp_path / "acf.npz"
-    code, text, _ = run_cli(capsys, fixtures_dir / BROAD_NPZ, "--estimator", "acf", "--output", out)
+    code, text, _ = run_cli(capsys, fixtures_dir / BROAD_NPZ, "--estimator", "acf", "--output", out, "--score")
     assert code == 0
     with np.load(out) as d:
         n = 1429
+        assert d["error_total_deg"].shape == (n,)
         assert d["t_s"].shape == (n,) and d["quat_wxyz"].shape == (n, 4) and d["euler_rpy_rad"].shape == (n, 3)
         assert np.isfinite(d["quat_wxyz"]).all()
         np.testing.assert_allclose(np.linalg.norm(d["quat_wxyz"], axis=1), 1.0, atol=1e-9)
@@ -38,6 +41,21 @@ def test_replay_writes_the_contract_arrays_and_prints_the_broad_error(tmp_path, 
     assert "total" in text and f"{total:.2f}°" in text and "movement" in text
     # a frame mix-up (ENU vs NED, sensor vs body) would be tens of degrees off
     assert total < 5.0
+
+
+def test_replay_scores_only_when_asked_and_prints_the_wall_time_of_this_replay(tmp_path, capsys, fixtures_dir):
+    out = tmp_path / "acf.npz"
+    t0 = time.perf_counter()
+    code, text, _ = run_cli(capsys, fixtures_dir / BROAD_NPZ, "--estimator", "acf", "--output", out)
+    waited_s = time.perf_counter() - t0
+    assert code == 0
+    assert "add --score" in text and "RMSE" not in text
+    # called in-process (this test's process is older than the call), the time is the call's, not the process's
+    printed_s = float(re.search(r"([0-9.]+) s wall from start to written", text).group(1))
+    assert printed_s <= waited_s + 0.01
+    with np.load(out) as d:
+        assert "error_total_deg" not in d.files and d["quat_wxyz"].shape == (1429, 4)
+        assert json.loads(str(d["info"]))["rmse_deg"] is None
 
 
 def test_perfect_static_tilt_is_recovered_exactly_through_the_mounting(tmp_path, capsys):
@@ -63,7 +81,8 @@ def test_mounting_option_changes_the_body_frame_not_the_sensor_attitude(tmp_path
 
 def test_replay_of_csv_and_mat_inputs(tmp_path, capsys, fixtures_dir):
     for name in ("csv/broad_07_excerpt.csv", "broad/07_excerpt.mat"):
-        code, text, err = run_cli(capsys, fixtures_dir / name, "--estimator", "pcf", "-o", tmp_path / "o.npz")
+        code, text, err = run_cli(capsys, fixtures_dir / name, "--estimator", "pcf", "-o", tmp_path / "o.npz",
+                                  "--score")
         assert code == 0, err
         assert "error against" in text
 
@@ -114,7 +133,7 @@ def test_each_estimator_finishes_on_a_shared_broad_trial(shared_dir, tmp_path, c
     trials = sorted((shared_dir / "data" / "broad").glob("*.npz"))
     trial = trials[list(NAMES).index(estimator) % len(trials)]  # a different trial for each estimator
     out = tmp_path / f"{estimator}.npz"
-    code, text, err = run_cli(capsys, trial, "--estimator", estimator, "-o", out)
+    code, text, err = run_cli(capsys, trial, "--estimator", estimator, "-o", out, "--score")
     assert code == 0, err
     with np.load(out) as d:
         assert np.isfinite(d["quat_wxyz"]).all() and np.isfinite(d["euler_rpy_rad"]).all()
