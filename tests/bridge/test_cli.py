@@ -89,7 +89,7 @@ def test_a_recording_without_magnetometer_scores_tilt_only(tmp_path, capsys):
 
     path = FIXTURES / "xsens" / "1" / "output.bin"
     assert not load(str(path)).has_mag
-    assert cli.main(["replay", str(path), "--output", str(tmp_path / "o.npz")]) == 0
+    assert cli.main(["replay", str(path), "--output", str(tmp_path / "o.npz"), "--score"]) == 0
     out = capsys.readouterr().out
     assert "heading not scored" in out and "not observable" in out
     assert re.search(r"inclination \(tilt\) \d+\.\d+°", out)
