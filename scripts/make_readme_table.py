@@ -155,12 +155,14 @@ class RowSpec:
 
 ROWS: dict[str, RowSpec] = {
     "estimators": RowSpec(
-        "ACF batch throughput, one core; streaming `update()` from Python", "≥ 1 M samples/s and ≥ VQF; ≤ 10 µs",
-        "`.venv/bin/python benchmarks/bench_estimators.py`",
-        bench("bench_estimators.py", {"acf": r"acf batch ([\d,]+) samples/s",
-                                      "ratio": r"acf ÷ vqf updateBatch = .* = ([\d.]+)",
-                                      "update_us": r"acf update\(\) median ([\d.]+) µs"}),
-        lambda f: f"{f['acf']} samples/s, {f['ratio']} × `vqf` `updateBatch`; `update()` median {f['update_us']} µs"),
+        "`acf-plus` (the daemon's default) batch throughput, one core, CPU time; streaming `update()` from Python",
+        "≥ VQF `updateBatch` (same run); ≤ 10 µs", "`.venv/bin/python benchmarks/bench_estimators.py`",
+        bench("bench_estimators.py", {"rate": r"acf-plus\s+batch\s+([\d,]+) samples/s",
+                                      "ratio": r"acf-plus\s+batch\s+[\d,]+ samples/s =\s*([\d.]+) × vqf",
+                                      "update_us": r"acf-plus\s+batch.*update\(\) median\s+([\d.]+) µs",
+                                      "load": r"load average now ([\d.]+)"}),
+        lambda f: f"{f['rate']} samples/s, {f['ratio']} × `vqf` `updateBatch`; `update()` median {f['update_us']} µs "
+                  f"(load average {f['load']})"),
     "replay": RowSpec(
         "`acf-bridge replay` of 1 M samples, wall time from start to file written, vs a VQF script (load, "
         "`updateBatch`, `np.savez`)", "≥ the VQF script", "`.venv/bin/python benchmarks/bench_replay.py`",
