@@ -2,7 +2,8 @@
 
 ``SampleBuilder`` turns decoded data messages (``mtdata2.decode`` or ``legacy.decode``: the same packet
 names) into samples:
-- time from SampleTimeFine (u32 ticks of 10 kHz, wrapping every 2³² ticks ≈ 119 h), unwrapped; a device
+- time from SampleTimeFine (u32 ticks of 10 kHz, wrapping every 2³² ticks ≈ 119 h), unwrapped by
+  ``stream.TickUnwrapper`` (the streaming form of the loader's ``stream.unwrap_ticks``: one kernel); a device
   reset (time going back) keeps ``t_s`` monotonic and is logged;
 - the packet counter (u16) checked on every message, IMU or not (a GNSS-only message also takes a
   count): a jump is reported in the next sample's ``gap`` and in the builder's counters, never absorbed;
@@ -32,7 +33,7 @@ import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, quat_to_matrix
 
-from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S, inertial
+from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S, TickUnwrapper, inertial
 
 log = logging.getLogger(__name__)
 
@@ -140,7 +141,7 @@ class SampleBuilder:
         # sensor_to_body(v, q) is R(q)·v: the matrix once, then 27 multiply-adds per sample in plain Python
         # (a numpy product on 3-vectors costs more in call overhead than the arithmetic)
         self._r_rows = tuple(tuple(float(x) for x in row) for row in quat_to_matrix(self.q_body_from_sensor))
-        self.rate_hz = rate_hz
+        self.rate_hz = rate_hz  # (a property: also sets the period a clock restart is bridged by)
         self.limits = limits or SensorLimits()
         self.samples = 0
         self.gap_events = 0
@@ -149,19 +150,26 @@ class SampleBuilder:
         self.implausible = 0
         self.implausible_by_sensor = {"acc": 0, "gyr": 0, "mag": 0}
         self.counter_resets = 0
-        self.time_resets = 0
         self._last_counter: int | None = None
         self._ref_ticks: int | None = None  # SampleTimeFine of the last good IMU message
         self._ref_arrival_s: float | None = None  # arrival time of the last good message
         self._rejected_in_a_row = 0
         self._period_ticks: int | None = None  # the smallest clock step seen between consecutive samples
         self._pending_gap = 0
-        self._last_ticks: int | None = None  # last raw SampleTimeFine
-        self._ticks_offset = 0  # added to raw ticks: wraps and resets
+        self._clock = TickUnwrapper()  # SampleTimeFine -> device seconds, wraps and restarts bridged
         self._last_t_s: float | None = None
-        self._continue_from_s: float | None = None  # set after a device restart
         self._prev_counter_for_time: int | None = None  # legacy: time made from the counter
         self._counter_ticks = 0
+
+    @property
+    def rate_hz(self) -> float | None:
+        return self._rate_hz
+
+    @rate_hz.setter
+    def rate_hz(self, value: float | None) -> None:
+        self._rate_hz = value
+        # a clock restart is bridged by one configured period (else the smallest step seen)
+        self._rate_period_ticks = round(TICKS_PER_S / value) if value else 0
 
     # --- continuity -----------------------------------------------------------------------------------
     def _max_counts(self, elapsed_s: float) -> float:
@@ -170,7 +178,7 @@ class SampleBuilder:
             rate = max(rate, TICKS_PER_S / self._period_ticks)
         return elapsed_s * rate * MAX_COUNTS_PER_PERIOD + COUNTER_SLACK if rate else math.inf
 
-    def _continuity_holds(self, counter: int | None, ticks: int | None, imu: bool, now_s: float | None) -> bool:
+    def continuity_holds(self, counter: int | None, ticks: int | None, imu: bool, now_s: float | None) -> bool:
         """Whether this message's counter and clock fit the last good message's, given the time elapsed.
         Updates the references and the gap counters when they do."""
         last = self._last_counter
@@ -255,19 +263,10 @@ class SampleBuilder:
         self._rejected_in_a_row = 0
         return True
 
-    def _time_from_ticks(self, ticks: int) -> float:
-        last = self._last_ticks
-        if last is not None and ticks < last:
-            if last - ticks > STF_MODULUS // 2:
-                self._ticks_offset += STF_MODULUS  # the u32 wrapped
-            else:
-                # the device restarted its clock: continue from the last time plus one period
-                self.time_resets += 1
-                period_ticks = round(TICKS_PER_S / self.rate_hz) if self.rate_hz else (self._period_ticks or 1)
-                self._ticks_offset += last - ticks + period_ticks
-                log.warning("SampleTimeFine went back from %d to %d: the device restarted", last, ticks)
-        self._last_ticks = ticks
-        return (ticks + self._ticks_offset) / TICKS_PER_S
+    @property
+    def time_resets(self) -> int:
+        """Times the device clock went back (a restart) and time was bridged by one period."""
+        return self._clock.restarts
 
     def _gap_from_time(self, t_s: float) -> None:
         if self._last_t_s is not None and self.rate_hz:
@@ -282,10 +281,7 @@ class SampleBuilder:
         self._last_counter = None
         self._ref_ticks = None
         self._rejected_in_a_row = 0
-        if self._last_ticks is not None and self._last_t_s is not None:
-            self._ticks_offset = 0
-            self._last_ticks = None
-            self._continue_from_s = self._last_t_s
+        self._clock.bridge_next()  # its clock restarts too: time continues one period after the last sample
 
     # --- building ---------------------------------------------------------------------------------------
     def build(self, packets: dict[str, Any], now_s: float | None = None) -> ImuSample | None:
@@ -296,7 +292,7 @@ class SampleBuilder:
         imu = acc_gyr is not None
         ticks = packets.get("SampleTimeFine")
         if counter is not None or (imu and ticks is not None):
-            if not self._continuity_holds(counter, ticks, imu, now_s):
+            if not self.continuity_holds(counter, ticks, imu, now_s):
                 return None
         if not imu:
             # not an inertial message (GNSS-only messages carry the GNSS sample's older time): only the
@@ -350,14 +346,7 @@ class SampleBuilder:
 
     def _sample_time(self, ticks: int | None, counter: int | None) -> float:
         if ticks is not None:
-            t_s = self._time_from_ticks(ticks)
-            cont = self._continue_from_s
-            if cont is not None:
-                # first time after a restart: shift so that time keeps increasing
-                period = 1.0 / self.rate_hz if self.rate_hz else 1.0 / TICKS_PER_S
-                self._ticks_offset = round((cont + period) * TICKS_PER_S) - ticks
-                t_s = (ticks + self._ticks_offset) / TICKS_PER_S
-                self._continue_from_s = None
+            t_s = self._clock.seconds(ticks, self._rate_period_ticks or self._period_ticks or 1)
             if counter is None:
                 self._gap_from_time(t_s)
         elif counter is not None and self.rate_hz:

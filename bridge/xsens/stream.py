@@ -7,7 +7,8 @@ emulator's raw replay (``sitl.emulator``), so that a recording loads, replays an
 - ``TICKS_PER_S``, ``STF_MODULUS``, ``COUNTER_MODULUS``: SampleTimeFine counts 10 kHz ticks in a u32
   (wrapping every 4.97 days), the packet counter is a u16;
 - ``unwrap_ticks``: SampleTimeFine values as seconds from the first, wraps unwrapped and a device restart
-  (the clock going back) bridged by one sample period;
+  (the clock going back) bridged by one sample period; ``TickUnwrapper`` is its streaming form (the driver's,
+  one value at a time), and both take their steps from the one kernel ``forward_ticks``;
 - ``legacy_layout``: the MTData layout and sample period a legacy device's Configuration message gives;
 - ``messages``: every frame of a stream with its byte span and, for data messages, the decoded packets
   (legacy MTData decoded with the layout of the last Configuration message before it).
@@ -29,8 +30,9 @@ STF_MODULUS = 1 << 32  # SampleTimeFine is a u32
 COUNTER_MODULUS = 1 << 16  # PacketCounter is a u16
 
 
-def tick_step(ticks: int, last: int) -> int:
-    """SampleTimeFine ticks from ``last`` to ``ticks`` across a wrap; above STF_MODULUS // 2: it went back."""
+def tick_step(ticks, last):
+    """SampleTimeFine ticks from ``last`` to ``ticks`` across a wrap; above STF_MODULUS // 2: it went back.
+    Ints or int64 arrays alike."""
     return (ticks - last) % STF_MODULUS
 
 
@@ -39,18 +41,68 @@ def counter_step(counter: int, last: int) -> int:
     return (counter - last) % COUNTER_MODULUS
 
 
+def forward_ticks(step, period_ticks):
+    """The unwrapping kernel: the ticks a clock step (``tick_step``) advances the unwrapped time by. A step
+    forward (a u32 wrap included) is itself; a step back (above STF_MODULUS // 2) is a device restart, bridged
+    by ``period_ticks``. Branch-free arithmetic, so that one definition serves ints (``TickUnwrapper``, per
+    sample) and int64 arrays (``unwrap_ticks``, a whole recording) alike."""
+    return step + (step > STF_MODULUS // 2) * (period_ticks - step)
+
+
 def unwrap_ticks(ticks, period_ticks: int | None = None) -> np.ndarray:
     """SampleTimeFine values (u32) as seconds from the first: wraps unwrapped, each restart (the clock going
-    back) bridged by ``period_ticks`` (default: the median forward step)."""
-    d = np.diff(np.asarray(ticks, dtype=np.int64)) % STF_MODULUS
+    back) bridged by ``period_ticks`` (default: the median forward step). The batch form of
+    ``TickUnwrapper``: the same kernel, ``forward_ticks``."""
+    a = np.asarray(ticks, dtype=np.int64)
+    d = tick_step(a[1:], a[:-1])
     restart = d > STF_MODULUS // 2
     if restart.any():
         log.warning("SampleTimeFine went back %d time(s): the device restarted; time continues", int(restart.sum()))
         if period_ticks is None:
             ok = (d > 0) & ~restart
             period_ticks = int(np.median(d[ok])) if ok.any() else 1
-        d[restart] = period_ticks
-    return np.concatenate(([0.0], np.cumsum(d) / TICKS_PER_S))
+    steps = forward_ticks(d, period_ticks or 0)
+    return np.concatenate(([0.0], np.cumsum(steps) / TICKS_PER_S))
+
+
+class TickUnwrapper:
+    """The streaming form of ``unwrap_ticks``: SampleTimeFine values one at a time -> device seconds.
+
+    Time counts from the device clock's zero (the first value's ticks), not from the first value:
+    ``seconds(t) - seconds(t₀)`` is what ``unwrap_ticks`` gives for the same values and period. A restart
+    (the clock going back) is bridged by the ``period_ticks`` the caller passes with each value (the driver
+    knows its configured rate) and counted in ``restarts``. ``bridge_next()``: the device restarted by a
+    path the clock does not show (a WakeUp message): the next value continues one period after the last."""
+
+    __slots__ = ("_last", "_total", "_bridge", "restarts")
+
+    def __init__(self):
+        self._last: int | None = None  # the last raw value
+        self._total = 0  # the unwrapped ticks of the last value
+        self._bridge = False
+        self.restarts = 0
+
+    def seconds(self, ticks: int, period_ticks: int) -> float:
+        last = self._last
+        if last is None:
+            if self._bridge:
+                self._total += period_ticks
+                self._bridge = False
+            else:
+                self._total = ticks
+        else:
+            step = tick_step(ticks, last)
+            if step > STF_MODULUS // 2:
+                self.restarts += 1
+                log.warning("SampleTimeFine went back from %d to %d: the device restarted", last, ticks)
+            self._total += forward_ticks(step, period_ticks)
+        self._last = ticks
+        return self._total / TICKS_PER_S
+
+    def bridge_next(self) -> None:
+        if self._last is not None:
+            self._last = None
+            self._bridge = True
 
 
 def legacy_layout(configuration: bytes) -> tuple[legacy.LegacyFormat, float, dict[str, int]]:
