@@ -18,6 +18,12 @@ up, so the mounting is ``MOUNTING_Z_UP``. The device's own orientation output (`
 (MTData2) or the NED bit of OutputSettings (legacy: NED, else the legacy default X north, Y west, Z up). It is
 the MTi's Kalman filter, the thesis's baseline, not a ground truth.
 
+Lost samples (``meta["packet_counter_gaps"]``) are judged by the driver's own rule
+(``bridge.xsens.samples.SampleBuilder.continuity_holds``), over every data message's packet counter (IMU or
+not: a GNSS-only message takes a count too): a counter jump the elapsed device time cannot explain
+(backwards while the clock goes on, or more counts than the time allows) is a corrupt frame
+(``meta["corrupt_frames"]``), not a loss. The frames stay in the recording; only the count changes.
+
 The bytes are kept in ``raw_bytes`` so that the emulator can replay them as recorded, with each frame's byte
 span in ``meta["frame_spans"]`` so that ``Recording.slice`` can keep the bytes of its window.
 """
@@ -30,6 +36,7 @@ import numpy as np
 
 from bridge.xsens import mtdata2, stream
 from bridge.xsens.messages import MTDATA, MTDATA2
+from bridge.xsens.samples import SampleBuilder
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat, euler_to_quat, quat_mul
 from sitl.loaders import Recording, RecordingError
 
@@ -59,6 +66,15 @@ def _orientation(values: dict, coord: int) -> tuple[tuple, str | None]:
     return NAN4, None
 
 
+def counter_gaps(continuity, rate_hz: float) -> tuple[int, int]:
+    """(samples lost, corrupt frames) from (packet counter, SampleTimeFine or None, IMU?) per data message,
+    by the driver's rule: ``SampleBuilder.continuity_holds``, the elapsed time from the device clock."""
+    judge = SampleBuilder(rate_hz=rate_hz if np.isfinite(rate_hz) and rate_hz > 0 else None)
+    for counter, ticks, imu in continuity:
+        judge.continuity_holds(counter, ticks, imu, None)
+    return judge.missing, judge.corrupt_frames
+
+
 def load_xsens(path: Path) -> Recording:
     """Decode an MTi byte stream into a Recording (keeping the bytes for replay)."""
     raw = path.read_bytes()
@@ -75,6 +91,7 @@ def load_xsens(path: Path) -> Recording:
     kinds: set[str] = set()
     spans: list[tuple[int, int, int]] = []  # start byte, end byte, sample index (−1: no sample)
     n_frames = 0
+    continuity: list[tuple[int, int | None, bool]] = []  # (packet counter, SampleTimeFine, IMU?) per data message
     for msg in stream.messages(raw):
         n_frames += 1
         if msg.start >= 0:
@@ -89,12 +106,14 @@ def load_xsens(path: Path) -> Recording:
             else:
                 skipped += 1
             continue
+        acc_gyr = stream.inertial(values)
+        if "PacketCounter" in values:
+            continuity.append((int(values["PacketCounter"]), values.get("SampleTimeFine"), acc_gyr is not None))
         if mid == MTDATA2 and "SampleTimeFine" not in values:
             skipped += 1
             continue
         if mid == MTDATA:
             legacy_period_s = msg.legacy_period_s
-        acc_gyr = stream.inertial(values)
         if acc_gyr is None:
             skipped += 1
             continue
@@ -146,11 +165,12 @@ def load_xsens(path: Path) -> Recording:
     keep = np.concatenate(([True], np.diff(t_s) > 0))
     if not keep.all():
         log.warning("%s: dropped %d frame(s) repeating the previous sample time", path, int((~keep).sum()))
-    gaps = 0
-    if (cnt >= 0).all() and cnt.size > 1:
-        gaps = int(((np.diff(cnt) % stream.COUNTER_MODULUS) - 1).clip(min=0).sum())
     dt = np.diff(t_s[keep])
     rate_hz = float(np.round(1.0 / np.median(dt), 3)) if dt.size else float("nan")
+    gaps, corrupt = counter_gaps(continuity, rate_hz)
+    if corrupt:
+        log.warning("%s: %d frame(s) carry a packet counter the elapsed device time cannot explain: counted as "
+                    "corrupt, not as lost samples", path, corrupt)
     new_index = np.cumsum(keep) - 1
     frame_spans = np.array([(a, b, new_index[i] if i >= 0 and keep[i] else -1) for a, b, i in spans],
                            dtype=np.int64).reshape(-1, 3)
@@ -177,6 +197,7 @@ def load_xsens(path: Path) -> Recording:
             "frames_without_imu": skipped,
             "bytes_dropped": parser_dropped,
             "packet_counter_gaps": gaps,
+            "corrupt_frames": corrupt,
             "packet_counter": cnt[keep],
             "status_word": np.asarray(status, dtype=np.int64)[keep],
             "frame_spans": frame_spans,
