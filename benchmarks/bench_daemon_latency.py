@@ -60,8 +60,14 @@ def _device(rate_hz: float) -> DeviceProfile:
 
 
 def _recording(seconds: float, rate_hz: float):
-    """The thesis's dual-axis experiment (6.4) as a simulated MTi stream."""
-    return load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
+    """The thesis's dual-axis experiment (6.4) as a simulated MTi stream, its magnetic field in the MTi's unit
+    (a.u., 1 at the calibration field): in µT, as the scenario gives it, the driver rejects most of it as out
+    of range (its limit is 40 a.u.) and the daemon would run a path no real MTi makes it run."""
+    rec = load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
+    if rec.mag_unit == "uT":
+        rec.mag = rec.mag / float(np.median(np.linalg.norm(rec.mag, axis=1)))
+        rec.mag_unit = "a.u."
+    return rec
 
 
 # Receives datagrams, stamps those carrying MAVLink 2 message id 31 (ATTITUDE_QUATERNION), prints the stamps:
@@ -174,7 +180,8 @@ def _niced(nice: int):
     return (lambda: os.nice(nice)) if nice else None
 
 
-def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0) -> dict:
+def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
+               profile: Path | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
@@ -183,8 +190,9 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     receiver, port = _start_receiver(n_out, timeout_s=3.0)
     log_path = tmp / f"daemon{rate_hz:g}.log"
     with open(log_path, "wb") as log:
+        prof = ["-m", "cProfile", "-o", str(profile)] if profile else []
         daemon = subprocess.Popen(
-            [sys.executable, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
+            [sys.executable, *prof, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
              "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
@@ -351,11 +359,16 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--cases", default="400:50,2000:50", help="RATE_IN:RATE_OUT pairs, Hz")
     ap.add_argument("--estimator", default="acf")
+    ap.add_argument("--profile", type=Path, metavar="DIR",
+                    help="run the daemon under cProfile and write DIR/daemon-RATE.prof per case (its CPU and "
+                         "latency figures are then the profiler's, not the daemon's)")
     ap.add_argument("--nice", type=int, default=0,
                     help="run everything (emulator, daemon, relay, receiver) at this niceness (the unit uses "
                          "Nice=-10; needs root)")
     args = ap.parse_args()
     cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
+    if args.profile:
+        args.profile.mkdir(parents=True, exist_ok=True)
     if args.nice:
         os.nice(args.nice)  # this process too (the emulator's writer, inherited by the receiver): one priority
     warm_s = warm_up(args.estimator)
@@ -365,7 +378,8 @@ def main() -> int:
           f"load average {os.getloadavg()[0]:.1f} at start; warm-up {warm_s:.1f} s")
     for rate_in, rate_out in cases:
         with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
-            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp))
+            prof = args.profile / f"daemon-{rate_in:g}.prof" if args.profile else None
+            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof)
             p = run_relay(args.seconds, rate_in, Path(tmp))
         stages = stage_costs_us(rate_in, rate_out, args.estimator)
         lost = d["written"] - d["received"] if d["received"] is not None else None

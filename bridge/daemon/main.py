@@ -80,7 +80,7 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 
 # --- the daemon ---------------------------------------------------------------------------------------------
 class Daemon:
-    def __init__(self, cfg: config_mod.Config):
+    def __init__(self, cfg: config_mod.Config, release_compiler_memory: bool = False):
         import estimators
         from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
@@ -97,6 +97,9 @@ class Daemon:
         from .warmup import dialect_bytecode
 
         self.cfg = cfg
+        # the process is the daemon's alone (``run``): LLVM's pages are released once the kernels are loaded
+        # (lean.py); not for a daemon built inside another program (tests), which may compile more kernels
+        self.release_compiler_memory = release_compiler_memory
         self.t0 = time.monotonic()
         self.notifier = Notifier()
         # sd_notify hook (issue 12): a first start generates the dialect and compiles the kernels for tens of
@@ -194,6 +197,10 @@ class Daemon:
         finally:
             done.set()
             beat.join()
+        if self.release_compiler_memory:
+            from .lean import release_compiler_pages
+
+            release_compiler_pages()  # memory (issue 12, lean.py): LLVM is not needed once the kernels are loaded
         now = time.monotonic()
         self.health.kernels_ready_s = now
         self.next_heartbeat_s = _next_tick(last_beat[0], HEARTBEAT_INTERVAL_S, now)  # the same 1 Hz grid
@@ -575,7 +582,7 @@ def run(args) -> int:
         log.error("configuration error: %s", exc)
         return 2
     try:
-        daemon = Daemon(cfg)
+        daemon = Daemon(cfg, release_compiler_memory=True)
     except config_mod.ConfigError as exc:
         log.error("configuration error: %s", exc)
         return 2
