@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import select
@@ -354,6 +355,80 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     return med
 
 
+def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
+    """The daemon's own per-sample path in this process: a ``Daemon`` (its links to a UDP sink) whose session
+    reads a pty this function writes one frame at a time, ``Daemon._poll_device`` run on each (read, parse,
+    build, estimator, stamp, decimate, pack and send when due). Figures that a loaded machine does not move:
+    Python function calls and net allocated blocks per sample (``sys.getallocatedblocks``, gc off); and the
+    best-of-3 median thread CPU µs per sample with the caches warm (a lower bound of the cold daemon's)."""
+    import cProfile
+    import gc
+    import pstats
+
+    from bridge.daemon import config
+    from bridge.daemon.main import Daemon
+
+    frames = _frames(rate_hz, n)
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    parser = argparse.ArgumentParser()
+    config.add_arguments(parser)
+    with tempfile.TemporaryDirectory(prefix="acf-bench-path-") as tmp:
+        args = parser.parse_args(["--estimator", estimator, "--device", str(Path(tmp) / "unused"), "--mavlink",
+                                  f"udpout:127.0.0.1:{sink.getsockname()[1]}", "--state-file",
+                                  str(Path(tmp) / "p.json"), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}"])
+        daemon = Daemon(config.load(args))
+    daemon.links.open_due(0.0)
+    daemon.compile_kernels()
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(slave, False)
+    daemon.session._ser, daemon.session._fd = object(), slave  # as connected: poll() reads the pty
+    clock = time.thread_time_ns
+
+    def drain() -> None:
+        try:
+            while True:
+                sink.recv(4096)
+        except BlockingIOError:
+            pass
+
+    def feed(chunk: list[bytes], costs: list[int] | None = None) -> None:
+        for k, f in enumerate(chunk):
+            os.write(master, f)
+            t0 = clock()
+            daemon._poll_device(time.monotonic())
+            if costs is not None:
+                costs.append(clock() - t0)
+            if k % 64 == 0:
+                drain()
+
+    try:
+        part = n // 8  # warm-up, three timed runs, allocations, profile (3 parts): each on new frames
+        feed(frames[:part])
+        best = math.inf
+        for k in range(1, 4):
+            costs: list[int] = []
+            feed(frames[k * part:(k + 1) * part], costs)
+            best = min(best, float(np.median(costs)) / 1e3)
+        gc.disable()
+        blocks0 = sys.getallocatedblocks()
+        feed(frames[4 * part:5 * part])
+        blocks = (sys.getallocatedblocks() - blocks0) / part
+        gc.enable()
+        prof = cProfile.Profile()
+        prof.runcall(feed, frames[5 * part:8 * part])
+        calls = pstats.Stats(prof).total_calls / (3 * part)
+    finally:
+        os.close(master)
+        os.close(slave)
+        daemon.session._ser = daemon.session._fd = None
+        daemon.links.close()
+        sink.close()
+    return {"warm_us": best, "calls": calls, "blocks": blocks}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
@@ -376,12 +451,20 @@ def main() -> int:
     print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
           f"{os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f} at start; warm-up {warm_s:.1f} s")
+    # every daemon runs before this process loads an estimator kernel (the per-stage costs below): a second
+    # process mapping LLVM would keep the daemon's LLVM pages resident (the kernel reclaims only unshared
+    # pages, bridge/daemon/lean.py), which no deployment has
+    runs = []
     for rate_in, rate_out in cases:
+        load_start = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
             prof = args.profile / f"daemon-{rate_in:g}.prof" if args.profile else None
             d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof)
             p = run_relay(args.seconds, rate_in, Path(tmp))
+        runs.append((rate_in, rate_out, d, p, load_start, os.getloadavg()[0]))
+    for rate_in, rate_out, d, p, load_start, load_end in runs:
         stages = stage_costs_us(rate_in, rate_out, args.estimator)
+        path = daemon_path_cost(rate_in, rate_out, args.estimator)
         lost = d["written"] - d["received"] if d["received"] is not None else None
         lat, first = d["latency"]
         p50, p99 = np.percentile(lat, [50, 99])
@@ -389,10 +472,12 @@ def main() -> int:
         cpu_target = 0.03 if rate_in <= 400 else 0.12
         mem = d["memory_kb"]
         per_sample_us = d["cpu_share"] / rate_in * 1e6
+        relay_us = p["cpu_share"] / rate_in * 1e6
         print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out, {d['written']} samples (load average "
-              f"{os.getloadavg()[0]:.1f}):")
+              f"{load_start:.1f} at the start of the daemon's run, {load_end:.1f} at the end of the relay's):")
         print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core = {per_sample_us:.0f} µs per sample "
-              f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} %")
+              f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} % = {relay_us:.0f} µs "
+              f"per sample; daemon / relay {d['cpu_share'] / max(p['cpu_share'], 1e-9):.1f}")
         print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
               f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
         print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
@@ -403,6 +488,9 @@ def main() -> int:
         print("  per-stage, µs per sample (median, in-process): " +
               ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + f"; sum {total:.1f} "
               f"(the rest of {per_sample_us:.0f}: the poll loop, timers, the Python between stages)")
+        print(f"  the daemon's per-sample path in-process (Daemon._poll_device, one frame per read): "
+              f"{path['calls']:.0f} Python calls and {path['blocks']:+.2f} allocated blocks per sample; "
+              f"{path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
         ok &= (d["cpu_share"] <= cpu_target and lost == 0 and p50 <= 0.5 and p99 <= 2.0
                and mem.get("VmRSS", 1e9) <= 150 * 1024)
     print("\ntargets met" if ok else "\ntargets NOT met")

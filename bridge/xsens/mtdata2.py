@@ -297,7 +297,8 @@ class _Layout(NamedTuple):
     unpack: Any  # struct.Struct.unpack_from of headers and payloads
     headers: Any  # operator.itemgetter of the header values in the unpacked tuple
     expected: tuple  # those values
-    fields: tuple  # (name, first index, last index + 1, scalar)
+    names: tuple  # the packet names, in order
+    values: Any  # tuple of the unpacked tuple -> tuple of each packet's value (a scalar, or a tuple slice)
 
 
 _LAYOUTS: dict[tuple[int, bytes], _Layout | None] = {}
@@ -332,8 +333,12 @@ def _compile_layout(data: bytes) -> _Layout | None:
         off += 3 + size
     if not fields:
         return None
+    # one C call picks every packet's value (itemgetter takes slices too): no per-field Python per message
+    picks = [k if scalar else slice(a, b) for _, a, b, scalar in fields for k in (a,)]
+    pick = operator.itemgetter(*picks)
+    values = pick if len(picks) > 1 else (lambda vals: (pick(vals),))
     return _Layout(struct.Struct("".join(code)).unpack_from, operator.itemgetter(*header_idx), tuple(expected),
-                   tuple(fields))
+                   tuple(name for name, *_ in fields), values)
 
 
 def decode(data: bytes) -> dict[str, Any]:
@@ -345,7 +350,7 @@ def decode(data: bytes) -> dict[str, Any]:
     if layout:
         vals = layout.unpack(data)
         if layout.headers(vals) == layout.expected:  # the same layout as the message it was compiled for
-            return {name: vals[a] if scalar else vals[a:b] for name, a, b, scalar in layout.fields}
+            return dict(zip(layout.names, layout.values(vals)))
     return _decode_packets(data)
 
 

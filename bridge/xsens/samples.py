@@ -33,7 +33,7 @@ import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, quat_to_matrix
 
-from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S, TickUnwrapper, inertial
+from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S, TickUnwrapper
 
 log = logging.getLogger(__name__)
 
@@ -107,9 +107,11 @@ def implausible(acc, gyr, mag, limits: SensorLimits) -> str | None:
     return None
 
 
-@dataclass(frozen=True, eq=False, slots=True)
+@dataclass(eq=False, slots=True)
 class ImuSample:
-    """One sample, already in the body frame (FRD) given by the configured mounting."""
+    """One sample, already in the body frame (FRD) given by the configured mounting. Read-only by contract
+    (not ``frozen``: a frozen dataclass's ``__init__`` costs twice as much, once per sample on the daemon's
+    path)."""
 
     t_s: float  # device time from SampleTimeFine (unwrapped); NaN when the device sends no time
     packet_counter: int | None  # the device's u16 counter, None when not configured
@@ -287,10 +289,13 @@ class SampleBuilder:
     def build(self, packets: dict[str, Any], now_s: float | None = None) -> ImuSample | None:
         """The sample a decoded message carries, or None. ``now_s``: when its bytes arrived (monotonic
         seconds), which bounds the counter jumps of a device that sends no clock."""
-        counter = packets.get("PacketCounter")
-        acc_gyr = inertial(packets)
-        imu = acc_gyr is not None
-        ticks = packets.get("SampleTimeFine")
+        get = packets.get
+        counter = get("PacketCounter")
+        ticks = get("SampleTimeFine")
+        # stream.inertial, inline (once per sample): the packets, else their HR variants
+        acc = get("Acceleration") or get("AccelerationHR")
+        gyr = get("RateOfTurn") or get("RateOfTurnHR")
+        imu = acc is not None and gyr is not None
         if counter is not None or (imu and ticks is not None):
             if not self.continuity_holds(counter, ticks, imu, now_s):
                 return None
@@ -298,8 +303,7 @@ class SampleBuilder:
             # not an inertial message (GNSS-only messages carry the GNSS sample's older time): only the
             # counter above matters
             return None
-        acc, gyr = acc_gyr
-        mag = packets.get("MagneticField", _NAN3)
+        mag = get("MagneticField", _NAN3)
         lim = self.limits
         a, g, m = lim.acc_m_s2, lim.gyr_rad_s, lim.mag
         ax, ay, az = acc
@@ -318,31 +322,24 @@ class SampleBuilder:
             if bad != "mag":
                 log.debug("%s out of range (%s, %s): sample dropped", bad, acc, gyr)
                 return None
-            mag = _NAN3
+            mx, my, mz = mag = _NAN3
         t_s = self._sample_time(ticks, counter)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
-        flat: list[float] = []
-        for x, y, z in (gyr, acc, mag):
-            flat += (r00 * x + r01 * y + r02 * z, r10 * x + r11 * y + r12 * z, r20 * x + r21 * y + r22 * z)
-        body = np.array(flat)
-        status = packets.get("StatusWord")
+        body = np.array((
+            r00 * gx + r01 * gy + r02 * gz, r10 * gx + r11 * gy + r12 * gz, r20 * gx + r21 * gy + r22 * gz,
+            r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az,
+            r00 * mx + r01 * my + r02 * mz, r10 * mx + r11 * my + r12 * mz, r20 * mx + r21 * my + r22 * mz,
+        ))
+        status = get("StatusWord")
         if status is None:
-            status = packets.get("StatusByte", 0)
+            status = get("StatusByte", 0)
             clipping = False  # the status byte carries no clipping flags
         else:
             clipping = bool(status & CLIPPING_MASK)
         gap, self._pending_gap = self._pending_gap, 0
         self.samples += 1
-        return ImuSample(
-            t_s=t_s,
-            packet_counter=counter,
-            gyr_rad_s=body[0:3],
-            acc_m_s2=body[3:6],
-            mag=body[6:9],
-            status_word=int(status),
-            clipping=clipping,
-            gap=gap,
-        )
+        # positional, in the field order: t_s, packet_counter, gyr_rad_s, acc_m_s2, mag, status_word, clipping, gap
+        return ImuSample(t_s, counter, body[0:3], body[3:6], body[6:9], int(status), clipping, gap)
 
     def _sample_time(self, ticks: int | None, counter: int | None) -> float:
         if ticks is not None:

@@ -234,12 +234,13 @@ class MtiSession:
         """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone."""
         if self._fd is None:
             raise PortError(f"serial port {self.port}: not open")
-        try:
-            ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
-        except (OSError, ValueError) as exc:
-            raise PortError(f"serial port {self.port}: {exc}") from exc
-        if not ready:
-            return b""
+        if timeout_s > 0.0:  # no wait (the daemon's loop has polled the port already): no select, one syscall less
+            try:
+                ready, _, _ = select.select([self._fd], [], [], timeout_s)
+            except (OSError, ValueError) as exc:
+                raise PortError(f"serial port {self.port}: {exc}") from exc
+            if not ready:
+                return b""
         try:
             chunk = os.read(self._fd, 65536)
         except BlockingIOError:
@@ -540,7 +541,7 @@ class MtiSession:
         if sample.gap:
             out.append(Event("gap", "warning", f"MTi: {sample.gap} sample(s) lost before counter "
                                                f"{sample.packet_counter}", {"missing": sample.gap}))
-        self._last_sample_s = time.monotonic()
+        self._last_sample_s = time.monotonic() if now_s is None else now_s  # (the read's time: one clock call per read)
         if self._stalled:
             self._stalled = False
             out.append(Event("resumed", "info", "MTi stream resumed"))
