@@ -265,7 +265,9 @@ class Daemon:
             if isinstance(item, ImuSample):
                 if not observed:  # the burst's newest sample fixes the clock mapping for all of them
                     observed = True
-                    last = next(x for x in reversed(items) if isinstance(x, ImuSample))
+                    for last in reversed(items):  # (after the events before it: "connected" restarts the clock)
+                        if isinstance(last, ImuSample):
+                            break
                     self.clock.observe(last.t_s, now_s - self.t0)
                 self._on_sample(item, now_s)
             else:

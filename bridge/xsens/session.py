@@ -254,12 +254,15 @@ class MtiSession:
             self.raw_sink(chunk)
         return chunk
 
-    def _frames(self, chunk: bytes) -> list[codec.Frame]:
-        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle."""
+    def _frames(self, chunk: bytes, now_s: float | None = None) -> list[codec.Frame]:
+        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle.
+        ``now_s``: the read's time (monotonic), when the caller has it."""
+        if now_s is None:
+            now_s = time.monotonic()
         if chunk:
-            self._last_rx_s = time.monotonic()
+            self._last_rx_s = now_s
             return self.parser.feed(chunk)
-        if self.parser.pending and time.monotonic() - self._last_rx_s >= codec.IDLE_RELEASE_S:
+        if self.parser.pending and now_s - self._last_rx_s >= codec.IDLE_RELEASE_S:
             return self.parser.flush()
         return []
 
@@ -475,7 +478,7 @@ class MtiSession:
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
-        frames = self._frames(chunk)
+        frames = self._frames(chunk, now)  # (this poll's time: one clock call per read)
         if frames or self._pending:
             frames = self._pending + frames
             self._pending = []
