@@ -398,7 +398,7 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
         for k, f in enumerate(chunk):
             os.write(master, f)
             t0 = clock()
-            daemon._poll_device(time.monotonic())
+            daemon._poll_device(time.monotonic(), True)  # as the loop does once its poll saw input
             if costs is not None:
                 costs.append(clock() - t0)
             if k % 64 == 0:

@@ -252,9 +252,10 @@ class Daemon:
         return self.telemetry.interval_us(msg_id)
 
     # --- the device ---
-    def _poll_device(self, now_s: float) -> None:
+    def _poll_device(self, now_s: float, readable: bool = False) -> None:
+        """``readable``: the loop's poll reported input on the port (the session then reads without a select)."""
         ImuSample = self._sample_type
-        items = self.session.poll(0.0)
+        items = self.session.poll(0.0, readable)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
                                            else DEVICE_POLL_INTERVAL_S)
@@ -527,9 +528,9 @@ class Daemon:
                 ready = poller.poll(timeout_ms if timeout_ms > 0 else 0)
                 now = time.monotonic()
                 # the sensor first: its latency is the product (HUP/ERR too: the session finds out why)
-                for fd, _ev in ready:
+                for fd, ev in ready:
                     if fd == device_fd:
-                        self._poll_device(now)
+                        self._poll_device(now, bool(ev & select.POLLIN))
                         break
                 if len(ready) > 1 or (ready and ready[0][0] != device_fd):
                     for fd, _ev in ready:

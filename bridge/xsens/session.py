@@ -230,13 +230,16 @@ class MtiSession:
         self._ser = None
         self._fd = None
 
-    def _read_chunk(self, timeout_s: float) -> bytes:
-        """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone."""
+    def _read_chunk(self, timeout_s: float, readable: bool = False) -> bytes:
+        """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone.
+        ``readable``: the caller's own poll has just reported input on the port: no select (one syscall less
+        per read). Only then may an empty read mean end of file: a serial port reads b"" when it has nothing
+        (VMIN = VTIME = 0)."""
         if self._fd is None:
             raise PortError(f"serial port {self.port}: not open")
-        if timeout_s > 0.0:  # no wait (the daemon's loop has polled the port already): no select, one syscall less
+        if not readable:
             try:
-                ready, _, _ = select.select([self._fd], [], [], timeout_s)
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
             except (OSError, ValueError) as exc:
                 raise PortError(f"serial port {self.port}: {exc}") from exc
             if not ready:
@@ -450,9 +453,10 @@ class MtiSession:
         self._next_attempt_s = now + delay
         return delay
 
-    def poll(self, timeout_s: float = 0.05) -> list[ImuSample | Event]:
+    def poll(self, timeout_s: float = 0.05, readable: bool = False) -> list[ImuSample | Event]:
         """What arrived within ``timeout_s``: samples and events. Reconnects by itself; never raises for
-        the device (a programming error still raises)."""
+        the device (a programming error still raises). ``readable``: the caller's poll has just reported
+        input (POLLIN) on ``fileno()``, so the port is read without waiting on it again."""
         now = time.monotonic()
         out: list[ImuSample | Event] = []
         if self._worker is None and self._ser is None:
@@ -472,7 +476,7 @@ class MtiSession:
             self._finish_connect(now, out)
             return out
         try:
-            chunk = self._read_chunk(timeout_s)
+            chunk = self._read_chunk(timeout_s, readable)
         except PortError as exc:
             self.close()
             delay = self._schedule_retry(now)
