@@ -594,7 +594,9 @@ class MtiSession:
                                                    f"outside valid frames ({self.parser.bad_checksums} bad "
                                                    "checksums so far)", {"bytes": dropped - self._reported_dropped}))
             self._reported_dropped = dropped
-        self._report_counts(now, out)
+        b = self.builder
+        if b.corrupt_frames != self._reported_corrupt or b.implausible != self._reported_implausible:
+            self._report_counts(now, out)  # (only then: this runs once per read)
         if self._last_sample_s is None:
             return
         silent_s = now - self._last_sample_s
