@@ -138,6 +138,10 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     # stamped, by the read and processing delay), and spaced as the MTi's own clock spaced the samples
     offset_us = measured["offset_ns"] / 1e3
     synced = [o for o in measured["odometry"] if o["time_usec"] > offset_us]
+    # the step of time_usec onto the autopilot's clock is a discontinuity, and ODOMETRY says so
+    k_sync = next(k for k, m in enumerate(odom_rx) if m.time_usec > offset_us)
+    if k_sync > 0:
+        assert odom_rx[k_sync].reset_counter == (odom_rx[k_sync - 1].reset_counter + 1) % 256
     assert len(synced) >= 200
     age_ms = np.array([o["arrival_ns"] / 1e3 - o["time_usec"] for o in synced]) / 1e3
     assert age_ms.min() > -1.0 and np.median(age_ms) < 20.0, (age_ms.min(), np.median(age_ms))
@@ -147,7 +151,7 @@ def test_odometry_timesync_and_a_separate_monitoring_system(rig):
     dev_us = (t_dev[k0:k0 + len(tu)] - t_dev[k0]) * 1e6
     assert len(tu) == len(dev_us) >= 200
     drift = (tu - tu[0]) - dev_us
-    # between consecutive messages: the envelope's slew (≤ 2 µs per 20 ms) and TIMESYNC's updates, except where
-    # a read showed a new least delay (the envelope drops by what it rose since)
+    # between consecutive messages: the sample clock's rate refits (µs per 20 ms) and TIMESYNC's updates,
+    # except where a read showed a new least delay (the mapping drops by it) or the mapping rose
     assert np.mean(np.abs(np.diff(drift)) <= 10.0) > 0.9, np.diff(drift)
     assert np.abs(drift).max() < 1000.0 + 100e-6 * dev_us[-1]
