@@ -61,14 +61,9 @@ def _device(rate_hz: float) -> DeviceProfile:
 
 
 def _recording(seconds: float, rate_hz: float):
-    """The thesis's dual-axis experiment (6.4) as a simulated MTi stream, its magnetic field in the MTi's unit
-    (a.u., 1 at the calibration field): in µT, as the scenario gives it, the driver rejects most of it as out
-    of range (its limit is 40 a.u.) and the daemon would run a path no real MTi makes it run."""
-    rec = load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
-    if rec.mag_unit == "uT":
-        rec.mag = rec.mag / float(np.median(np.linalg.norm(rec.mag, axis=1)))
-        rec.mag_unit = "a.u."
-    return rec
+    """The thesis's dual-axis experiment (6.4) as a simulated MTi stream (the emulator sends its field in the
+    MTi's a.u.)."""
+    return load(f"scenario:dual-axis?rate_hz={rate_hz:g}&duration_s={seconds:g}")
 
 
 # Receives datagrams, stamps those carrying MAVLink 2 message id 31 (ATTITUDE_QUATERNION), prints the stamps:
@@ -256,16 +251,18 @@ def _frames(rate_hz: float, n: int) -> list[bytes]:
     """The emulator's MTData2 frames for the first n samples of the benchmark's stream."""
     rec = _recording(max(2.0, n / rate_hz + 1.0), rate_hz)
     from bridge.xsens.session import imu_outputs
+    from sitl.emulator import encoder
 
     emu = Emulator(rec, link_path=Path(tempfile.gettempdir()) / f"acf-bench-unused-{os.getpid()}", rate_hz=rate_hz,
                    device=_device(rate_hz))
     emu.outputs = imu_outputs(rate_hz)  # as the daemon configures the MTi
     t = rec.t_s - rec.t_s[0]
+    mag = (encoder.field_to_au(rec.mag, rec.mag_unit) if rec.mag is not None
+           else np.full((len(t), 3), np.nan))  # in the MTi's unit, as the emulator's playback sends it
     out = []
     for i in range(n):
         emu._counter = i  # the emulator counts frames as it writes them; here they are only encoded
-        out.append(emu._encode_sample(t[i], rec.gyr_rad_s[i], rec.acc_m_s2[i],
-                                      rec.mag[i] if rec.mag is not None else np.full(3, np.nan)))
+        out.append(emu._encode_sample(t[i], rec.gyr_rad_s[i], rec.acc_m_s2[i], mag[i]))
     return out
 
 
