@@ -80,7 +80,7 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 
 # --- the daemon ---------------------------------------------------------------------------------------------
 class Daemon:
-    def __init__(self, cfg: config_mod.Config):
+    def __init__(self, cfg: config_mod.Config, release_compiler_memory: bool = False):
         import estimators
         from bridge.xsens.session import MtiSession
         from estimators.rotations import parse_mounting
@@ -97,6 +97,9 @@ class Daemon:
         from .warmup import dialect_bytecode
 
         self.cfg = cfg
+        # the process is the daemon's alone (``run``): LLVM's pages are released once the kernels are loaded
+        # (lean.py); not for a daemon built inside another program (tests), which may compile more kernels
+        self.release_compiler_memory = release_compiler_memory
         self.t0 = time.monotonic()
         self.notifier = Notifier()
         # sd_notify hook (issue 12): a first start generates the dialect and compiles the kernels for tens of
@@ -195,6 +198,10 @@ class Daemon:
         finally:
             done.set()
             beat.join()
+        if self.release_compiler_memory:
+            from .lean import release_compiler_pages
+
+            release_compiler_pages()  # memory (issue 12, lean.py): LLVM is not needed once the kernels are loaded
         now = time.monotonic()
         self.health.kernels_ready_s = now
         self.next_heartbeat_s = _next_tick(last_beat[0], HEARTBEAT_INTERVAL_S, now)  # the same 1 Hz grid
@@ -246,9 +253,10 @@ class Daemon:
         return self.telemetry.interval_us(msg_id)
 
     # --- the device ---
-    def _poll_device(self, now_s: float) -> None:
+    def _poll_device(self, now_s: float, readable: bool = False) -> None:
+        """``readable``: the loop's poll reported input on the port (the session then reads without a select)."""
         ImuSample = self._sample_type
-        items = self.session.poll(0.0)
+        items = self.session.poll(0.0, readable)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
                                            else DEVICE_POLL_INTERVAL_S)
@@ -259,7 +267,9 @@ class Daemon:
             if isinstance(item, ImuSample):
                 if not observed:  # the burst's newest sample fixes the clock mapping for all of them
                     observed = True
-                    last = next(x for x in reversed(items) if isinstance(x, ImuSample))
+                    for last in reversed(items):  # (after the events before it: "connected" restarts the clock)
+                        if isinstance(last, ImuSample):
+                            break
                     self.clock.observe(last.t_s, now_s - self.t0)
                 self._on_sample(item, now_s)
             else:
@@ -519,9 +529,9 @@ class Daemon:
                 ready = poller.poll(timeout_ms if timeout_ms > 0 else 0)
                 now = time.monotonic()
                 # the sensor first: its latency is the product (HUP/ERR too: the session finds out why)
-                for fd, _ev in ready:
+                for fd, ev in ready:
                     if fd == device_fd:
-                        self._poll_device(now)
+                        self._poll_device(now, bool(ev & select.POLLIN))
                         break
                 if len(ready) > 1 or (ready and ready[0][0] != device_fd):
                     for fd, _ev in ready:
@@ -576,7 +586,7 @@ def run(args) -> int:
         log.error("configuration error: %s", exc)
         return 2
     try:
-        daemon = Daemon(cfg)
+        daemon = Daemon(cfg, release_compiler_memory=True)
     except config_mod.ConfigError as exc:
         log.error("configuration error: %s", exc)
         return 2

@@ -230,16 +230,20 @@ class MtiSession:
         self._ser = None
         self._fd = None
 
-    def _read_chunk(self, timeout_s: float) -> bytes:
-        """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone."""
+    def _read_chunk(self, timeout_s: float, readable: bool = False) -> bytes:
+        """Bytes available within timeout_s (b"" if none). Raises PortError when the device is gone.
+        ``readable``: the caller's own poll has just reported input on the port: no select (one syscall less
+        per read). Only then may an empty read mean end of file: a serial port reads b"" when it has nothing
+        (VMIN = VTIME = 0)."""
         if self._fd is None:
             raise PortError(f"serial port {self.port}: not open")
-        try:
-            ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
-        except (OSError, ValueError) as exc:
-            raise PortError(f"serial port {self.port}: {exc}") from exc
-        if not ready:
-            return b""
+        if not readable:
+            try:
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
+            except (OSError, ValueError) as exc:
+                raise PortError(f"serial port {self.port}: {exc}") from exc
+            if not ready:
+                return b""
         try:
             chunk = os.read(self._fd, 65536)
         except BlockingIOError:
@@ -253,12 +257,15 @@ class MtiSession:
             self.raw_sink(chunk)
         return chunk
 
-    def _frames(self, chunk: bytes) -> list[codec.Frame]:
-        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle."""
+    def _frames(self, chunk: bytes, now_s: float | None = None) -> list[codec.Frame]:
+        """The frames a chunk completes; with no bytes, those held for a look-ahead once the line is idle.
+        ``now_s``: the read's time (monotonic), when the caller has it."""
+        if now_s is None:
+            now_s = time.monotonic()
         if chunk:
-            self._last_rx_s = time.monotonic()
+            self._last_rx_s = now_s
             return self.parser.feed(chunk)
-        if self.parser.pending and time.monotonic() - self._last_rx_s >= codec.IDLE_RELEASE_S:
+        if self.parser.pending and now_s - self._last_rx_s >= codec.IDLE_RELEASE_S:
             return self.parser.flush()
         return []
 
@@ -446,9 +453,10 @@ class MtiSession:
         self._next_attempt_s = now + delay
         return delay
 
-    def poll(self, timeout_s: float = 0.05) -> list[ImuSample | Event]:
+    def poll(self, timeout_s: float = 0.05, readable: bool = False) -> list[ImuSample | Event]:
         """What arrived within ``timeout_s``: samples and events. Reconnects by itself; never raises for
-        the device (a programming error still raises)."""
+        the device (a programming error still raises). ``readable``: the caller's poll has just reported
+        input (POLLIN) on ``fileno()``, so the port is read without waiting on it again."""
         now = time.monotonic()
         out: list[ImuSample | Event] = []
         if self._worker is None and self._ser is None:
@@ -468,13 +476,13 @@ class MtiSession:
             self._finish_connect(now, out)
             return out
         try:
-            chunk = self._read_chunk(timeout_s)
+            chunk = self._read_chunk(timeout_s, readable)
         except PortError as exc:
             self.close()
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
-        frames = self._frames(chunk)
+        frames = self._frames(chunk, now)  # (this poll's time: one clock call per read)
         if frames or self._pending:
             frames = self._pending + frames
             self._pending = []
@@ -540,7 +548,7 @@ class MtiSession:
         if sample.gap:
             out.append(Event("gap", "warning", f"MTi: {sample.gap} sample(s) lost before counter "
                                                f"{sample.packet_counter}", {"missing": sample.gap}))
-        self._last_sample_s = time.monotonic()
+        self._last_sample_s = time.monotonic() if now_s is None else now_s  # (the read's time: one clock call per read)
         if self._stalled:
             self._stalled = False
             out.append(Event("resumed", "info", "MTi stream resumed"))
@@ -586,7 +594,9 @@ class MtiSession:
                                                    f"outside valid frames ({self.parser.bad_checksums} bad "
                                                    "checksums so far)", {"bytes": dropped - self._reported_dropped}))
             self._reported_dropped = dropped
-        self._report_counts(now, out)
+        b = self.builder
+        if b.corrupt_frames != self._reported_corrupt or b.implausible != self._reported_implausible:
+            self._report_counts(now, out)  # (only then: this runs once per read)
         if self._last_sample_s is None:
             return
         silent_s = now - self._last_sample_s
