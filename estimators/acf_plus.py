@@ -9,10 +9,11 @@ accumulated error under external forces, one against magnetic disturbances, and 
 from linear acceleration. ``acf-plus`` keeps the complementary structure and adds those, each for a stated
 reason (../shared/docs/estimator-findings.md measured which mattered on a prototype). The output is
 
-    q = Rz(ψ_c) ⊗ δ_inc ⊗ q_G
+    q = Rz(ψ_c) ⊗ Exp(κ τ ρ) ⊗ δ_inc ⊗ q_G
 
 with ``q_G`` the gyro-propagated attitude (the *quasi-inertial* frame I: body → I), ``δ_inc`` an inclination
-correction (horizontal rotations only) and ``Rz(ψ_c)`` a heading correction about the earth's vertical. Per
+correction (horizontal rotations only), ``Exp(κ τ ρ)`` its lead over the low-pass's delay (step 3a)
+and ``Rz(ψ_c)`` a heading correction about the earth's vertical. Per
 sample:
 
 1. **Gyro** (G of (4.1)): ``q_G ← q_G ⊗ Exp((ω − b̂) Δt)``, exact for a rate constant over the interval.
@@ -30,6 +31,18 @@ sample:
    rotation ``c`` taking ``R(δ_inc) ā_I`` onto the upward specific force ``−e_z``, weighted by the thesis's
    observer: ``δ_inc ← Exp(w c) ⊗ δ_inc``. The low-pass already is the filter, so with ``w = 1`` the whole
    remaining difference is taken each sample (it is one sample's change of the filtered direction).
+3a. **Tilt lead over the low-pass's delay.** ``ā_I`` is gravity's direction as it was about τ ago (the
+   Butterworth's group delay at low frequency), so a drift of the gyro frame at rate ``d`` leaves the tilt
+   ``d τ`` behind, and ρ (below, the correction's rate low-passed over τ) is ``−d`` seen through that delay.
+   The output's tilt is led by that lag: ``q = Rz(ψ_c) ⊗ Exp(κ τ ρ) ⊗ δ_inc ⊗ q_G`` with
+   ``κ = lp(‖ω‖²)/(lp(‖ω‖²) + ω_c²)``, the share of ρ's variance that is the gyro's rate-proportional drift
+   (scale factor, misalignment: it grows with ‖ω‖) rather than the accelerometer's translation noise (which
+   does not); ``ω_c`` (``tilt_lead_rate_rad_s``) is the rate at which the two are equal. The lead touches
+   only the output: the filter's own state, and the heading correction, run on ``δ_inc ⊗ q_G`` as before,
+   so it cannot destabilise the loop. On BROAD (2026-12-16) both ``acf-plus`` without the lead and VQF
+   left a tilt offset of 1–2° for tens of seconds on the fast combined trial (21), the same to 0.02°;
+   a full lead (κ = 1) removed part of it but cost 0.1–0.2° on the translation trials, the rate weight
+   keeps most of the gain (docs/results.md).
 4. **Observer on what remains** ((5.3)–(5.5)). The prototype found that gating the low-pass's *input* by the
    accelerometer norm biases the averaged direction (6–24°: dropping samples asymmetrically). So Suh's test
    runs on the *output*: ``f = |‖ā‖²/g² − 1| > δ`` flags a sustained acceleration the low-pass did not
@@ -180,7 +193,7 @@ STATE = _slots("State", K.S_HEADER, (
 # Coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache the
 # kernel refills when Δt changes; NaN in ``dt`` forces it).
 COEF = _slots("Coef", 0, (
-    ("g", 1), ("tau_acc", 1), ("delta", 1), ("grow", 1), ("bias_max", 1), ("bias_q", 1),
+    ("g", 1), ("tau_acc", 1), ("lead_wc2", 1), ("delta", 1), ("grow", 1), ("bias_max", 1), ("bias_q", 1),
     ("bias_r_rest", 1), ("bias_r_motion", 1), ("gyro_scale2", 1), ("rest_gyr", 1), ("rest_acc", 1), ("rest_time", 1),
     ("tau_rest", 1), ("mag_sn", 1), ("mag_sd", 1), ("mag_chi2", 1), ("mag_new", 1), ("mag_max", 1),
     ("fast_rad", 1), ("fast_wait", 1), ("mag_min_ok", 1), ("decl", 1), ("arw2", 1), ("var_incl", 1), ("var_head", 1), ("p0", 1),
@@ -198,6 +211,11 @@ class ACFPlusParams:
     tau_acc_s: float = param(3.0, "Time constant of the accelerometer low-pass in the quasi-inertial frame, s: "
                                   "translational accelerations averaging to zero over it do not tilt the "
                                   "estimate.", lo_open=True, lo=0.0, hi=100.0)
+    tilt_lead_rate_rad_s: float = param(4.0, "ω_c of the tilt lead (step 3a): the output's tilt leads the "
+                                             "inclination correction by τ ρ lp(‖ω‖²)/(lp(‖ω‖²) + ω_c²), the "
+                                             "share of ρ that is the gyro's rate-proportional drift; the rate "
+                                             "at which that drift equals ρ's accelerometer noise, rad/s "
+                                             "(1e6: no lead).", lo_open=True, lo=0.0, hi=1e6)
     tau_mag_s: float = param(9.0, "Time constant of the heading correction from the magnetometer, s.",
                              lo_open=True, lo=0.0, hi=1000.0)
     acc_norm_threshold: float = param(0.05, "δ of Suh's test (5.3) on the low-passed accelerometer: external "
@@ -272,6 +290,7 @@ def coefficients(p: ACFPlusParams) -> np.ndarray:
     c = np.full(COEF.SIZE, np.nan)
     c[COEF.g] = p.gravity_m_s2
     c[COEF.tau_acc] = p.tau_acc_s
+    c[COEF.lead_wc2] = p.tilt_lead_rate_rad_s ** 2
     c[COEF.delta] = p.acc_norm_threshold
     c[COEF.grow] = p.observer_growth_1_s
     c[COEF.bias_max] = p.bias_max_rad_s
@@ -618,8 +637,12 @@ def _advance(state, c, gyr, acc, mag, dt):
                 psi = K.wrap_pi(psi - k_head * e)
             state[s.psi_c] = psi
     # output q = Rz(ψ_c) ⊗ δ_inc ⊗ q_G
+    # with the tilt led over the low-pass's delay by the inclination correction's mean rate (step 3a)
     half = 0.5 * state[s.psi_c]
-    q = K.quat_normalize(K.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q6))
+    w2 = state[s.w2_lp]
+    lead = c[COEF.tau_acc] * w2 / (w2 + c[COEF.lead_wc2])
+    q6o = K.quat_mul(K.quat_exp((lead * state[s.rho], lead * state[s.rho + 1], 0.0)), q6)
+    q = K.quat_normalize(K.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q6o))
     K.set_state_quat(state, q)
     # 8. free acceleration
     if an > 0.0:

@@ -10,8 +10,11 @@ For every point of a small grid each trial is run once. *In-sample*: the point w
 over all trials, scored on all of them (what ``evaluate broad --grid`` would report). *Held out*: the point
 chosen on fold A scored on fold B's trials and the point chosen on fold B scored on fold A's; the 12 held-out
 trial scores together give the held-out means. The selection criterion on a fold is its mean total RMSE.
+A second split, *leave one group out*: for each motion group (rotation, translation, combined, tapping,
+vibration, stationary magnet, attached magnet) the point chosen on the other six groups' trials scores that
+group's trials (seven choices, each trial held out once).
 
-Usage (the small grid, 27 points: 6–12 min here on 2 shared cores, plus numba's first compile)::
+Usage (the small grid, 81 points: 6–10 min here on 2 shared cores, plus numba's first compile)::
 
     .venv/bin/python scripts/tune_acf_plus.py [--data ../shared/data/broad] [--grid small|wide] [--json out.json]
 """
@@ -44,6 +47,7 @@ GRIDS = {
         "tau_acc_s": [2.0, 3.0, 4.5],
         "tau_mag_s": [6.0, 9.0, 13.0],
         "mag_norm_sd": [0.02, 0.027, 0.04],
+        "tilt_lead_rate_rad_s": [2.0, 4.0, 1e6],   # 1e6: no tilt lead
     },
     "wide": {
         "tau_acc_s": [1.5, 2.0, 3.0, 4.5, 6.0],
@@ -53,6 +57,17 @@ GRIDS = {
         "mag_dip_sd_rad": [0.02, 0.035, 0.07],
     },
 }
+
+
+MOTION_GROUPS = ("rotation", "translation", "combined", "tapping", "vibration", "stationary_magnet",
+                 "attached_magnet")
+
+
+def motion_group_of(name: str, info) -> str:
+    groups = [g for g in broad.groups_of(name, info) if g in MOTION_GROUPS]
+    if len(groups) != 1:
+        raise ValueError(f"trial {name}: motion groups {groups}; extend MOTION_GROUPS")
+    return groups[0]
 
 
 def fold_of(name: str, info) -> str:
@@ -111,20 +126,25 @@ def main(argv=None) -> int:
     chosen = {f: best([n for n in names if folds[n] == f]) for f in FOLD_GROUPS}
     held = {n: results[chosen["B" if folds[n] == "A" else "A"]][n] for n in names}
     in_sample = results[i_all]
+    mgroup = {n: motion_group_of(n, info) for n in names}
+    chosen_logo = {g: best([n for n in names if mgroup[n] != g]) for g in sorted(set(mgroup.values()))}
+    logo = {n: results[chosen_logo[mgroup[n]]][n] for n in names}
 
     def line(label, rows, on):
         s = summary(rows, on)
-        return (f"{label:<34} {s['total_rmse_deg']:6.2f} {s['heading_rmse_deg']:7.2f} {s['inclination_rmse_deg']:7.2f}"
+        return (f"{label:<38} {s['total_rmse_deg']:6.3f} {s['heading_rmse_deg']:7.3f} {s['inclination_rmse_deg']:7.3f}"
                 f"   worst {s['worst_trial']} {s['worst_total_rmse_deg']:.2f}")
 
     print(f"BROAD, {len(names)} trials in {args.data}, mean RMSE over movement samples, deg "
           f"(grid '{args.grid}', {len(points)} points)")
-    print(f"{'':<34} {'total':>6} {'heading':>7} {'incl.':>7}")
+    print(f"{'':<38} {'total':>6} {'heading':>7} {'incl.':>7}")
     print(line("VQF defaults", vqf, names))
-    print(line("acf-plus defaults", results[points.index(_defaults(points))] if _defaults(points) in points
-               else {n: score(recs[n], "acf-plus", {}) for n in names}, names))
+    defaults = (results[points.index(_defaults(points))] if _defaults(points) in points
+                else {n: score(recs[n], "acf-plus", {}) for n in names})
+    print(line("acf-plus defaults", defaults, names))
     print(line("acf-plus in-sample (tuned on 12)", in_sample, names))
     print(line("acf-plus held out (A->B, B->A)", held, names))
+    print(line("acf-plus held out (leave 1 group out)", logo, names))
     for f in FOLD_GROUPS:
         on = [n for n in names if folds[n] == f]
         other = "B" if f == "A" else "A"
@@ -134,15 +154,24 @@ def main(argv=None) -> int:
     print(f"chosen on all: {points[i_all]}")
     for f in FOLD_GROUPS:
         print(f"chosen on fold {f}: {points[chosen[f]]}")
+    for g, i in chosen_logo.items():
+        print(f"chosen without {g}: {points[i]}")
     print()
-    print(f"{'trial':<44} {'fold':>4} {'VQF':>6} {'in-s.':>6} {'held':>6} {'held−VQF':>8}")
+    print("total RMSE, deg; in brackets inclination (VQF, acf-plus defaults, held out A/B)")
+    print(f"{'trial':<44} {'fold':>4} {'VQF':>6} {'dflt':>6} {'in-s.':>6} {'held':>6} {'LOGO':>6} {'held−VQF':>8}"
+          f"   {'incl: VQF':>9} {'dflt':>6} {'held':>6}")
     for n in names:
-        v, a, h = vqf[n]["total_rmse_deg"], in_sample[n]["total_rmse_deg"], held[n]["total_rmse_deg"]
-        print(f"{n:<44} {folds[n]:>4} {v:6.2f} {a:6.2f} {h:6.2f} {h - v:8.2f}")
+        v, d, a = vqf[n]["total_rmse_deg"], defaults[n]["total_rmse_deg"], in_sample[n]["total_rmse_deg"]
+        h, lg = held[n]["total_rmse_deg"], logo[n]["total_rmse_deg"]
+        print(f"{n:<44} {folds[n]:>4} {v:6.2f} {d:6.2f} {a:6.2f} {h:6.2f} {lg:6.2f} {h - v:8.2f}"
+              f"   {vqf[n]['inclination_rmse_deg']:9.3f} {defaults[n]['inclination_rmse_deg']:6.3f}"
+              f" {held[n]['inclination_rmse_deg']:6.3f}")
     if args.json:
         args.json.write_text(json.dumps({"points": points, "results": results, "vqf": vqf, "folds": folds,
                                          "chosen_all": points[i_all],
-                                         "chosen_fold": {f: points[i] for f, i in chosen.items()}}, indent=1))
+                                         "chosen_fold": {f: points[i] for f, i in chosen.items()},
+                                         "chosen_without_group": {g: points[i] for g, i in chosen_logo.items()}},
+                                        indent=1))
     return 0
 
 

@@ -140,7 +140,10 @@ class AcfPlusReference:
         if an > 0.0:
             k_tilt = self._inclination(acc, gok, dt)      # 2.–4., 5. in motion
         k_head = self._magnetometer(mag, mn, dt) if mn > 0.0 else 0.0   # 6.–7.
-        s.R_out = rot_z(s.psi_c) @ s.R_inc @ s.R_g
+        # 3a. the tilt led over the low-pass's delay τ by the correction's mean rate ρ, as far as ρ is the
+        #     gyro's rate-proportional drift
+        lead = p.tau_acc_s * s.w2_lp / (s.w2_lp + p.tilt_lead_rate_rad_s ** 2)
+        s.R_out = rot_z(s.psi_c) @ exp_so3(np.array([lead * s.rho[0], lead * s.rho[1], 0.0])) @ s.R_inc @ s.R_g
         if an > 0.0:                                      # 8. free acceleration
             s.free_acc = s.R_out @ acc + p.gravity_m_s2 * E_Z
             s.ext = float(np.linalg.norm(s.free_acc))

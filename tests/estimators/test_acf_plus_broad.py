@@ -36,9 +36,9 @@ def test_acf_plus_total_below_vqf_and_no_trial_1_5_deg_worse(shared_dir):
         assert r["acf-plus"]["total_rmse_deg"] <= r["vqf"]["total_rmse_deg"] + 1.5, _report(rows, mean)
 
 
-@pytest.mark.xfail(strict=True, reason="measured 2026-12-16: mean inclination 0.6993° against VQF's 0.6992° "
-                                       "(a tie to 1e-4°, not below)")
 def test_acf_plus_inclination_below_vqf(shared_dir):
+    """Measured 2026-12-16 with the tilt lead (step 3a): mean inclination 0.675° against VQF's 0.699° (−0.024°,
+    most of it on the fast trials 21 and 30); the bound keeps half that margin."""
     pytest.importorskip("vqf")
     rows, mean = _scores(str(shared_dir / "data" / "broad"))
-    assert mean["acf-plus"]["inclination_rmse_deg"] < mean["vqf"]["inclination_rmse_deg"], _report(rows, mean)
+    assert mean["acf-plus"]["inclination_rmse_deg"] < mean["vqf"]["inclination_rmse_deg"] - 0.012, _report(rows, mean)
