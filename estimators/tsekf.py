@@ -27,8 +27,16 @@ density σ_α, a random-walk bias). Measurements with diagonal covariance are pr
 (equal to the joint update for a fixed linearisation point) and injected at once.
 
 The thesis's filter has no magnetometer; heading here gets a third, scalar update from the field,
-``δψ = ĝᵀ δθ`` with the measured ``δψ`` of ``_kernels.heading_error`` (tilt-independent: a disturbed field
-moves only the heading). Without a field the filter runs in 6D.
+``δψ = ĝᵀ δθ`` with the measured ``δψ`` of ``_kernels.heading_error``. Its gain is kept to the heading
+(``k = ĝ hPhᵀ/(hPhᵀ + σ_ψ²)`` on δθ, nothing on the tilt, the rate or the bias): with the Kalman gain, P's
+correlations let a disturbed field, or the field during vibration, move the tilt and the bias (46° tilt under
+a synthetic vibration, 5–13° heading left after a passing magnet). The innovation passes a χ² test (1 degree of
+freedom); beyond it the variance is inflated until the innovation sits on the threshold (bounded pull, and
+the heading's P grows, so a true error is still taken). Without a field the filter runs in 6D.
+
+Robustness (issue 10): the adaptive variance (5.4) is bounded by ``acc_variance_max_g2``: its residual holds
+the filter's own tilt error, so an unbounded r grew on a wrong tilt and never let the accelerometer correct it;
+and an accelerometer sample beyond 16 g is treated as a fault (skipped).
 """
 from __future__ import annotations
 
@@ -44,6 +52,7 @@ from .base import Estimator, param
 __all__ = ["TSEKF"]
 
 NX = 9
+ACC_PLAUSIBLE_G = 16.0  # the largest common MEMS accelerometer range: a larger specific force is a faulty sample
 TSEKF_STATE = Layout("tsekf state", [
     Slot("covariance", NX * NX, "error covariance P of (δθ, δω, δb), row-major"),
     Slot("rate_rad_s", 3, "estimated body rate ω̂, rad/s"),
@@ -78,8 +87,10 @@ TSEKF_COEFFS = Layout("tsekf coefficients", [
     Slot("alpha2", 1, "α₂"), Slot("p0_attitude", 1, "initial attitude σ, rad"),
     Slot("p0_bias", 1, "initial bias σ, rad/s"), Slot("bias_max", 1, "bias bound, rad/s"),
     Slot("declination", 1, "magnetic declination, rad"),
+    Slot("r_max", 1, "bound on the adaptive accelerometer variance, g²"),
+    Slot("chi2_heading", 1, "χ² threshold of the heading innovation (1 degree of freedom)"),
 ], kind="coefficients")
-(C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL) = (
+(C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL, C_RMAX, C_CHI2) = (
     TSEKF_COEFFS.offset(s.name) for s in TSEKF_COEFFS.slots)
 
 
@@ -120,9 +131,10 @@ def _set_h(state, i0, v0, i1, v1, i2, v2):
 
 
 @kernel
-def _scalar_update(state, r, innov, bias_max):
+def _scalar_update(state, r, innov, bias_max, heading_only=False):
     """One scalar measurement ``innov = z − h x`` (h at T_H) of variance ``r``: gain, Joseph-form P
-    (5.2)/(5.6), inject."""
+    (5.2)/(5.6), inject. ``heading_only``: the gain is kept to the attitude along h's first three entries (the
+    heading update: the field must not move the tilt, the rate or the bias through P's correlations)."""
     h = state[T_H:T_H + NX]
     ph = T_SCR
     ah = T_SCR + NX
@@ -139,6 +151,14 @@ def _scalar_update(state, r, innov, bias_max):
         return
     for i in range(NX):
         state[kk + i] = state[ph + i] / s
+    if heading_only:
+        # k = h₀ (h P hᵀ)/s on δθ (h₀ the unit vertical in body axes), 0 on the tilt, the rate and the bias:
+        # the field moves the heading and nothing else (through P's correlations it moved the tilt and the
+        # bias: 46° tilt under vibration, 5–13° heading left after a magnet); the Joseph form below keeps P
+        # right for this (suboptimal) gain
+        k_psi = (s - r) / s
+        for i in range(NX):
+            state[kk + i] = h[i] * k_psi if i < 3 else 0.0
     # Joseph form: P ← (I − k h) P (I − k h)ᵀ + r k kᵀ, as A = P − k (hP), then A − (A hᵀ) kᵀ + r k kᵀ.
     for i in range(NX):
         for j in range(NX):
@@ -154,6 +174,21 @@ def _scalar_update(state, r, innov, bias_max):
     _inject(state, state[kk] * innov, state[kk + 1] * innov, state[kk + 2] * innov, state[kk + 3] * innov,
             state[kk + 4] * innov, state[kk + 5] * innov, state[kk + 6] * innov, state[kk + 7] * innov,
             state[kk + 8] * innov, bias_max)
+
+
+@kernel
+def _gated_variance(state, r, innov, chi2):
+    """The variance of a scalar measurement (h at T_H) after its χ² test (1 degree of freedom): ``r`` if
+    ``innov² ≤ χ²_thr (hPhᵀ + r)``, else inflated so that the innovation sits on the threshold. An outlier then
+    moves the state by a bounded amount, and a true error that persists is still taken, slowly (P grows)."""
+    hph = 0.0
+    for i in range(NX):
+        if state[T_H + i] != 0.0:
+            for j in range(NX):
+                hph += state[T_H + i] * state[T_P + i * NX + j] * state[T_H + j]
+    if innov * innov > chi2 * (hph + r):
+        return innov * innov / chi2 - hph
+    return r
 
 
 @kernel
@@ -242,7 +277,7 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             _scalar_update(state, coeffs[C_SG] ** 2, innov, bmax)
     if dt_ok:
         _time_update(state, coeffs, dt)  # (5.7) over the interval this gyro sample covers
-    if an > 0.0:
+    if an > 0.0 and an < ACC_PLAUSIBLE_G * coeffs[C_G0]:  # beyond any accelerometer's range: a fault
         g0 = coeffs[C_G0]
         z = (acc[0] / g0, acc[1] / g0, acc[2] / g0)
         # (5.3) the accelerometer-norm observer, in g.
@@ -258,7 +293,9 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
         a1 = coeffs[C_A1]
         for i in range(3):
             if disturbed:
-                state[T_R + i] = max(a1 * state[T_R + i] + coeffs[C_A2] * e[i] * e[i], rnom)  # (5.4)
+                # (5.4), bounded: the residual holds the filter's own tilt error too, so an unbounded r would
+                # stop the accelerometer from ever correcting a wrong tilt (vibration at the alignment: 46°)
+                state[T_R + i] = min(max(a1 * state[T_R + i] + coeffs[C_A2] * e[i] * e[i], rnom), coeffs[C_RMAX])
             else:
                 state[T_R + i] = a1 * state[T_R + i] + (1.0 - a1) * rnom  # (5.5), decaying to nominal
         # (5.6) accelerometer update, one axis at a time; H row i of −[ĝ]× over δθ.
@@ -283,7 +320,9 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             else:
                 gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))
                 _set_h(state, 0, gb[0], 1, gb[1], 2, gb[2])
-                _scalar_update(state, coeffs[C_RPSI] ** 2, dpsi, bmax)
+                # χ² test of the innovation: a disturbed field pulls the heading by a bounded amount
+                r = _gated_variance(state, coeffs[C_RPSI] ** 2, dpsi, coeffs[C_CHI2])
+                _scalar_update(state, r, dpsi, bmax, True)
     if not _covariance_ok(state):
         _reset_covariance(state, coeffs)  # never let a numerical failure poison later samples
     for i in range(3):
@@ -329,6 +368,15 @@ class TSEKF(Estimator):
                                     "variance (dimensionless).", lo=0.0, hi=1.0)
         alpha2: float = param(5.0, "α₂ of (5.4): weight of the squared residual added to the variance while "
                                    "disturbed (dimensionless).", lo=0.0, hi=1e6)
+        heading_gate_chi2: float = param(3.84, "χ² threshold (1 degree of freedom) of the heading innovation, "
+                                               "beyond which its variance is inflated to sit on it (dimensionless; 3.84: 5 % "
+                                               "false alarms; chosen on BROAD among 3.84, 10.83, none).",
+                                         lo=0.0, hi=1e6, lo_open=True)
+        acc_variance_max_g2: float = param(1.0, "Bound on the adaptive accelerometer variance r_k of (5.4), "
+                                                "g²: the residual also holds the filter's own tilt error, and "
+                                                "an unbounded r would never let the accelerometer correct it "
+                                                "(1 g²: an external acceleration as large as gravity).",
+                                           lo=0.0, hi=1e6, lo_open=True)
         init_attitude_std_rad: float = param(0.1, "Initial attitude uncertainty after alignment or "
                                                   "set_attitude, in rad.", lo=0.0, hi=10.0, lo_open=True)
         init_bias_std_rad_s: float = param(0.02, "Initial gyro-bias uncertainty in rad/s.", lo=0.0, hi=10.0)
@@ -352,6 +400,8 @@ class TSEKF(Estimator):
         c[C_P0B] = p.init_bias_std_rad_s
         c[C_BMAX] = p.gyro_bias_max_rad_s
         c[C_DECL] = p.declination_rad
+        c[C_RMAX] = p.acc_variance_max_g2
+        c[C_CHI2] = p.heading_gate_chi2
         return c
 
     def _on_set_attitude(self, state: np.ndarray) -> None:

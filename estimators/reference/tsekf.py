@@ -7,13 +7,14 @@ bias ``b``, with ``R_true = R exp([δθ]×)``. Per sample, in the order ``estima
 2. (5.2) the gyro update ``z₂ = ω + b`` (``h = [0 eᵢ eᵢ]``, variance ``σ_g²``), one axis at a time;
 3. (5.7) the time update ``R ← R exp([ω Δt]×)``, ``P ← Φ P Φᵀ`` with
    ``Φ = [[exp([ωΔt]×)ᵀ, Δt I, 0], [0, I, 0], [0, 0, I]]``;
-4. (5.3) the observer ``f = |‖z₁‖² − 1| > δ`` with ``z₁ = a/g₀``; (5.4) while flagged
-   ``r_i ← max(α₁ r_i + α₂ e_i², r_nom)``, (5.5) otherwise ``r_i ← α₁ r_i + (1 − α₁) r_nom``, with the residual
+4. (an accelerometer sample beyond 16 g is a fault and skipped) (5.3) the observer ``f = |‖z₁‖² − 1| > δ`` with ``z₁ = a/g₀``; (5.4) while flagged
+   ``r_i ← min(max(α₁ r_i + α₂ e_i², r_nom), r_max)``, (5.5) otherwise ``r_i ← α₁ r_i + (1 − α₁) r_nom``, with the residual
    ``e = z₁ + ĝ``, ``ĝ = Rᵀ e_z``;
 5. (5.6) the accelerometer update ``z₁ = −Rᵀ e_z`` (``h_i`` row i of ``−[ĝ]×`` over δθ, variance ``r_i``), one
    axis at a time, relinearised at the attitude left by the previous axis;
-6. the heading update from the field, ``δψ = ĝᵀ δθ`` (variance ``σ_ψ²``); the first field after a 6D alignment
-   sets the heading at once.
+6. the heading update from the field, ``δψ = ĝᵀ δθ`` (variance ``σ_ψ²``, inflated to ``δψ²/χ²_thr − hPhᵀ``
+   when the innovation fails the χ² test), its gain kept to the heading (``k = ĝ hPhᵀ/(hPhᵀ + r)`` on δθ, 0 on
+   the tilt, the rate and the bias); the first field after a 6D alignment sets the heading at once.
 
 Each scalar update: gain ``k = P hᵀ / (h P hᵀ + r)``, Joseph form ``P ← (I − k h) P (I − k h)ᵀ + r k kᵀ``, and the
 estimate ``k·innovation`` injected at once (``R ← R exp([δθ]×)``, ``ω += δω``, ``b ← clip(b + δb, ±b_max)``). A
@@ -50,18 +51,28 @@ def initial_covariance(p) -> np.ndarray:
                               p.init_bias_std_rad_s ** 2], 3))
 
 
-def scalar_update(s: State, p, h: np.ndarray, r: float, innovation: float) -> None:
+def scalar_update(s: State, p, h: np.ndarray, r: float, innovation: float, heading_only: bool = False) -> None:
     ph = s.p @ h
     var = h @ ph + r
     if not (var > 0.0 and math.isfinite(var) and math.isfinite(innovation)):
         return
     k = ph / var
+    if heading_only:                       # only the attitude about the vertical: k = h (h P hᵀ)/var
+        k = np.concatenate([h[0:3] * ((var - r) / var), np.zeros(NX - 3)])
     i_kh = np.eye(NX) - np.outer(k, h)
     s.p = i_kh @ s.p @ i_kh.T + r * np.outer(k, k)                        # Joseph form
     dx = k * innovation
     s.r = orthonormalise(s.r @ exp_so3(dx[0:3]))
     s.w = s.w + dx[3:6]
     s.bias_rad_s = np.clip(s.bias_rad_s + dx[6:9], -p.gyro_bias_max_rad_s, p.gyro_bias_max_rad_s)
+
+
+def gated_variance(s: State, p, h: np.ndarray, r: float, innovation: float) -> float:
+    """χ² test (1 degree of freedom): ``r``, or inflated so that the innovation sits on the threshold."""
+    hph = float(h @ s.p @ h)
+    if innovation * innovation > p.heading_gate_chi2 * (hph + r):
+        return innovation * innovation / p.heading_gate_chi2 - hph
+    return r
 
 
 def step(s: State, p, gyr, acc, mag, dt: float) -> None:
@@ -91,13 +102,14 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
         phi[0:3, 3:6] = dt * np.eye(3)
         s.p = phi @ s.p @ phi.T
         s.p = 0.5 * (s.p + s.p.T)
-    if an > 0.0:
+    if 0.0 < an < 16.0 * p.gravity_m_s2:                                    # beyond 16 g: a faulty sample
         z = acc / p.gravity_m_s2
         disturbed = abs(z @ z - 1.0) > p.observer_threshold_g2            # 4. (5.3)
         res = z + s.r.T @ E_Z
         r_nom, a1 = p.acc_noise_g ** 2, p.alpha1
         if disturbed:
-            s.acc_var_g2 = np.maximum(a1 * s.acc_var_g2 + p.alpha2 * res * res, r_nom)   # (5.4)
+            s.acc_var_g2 = np.minimum(np.maximum(a1 * s.acc_var_g2 + p.alpha2 * res * res, r_nom),
+                                      p.acc_variance_max_g2)                      # (5.4), bounded
         else:
             s.acc_var_g2 = a1 * s.acc_var_g2 + (1.0 - a1) * r_nom                       # (5.5)
         for i in range(3):                                                 # 5. (5.6)
@@ -112,7 +124,8 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
         elif ok:
             h = np.zeros(NX)
             h[0:3] = s.r.T @ E_Z
-            scalar_update(s, p, h, p.heading_noise_rad ** 2, dpsi)
+            r = gated_variance(s, p, h, p.heading_noise_rad ** 2, dpsi)
+            scalar_update(s, p, h, r, dpsi, heading_only=True)
     d = np.diag(s.p)
     if not (np.all(d >= 0.0) and np.all(np.isfinite(s.p))):
         s.p = initial_covariance(p)

@@ -32,13 +32,17 @@ def test_follows_a_rotating_motion():
     assert np.max(np.degrees(R.quat_angle(out.quat_wxyz, q))) < 0.5
 
 
-def test_estimates_a_constant_gyro_bias():
+def test_estimates_the_gyro_bias_across_the_vertical_and_holds_the_attitude():
     bias = np.array([0.02, -0.015, 0.01])
     gyr, acc, mag = static_imu(Q_TRUE, 6000, seed=2, gyr_bias=bias, gyr_noise=0.003, acc_noise=0.02)
     est = TSEKF()
     out = est.batch(gyr, acc, mag, 0.01)
-    assert np.allclose(est.diagnostics()["gyro_bias_rad_s"], bias, atol=2e-3)
-    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.5
+    # gravity shows the bias across the vertical; the field corrects the heading only (never the bias), so the
+    # part along the vertical is not learnt, and the heading correction holds the drift it causes
+    down = R.quat_to_matrix(Q_TRUE).T @ np.array([0.0, 0.0, 1.0])
+    err = np.array(est.diagnostics()["gyro_bias_rad_s"]) - bias
+    assert np.linalg.norm(err - (err @ down) * down) < 2e-3
+    assert np.degrees(R.quat_angle(out.quat_wxyz[-1], Q_TRUE)) < 0.5  # measured 0.37°
 
 
 def test_observer_flags_external_acceleration_and_the_covariance_adapts():
@@ -70,3 +74,27 @@ def test_sustained_acceleration_moves_the_tilt_less_than_the_raw_accelerometer()
     raw = AccMag().batch(gyr, acc, mag, 0.01)
     assert np.max(tilt_error_rad(out.quat_wxyz[100:300], q[100:300])) < 0.3 * np.max(
         tilt_error_rad(raw.quat_wxyz[100:300], q[100:300]))
+
+
+def test_recovers_the_tilt_under_heavy_vibration():
+    """A vibration motor (8 m/s², 0.5 rad/s at 17 and 31 Hz on every axis) from the first sample: the one-sample
+    alignment is tens of degrees off, and the adaptive variance (5.4), bounded, still lets the accelerometer
+    take it out (unbounded, r grew on the filter's own error and the tilt stayed 40–52° off for the minute)."""
+    from _disturbances import errors_deg, vibration_imu
+
+    q, gyr, acc, mag = vibration_imu(6000, 0.01, seed=1)
+    _, tilt = errors_deg(TSEKF().batch(gyr, acc, mag, 0.01).quat_wxyz, q)
+    assert np.mean(tilt[3000:]) < 3.0  # measured 1.1–2.3° per 5 s
+
+
+def test_the_field_moves_the_heading_only_and_the_heading_recovers_after_a_magnet():
+    """A stationary magnet passed between 20 and 60 s (3 × the horizontal field): the heading follows it
+    (tsekf has no field test), but the tilt does not (the heading update's gain is kept to the heading) and the
+    heading is back within 2° 10 s after it (measured: from 7.8 s on; before, the bias took up the field and
+    left 5–13° 15 s after it)."""
+    from _disturbances import errors_deg, magnet_imu
+
+    q, gyr, acc, mag, (_, stop_s) = magnet_imu(8000, 0.01, seed=2, strength=3.0)
+    total, tilt = errors_deg(TSEKF().batch(gyr, acc, mag, 0.01).quat_wxyz, q)
+    assert np.max(tilt) < 1.0  # measured 0.2°
+    assert np.max(total[int((stop_s + 10.0) / 0.01):]) < 2.0
