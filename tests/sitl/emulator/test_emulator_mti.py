@@ -112,18 +112,23 @@ def test_config_mode_answers_and_refuses_like_a_device(link):
         c.close()
 
 
+def _measure(link, outputs, n_frames: int) -> list:
+    """Configure the outputs, go to measurement, and return the MTData2 frames read (at least ``n_frames``)."""
+    c = Client(link)
+    c.ask(xm.GO_TO_CONFIG)
+    c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
+    c.ask(xm.GO_TO_MEASUREMENT)
+    c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= n_frames)
+    c.close()
+    return [f for f in c.frames if f.mid == xm.MTDATA2]
+
+
 def test_stream_follows_the_configured_outputs_rate_and_formats(link):
     rec = _recording()
     outputs = [(0x1020, 0xFFFF), (0x1060, 0xFFFF), (0x4022, 50), (0x8021, 50), (0xC023, 50)]
     with Emulator(rec, link, speed=2.0) as emu:
-        c = Client(link)
-        c.ask(xm.GO_TO_CONFIG)
-        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
-        c.ask(xm.GO_TO_MEASUREMENT)
-        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 20)
-        c.close()
+        data = _measure(link, outputs, n_frames=20)[:20]
         log = emu.write_log()
-    data = [f for f in c.frames if f.mid == xm.MTDATA2][:20]
     parsed = [mtdata2.parse(f.data) for f in data]
     assert [p.data_id for p in parsed[0]] == [d for d, _ in outputs]
     counters = [p[0].value for p in parsed]
@@ -147,16 +152,9 @@ def test_a_field_in_microtesla_goes_out_in_the_mtis_arbitrary_units(link):
     rec = _recording()
     field_ut = np.array([21.0, 3.0, -44.0])  # |B| = 48.8 µT, the field's down component beyond 40 a.u. if sent raw
     rec = dataclasses.replace(rec, mag=np.tile(field_ut, (len(rec.t_s), 1)), mag_unit="uT")
-    outputs = [(0x1020, 0xFFFF), (0xC023, 100)]
-    with Emulator(rec, link) as emu:
-        c = Client(link)
-        c.ask(xm.GO_TO_CONFIG)
-        c.ask(xm.SET_OUTPUT_CONFIGURATION, xm.encode_output_configuration(outputs))
-        c.ask(xm.GO_TO_MEASUREMENT)
-        c.read(5, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 5)
-        c.close()
-    fields = [{p.name: p.value for p in mtdata2.parse(f.data)}["MagneticField"]
-              for f in c.frames if f.mid == xm.MTDATA2][:5]
+    with Emulator(rec, link):
+        frames = _measure(link, [(0x1020, 0xFFFF), (0xC023, 100)], n_frames=5)
+    fields = [{p.name: p.value for p in mtdata2.parse(f.data)}["MagneticField"] for f in frames][:5]
     assert len(fields) == 5
     np.testing.assert_allclose(fields, np.tile(field_ut / np.linalg.norm(field_ut), (5, 1)), rtol=1e-12)
 
