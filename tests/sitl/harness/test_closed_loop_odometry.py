@@ -111,7 +111,9 @@ def _fly(receiver, config, send_odometry=True):
 
 @pytest.mark.slow
 def test_the_vehicle_flies_its_steps_on_odometry_and_not_on_the_monitoring_stream(receiver):
-    result = _fly(receiver, ClosedLoopConfig(short=True, speed=3.0, attitude_stream="auto"))
+    # at real time: at ×3 the flight failed CI on an idle machine (a step left its settling band: the pacing of
+    # a 3× faster simulation against the daemon's output is the fragile part, not the stamps, which follow ×3)
+    result = _fly(receiver, ClosedLoopConfig(short=True, speed=1.0, attitude_stream="auto"))
     assert result.steps, "the short plan has steps"
     assert result.passed, result.failures
     for step in result.steps:
