@@ -1,6 +1,7 @@
 """The closed loop: a vehicle flown on the daemon's attitude stream (ODOMETRY once the daemon sends it), through
 the emulator and the real daemon, against the same vehicle flown on its true attitude."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -45,11 +46,16 @@ def test_full_flight_steps_on_every_axis_and_holds_gusts_and_a_shove():
 
 def test_the_loop_fails_visibly_when_the_daemon_is_stopped_mid_flight(tmp_path, capsys):
     out = tmp_path / "cl.json"
-    code = cli.main(["sitl", "--closed-loop", "--short", "--speed", "2", "--stop-daemon-at", "2.0",
+    # at real time: at ×2 the simulation fell behind the wall clock in CI (166 steps > 50 ms late) and the
+    # stream was seen lost at 1.31 s, before the stop
+    code = cli.main(["sitl", "--closed-loop", "--short", "--speed", "1", "--stop-daemon-at", "2.0",
                      "--json", str(out)])
     table = capsys.readouterr().out
     assert code == 1
-    assert "FAIL" in table and "attitude stream lost at 2." in table
+    assert "FAIL" in table
+    # lost where the daemon stopped: its last attitude is of a sample just before 2.0 s (1.97 s seen)
+    lost = re.search(r"attitude stream lost at ([\d.]+) s", table)
+    assert lost and 1.75 <= float(lost.group(1)) <= 2.5, table
     figures = json.loads(out.read_text())
     assert figures["passed"] is False
     assert any("stream lost" in f for f in figures["failures"])
