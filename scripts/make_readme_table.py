@@ -123,9 +123,12 @@ def _suite_figures(text: str, code: int, seconds: float) -> dict:
 def suite_from_log(path: Path) -> dict:
     """A suite row's figures from a saved ``dev.py test`` output: pytest's summary line and its own seconds."""
     text = path.read_text(errors="replace")
-    m = _find(r"^=*\s*\d+ (?:passed|failed|errors?)(?:, \d+ \w+)* in ([\d.]+)s", text, f"suite log {path}")
-    failed = re.search(r"^=*\s*\d+ failed|, \d+ failed|\d+ errors?", m.group(0))
-    return _suite_figures(text, 1 if failed else 0, float(m.group(1)))
+    seconds = float(_find(r"^=*\s*\d+ (?:passed|failed|errors?)(?:, \d+ \w+)* in ([\d.]+)s", text,
+                          f"suite log {path}").group(1))
+    figures = _suite_figures(text, 0, seconds)
+    c = figures["counts"]
+    figures["exit"] = 1 if c.get("failed") or c.get("error") or c.get("errors") else 0
+    return figures
 
 
 def suite_text(f: dict) -> str:
@@ -277,8 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     store = json.loads(STORE.read_text()) if STORE.exists() else {}
     names = [] if args.reuse else ([n.strip() for n in args.only.split(",")] if args.only else list(DEFAULT_ROWS))
     if from_log:
-        names = [n for n in names if n not in from_log] + list(from_log) if (args.only or args.reuse) \
-            else list(from_log)
+        names = ([n for n in names if n not in from_log] if args.only else []) + list(from_log)
     if args.clean_clone and "suite-clean" not in names:
         names.append("suite-clean")
     unknown = [n for n in names if n not in ROWS]
