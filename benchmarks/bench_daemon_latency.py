@@ -11,18 +11,28 @@ out (an MTi 600-series at its top rate).
   decimates by the device clock from the first sample, so datagram j carries frame j·(rate in / rate out).
 - Lost samples: frames written minus the samples the daemon says it received (its stop line).
 - CPU: the daemon's utime + stime over the streaming interval, as a share of one core.
+- Wake-ups: the daemon's context switches over the same interval (/proc/PID/status: voluntary ones are its
+  returns from waiting, what a wake-up costs here is most of its CPU), and its own count from its stop line
+  (the loop's returns from ``select``, those that read a backlog, and those that found the sample to send
+  already there: late).
 - Memory: VmRSS (and its anonymous and file-backed parts, /proc/PID/status) while streaming.
 - Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
   no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
 - Per-stage costs, µs per sample, measured in this process on the same stream with the daemon's own
-  functions: read (poll + os.read of one frame from a pty), parse (XBus frame + MTData2 packets), build the
-  sample, estimator update, pack (the two messages, built and packed), send (two UDP datagrams); pack and
-  send happen once per output, so per sample they are divided by the decimation.
+  functions: read (poll + os.read of one frame from a pty: a cost per read, the daemon reads about twice per
+  output), parse (XBus framing and the MTData2 packets read by the stream's one struct,
+  ``FrameParser.feed_known``), build the sample (``SampleBuilder.build_values``), estimator update, pack (the
+  two messages, built and packed), send (two UDP datagrams); pack and send happen once per output, so per
+  sample they are divided by the decimation. Then the daemon's own path in this process (``_poll_device`` as
+  its loop calls it: the backlog of one output interval in one read, then the sample to send in another):
+  Python calls, allocations and CPU per sample.
+- ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not).
 
 Targets (issue 12): 400 Hz ≤ 3 % of a core, 2 kHz ≤ 12 % with 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms,
 VmRSS ≤ 150 MB.
 
-    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--cases 400:50,2000:50] [--estimator acf]
+    .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--cases 400:50,2000:50] [--estimator acf-plus]
+        [--json FILE]
 """
 from __future__ import annotations
 
@@ -117,11 +127,12 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _memory_kb(pid: int) -> dict[str, int]:
+def _status(pid: int) -> dict[str, int]:
+    """Memory (kB) and context switches from /proc/PID/status."""
     out = {}
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         key, _, value = line.partition(":")
-        if key in ("VmRSS", "RssAnon", "RssFile", "VmHWM"):
+        if key in ("VmRSS", "RssAnon", "RssFile", "VmHWM", "voluntary_ctxt_switches", "nonvoluntary_ctxt_switches"):
             out[key] = int(value.split()[0])
     return out
 
@@ -197,10 +208,9 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
         if not emu.wait_measuring(120):
             raise RuntimeError("the daemon never configured the emulated MTi:\n" + log_path.read_text())
         time.sleep(0.5)  # past the start: measure the steady state
-        cpu0, wall0 = _cpu_s(daemon.pid), time.monotonic()
+        cpu0, wall0, status0 = _cpu_s(daemon.pid), time.monotonic(), _status(daemon.pid)
         emu.finished.wait(seconds + 60)
-        cpu1, wall1 = _cpu_s(daemon.pid), time.monotonic()
-        memory = _memory_kb(daemon.pid)
+        cpu1, wall1, memory = _cpu_s(daemon.pid), time.monotonic(), _status(daemon.pid)
         out, _ = receiver.communicate(timeout=60)
         stamps = json.loads(out.strip().splitlines()[-1])
     finally:
@@ -215,9 +225,15 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     text = log_path.read_text(errors="replace")
     got = re.findall(r"(\d+) samples received", text)
     received = int(got[-1]) if got else None
+    wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them late\)", text)
+    span = wall1 - wall0
     return {"written": int(len(wl.t_write_s)), "received": received, "datagrams": len(stamps),
-            "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0),
-            "memory_kb": memory}
+            "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / span,
+            "memory_kb": memory,
+            "switches_per_s": {k: (memory[k] - status0[k]) / span
+                               for k in ("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")},
+            "stop_line": dict(zip(("wakeups", "seconds", "backlog_reads", "late"), map(float, wakes[-1])))
+            if wakes else None}
 
 
 def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
@@ -272,7 +288,8 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     from bridge.daemon import telemetry as T  # (mav branch: the daemon's own packer for the per-sample pair)
     from bridge.daemon.wire import FramePacker
     from bridge.daemon.warmup import dialect_bytecode
-    from bridge.xsens import codec, mtdata2
+    from bridge.xsens import codec
+    from bridge.xsens.layout import FrameLayout
     from bridge.xsens.samples import SampleBuilder
     from estimators.rotations import parse_mounting
 
@@ -299,6 +316,7 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
         os.close(slave)
     parser = codec.FrameParser()
     builder = SampleBuilder(q_body_from_sensor=parse_mounting("z-up"), rate_hz=rate_hz)
+    layout = FrameLayout.compile(codec.decode(frames[0]))  # the daemon's session learns it from the first frame
     est = estimators.make(estimator)
     dialect = dialect_bytecode()
     mav = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
@@ -313,9 +331,9 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     try:
         for k, chunk in enumerate(chunks):
             t0 = clock()
-            packets = [mtdata2.decode(fr.data) for fr in parser.feed(chunk)]
+            known, others = parser.feed_known(chunk, layout)
             t1 = clock()
-            samples = [s for s in (builder.build(p) for p in packets) if s is not None]
+            samples = [s for s in (builder.build_values(*v) for v in known) if s is not None]
             t2 = clock()
             cost["parse"].append(t1 - t0)
             cost["build"].append(t2 - t1)
@@ -382,6 +400,8 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
     tty.setraw(slave)
     os.set_blocking(slave, False)
     daemon.session._ser, daemon.session._fd = object(), slave  # as connected: poll() reads the pty
+    os.write(master, frames[0])
+    daemon._poll_device(time.monotonic(), True)  # the first frame by the general path: the session learns its layout
     clock = time.thread_time_ns
 
     def drain() -> None:
@@ -391,18 +411,27 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
         except BlockingIOError:
             pass
 
+    every = max(1, int(round(rate_hz / out_hz)))
+
     def feed(chunk: list[bytes], costs: list[int] | None = None) -> None:
-        for k, f in enumerate(chunk):
-            os.write(master, f)
-            t0 = clock()
-            daemon._poll_device(time.monotonic(), True)  # as the loop does once its poll saw input
+        # as the loop reads once the clock is settled: one output interval's backlog in one read, then the
+        # sample to send in a read of its own; CPU per sample
+        for k in range(0, len(chunk) - every + 1, every):
+            took = 0
+            for burst in (chunk[k:k + every - 1], chunk[k + every - 1:k + every]):
+                if burst:
+                    os.write(master, b"".join(burst))  # (the device's side: not timed)
+                    t0 = clock()
+                    daemon._poll_device(time.monotonic(), True)  # as the loop does once its wait saw input
+                    took += clock() - t0
             if costs is not None:
-                costs.append(clock() - t0)
-            if k % 64 == 0:
-                drain()
+                costs.append(took / every)
+            drain()
 
     try:
-        part = n // 8  # warm-up, three timed runs, allocations, profile (3 parts): each on new frames
+        # warm-up, three timed runs, allocations, profile (3 parts): each on new frames, whole output intervals
+        part = (n - 1) // 8 // every * every
+        frames = frames[1:]
         feed(frames[:part])
         best = math.inf
         for k in range(1, 4):
@@ -427,10 +456,14 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
 
 
 def main() -> int:
+    from bridge.daemon.config import Config
+
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--cases", default="400:50,2000:50", help="RATE_IN:RATE_OUT pairs, Hz")
-    ap.add_argument("--estimator", default="acf")
+    ap.add_argument("--estimator", default=Config().estimator, help="default: the daemon's (%(default)s)")
+    ap.add_argument("--json", type=Path, metavar="FILE", help="write every figure to FILE (also when a target "
+                                                              "is not met)")
     ap.add_argument("--profile", type=Path, metavar="DIR",
                     help="run the daemon under cProfile and write DIR/daemon-RATE.prof per case (its CPU and "
                          "latency figures are then the profiler's, not the daemon's)")
@@ -445,9 +478,11 @@ def main() -> int:
         os.nice(args.nice)  # this process too (the emulator's writer, inherited by the receiver): one priority
     warm_s = warm_up(args.estimator)
     ok = True
+    load_at_start = os.getloadavg()[0]
     print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
-          f"{os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.1f} at start; warm-up {warm_s:.1f} s")
+          f"{os.cpu_count()} cores, load average {load_at_start:.1f} at start; warm-up {warm_s:.1f} s")
+    report = {"estimator": args.estimator, "seconds": args.seconds, "nice": args.nice, "cores": os.cpu_count(),
+              "load_average_at_start": load_at_start, "warm_up_s": warm_s, "cases": []}
     # every daemon runs before this process loads an estimator kernel (the per-stage costs below): a second
     # process mapping LLVM would keep the daemon's LLVM pages resident (the kernel reclaims only unshared
     # pages, bridge/daemon/lean.py), which no deployment has
@@ -470,11 +505,19 @@ def main() -> int:
         mem = d["memory_kb"]
         per_sample_us = d["cpu_share"] / rate_in * 1e6
         relay_us = p["cpu_share"] / rate_in * 1e6
+        switches = d["switches_per_s"]
+        stop = d["stop_line"]
         print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out, {d['written']} samples (load average "
               f"{load_start:.1f} at the start of the daemon's run, {load_end:.1f} at the end of the relay's):")
         print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core = {per_sample_us:.0f} µs per sample "
               f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} % = {relay_us:.0f} µs "
               f"per sample; daemon / relay {d['cpu_share'] / max(p['cpu_share'], 1e-9):.1f}")
+        print(f"  wake-ups: {switches['voluntary_ctxt_switches']:.0f} voluntary context switches per s "
+              f"({switches['voluntary_ctxt_switches'] / rate_in:.2f} per sample; the relay wakes once per frame), "
+              f"{switches['nonvoluntary_ctxt_switches']:.0f} involuntary per s" +
+              (f"; the daemon's own count: {stop['wakeups'] / stop['seconds']:.0f} per s over its life, "
+               f"{stop['backlog_reads']:.0f} backlog reads, {stop['late']:.0f} of them late"
+               if stop else "; no stop line"))
         print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
               f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
         print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
@@ -484,13 +527,28 @@ def main() -> int:
         total = sum(stages.values())
         print("  per-stage, µs per sample (median, in-process): " +
               ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + f"; sum {total:.1f} "
-              f"(the rest of {per_sample_us:.0f}: the poll loop, timers, the Python between stages)")
-        print(f"  the daemon's per-sample path in-process (Daemon._poll_device, one frame per read): "
-              f"{path['calls']:.0f} Python calls and {path['blocks']:+.2f} allocated blocks per sample; "
-              f"{path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
-        ok &= (d["cpu_share"] <= cpu_target and lost == 0 and p50 <= 0.5 and p99 <= 2.0
-               and mem.get("VmRSS", 1e9) <= 150 * 1024)
+              f"(the rest of {per_sample_us:.0f}: the wake-ups, the loop, timers, the Python between stages)")
+        print(f"  the daemon's per-sample path in-process (Daemon._poll_device, an output interval's backlog in one "
+              f"read, the sample to send in another): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
+              f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
+        met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
+               "p99": bool(p99 <= 2.0), "memory": mem.get("VmRSS", 1e9) <= 150 * 1024}
+        ok &= all(met.values())
+        report["cases"].append({
+            "rate_in_hz": rate_in, "rate_out_hz": rate_out, "samples_written": d["written"],
+            "load_average": [load_start, load_end], "cpu_share": d["cpu_share"], "cpu_target": cpu_target,
+            "cpu_us_per_sample": per_sample_us, "relay_cpu_share": p["cpu_share"],
+            "voluntary_switches_per_s": switches["voluntary_ctxt_switches"],
+            "nonvoluntary_switches_per_s": switches["nonvoluntary_ctxt_switches"], "stop_line": stop,
+            "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
+            "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
+            "lost_samples": lost, "relay_lost": p["written"] - p["received"],
+            "memory_kb": mem, "stages_us_per_sample": stages, "path": path, "targets_met": met})
     print("\ntargets met" if ok else "\ntargets NOT met")
+    report["targets_met"] = ok
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+        print(f"figures written to {args.json}")
     return 0 if ok else 1
 
 

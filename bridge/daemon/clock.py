@@ -61,6 +61,12 @@ Start, backlog, restart
     the line by more than ``JUMP_AHEAD_S`` (no read is early by that much: another clock) starts the hull
     again from the new point; the rate estimate and the last stamp are kept, so stamps keep increasing.
 
+Predicting an arrival (``arrival_s``)
+    A sample can be read no earlier than the fitted line: the daemon sleeps until shortly before the line's
+    time of the next sample it sends. Reads that are late (a backlog read in one go after such a sleep) add
+    points above the hull: they never lower the line; the prompt reads of the samples it sends keep the
+    envelope's vertices.
+
 Without a device time (``t_s`` NaN: a legacy MTi configured without SampleTimeFine) the read time is
 the stamp (the samples of one burst ``MIN_STEP_S`` apart).
 """
@@ -137,6 +143,15 @@ class SampleClock:
                 stamp = 0.5 * (last_stamp + read_s)
         self._last_stamp_s = stamp
         return stamp
+
+    def arrival_s(self, t_device_s: float) -> float | None:
+        """The earliest boot-clock time a sample of device time ``t_device_s`` can be read at: the fitted line,
+        the least delay seen. Only once the hull spans ``SETTLED_S`` of read time (else None: at the start, after
+        a restart, without a device clock), for the daemon to sleep until shortly before a sample it needs."""
+        hull = self._hull
+        if self.offset_s is None or len(hull) < 2 or hull[-1][1] - hull[0][1] < SETTLED_S:
+            return None
+        return self.rate * t_device_s + self.offset_s
 
     # --- the lower envelope ---
     def _add_vertex(self, x: float, y: float) -> None:

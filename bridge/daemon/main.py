@@ -78,6 +78,25 @@ DEVICE_POLL_INTERVAL_S = 0.2  # poll the session this often even without bytes (
 CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in its thread
 
 
+# --- fewer wake-ups (issue 12 item 6) ------------------------------------------------------------------------
+# A wake-up costs more CPU than a sample's processing (about 100 µs here, a nested VM): waking per frame alone
+# costs 4–5 % of a core at 400 Hz. Only the samples that are sent must be read at once, so after each read the
+# port leaves the wait until shortly before the next sent sample's earliest arrival (``clock.arrival_s``: its
+# device time on the fitted line); the loop then reads the backlog in one read and waits per frame for that
+# sample. Whenever the prediction cannot be trusted (clock not settled, no device clock, an event in the last
+# read: a gap, a reconnect, garbage) it reads per frame, as before. MAVLink input and timers stay in the wait.
+PARK_MARGIN_PERIODS = 0.5  # wake this many sample periods (plus the backlog's processing) before it ...
+PARK_MARGIN_MAX_PERIODS = 4.0  # ... more, doubling up to this, after a wake that found it already there
+PARK_MARGIN_DECAY = 0.95  # ... and back towards PARK_MARGIN_PERIODS by this factor per wake in time
+PARK_MIN_S = 0.001  # a shorter absence from the wait is not worth a wake-up of its own: read per frame
+PARKED_BYTES_MAX = 3072  # what may queue on the port meanwhile: within the tty line discipline's 4 kB buffer
+PARKED_FRAME_BYTES = 256  # a frame's size to assume for that when the session does not know it
+PARK_MAX_S = 0.25  # never longer than this (a low output rate): stall checks and HUP stay timely
+TIMER_QUIET_S = 0.002  # timers due this close before a sent sample's wake-up wait until it is out ...
+TIMER_DEFER_MAX_S = 0.05  # ... by at most this much (their work, a HEARTBEAT's packing, is the latency tail)
+PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
+
+
 # --- the daemon ---------------------------------------------------------------------------------------------
 class Daemon:
     def __init__(self, cfg: config_mod.Config, release_compiler_memory: bool = False):
@@ -167,6 +186,15 @@ class Daemon:
         self.next_device_poll_s = 0.0
         self.next_timer_s = 0.0  # the earliest of the deadlines above
         self.next_gc_s = 0.0
+        # the port's place in the wait (see PARK_MARGIN_PERIODS)
+        self.wakeups = 0  # the loop's returns from its wait
+        self.device_wake_s: float | None = None  # monotonic: the port is out of the wait until then; None: per frame
+        self.quiet_from_s = math.inf  # monotonic: from here timers wait until the next sent sample is out
+        self.park_margin_periods = PARK_MARGIN_PERIODS
+        self.parked_wakes = 0  # wake-ups to read a backlog
+        self.parked_late = 0  # ... that found the sample to send already there
+        self.processing_s_per_sample = PROCESSING_S_PER_SAMPLE
+        self._woke_parked = False
 
     @property
     def samples_sent(self) -> int:
@@ -256,6 +284,8 @@ class Daemon:
     def _poll_device(self, now_s: float, readable: bool = False) -> None:
         """``readable``: the loop's poll reported input on the port (the session then reads without a select)."""
         ImuSample = self._sample_type
+        outputs_before = self.telemetry.sent + self.telemetry.odometry_sent
+        samples_before = self.samples_received
         items = self.session.poll(0.0, readable)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
@@ -274,6 +304,42 @@ class Daemon:
                 self._on_sample(item, now_s)
             else:
                 self._on_event(item, now_s)
+        self._plan_device_wake(now_s, len(items) != self.samples_received - samples_before,
+                               self.telemetry.sent + self.telemetry.odometry_sent != outputs_before,
+                               self.samples_received - samples_before)
+
+    def _plan_device_wake(self, read_s: float, events: bool, sent: bool, samples: int) -> None:
+        """After a read at ``read_s`` (``samples`` read, an output ``sent`` or not, ``events`` among them): leave
+        the port out of the wait until shortly before the next sample to send can arrive (``device_wake_s``),
+        or read per frame (None) when that time cannot be trusted."""
+        woke_parked, self._woke_parked = self._woke_parked, False
+        if woke_parked:
+            self.parked_wakes += 1
+            if sent:  # the sample to send was there before the loop woke: its latency grew; wake earlier
+                self.parked_late += 1
+                self.park_margin_periods = min(PARK_MARGIN_MAX_PERIODS, 2.0 * self.park_margin_periods)
+            else:
+                self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
+            if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
+                self.processing_s_per_sample += 0.1 * ((time.monotonic() - read_s) / samples
+                                                       - self.processing_s_per_sample)
+        self.device_wake_s = None
+        self.quiet_from_s = math.inf
+        t_last = self.prev_t_s
+        if events or t_last is None or not self.session.is_open:
+            return
+        dt = self.dt_nominal_s
+        ahead = self.telemetry.samples_to_next_output(dt)
+        arrival = self.clock.arrival_s(t_last + ahead * dt)
+        if arrival is None or not math.isfinite(arrival):
+            return
+        period_s = self.clock.rate * dt
+        wake = self.t0 + arrival - period_s * self.park_margin_periods - ahead * self.processing_s_per_sample
+        self.quiet_from_s = wake - TIMER_QUIET_S
+        frame_bytes = self.session.frame_bytes or PARKED_FRAME_BYTES
+        wake = min(wake, read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
+        if wake - read_s >= PARK_MIN_S:
+            self.device_wake_s = wake
 
     def _on_event(self, ev, now_s: float) -> None:
         d = self.dialect
@@ -336,9 +402,9 @@ class Daemon:
         self.last_sample_s = now_s
         dt = self._sample_dt(s.t_s)
         gyr, acc, mag = s.gyr_rad_s, s.acc_m_s2, s.mag
-        # one C call: NaN and ±inf propagate through the dot product (inf·0 is NaN), and float32 values from the
-        # wire cannot overflow it in float64 (3.4e38² · 3 < 1.8e308)
-        if not math.isfinite(gyr.dot(acc)):
+        # NaN and ±inf propagate through the sum (inf − inf is NaN), and float32 values from the wire cannot
+        # overflow it in float64 (6 · 3.4e38 < 1.8e308)
+        if not math.isfinite(gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]):
             # the estimator skips what it cannot use (its contract); the operator hears about it
             self.bad_samples += 1
             self._aggregate("bad", self.dialect.MAV_SEVERITY_WARNING,
@@ -500,11 +566,9 @@ class Daemon:
         # that boots without its sensor must not be killed by the start timeout
         self.notifier.ready(f"running; MTi on {self.cfg.device_port} " +
                             ("streaming" if self.samples_received else "not streaming yet (waiting for it)"))
-        poller = select.poll()
-        registered: dict[int, object] = {}
-        IN = select.POLLIN | select.POLLPRI
-        device_fd: int | None = -1  # not None: the first pass registers the wake-up pipe
+        wake_fd = wake_r.fileno()
         link_fds: dict[int, object] = {}
+        waiting = [wake_fd]  # what the wait always includes: the signal pipe and the MAVLink links
         # Steady state allocates many short-lived objects and no cycles: keep the collector out of the
         # sample path (its pauses were the latency tail), collecting at the slow timer instead.
         gc.collect()
@@ -513,37 +577,44 @@ class Daemon:
         try:
             while self._stop_signal is None:
                 fd = self.session.fileno()
-                fds = self.links.fds() if self.links.changed() else link_fds
-                if fd != device_fd or fds is not link_fds:
-                    device_fd, link_fds = fd, fds
-                    wanted: dict[int, object] = {wake_r.fileno(): "wake", **link_fds}
-                    if fd is not None:
-                        wanted[fd] = "device"
-                    for old in registered:
-                        poller.unregister(old)
-                    for new in wanted:
-                        poller.register(new, IN)
-                    registered = wanted
+                if self.links.changed():
+                    link_fds = self.links.fds()
+                    waiting = [wake_fd, *link_fds]
                 now = time.monotonic()
-                timeout_ms = int(math.ceil((self.next_timer_s - now) * 1000.0))
-                ready = poller.poll(timeout_ms if timeout_ms > 0 else 0)
+                wake_s = self.device_wake_s if fd is not None else None
+                timer_s = self.next_timer_s
+                if max(now, timer_s) >= self.quiet_from_s:
+                    timer_s += TIMER_DEFER_MAX_S  # a sample to send is about to arrive: timers wait for it
+                if wake_s is None:
+                    deadline, wanted = timer_s, (waiting if fd is None else [*waiting, fd])
+                else:  # the port is out of the wait until wake_s
+                    deadline, wanted = min(timer_s, wake_s), waiting
+                # select: a timeout in µs (poll's is in ms, too coarse at 2 kHz); a handful of descriptors
+                timeout = deadline - now
+                ready = select.select(wanted, (), (), timeout if timeout > 0.0 else 0.0)[0]
+                self.wakeups += 1
                 now = time.monotonic()
-                # the sensor first: its latency is the product (HUP/ERR too: the session finds out why)
-                for fd, ev in ready:
-                    if fd == device_fd:
-                        self._poll_device(now, bool(ev & select.POLLIN))
-                        break
-                if len(ready) > 1 or (ready and ready[0][0] != device_fd):
-                    for fd, _ev in ready:
-                        kind = registered.get(fd)
-                        if kind == "wake":
-                            try:
-                                wake_r.recv(64)
-                            except BlockingIOError:
-                                pass
-                        elif kind not in ("device", None):
-                            self._on_link_readable(kind)
-                if now >= self.next_timer_s:
+                # the sensor first: its latency is the product (HUP/ERR read as readable: the session finds out why)
+                if wake_s is None:
+                    if fd is not None and fd in ready:
+                        self._poll_device(now, True)
+                elif now >= wake_s:
+                    self._woke_parked = True
+                    self._poll_device(now)
+                for r in ready:
+                    if r == wake_fd:
+                        try:
+                            wake_r.recv(64)
+                        except BlockingIOError:
+                            pass
+                    elif r != fd:
+                        ep = link_fds.get(r)
+                        if ep is not None:
+                            self._on_link_readable(ep)
+                due = self.next_timer_s
+                if now >= self.quiet_from_s:
+                    due += TIMER_DEFER_MAX_S
+                if now >= due:
                     self._timers(now)
                     self.next_timer_s = self._next_deadline()
         finally:
@@ -551,8 +622,10 @@ class Daemon:
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
             b = self.session.builder
             log.info("stopping (%s): %d samples received, %d sent, %d ODOMETRY, %d with NaN, %d gaps (%d missing), "
-                     "%d unsigned commands ignored", signame, self.samples_received, self.samples_sent,
-                     self.telemetry.odometry_sent, self.bad_samples, b.gap_events, b.missing, self.signing.rejected)
+                     "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them late)",
+                     signame, self.samples_received, self.samples_sent, self.telemetry.odometry_sent,
+                     self.bad_samples, b.gap_events, b.missing, self.signing.rejected, self.wakeups,
+                     time.monotonic() - self.t0, self.parked_wakes, self.parked_late)
             self.notifier.stopping()
             try:
                 self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_POWEROFF, self.cfg.standalone))

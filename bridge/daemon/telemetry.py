@@ -104,6 +104,13 @@ class Decimator:
         self.phase = self.phase - 1.0 if self.phase < 2.0 else 0.0
         return True
 
+    def samples_to_due(self, dt_s: float) -> int:
+        """How many more samples ``dt_s`` apart until the next one out (1: the very next; also when unknown)."""
+        step = self.rate_hz * dt_s
+        if not step > 0.0:
+            return 1
+        return max(1, math.ceil((1.0 - 1e-6 - self.phase) / step))
+
 
 class Telemetry:
     """Sends each estimate on the links: the monitoring pair and ODOMETRY, at their rates."""
@@ -151,6 +158,13 @@ class Telemetry:
     @property
     def odometry_on(self) -> bool:
         return self.odometry_mode == "on" or (self.odometry_mode == "auto" and self.autopilot_present)
+
+    def samples_to_next_output(self, dt_s: float) -> int:
+        """Samples ``dt_s`` apart until the next one that sends anything (1: the very next one)."""
+        k = self.attitude.samples_to_due(dt_s)
+        if self.odometry_on:
+            k = min(k, self.odometry_stream.samples_to_due(dt_s))
+        return k
 
     # --- message intervals (commands.py) ---
     def interval_us(self, msg_id: int) -> int | None:

@@ -155,6 +155,42 @@ class FrameParser:
             return []  # still waiting for the bytes of the last candidate or its look-ahead
         return self._parse(False)
 
+    def feed_known(self, chunk: bytes | bytearray | memoryview, layout) -> tuple[list, list[Frame]]:
+        """``feed`` for a stream whose frames share one layout (``layout.FrameLayout``): the frames of that
+        layout at the head of the buffer come back read by it (``layout.read`` results), then the frames
+        ``feed`` gives for the rest. The same frames, in the same order, as ``feed``: a candidate whose
+        checksum holds and that holds no plausible header (a preamble followed by the bus id, or a preamble as
+        its checksum byte) is a frame whatever follows it (rule 2), and that is all this path takes."""
+        self.bytes_fed += len(chunk)
+        buf = self._buf
+        buf += chunk
+        n = len(buf)
+        if n < self._need:
+            return [], []  # still waiting for the bytes of the last candidate or its look-ahead
+        size = layout.size
+        read = layout.read
+        find = buf.find
+        inner = _PREAMBLE_BYTE + bytes((self._bid,)) if self._bid is not None else _PREAMBLE_BYTE
+        known = []
+        pos = 0
+        while pos + size <= n:
+            end = pos + size - 1  # the checksum byte
+            if buf[end] == PREAMBLE or find(inner, pos + 1, end + 1) >= 0 or sum(buf[pos + 1 : end + 1]) & 0xFF:
+                break  # contested or damaged: the general rule decides from here
+            values = read(buf, pos)
+            if values is None:
+                break  # another layout or message
+            known.append(values)
+            pos = end + 1
+        if pos:
+            self.frames += len(known)
+            self.frame_bytes += pos
+            del buf[:pos]
+            self._need = 0  # what was awaited at the head of the buffer has been taken
+            if not buf:
+                return known, []
+        return known, self._parse(False)
+
     def flush(self) -> list[Frame]:
         """At the end of the input: decide what still waits as if no more bytes will come (a candidate cut
         short is dropped and the frames behind it returned). Only for finite inputs; a live stream just

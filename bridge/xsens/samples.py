@@ -115,9 +115,9 @@ class ImuSample:
 
     t_s: float  # device time from SampleTimeFine (unwrapped); NaN when the device sends no time
     packet_counter: int | None  # the device's u16 counter, None when not configured
-    gyr_rad_s: np.ndarray  # (3,) rate of turn, rad/s
-    acc_m_s2: np.ndarray  # (3,) specific force, m/s² (level at rest: (0, 0, −9.81) in FRD)
-    mag: np.ndarray  # (3,) magnetic field in MAG_UNIT, NaN when absent
+    gyr_rad_s: tuple[float, float, float]  # rate of turn, rad/s
+    acc_m_s2: tuple[float, float, float]  # specific force, m/s² (level at rest: (0, 0, −9.81) in FRD)
+    mag: tuple[float, float, float]  # magnetic field in MAG_UNIT, NaN when absent
     status_word: int  # StatusWord (or the legacy status byte), 0 when absent
     clipping: bool  # any of acc/gyr/mag clipped (StatusWord bits 8–16)
     gap: int  # samples missing right before this one, per the packet counter (0: none)
@@ -290,11 +290,21 @@ class SampleBuilder:
         """The sample a decoded message carries, or None. ``now_s``: when its bytes arrived (monotonic
         seconds), which bounds the counter jumps of a device that sends no clock."""
         get = packets.get
-        counter = get("PacketCounter")
-        ticks = get("SampleTimeFine")
+        status = get("StatusWord")
+        if status is None:
+            status, clipping_mask = get("StatusByte", 0), 0  # the status byte carries no clipping flags
+        else:
+            clipping_mask = CLIPPING_MASK
         # stream.inertial, inline (once per sample): the packets, else their HR variants
-        acc = get("Acceleration") or get("AccelerationHR")
-        gyr = get("RateOfTurn") or get("RateOfTurnHR")
+        return self.build_values(get("PacketCounter"), get("SampleTimeFine"),
+                                 get("Acceleration") or get("AccelerationHR"), get("RateOfTurn") or get("RateOfTurnHR"),
+                                 get("MagneticField", _NAN3), status, clipping_mask, now_s)
+
+    def build_values(self, counter: int | None, ticks: int | None, acc, gyr, mag, status: int, clipping_mask: int,
+                     now_s: float | None = None) -> ImuSample | None:
+        """``build`` from the packets' values (``layout.FrameLayout.read`` gives them in this order): the packet
+        counter, SampleTimeFine, acceleration, rate of turn, magnetic field (3-tuples, sensor frame; acc or gyr
+        None: not an inertial message), the status and the mask of its clipping bits."""
         imu = acc is not None and gyr is not None
         if counter is not None or (imu and ticks is not None):
             if not self.continuity_holds(counter, ticks, imu, now_s):
@@ -303,43 +313,35 @@ class SampleBuilder:
             # not an inertial message (GNSS-only messages carry the GNSS sample's older time): only the
             # counter above matters
             return None
-        mag = get("MagneticField", _NAN3)
         lim = self.limits
         a, g, m = lim.acc_m_s2, lim.gyr_rad_s, lim.mag
         ax, ay, az = acc
         gx, gy, gz = gyr
         mx, my, mz = mag
         # the common case in one expression (False for NaN too); implausible() says which when it fails
-        if (-a <= ax <= a and -a <= ay <= a and -a <= az <= a and -g <= gx <= g and -g <= gy <= g
+        if not (-a <= ax <= a and -a <= ay <= a and -a <= az <= a and -g <= gx <= g and -g <= gy <= g
                 and -g <= gz <= g and ((-m <= mx <= m and -m <= my <= m and -m <= mz <= m)
                                        or (mx != mx and my != my and mz != mz))):
-            bad = None
-        else:
             bad = implausible(acc, gyr, mag, lim)
-        if bad is not None:
-            self.implausible += 1
-            self.implausible_by_sensor[bad] += 1
-            if bad != "mag":
-                log.debug("%s out of range (%s, %s): sample dropped", bad, acc, gyr)
-                return None
-            mx, my, mz = mag = _NAN3
+            if bad is not None:
+                self.implausible += 1
+                self.implausible_by_sensor[bad] += 1
+                if bad != "mag":
+                    log.debug("%s out of range (%s, %s): sample dropped", bad, acc, gyr)
+                    return None
+                mx, my, mz = _NAN3
         t_s = self._sample_time(ticks, counter)
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
-        body = np.array((
-            r00 * gx + r01 * gy + r02 * gz, r10 * gx + r11 * gy + r12 * gz, r20 * gx + r21 * gy + r22 * gz,
-            r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az,
-            r00 * mx + r01 * my + r02 * mz, r10 * mx + r11 * my + r12 * mz, r20 * mx + r21 * my + r22 * mz,
-        ))
-        status = get("StatusWord")
-        if status is None:
-            status = get("StatusByte", 0)
-            clipping = False  # the status byte carries no clipping flags
-        else:
-            clipping = bool(status & CLIPPING_MASK)
         gap, self._pending_gap = self._pending_gap, 0
         self.samples += 1
-        # positional, in the field order: t_s, packet_counter, gyr_rad_s, acc_m_s2, mag, status_word, clipping, gap
-        return ImuSample(t_s, counter, body[0:3], body[3:6], body[6:9], int(status), clipping, gap)
+        # positional, in the field order: t_s, packet_counter, gyr_rad_s, acc_m_s2, mag, status_word, clipping, gap;
+        # the vectors as tuples (a numpy array per vector cost more than the rest of the sample together)
+        return ImuSample(
+            t_s, counter,
+            (r00 * gx + r01 * gy + r02 * gz, r10 * gx + r11 * gy + r12 * gz, r20 * gx + r21 * gy + r22 * gz),
+            (r00 * ax + r01 * ay + r02 * az, r10 * ax + r11 * ay + r12 * az, r20 * ax + r21 * ay + r22 * az),
+            (r00 * mx + r01 * my + r02 * mz, r10 * mx + r11 * my + r12 * mz, r20 * mx + r21 * my + r22 * mz),
+            int(status), bool(status & clipping_mask), gap)
 
     def _sample_time(self, ticks: int | None, counter: int | None) -> float:
         if ticks is not None:

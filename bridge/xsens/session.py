@@ -32,11 +32,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 from . import codec, legacy, messages as xm, mtdata2, stream
+from .layout import FrameLayout
 from .samples import ImuSample, SampleBuilder, limits_for_product
 
 log = logging.getLogger(__name__)
 
 COUNT_REPORT_INTERVAL_S = 1.0  # corrupt-frame and implausible-sample events: at most one of each this often
+MAX_LAYOUTS = 16  # data frame layouts kept compiled (layout.FrameLayout)
 
 
 class XsensError(Exception):
@@ -152,6 +154,9 @@ class MtiSession:
         self._fd: int | None = None
         self._legacy_format: legacy.LegacyFormat | None = None
         self._pending: list[codec.Frame] = []  # frames read while waiting for an answer
+        # the stream's data frame, once decoded by the general path: later frames of it are read by one struct
+        self._layout: FrameLayout | None = None
+        self._layouts: dict[tuple, FrameLayout | None] = {}  # by (length, first packet header): a stream may mix
         self._failures = 0
         self._next_attempt_s = 0.0
         self._last_failure_text = ""
@@ -177,6 +182,12 @@ class MtiSession:
     @property
     def connecting(self) -> bool:
         return self._worker is not None
+
+    @property
+    def frame_bytes(self) -> int | None:
+        """The size on the wire of the stream's data frame, once known."""
+        layout = self._layout
+        return layout.size if layout is not None else None
 
     def fileno(self) -> int | None:
         """The port's descriptor for select/poll, None while closed or still connecting."""
@@ -210,6 +221,8 @@ class MtiSession:
             pass
         self.parser.reset()
         self._pending.clear()
+        self._layout = None  # the device may be configured otherwise now
+        self._layouts.clear()
 
     def _set_port_baud(self, baudrate: int) -> None:
         self._ser.baudrate = baudrate
@@ -482,12 +495,24 @@ class MtiSession:
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
-        frames = self._frames(chunk, now)  # (this poll's time: one clock call per read)
-        if frames or self._pending:
-            frames = self._pending + frames
-            self._pending = []
-            for frame in frames:
+        if self._pending:  # read while a request waited for its answer: before this chunk's frames
+            pending, self._pending = self._pending, []
+            for frame in pending:
                 self._on_frame(frame, out, now)
+        layout = self._layout
+        if layout is not None and chunk:
+            # the stream's own frames by one struct each; whatever else the chunk holds by the general path
+            self._last_rx_s = now
+            known, frames = self.parser.feed_known(chunk, layout)
+            build = self.builder.build_values
+            for values in known:
+                sample = build(*values, now)
+                if sample is not None:
+                    self._on_sample(sample, out, now)
+        else:
+            frames = self._frames(chunk, now)  # (this poll's time: one clock call per read)
+        for frame in frames:
+            self._on_frame(frame, out, now)
         self._check_stream(now, out)
         return out
 
@@ -537,6 +562,8 @@ class MtiSession:
             return
         elif mid == xm.WAKEUP:
             self.builder.forget_continuity()
+            self._layout = None
+            self._layouts.clear()
             out.append(Event("restarted", "warning", "MTi restarted (WakeUp): configuring it again"))
             self._reconfigure_after_wakeup(out)
             return
@@ -545,6 +572,27 @@ class MtiSession:
         sample = self.builder.build(packets, now_s)
         if sample is None:
             return
+        if mid == xm.MTDATA2:
+            layout = self._layout
+            if layout is None or len(frame.data) != layout.data_length:
+                self._learn_layout(frame)
+        self._on_sample(sample, out, now_s)
+
+    def _learn_layout(self, frame: codec.Frame) -> None:
+        """Read the next frames like this one by one struct (``layout.FrameLayout``), if they can be."""
+        key = (len(frame.data), frame.data[:3])
+        layouts = self._layouts
+        if key in layouts:
+            self._layout = layouts[key]  # compiled (or found not to compile) before: a stream that mixes layouts
+            return
+        if len(layouts) >= MAX_LAYOUTS:
+            return  # garbage that passed a checksum must not grow the cache without bound
+        layout = layouts[key] = FrameLayout.compile(frame)
+        if layout is not None:
+            self._layout = layout
+            log.debug("%s: data frames of %d bytes read by one struct", self.port, layout.size)
+
+    def _on_sample(self, sample: ImuSample, out: list, now_s: float | None) -> None:
         if sample.gap:
             out.append(Event("gap", "warning", f"MTi: {sample.gap} sample(s) lost before counter "
                                                f"{sample.packet_counter}", {"missing": sample.gap}))
