@@ -419,13 +419,18 @@ class Daemon:
             if self.estimator_errors == 1:
                 log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
             return
+        # decimation by the device clock (a device without a clock: count samples at the nominal rate)
+        telemetry = self.telemetry
+        monitor, odom = telemetry.due(dt if s.t_s == s.t_s else self.dt_nominal_s)
+        recorder = self.recorder
+        if recorder is None and not (monitor or odom):
+            return  # (most samples: no stamp needed)
         # the sample's own time on the boot clock: its device time, not when its bytes were read
         stamp_s = self.clock.stamp(s.t_s, now_s - self.t0)
-        if self.recorder is not None:
-            self.recorder.estimate(s.t_s, int(stamp_s * 1000.0), s.packet_counter, s.gap, att)
-        # decimation by the device clock (a device without a clock: count samples at the nominal rate)
-        self.telemetry.on_estimate(stamp_s, dt if s.t_s == s.t_s else self.dt_nominal_s, att,
-                                   self.estimator.diagnostics, mag[0] == mag[0])
+        if recorder is not None:
+            recorder.estimate(s.t_s, int(stamp_s * 1000.0), s.packet_counter, s.gap, att)
+        if monitor or odom:
+            telemetry.send(stamp_s, monitor, odom, att, self.estimator.diagnostics, mag[0] == mag[0])
 
     # --- MAVLink input: routed by type to the microservices ---
     def _on_link_readable(self, ep) -> None:

@@ -204,10 +204,19 @@ class Telemetry:
 
         ``diagnostics`` is a callable returning the estimator's diagnostics dict (only called when ODOMETRY
         goes out)."""
+        monitor, odom = self.due(dt_s)
+        if monitor or odom:
+            self.send(stamp_s, monitor, odom, att, diagnostics, mag_seen)
+
+    def due(self, dt_s: float) -> tuple[bool, bool]:
+        """Whether the sample ``dt_s`` after the previous one goes out: (the monitoring pair, ODOMETRY). Both
+        decimators advance: the caller then stamps and ``send``s only what is due."""
         monitor = self.attitude.due(dt_s)
         odom = self.odometry_stream.due(dt_s) and self.odometry_on  # both clocks run: same samples at same rates
-        if not (monitor or odom):
-            return
+        return monitor, odom
+
+    def send(self, stamp_s: float, monitor: bool, odom: bool, att, diagnostics, mag_seen: bool) -> None:
+        """The messages ``due`` said, for one estimate with its sample's stamp (boot clock, s)."""
         w, x, y, z = att.quat_wxyz.tolist()
         wx, wy, wz = att.rates_rad_s.tolist()
         if not math.isfinite(w + x + y + z + wx + wy + wz):

@@ -123,6 +123,17 @@ class ImuSample:
     gap: int  # samples missing right before this one, per the packet counter (0: none)
 
 
+def _signed_permutation(rows) -> tuple | None:
+    """((sensor axis, sign) per body axis) when the rotation matrix maps axes onto axes, else None."""
+    out = []
+    for row in rows:
+        big = [(k, 1.0 if x > 0 else -1.0) for k, x in enumerate(row) if abs(abs(x) - 1.0) < 1e-12]
+        if len(big) != 1 or any(abs(x) > 1e-12 for k, x in enumerate(row) if k != big[0][0]):
+            return None
+        out.append(big[0])
+    return tuple(out) if sorted(k for k, _ in out) == [0, 1, 2] else None
+
+
 class SampleBuilder:
     """Decoded data messages in, ``ImuSample``s out (``None`` for messages without inertial data, and for
     those dropped as corrupt or implausible).
@@ -141,8 +152,11 @@ class SampleBuilder:
             MOUNTING_Z_UP if q_body_from_sensor is None else q_body_from_sensor, dtype=float
         )
         # sensor_to_body(v, q) is R(q)·v: the matrix once, then 27 multiply-adds per sample in plain Python
-        # (a numpy product on 3-vectors costs more in call overhead than the arithmetic)
+        # (a numpy product on 3-vectors costs more in call overhead than the arithmetic) ...
         self._r_rows = tuple(tuple(float(x) for x in row) for row in quat_to_matrix(self.q_body_from_sensor))
+        # the usual mountings (z up, z down, axes swapped) are signed permutations: each body axis is one sensor
+        # axis, ± (the same values as the product up to the sign of a zero): 3 multiplications, not 27 per vector
+        self._axes = _signed_permutation(self._r_rows)
         self.rate_hz = rate_hz  # (a property: also sets the period a clock restart is bridged by)
         self.limits = limits or SensorLimits()
         self.samples = 0
@@ -331,11 +345,18 @@ class SampleBuilder:
                     return None
                 mx, my, mz = _NAN3
         t_s = self._sample_time(ticks, counter)
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
         gap, self._pending_gap = self._pending_gap, 0
         self.samples += 1
         # positional, in the field order: t_s, packet_counter, gyr_rad_s, acc_m_s2, mag, status_word, clipping, gap;
         # the vectors as tuples (a numpy array per vector cost more than the rest of the sample together)
+        axes = self._axes
+        if axes is not None:
+            (i, si), (j, sj), (k, sk) = axes
+            mag = (mx, my, mz)
+            return ImuSample(t_s, counter, (si * gyr[i], sj * gyr[j], sk * gyr[k]),
+                             (si * acc[i], sj * acc[j], sk * acc[k]), (si * mag[i], sj * mag[j], sk * mag[k]),
+                             int(status), bool(status & clipping_mask), gap)
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
         return ImuSample(
             t_s, counter,
             (r00 * gx + r01 * gy + r02 * gz, r10 * gx + r11 * gy + r12 * gz, r20 * gx + r21 * gy + r22 * gz),

@@ -68,3 +68,62 @@ def test_heartbeat_says_boot_while_the_kernels_compile_however_long(daemon, monk
     assert len(beats) >= 3 and all(m.system_status == d.dialect.MAV_STATE_BOOT for m in beats)
     # compiled: BOOT while waiting for the first sample, for 10 s from now, not from the daemon's start
     assert d.system_status(time.monotonic() + 5.0) == d.dialect.MAV_STATE_BOOT
+
+
+def test_between_sent_samples_the_loop_does_not_wake_per_frame(tmp_path):
+    """400 Hz in, 50 Hz out (issue 12 item 6): once the sample clock has settled (1 s), the loop reads an
+    output interval's backlog in one read and the sample to send in another, about 2 wake-ups per output
+    instead of 8 frames; every sample still arrives and every eighth goes out."""
+    import os
+    import signal
+    import threading
+    import time
+    import tty
+
+    from bridge.xsens import mtdata2
+    from bridge.xsens.session import imu_outputs
+
+    rate_hz, seconds = 400.0, 1.5
+    rx = Receiver()
+    p = argparse.ArgumentParser()
+    config.add_arguments(p)
+    d = Daemon(config.load(p.parse_args([
+        "--estimator", ESTIMATOR, "--device", str(tmp_path / "pty"), "--mavlink", rx.url, "--state-file",
+        str(tmp_path / "p.json"), "--sensor-rate", f"{rate_hz:g}", "--rate", "50", "--status-rate", "1"])))
+    ids = [did for did, _ in imu_outputs(rate_hz)]
+    values = [0, 0, 3, (0.0, 0.0, 9.81), (0.01, -0.02, 0.03), (0.3, 0.0, -0.5)]
+    n = int(rate_hz * seconds)
+    frames = [mtdata2.encode_frame(zip(ids, [k & 0xFFFF, 1000 + 25 * k, *values[2:]])) for k in range(n)]
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(slave, False)
+    d.session._ser, d.session._fd = object(), slave  # as connected: the loop reads the pty
+    wakeups_late = []
+
+    def device() -> None:
+        t0 = time.monotonic()
+        for k, f in enumerate(frames):
+            time.sleep(max(0.0, t0 + k / rate_hz - time.monotonic()))
+            os.write(master, f)
+            if k == int(1.15 * rate_hz):
+                wakeups_late.append(d.wakeups)  # from here on the clock has settled
+        time.sleep(0.1)
+        wakeups_late.append(d.wakeups)
+        d._stop_signal = signal.SIGTERM
+
+    writer = threading.Thread(target=device, daemon=True)
+    d.links.open_due(time.monotonic())
+    writer.start()
+    try:
+        d.run()
+    finally:
+        writer.join(5)
+        os.close(master)
+        os.close(slave)
+        d.session._ser = d.session._fd = None
+        rx.close()
+    frames_late = n - int(1.15 * rate_hz)
+    assert d.samples_received == n and abs(d.samples_sent - n / 8) <= 1
+    assert d.parked_wakes >= frames_late / 8 * 0.5  # the backlog of most output intervals in one read
+    assert wakeups_late[1] - wakeups_late[0] < 0.5 * frames_late, (wakeups_late, frames_late)
+    assert d.parked_late <= max(2, d.parked_wakes // 4)  # and woken before the sample to send, mostly
