@@ -1,4 +1,4 @@
-"""``acf-bridge run``: the daemon. MTi in, ACF attitude out as MAVLink, from one ``poll`` loop.
+"""``acf-bridge run``: the daemon. MTi in, ACF attitude out as MAVLink, from one ``select`` loop.
 
 Start-up: links open first, then the estimator's kernels compile (numba) while a helper thread sends
 HEARTBEAT with MAV_STATE_BOOT once a second (however long the compile takes), then READY=1 and the loop.
@@ -6,9 +6,11 @@ HEARTBEAT with MAV_STATE_BOOT once a second (however long the compile takes), th
 The loop waits on the serial port, every MAVLink endpoint and a signal wake-up pipe at once, with a
 timeout to the next timer (HEARTBEAT 1 Hz, ACF_STATUS, TIMESYNC requests, device session upkeep, link
 retries, record sync, signing timestamps, watchdog). When MTi bytes arrive they are parsed, each sample goes
-through the estimator, is stamped with its own device time on the boot clock (``clock``) and handed to
-``telemetry`` (the monitoring pair and ODOMETRY at their rates) before the loop looks at anything else: a
-sample's latency is its parse, one estimator step and, when due, the packs and sends. The only other thread is
+through the estimator and is decimated by ``telemetry`` (the monitoring pair and ODOMETRY at their rates);
+one that goes out (or is recorded) is stamped with its own device time on the boot clock (``clock``), all
+before the loop looks at anything else: a sample's latency is its parse, one estimator step and, when due,
+the packs and sends. Between two samples that go out, the port is out of the wait (see
+``PARK_MARGIN_PERIODS``): a wake-up costs more here than a sample's processing. The only other thread is
 ``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search). The garbage
 collector is kept out of the sample path (frozen after start, young generation collected by a 1 s timer).
 
@@ -88,13 +90,15 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 PARK_MARGIN_PERIODS = 0.5  # wake this many sample periods (plus the backlog's processing) before it ...
 PARK_MARGIN_MAX_PERIODS = 4.0  # ... more, doubling up to this, after a wake that found it already there
 PARK_MARGIN_DECAY = 0.95  # ... and back towards PARK_MARGIN_PERIODS by this factor per wake in time
-PARK_MIN_S = 0.001  # a shorter absence from the wait is not worth a wake-up of its own: read per frame
+PARK_MIN_SAMPLES = 3  # park when the sample to send is this many samples ahead or more: the frames before it
+# would each wake the loop, the park costs one wake-up (2 ahead: one frame's wake-up for one timer's, no gain)
 PARKED_BYTES_MAX = 3072  # what may queue on the port meanwhile: within the tty line discipline's 4 kB buffer
 PARKED_FRAME_BYTES = 256  # a frame's size to assume for that when the session does not know it
 PARK_MAX_S = 0.25  # never longer than this (a low output rate): stall checks and HUP stay timely
 TIMER_QUIET_S = 0.002  # timers due this close before a sent sample's wake-up wait until it is out ...
 TIMER_DEFER_MAX_S = 0.05  # ... by at most this much (their work, a HEARTBEAT's packing, is the latency tail)
 PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
+BATCH_MIN_SAMPLES = 4  # a read of this many samples in a row goes through the estimator in one call per stretch
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -165,6 +169,9 @@ class Daemon:
         from bridge.xsens.samples import ImuSample
 
         self._sample_type = ImuSample
+        from estimators.base import Attitude
+
+        self._attitude_type = Attitude
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
@@ -293,6 +300,7 @@ class Daemon:
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
         observed = False
+        run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
                 if not observed:  # the burst's newest sample fixes the clock mapping for all of them
@@ -301,9 +309,14 @@ class Daemon:
                         if isinstance(last, ImuSample):
                             break
                     self.clock.observe(last.t_s, now_s - self.t0)
-                self._on_sample(item, now_s)
+                run.append(item)
             else:
+                if run:
+                    self._on_samples(run, now_s)
+                    run = []
                 self._on_event(item, now_s)
+        if run:
+            self._on_samples(run, now_s)
         self._plan_device_wake(now_s, len(items) != self.samples_received - samples_before,
                                self.telemetry.sent + self.telemetry.odometry_sent != outputs_before,
                                self.samples_received - samples_before)
@@ -334,11 +347,12 @@ class Daemon:
         if arrival is None or not math.isfinite(arrival):
             return
         period_s = self.clock.rate * dt
-        wake = self.t0 + arrival - period_s * self.park_margin_periods - ahead * self.processing_s_per_sample
+        # early enough to read and process the backlog (the ahead − 1 samples before it) before it arrives
+        wake = self.t0 + arrival - period_s * self.park_margin_periods - (ahead - 1) * self.processing_s_per_sample
         self.quiet_from_s = wake - TIMER_QUIET_S
         frame_bytes = self.session.frame_bytes or PARKED_FRAME_BYTES
         wake = min(wake, read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
-        if wake - read_s >= PARK_MIN_S:
+        if ahead >= PARK_MIN_SAMPLES and wake > read_s:
             self.device_wake_s = wake
 
     def _on_event(self, ev, now_s: float) -> None:
@@ -397,6 +411,56 @@ class Daemon:
         self.dt_nominal_s += 0.02 * (dt - self.dt_nominal_s)
         return dt
 
+    def _on_samples(self, samples: list, now_s: float) -> None:
+        """``_on_sample`` for each of consecutive samples of one read: a backlog goes through the estimator in
+        one ``batch`` call per stretch that ends at a sample that goes out (its diagnostics are then that
+        sample's), which costs a few µs per sample instead of an ``update`` call's ~12 µs here. The same
+        estimates (``Estimator.batch`` is N ``update`` calls); a failing batch skips its stretch, reported."""
+        if len(samples) < BATCH_MIN_SAMPLES or self.recorder is not None:
+            for s in samples:  # (the recorder writes every estimate: one by one)
+                self._on_sample(s, now_s)
+            return
+        telemetry = self.telemetry
+        start, dts = 0, []
+        for k, s in enumerate(samples):
+            dt = self._sample_dt(s.t_s)
+            gyr, acc = s.gyr_rad_s, s.acc_m_s2
+            if not math.isfinite(gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]):  # as in _on_sample
+                self._report_bad(s, now_s)
+            dts.append(dt)
+            monitor, odom = telemetry.due(dt if s.t_s == s.t_s else self.dt_nominal_s)
+            if monitor or odom or k == len(samples) - 1:
+                att = self._estimate(samples[start:k + 1], dts, now_s)
+                start, dts = k + 1, []
+                if att is not None and (monitor or odom):
+                    telemetry.send(self.clock.stamp(s.t_s, now_s - self.t0), monitor, odom, att,
+                                   self.estimator.diagnostics, s.mag[0] == s.mag[0])
+        self.samples_received += len(samples)
+        self.last_sample_s = now_s
+
+    def _estimate(self, samples: list, dts: list, now_s: float):
+        """The estimator over ``samples`` in one call: the attitude after the last, None if it failed."""
+        try:
+            out = self.estimator.batch(np.array([s.gyr_rad_s for s in samples]),
+                                       np.array([s.acc_m_s2 for s in samples]), np.array([s.mag for s in samples]),
+                                       np.array(dts))
+        except Exception as exc:  # an estimator bug must not take the bridge down: skip them, say so
+            self.estimator_errors += len(samples)
+            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
+                            len(samples), now_s)
+            if self.estimator_errors == len(samples):  # the first failure: its traceback once
+                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator,
+                              len(samples), samples[0].packet_counter, samples[-1].packet_counter)
+            return None
+        return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
+
+    def _report_bad(self, s, now_s: float) -> None:
+        # the estimator skips what it cannot use (its contract); the operator hears about it
+        self.bad_samples += 1
+        self._aggregate("bad", self.dialect.MAV_SEVERITY_WARNING,
+                        f"MTi: a sample with NaN/inf gyro or accelerometer values (counter "
+                        f"{s.packet_counter}): the estimator skipped it", 1, now_s)
+
     def _on_sample(self, s, now_s: float) -> None:
         self.samples_received += 1
         self.last_sample_s = now_s
@@ -405,11 +469,7 @@ class Daemon:
         # NaN and ±inf propagate through the sum (inf − inf is NaN), and float32 values from the wire cannot
         # overflow it in float64 (6 · 3.4e38 < 1.8e308)
         if not math.isfinite(gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]):
-            # the estimator skips what it cannot use (its contract); the operator hears about it
-            self.bad_samples += 1
-            self._aggregate("bad", self.dialect.MAV_SEVERITY_WARNING,
-                            f"MTi: a sample with NaN/inf gyro or accelerometer values (counter "
-                            f"{s.packet_counter}): the estimator skipped it", 1, now_s)
+            self._report_bad(s, now_s)
         try:
             att = self.estimator.update(gyr, acc, mag, dt)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
