@@ -1,7 +1,8 @@
 """Throughput of the XBus parser and the MTData2 decoder on the recorded MTi-G-710 streams.
 
 Prints frames/s for: the parser fed the whole stream at once, in 4 KiB chunks (a serial read) and
-byte by byte; MTData2 decoding; the full path to ImuSample; and, as a peer measured in the same run, a
+byte by byte; MTData2 decoding; the full path to ImuSample (general, and by the stream layout's one struct as the
+daemon reads it); and, as a peer measured in the same run, a
 plain scan that only finds preambles and checks checksums with nothing else. Target: > 100,000 frames/s
 (fifty times a 2 kHz MTi) for the parser. Then the crafted streams of the resynchronisation tests (issue
 13: 2048-byte frames each followed by a junk byte, at several read sizes) and, with ``--fuzz N``, the
@@ -141,8 +142,18 @@ def main() -> int:
             for fr in p.feed(f):
                 b.build(mtdata2.decode(fr.data))
 
+    from bridge.xsens.layout import FrameLayout
+
+    layout = FrameLayout.compile(one_each[0])
+
+    def known_each():  # the daemon's session once it knows the stream's layout: one struct per frame
+        p, b = codec.FrameParser(), SampleBuilder(rate_hz=400)
+        for f in per_read:
+            for values in p.feed_known(f, layout)[0]:
+                b.build_values(*values)
+
     stages = [("parse (feed one frame)", feed_each), ("decode MTData2", decode_each), ("build ImuSample", build_each),
-              ("bytes -> ImuSample", whole_each)]
+              ("bytes -> ImuSample", whole_each), ("bytes -> ImuSample by the layout's struct", known_each)]
     print("  " + "   ".join(f"{name} {_best(fn, args.repeat) / len(per_read) * 1e6:.2f} µs" for name, fn in stages))
 
     print("\ncrafted streams (510 frames of 2048 data bytes, one junk byte after each): frames recovered, garbage")

@@ -229,7 +229,7 @@ class Daemon:
         beat.start()
         try:
             with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
-                took_s = compile_estimator(self.estimator)
+                took_s = compile_estimator(self.estimator, batch=True)  # (a backlog goes through the batch kernel)
         finally:
             done.set()
             beat.join()
@@ -348,10 +348,15 @@ class Daemon:
             return
         period_s = self.clock.rate * dt
         # early enough to read and process the backlog (the ahead − 1 samples before it) before it arrives
-        wake = self.t0 + arrival - period_s * self.park_margin_periods - (ahead - 1) * self.processing_s_per_sample
+        backlog_s = (ahead - 1) * self.processing_s_per_sample
+        wake = self.t0 + arrival - period_s * self.park_margin_periods - backlog_s
         self.quiet_from_s = wake - TIMER_QUIET_S
         frame_bytes = self.session.frame_bytes or PARKED_FRAME_BYTES
-        wake = min(wake, read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
+        # never later than the samples' own spacing from now puts it (a read is never early: the sample to
+        # send arrives by then unless the stream stalls), whatever the line says (a fit through a loaded
+        # machine's late reads), nor than the port's buffer allows
+        wake = min(wake, read_s + (ahead - PARK_MARGIN_PERIODS) * period_s - backlog_s,
+                   read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
         if ahead >= PARK_MIN_SAMPLES and wake > read_s:
             self.device_wake_s = wake
 

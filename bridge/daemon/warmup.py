@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 def add_arguments(parser) -> None:
     config_mod.add_arguments(parser)
     parser.add_argument("--replay", action="store_true",
-                        help="also compile the batch kernel of `acf-bridge replay` (the daemon needs only the step)")
+                        help="kept for scripts: the batch kernel `acf-bridge replay` uses is always compiled now (the "
+                             "daemon runs a backlog of samples through it)")
 
 
 def compile_estimator(estimator, batch: bool = False) -> float:
@@ -66,10 +67,10 @@ def run(args) -> int:
     except (config_mod.ConfigError, ValueError, TypeError) as exc:
         log.error("configuration error: %s", exc)
         return 2
-    compile_estimator(estimator, batch=args.replay)
+    compile_estimator(estimator, batch=True)  # the daemon's backlogs and replay: both kernels
     module = dialect_bytecode()
     cache_dir, origin = _cache.configure()
     log.info("warm: estimator %s (%s) ready in %.1f s, kernel cache %s (from %s); MAVLink dialect %s",
-             cfg.estimator, "step and batch kernels" if args.replay else "step kernel",
+             cfg.estimator, "step and batch kernels",
              time.monotonic() - t0, cache_dir, origin, getattr(module, "__file__", "?"))
     return 0
