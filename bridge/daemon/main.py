@@ -444,7 +444,21 @@ class Daemon:
         self.last_sample_s = now_s
 
     def _estimate(self, samples: list, dts: list, now_s: float):
-        """The estimator over ``samples`` in one call: the attitude after the last, None if it failed."""
+        """The estimator over ``samples`` in one call: the attitude after the last, None if it failed. A short
+        stretch (every sample going out, or nearly) goes sample by sample: a batch call costs more there."""
+        if len(samples) < BATCH_MIN_SAMPLES:
+            att = None
+            for s, dt in zip(samples, dts):
+                try:
+                    att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+                except Exception as exc:  # as in _on_sample
+                    self.estimator_errors += 1
+                    self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR,
+                                    f"estimator failed on a sample: {exc!r}", 1, now_s)
+                    if self.estimator_errors == 1:
+                        log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
+                    att = None
+            return att
         try:
             out = self.estimator.batch(np.array([s.gyr_rad_s for s in samples]),
                                        np.array([s.acc_m_s2 for s in samples]), np.array([s.mag for s in samples]),

@@ -39,13 +39,12 @@ def test_decimation_by_the_device_clock(daemon):
     assert d.samples_received == 100 and d.samples_sent == 50
 
 
-def test_a_backlog_through_the_estimator_in_one_call_sends_what_one_by_one_sends(daemon, tmp_path):
-    d, rx = daemon
+def test_a_backlog_through_the_estimator_in_one_call_sends_what_one_by_one_sends(tmp_path):
     p = argparse.ArgumentParser()
     config.add_arguments(p)
-    ref = Daemon(config.load(p.parse_args(["--estimator", ESTIMATOR, "--device", str(tmp_path / "absent"),
-                                           "--state-file", str(tmp_path / "q.json"), "--sensor-rate", "100",
-                                           "--rate", "50"])))
+    d, ref = (Daemon(config.load(p.parse_args(["--estimator", ESTIMATOR, "--device", str(tmp_path / "absent"),
+                                               "--state-file", str(tmp_path / f"{k}.json"), "--sensor-rate", "100",
+                                               "--rate", "10"]))) for k in (1, 2))
     sent = {id(d): [], id(ref): []}
     for x in (d, ref):
         x.telemetry.send = lambda stamp, mon, odom, att, diag, mag, _to=sent[id(x)]: _to.append(
@@ -54,9 +53,9 @@ def test_a_backlog_through_the_estimator_in_one_call_sends_what_one_by_one_sends
     samples[17] = _sample(17, gyr=(np.nan, 0.0, 0.0))  # a NaN sample inside a batch: skipped alike
     for s in samples:
         ref._on_sample(s, 0.0)
-    d._on_samples(samples[:1], 0.0)  # one alone, then a backlog of 40 (batches of 2: one per output)
+    d._on_samples(samples[:1], 0.0)  # one alone, then a backlog of 40 (one batch per output: 10 samples)
     d._on_samples(samples[1:], 0.0)
-    assert len(sent[id(d)]) == 21 and sent[id(d)] == sent[id(ref)]
+    assert len(sent[id(d)]) == 5 and sent[id(d)] == sent[id(ref)]
     assert (d.samples_received, d.bad_samples) == (ref.samples_received, ref.bad_samples) == (41, 1)
 
 
