@@ -334,8 +334,10 @@ class Daemon:
             else:
                 self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
             if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
-                self.processing_s_per_sample += 0.1 * ((time.monotonic() - read_s) / samples
-                                                       - self.processing_s_per_sample)
+                # (a read preempted by another process counts at most twice the estimate: a loaded machine's
+                # preemptions would otherwise make every wake early, and early wakes read frames one by one)
+                took = min((time.monotonic() - read_s) / samples, 2.0 * self.processing_s_per_sample)
+                self.processing_s_per_sample += 0.1 * (took - self.processing_s_per_sample)
         self.device_wake_s = None
         self.quiet_from_s = math.inf
         t_last = self.prev_t_s
