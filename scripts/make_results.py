@@ -34,10 +34,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-OURS = "acf,acf-euler,pcf,tsekf,cf,accmag,gyro"
+OURS = "acf-plus,acf,acf-euler,pcf,tsekf,cf,accmag,gyro"
 PEERS = "vqf,vqf-offline,imufusion,madgwick,mahony"
 #: The chapter-6 runs: ours that the tables concern, and VQF in the place of the thesis's Xsens Kalman filter.
-THESIS_ESTIMATORS = "acf,acf-euler,pcf,tsekf,cf,vqf"
+THESIS_ESTIMATORS = "acf-plus,acf,acf-euler,pcf,tsekf,cf,vqf"
 
 
 def _cpu() -> str:
