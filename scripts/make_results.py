@@ -92,7 +92,8 @@ def machine() -> list[str]:
 
 
 def _commit() -> str:
-    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    # the code's state: the commands' own outputs (docs/, the README's results section) do not count
+    dirty = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs", ":!README.md")
     return _git("rev-parse", "--short", "HEAD") + ("+changes" if dirty else "")
 
 
