@@ -34,6 +34,21 @@ a synthetic vibration, 5–13° heading left after a passing magnet). The innova
 freedom); beyond it the variance is inflated until the innovation sits on the threshold (bounded pull, and
 the heading's P grows, so a true error is still taken). Without a field the filter runs in 6D.
 
+Magnetic disturbances (issue 10; the thesis's future work, chapter 7). The field's norm and its dip below the
+estimated horizontal (``asin(m̂ · ĝ)``: no heading needed) are compared with a learnt reference by a χ² test
+with two degrees of freedom from a noise model, ``((‖m‖/‖m‖_ref − 1)/σ_n)² + ((dip − dip_ref)/σ_dip)² >
+−2 ln p_fa`` (``_field_test``). A field that passes refines the reference; a disturbed one has its heading
+variance divided by ``(χ²_thr/χ²)^p`` (p = 50 by default: practically skipped) so the heading runs on the gyro
+while P's heading variance grows. Re-acquisition: after a rejection, a field that passes is taken only while its
+heading innovation passes its χ² test too, until both have agreed for ``mag_min_ok_s`` (an attached magnet's
+field meets the reference's norm and dip at a few orientations with any azimuth, and the grown P would let it
+pull hard); a field steady for ``mag_new_s`` is trusted even against the heading (then the heading is what
+drifted). A disturbed field that stays steady for ``mag_new_s`` (its own running mean, the candidate), or any
+field after ``mag_reject_max_s``, becomes the new reference: a sensor turning in place near a magnet cannot
+tell its field from the Earth's, and the heading then follows the new field (the test's limit). The defaults
+of ``heading_noise_rad`` and ``mag_weight_power`` were chosen by cross-validation on BROAD
+(scripts/tune_tsekf.py, docs/results.md); ``σ_n``, ``σ_dip`` and ``p_fa`` are acf-plus's noise model.
+
 Robustness (issue 10): the adaptive variance (5.4) is bounded by ``acc_variance_max_g2``: its residual holds
 the filter's own tilt error, so an unbounded r grew on a wrong tilt and never let the accelerometer correct it;
 and an accelerometer sample beyond 16 g is treated as a fault (skipped).
@@ -53,6 +68,11 @@ __all__ = ["TSEKF"]
 
 NX = 9
 ACC_PLAUSIBLE_G = 16.0  # the largest common MEMS accelerometer range: a larger specific force is a faulty sample
+# The field test waits until the reference holds this much undisturbed field (s): by then the tilt has settled
+# from its one-sample alignment (initial σ 0.1 rad, σ_acc 0.1 g: about a second) and the mean is far less noisy
+# than one sample; after a new field is accepted the same holds.
+MAG_REF_MIN_S = 1.0
+MAG_WEIGHT_MIN = 1e-6  # a disturbed field weighted less than this is skipped (its variance would be ≥ 1e6 σ_ψ²)
 TSEKF_STATE = Layout("tsekf state", [
     Slot("covariance", NX * NX, "error covariance P of (δθ, δω, δb), row-major"),
     Slot("rate_rad_s", 3, "estimated body rate ω̂, rad/s"),
@@ -62,6 +82,18 @@ TSEKF_STATE = Layout("tsekf state", [
     Slot("external_acceleration", 1, "unexplained specific force ‖f + R̂ᵀ g e_z‖ before the update, m/s²",
          diag="float"),
     Slot("heading_aligned", 1, "1.0 once the heading is aligned from the field", diag="bool"),
+    Slot("mag_ref_s", 1, "how long undisturbed fields have gone into the reference, s (0: none yet)"),
+    Slot("mag_ref_norm", 1, "reference field norm, the magnetometer's unit", diag="float"),
+    Slot("mag_ref_dip_rad", 1, "reference dip of the field below the estimated horizontal, rad", diag="float"),
+    Slot("mag_cand_s", 1, "how long the candidate field has been steady while disturbed, s (0: none)"),
+    Slot("mag_cand_norm", 1, "candidate field norm, the magnetometer's unit"),
+    Slot("mag_cand_dip_rad", 1, "candidate field dip, rad"),
+    Slot("mag_disturbed", 1, "1.0 while the field fails its norm-and-dip test", diag="bool"),
+    Slot("mag_disturbed_s", 1, "how long the field has failed the test without a break, s", diag="float"),
+    Slot("mag_ok_s", 1, "how long, after a rejection, field and heading innovation have agreed without a break, s"),
+    Slot("mag_pass_s", 1, "how long the field has passed its norm-and-dip test without a break, s"),
+    Slot("mag_chi2", 1, "χ² (2 degrees of freedom) of the field's norm and dip against the reference",
+         diag="float"),
 ], start=K.S_HEADER)
 TSEKF_SCRATCH = Layout("tsekf scratch of one scalar update", [
     Slot("p_h", NX, "P·hᵀ", role="scratch"),
@@ -76,6 +108,17 @@ T_DIST = TSEKF_STATE.observer_disturbed
 T_F = TSEKF_STATE.observer_f_g2
 T_EXT = TSEKF_STATE.external_acceleration
 T_HEAD = TSEKF_STATE.heading_aligned
+T_MREF_S = TSEKF_STATE.mag_ref_s
+T_MREF_N = TSEKF_STATE.mag_ref_norm
+T_MREF_D = TSEKF_STATE.mag_ref_dip_rad
+T_MCAND_S = TSEKF_STATE.mag_cand_s
+T_MCAND_N = TSEKF_STATE.mag_cand_norm
+T_MCAND_D = TSEKF_STATE.mag_cand_dip_rad
+T_MDIST = TSEKF_STATE.mag_disturbed
+T_MDIST_S = TSEKF_STATE.mag_disturbed_s
+T_MCHI2 = TSEKF_STATE.mag_chi2
+T_MOK_S = TSEKF_STATE.mag_ok_s
+T_MPASS_S = TSEKF_STATE.mag_pass_s
 T_SCR = TSEKF_SCRATCH.p_h        # P·hᵀ, then (I − k h) P hᵀ and k follow (NX each)
 T_H = TSEKF_SCRATCH.h
 TSEKF_STATE_SIZE = TSEKF_SCRATCH.end
@@ -89,9 +132,16 @@ TSEKF_COEFFS = Layout("tsekf coefficients", [
     Slot("declination", 1, "magnetic declination, rad"),
     Slot("r_max", 1, "bound on the adaptive accelerometer variance, g²"),
     Slot("chi2_heading", 1, "χ² threshold of the heading innovation (1 degree of freedom)"),
+    Slot("mag_norm_sd", 1, "σ of the field's relative norm"), Slot("mag_dip_sd", 1, "σ of the field's dip, rad"),
+    Slot("chi2_field", 1, "χ² threshold of the field test (2 degrees of freedom), −2 ln p_fa"),
+    Slot("mag_ref_tau", 1, "time constant of the reference's refinement, s"),
+    Slot("mag_new", 1, "time a steady new field takes to become the reference, s"),
+    Slot("mag_max", 1, "longest rejection before the candidate is accepted anyway, s"),
+    Slot("mag_min_ok", 1, "time a field must pass the test after a rejection before it corrects the heading, s"),
+    Slot("mag_power", 1, "exponent p of the disturbed field's weight (χ²_thr/χ²)^p"),
 ], kind="coefficients")
-(C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL, C_RMAX, C_CHI2) = (
-    TSEKF_COEFFS.offset(s.name) for s in TSEKF_COEFFS.slots)
+(C_G0, C_SG, C_SA, C_SB, C_RNOM, C_RPSI, C_DELTA, C_A1, C_A2, C_P0T, C_P0B, C_BMAX, C_DECL, C_RMAX, C_CHI2,
+ C_MSN, C_MSD, C_MCHI2, C_MTAU, C_MNEW, C_MMAX, C_MOK, C_MPOW) = (TSEKF_COEFFS.offset(s.name) for s in TSEKF_COEFFS.slots)
 
 
 @kernel
@@ -189,6 +239,74 @@ def _gated_variance(state, r, innov, chi2):
     if innov * innov > chi2 * (hph + r):
         return innov * innov / chi2 - hph
     return r
+
+
+@kernel
+def _field_test(state, coeffs, m_unit, mn, gb, dt):
+    """The field's norm and dip against the learnt reference; returns the factor on the heading variance.
+
+    ``χ² = ((‖m‖/‖m‖_ref − 1)/σ_n)² + ((dip − dip_ref)/σ_dip)²`` (2 degrees of freedom; the dip below the
+    estimated horizontal, ``asin(m̂ · ĝ)``, needs no heading). A field that passes refines the reference (a
+    running mean, then time constant ``T_ref``) and the factor is 1; beyond the threshold the factor is
+    ``(χ²/χ²_thr)²``: a field just outside still corrects a little, a strongly disturbed one practically not at
+    all (the heading runs on the gyro and its P grows, so the first good field is taken at once). A candidate
+    (the disturbed field's own running mean, restarted on every sample inconsistent with it) that stays steady
+    for ``T_new``, or any field after ``T_max`` of rejection, becomes the new reference. ``dt``: 0 if unusable."""
+    d = m_unit[0] * gb[0] + m_unit[1] * gb[1] + m_unit[2] * gb[2]
+    dip = math.atan2(d, math.sqrt(max(1.0 - d * d, 0.0)))
+    tau = coeffs[C_MTAU]
+    age = state[T_MREF_S]
+    if age == 0.0:
+        state[T_MREF_N] = mn
+        state[T_MREF_D] = dip
+        state[T_MOK_S] = coeffs[C_MOK]
+    if age < MAG_REF_MIN_S:
+        chi2 = 0.0
+    else:
+        xn = (mn / state[T_MREF_N] - 1.0) / coeffs[C_MSN]
+        xd = (dip - state[T_MREF_D]) / coeffs[C_MSD]
+        chi2 = xn * xn + xd * xd
+    state[T_MCHI2] = chi2
+    thr = coeffs[C_MCHI2]
+    if chi2 <= thr:
+        if age > 0.0:
+            k = dt / min(age + dt, tau)  # the running mean of the samples so far, then a low-pass over T_ref
+            state[T_MREF_N] += k * (mn - state[T_MREF_N])
+            state[T_MREF_D] += k * (dip - state[T_MREF_D])
+        state[T_MREF_S] = age + dt
+        state[T_MPASS_S] += dt
+        state[T_MDIST] = 0.0
+        state[T_MDIST_S] = 0.0
+        state[T_MCAND_S] = 0.0
+        return 1.0
+    state[T_MOK_S] = 0.0  # re-acquisition starts again (see _step)
+    state[T_MPASS_S] = 0.0
+    state[T_MDIST_S] += dt
+    cs = state[T_MCAND_S]
+    yn = (mn / state[T_MCAND_N] - 1.0) / coeffs[C_MSN] if cs > 0.0 else 0.0
+    yd = (dip - state[T_MCAND_D]) / coeffs[C_MSD] if cs > 0.0 else 0.0
+    if cs > 0.0 and yn * yn + yd * yd <= thr:
+        k = dt / min(cs + dt, tau)
+        state[T_MCAND_N] += k * (mn - state[T_MCAND_N])
+        state[T_MCAND_D] += k * (dip - state[T_MCAND_D])
+        state[T_MCAND_S] = cs + dt
+    else:
+        state[T_MCAND_N] = mn
+        state[T_MCAND_D] = dip
+        state[T_MCAND_S] = dt
+    if state[T_MCAND_S] >= coeffs[C_MNEW] or state[T_MDIST_S] >= coeffs[C_MMAX]:
+        # a new field: the candidate becomes the reference (refined from its own age on)
+        state[T_MREF_N] = state[T_MCAND_N]
+        state[T_MREF_D] = state[T_MCAND_D]
+        state[T_MREF_S] = state[T_MCAND_S]
+        state[T_MDIST] = 0.0
+        state[T_MDIST_S] = 0.0
+        state[T_MCAND_S] = 0.0
+        state[T_MOK_S] = coeffs[C_MOK]
+        return 1.0
+    state[T_MDIST] = 1.0
+    w = (thr / chi2) ** coeffs[C_MPOW]  # the redescending weight of a disturbed field's heading
+    return 1.0 / w if w > MAG_WEIGHT_MIN else 0.0
 
 
 @kernel
@@ -311,7 +429,11 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             _scalar_update(state, state[T_R + i], z[i] + gb[i], bmax)
     if mn > 0.0:
         q = K.state_quat(state)
-        dpsi, ok = K.heading_error(q, K.scale3(mag, 1.0 / mn), coeffs[C_DECL])
+        m_unit = K.scale3(mag, 1.0 / mn)
+        # the field's norm and dip against the reference: a disturbed field's heading counts for less
+        factor = _field_test(state, coeffs, m_unit, mn, K.quat_rotate_inv(q, (0.0, 0.0, 1.0)),
+                             dt if dt_ok else 0.0)
+        dpsi, ok = K.heading_error(q, m_unit, coeffs[C_DECL])
         if ok:
             if state[T_HEAD] == 0.0:
                 # First field after a 6D alignment: take its heading at once.
@@ -320,9 +442,26 @@ def _step(state, coeffs, gyr, acc, mag, dt, out):
             else:
                 gb = K.quat_rotate_inv(q, (0.0, 0.0, 1.0))
                 _set_h(state, 0, gb[0], 1, gb[1], 2, gb[2])
-                # χ² test of the innovation: a disturbed field pulls the heading by a bounded amount
-                r = _gated_variance(state, coeffs[C_RPSI] ** 2, dpsi, coeffs[C_CHI2])
-                _scalar_update(state, r, dpsi, bmax, True)
+                r = factor * coeffs[C_RPSI] ** 2
+                if factor == 1.0 and state[T_MOK_S] < coeffs[C_MOK]:
+                    # re-acquiring after a rejection: a field that passes the norm-and-dip test must also agree
+                    # with the heading (its innovation within the χ² test, P having grown on the gyro) for
+                    # T_ok without a break; an attached magnet's field crosses the reference's norm and dip at
+                    # a few orientations with any azimuth, and the grown P would let it pull hard
+                    if _gated_variance(state, r, dpsi, coeffs[C_CHI2]) == r:
+                        state[T_MOK_S] += dt if dt_ok else 0.0
+                        _scalar_update(state, r, dpsi, bmax, True)
+                    elif state[T_MPASS_S] >= coeffs[C_MNEW]:
+                        # a field steady for T_new that keeps disagreeing: the heading is what is wrong (it
+                        # drifted on the gyro, or was pulled before the test flagged the field): trust the field
+                        state[T_MOK_S] = coeffs[C_MOK]
+                        _scalar_update(state, _gated_variance(state, r, dpsi, coeffs[C_CHI2]), dpsi, bmax, True)
+                    else:
+                        state[T_MOK_S] = 0.0
+                elif factor > 0.0:  # 0: a disturbed field weighted below MAG_WEIGHT_MIN, skipped
+                    # χ² test of the innovation: a disturbed field pulls the heading by a bounded amount
+                    r = _gated_variance(state, r, dpsi, coeffs[C_CHI2])
+                    _scalar_update(state, r, dpsi, bmax, True)
     if not _covariance_ok(state):
         _reset_covariance(state, coeffs)  # never let a numerical failure poison later samples
     for i in range(3):
@@ -360,7 +499,10 @@ class TSEKF(Estimator):
                                         lo=0.0, hi=1.0)
         acc_noise_g: float = param(0.1, "Nominal standard deviation of the accelerometer (r_nom = σ² of "
                                          "(5.4), (5.5)) in g.", lo=0.0, hi=10.0, lo_open=True)
-        heading_noise_rad: float = param(0.1, "Standard deviation of the magnetometer heading in rad.",
+        heading_noise_rad: float = param(0.5, "Standard deviation of the magnetometer heading in rad (per "
+                                              "sample: it sets how fast the field corrects the heading; chosen "
+                                              "by cross-validation on BROAD among 0.3, 0.5, 1, "
+                                              "scripts/tune_tsekf.py).",
                                          lo=0.0, hi=10.0, lo_open=True)
         observer_threshold_g2: float = param(0.1, "δ of (5.3): |a²/g² − 1| above it flags external "
                                                   "acceleration (dimensionless, in g²).", lo=0.0, hi=100.0)
@@ -377,6 +519,31 @@ class TSEKF(Estimator):
                                                 "an unbounded r would never let the accelerometer correct it "
                                                 "(1 g²: an external acceleration as large as gravity).",
                                            lo=0.0, hi=1e6, lo_open=True)
+        mag_norm_sd: float = param(0.027, "1σ of an undisturbed field's norm over orientations, relative to the "
+                                          "reference (dimensionless; the field test's noise model).", lo=0.0,
+                                   hi=10.0, lo_open=True)
+        mag_dip_sd_rad: float = param(0.047, "1σ of an undisturbed field's dip below the estimated horizontal, "
+                                             "rad (the field test's noise model: calibration and tilt error).",
+                                      lo=0.0, hi=10.0, lo_open=True)
+        mag_false_alarm: float = param(1e-3, "False-alarm probability per sample of the field's χ² test (2 "
+                                             "degrees of freedom, threshold −2 ln p; dimensionless).", lo=0.0,
+                                       hi=0.5, lo_open=True)
+        mag_min_ok_s: float = param(0.5, "After a rejection, how long a field that passes the test must also "
+                                         "agree with the heading (innovation within its χ² test) without a "
+                                         "break before it is trusted again, s (an attached magnet's field "
+                                         "meets the reference's norm and dip at a few orientations).",
+                                    lo=0.0, hi=1e6)
+        mag_weight_power: float = param(50.0, "Exponent p of a disturbed field's weight (χ²_thr/χ²)^p on its "
+                                              "heading update (its variance divided by it; dimensionless): 0 "
+                                              "ignores the test, 2 lets a field just outside it correct a "
+                                              "little, 50 is practically a hard cut (chosen by "
+                                              "cross-validation among 2 and 50).", lo=0.0, hi=100.0)
+        mag_ref_tau_s: float = param(20.0, "Time constant with which undisturbed fields refine the reference "
+                                           "(and a candidate field is averaged), s.", lo=0.0, hi=1e6, lo_open=True)
+        mag_new_s: float = param(20.0, "A disturbed field steady this long becomes the reference, s.", lo=0.0,
+                                 hi=1e6)
+        mag_reject_max_s: float = param(60.0, "Longest time the heading runs on the gyro before the field is "
+                                              "taken as the new reference anyway, s.", lo=0.0, hi=1e6)
         init_attitude_std_rad: float = param(0.1, "Initial attitude uncertainty after alignment or "
                                                   "set_attitude, in rad.", lo=0.0, hi=10.0, lo_open=True)
         init_bias_std_rad_s: float = param(0.02, "Initial gyro-bias uncertainty in rad/s.", lo=0.0, hi=10.0)
@@ -402,6 +569,14 @@ class TSEKF(Estimator):
         c[C_DECL] = p.declination_rad
         c[C_RMAX] = p.acc_variance_max_g2
         c[C_CHI2] = p.heading_gate_chi2
+        c[C_MSN] = p.mag_norm_sd
+        c[C_MSD] = p.mag_dip_sd_rad
+        c[C_MCHI2] = -2.0 * math.log(p.mag_false_alarm)  # the χ² (2 degrees of freedom) quantile at 1 − p_fa
+        c[C_MTAU] = p.mag_ref_tau_s
+        c[C_MNEW] = p.mag_new_s
+        c[C_MMAX] = p.mag_reject_max_s
+        c[C_MOK] = p.mag_min_ok_s
+        c[C_MPOW] = p.mag_weight_power
         return c
 
     def _on_set_attitude(self, state: np.ndarray) -> None:
@@ -413,6 +588,10 @@ class TSEKF(Estimator):
         state[T_P:T_P + NX * NX] = P.reshape(-1)
         state[T_R:T_R + 3] = self._params.acc_noise_g ** 2
         state[T_HEAD] = 1.0
+        state[T_MREF_S] = 0.0  # a new tilt: the field's dip is learnt again
+        state[T_MCAND_S] = 0.0
+        state[T_MDIST] = 0.0
+        state[T_MDIST_S] = 0.0
 
     def _diagnostics(self, state: np.ndarray) -> dict:
         # the slots marked diag in TSEKF_STATE come from base.diagnostics; this is the computed one

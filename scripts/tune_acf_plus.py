@@ -95,9 +95,15 @@ def summary(rows: dict[str, dict], names: list[str]) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    return cross_validate("acf-plus", GRIDS, _defaults, __doc__, argv)
+
+
+def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None) -> int:
+    """Run ``estimator`` over every point of a grid on every trial and print the in-sample and held-out
+    figures (the module docstring says how); ``defaults_of(points)`` is the grid point equal to the defaults."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "broad")
-    ap.add_argument("--grid", choices=sorted(GRIDS), default="small")
+    ap.add_argument("--grid", choices=sorted(grids), default="small")
     ap.add_argument("--json", type=Path, help="write every figure to this file too")
     args = ap.parse_args(argv)
 
@@ -108,13 +114,13 @@ def main(argv=None) -> int:
     recs = {broad.trial_name(p): load(str(p)) for p in paths}
     names = list(recs)
     folds = {n: fold_of(n, info) for n in names}
-    grid = GRIDS[args.grid]
+    grid = grids[args.grid]
     points = [dict(zip(grid, combo)) for combo in itertools.product(*grid.values())]
     t0 = time.perf_counter()
     vqf = {n: score(recs[n], "vqf", {}) for n in names}
     results = []
     for i, point in enumerate(points):
-        results.append({n: score(recs[n], "acf-plus", point) for n in names})
+        results.append({n: score(recs[n], estimator, point) for n in names})
         if i == 0:
             print(f"first point {time.perf_counter() - t0:.0f} s (includes compilation)", file=sys.stderr)
     print(f"{len(points)} points x {len(names)} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
@@ -140,12 +146,12 @@ def main(argv=None) -> int:
           f"(grid '{args.grid}', {len(points)} points)")
     print(f"{'':<38} {'total':>6} {'heading':>7} {'incl.':>7}")
     print(line("VQF defaults", vqf, names))
-    defaults = (results[points.index(_defaults(points))] if _defaults(points) in points
-                else {n: score(recs[n], "acf-plus", {}) for n in names})
-    print(line("acf-plus defaults", defaults, names))
-    print(line("acf-plus in-sample (tuned on 12)", in_sample, names))
-    print(line("acf-plus held out (A->B, B->A)", held, names))
-    print(line("acf-plus held out (leave 1 group out)", logo, names))
+    defaults = (results[points.index(defaults_of(points))] if defaults_of(points) in points
+                else {n: score(recs[n], estimator, {}) for n in names})
+    print(line(f"{estimator} defaults", defaults, names))
+    print(line(f"{estimator} in-sample (tuned on {len(names)})", in_sample, names))
+    print(line(f"{estimator} held out (A->B, B->A)", held, names))
+    print(line(f"{estimator} held out (leave 1 group out)", logo, names))
     for f in FOLD_GROUPS:
         on = [n for n in names if folds[n] == f]
         other = "B" if f == "A" else "A"
@@ -158,7 +164,7 @@ def main(argv=None) -> int:
     for g, i in chosen_logo.items():
         print(f"chosen without {g}: {points[i]}")
     print()
-    print("total RMSE, deg; in brackets inclination (VQF, acf-plus defaults, held out A/B)")
+    print(f"total RMSE, deg; in brackets inclination (VQF, {estimator} defaults, held out A/B)")
     print(f"{'trial':<44} {'fold':>4} {'VQF':>6} {'dflt':>6} {'in-s.':>6} {'held':>6} {'LOGO':>6} {'held−VQF':>8}"
           f"   {'incl: VQF':>9} {'dflt':>6} {'held':>6}")
     for n in names:
@@ -168,7 +174,11 @@ def main(argv=None) -> int:
               f"   {vqf[n]['inclination_rmse_deg']:9.3f} {defaults[n]['inclination_rmse_deg']:6.3f}"
               f" {held[n]['inclination_rmse_deg']:6.3f}")
     if args.json:
-        args.json.write_text(json.dumps({"points": points, "results": results, "vqf": vqf, "folds": folds,
+        args.json.write_text(json.dumps({"estimator": estimator, "grid": args.grid, "points": points,
+                                         "results": results, "vqf": vqf, "folds": folds,
+                                         "motion_groups": mgroup,
+                                         "rows": {"vqf": vqf, "defaults": defaults, "in_sample": in_sample,
+                                                  "held_out_ab": held, "leave_one_group_out": logo},
                                          "chosen_all": points[i_all],
                                          "chosen_fold": {f: points[i] for f, i in chosen.items()},
                                          "chosen_without_group": {g: points[i] for g, i in chosen_logo.items()}},

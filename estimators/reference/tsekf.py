@@ -12,7 +12,14 @@ bias ``b``, with ``R_true = R exp([δθ]×)``. Per sample, in the order ``estima
    ``e = z₁ + ĝ``, ``ĝ = Rᵀ e_z``;
 5. (5.6) the accelerometer update ``z₁ = −Rᵀ e_z`` (``h_i`` row i of ``−[ĝ]×`` over δθ, variance ``r_i``), one
    axis at a time, relinearised at the attitude left by the previous axis;
-6. the heading update from the field, ``δψ = ĝᵀ δθ`` (variance ``σ_ψ²``, inflated to ``δψ²/χ²_thr − hPhᵀ``
+6. the field test: ``χ² = ((‖m‖/n_ref − 1)/σ_n)² + ((dip − dip_ref)/σ_dip)²``, ``dip = asin(m̂ · ĝ)``,
+   against ``−2 ln p_fa`` once the reference holds 1 s of field; a passing field refines the reference
+   (gain ``Δt/min(age + Δt, T_ref)``), a failing one the candidate (restarted when inconsistent with it), which
+   becomes the reference after ``T_new`` steady or ``T_max`` of rejection; the heading variance is divided by
+   ``w = (χ²_thr/χ²)^p`` while disturbed (skipped below 1e-6); after a rejection a passing field is taken only
+   while its heading innovation also passes its χ² test, until it has done so for ``T_ok`` without a break
+   (or the field has passed for ``T_new``: then the heading is what is wrong, and the field is trusted);
+7. the heading update from the field, ``δψ = ĝᵀ δθ`` (variance ``σ_ψ²/w``, inflated to ``δψ²/χ²_thr − hPhᵀ``
    when the innovation fails the χ² test), its gain kept to the heading (``k = ĝ hPhᵀ/(hPhᵀ + r)`` on δθ, 0 on
    the tilt, the rate and the bias); the first field after a 6D alignment sets the heading at once.
 
@@ -44,6 +51,17 @@ class State:
     rates_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
     initialised: bool = False
     heading_aligned: bool = False
+    mag_ref_s: float = 0.0          # undisturbed field in the reference so far, s
+    mag_ref: tuple = (0.0, 0.0)     # reference (norm, dip rad)
+    mag_cand_s: float = 0.0         # how long the candidate has been steady, s (0: none)
+    mag_cand: tuple = (0.0, 0.0)    # candidate (norm, dip rad)
+    mag_disturbed_s: float = 0.0
+    mag_ok_s: float = 0.0
+    mag_pass_s: float = 0.0
+
+
+MAG_REF_MIN_S = 1.0
+MAG_WEIGHT_MIN = 1e-6
 
 
 def initial_covariance(p) -> np.ndarray:
@@ -73,6 +91,40 @@ def gated_variance(s: State, p, h: np.ndarray, r: float, innovation: float) -> f
     if innovation * innovation > p.heading_gate_chi2 * (hph + r):
         return innovation * innovation / p.heading_gate_chi2 - hph
     return r
+
+
+def field_factor(s: State, p, m_unit: np.ndarray, mn: float, dt: float) -> float:
+    """The field test (step 6): the factor on the heading variance, 0 to skip the update."""
+    d = float(m_unit @ (s.r.T @ E_Z))
+    dip = math.atan2(d, math.sqrt(max(1.0 - d * d, 0.0)))
+    thr, x = -2.0 * math.log(p.mag_false_alarm), np.array([mn, dip])
+    if s.mag_ref_s == 0.0:
+        s.mag_ref, s.mag_ok_s = (mn, dip), p.mag_min_ok_s
+
+    def chi2(ref):
+        return ((mn / ref[0] - 1.0) / p.mag_norm_sd) ** 2 + ((dip - ref[1]) / p.mag_dip_sd_rad) ** 2
+
+    c2 = 0.0 if s.mag_ref_s < MAG_REF_MIN_S else chi2(s.mag_ref)
+    if c2 <= thr:
+        if s.mag_ref_s > 0.0:
+            s.mag_ref = tuple(np.array(s.mag_ref) + dt / min(s.mag_ref_s + dt, p.mag_ref_tau_s) * (x - s.mag_ref))
+        s.mag_ref_s += dt
+        s.mag_pass_s += dt
+        s.mag_disturbed_s, s.mag_cand_s = 0.0, 0.0
+        return 1.0
+    s.mag_ok_s = s.mag_pass_s = 0.0
+    s.mag_disturbed_s += dt
+    if s.mag_cand_s > 0.0 and chi2(s.mag_cand) <= thr:
+        s.mag_cand = tuple(np.array(s.mag_cand) + dt / min(s.mag_cand_s + dt, p.mag_ref_tau_s) * (x - s.mag_cand))
+        s.mag_cand_s += dt
+    else:
+        s.mag_cand, s.mag_cand_s = (mn, dip), dt
+    if s.mag_cand_s >= p.mag_new_s or s.mag_disturbed_s >= p.mag_reject_max_s:     # a new field accepted
+        s.mag_ref, s.mag_ref_s = s.mag_cand, s.mag_cand_s
+        s.mag_disturbed_s, s.mag_cand_s, s.mag_ok_s = 0.0, 0.0, p.mag_min_ok_s
+        return 1.0
+    w = (thr / c2) ** p.mag_weight_power
+    return 1.0 / w if w > MAG_WEIGHT_MIN else 0.0
 
 
 def step(s: State, p, gyr, acc, mag, dt: float) -> None:
@@ -117,15 +169,26 @@ def step(s: State, p, gyr, acc, mag, dt: float) -> None:
             h = np.zeros(NX)
             h[0:3] = -skew(g_hat)[i]
             scalar_update(s, p, h, s.acc_var_g2[i], z[i] + g_hat[i])
-    if mn > 0.0:                                                           # 6. heading
-        dpsi, ok = heading_error(s.r, mag / mn, p.declination_rad)
+    if mn > 0.0:
+        factor = field_factor(s, p, mag / mn, mn, dt if dt_usable(dt) else 0.0)  # 6. the field test
+        dpsi, ok = heading_error(s.r, mag / mn, p.declination_rad)         # 7. heading
         if ok and not s.heading_aligned:
             s.r, s.heading_aligned = rot_z(dpsi) @ s.r, True
         elif ok:
             h = np.zeros(NX)
             h[0:3] = s.r.T @ E_Z
-            r = gated_variance(s, p, h, p.heading_noise_rad ** 2, dpsi)
-            scalar_update(s, p, h, r, dpsi, heading_only=True)
+            r = factor * p.heading_noise_rad ** 2
+            if factor == 1.0 and s.mag_ok_s < p.mag_min_ok_s:                # re-acquiring after a rejection
+                if gated_variance(s, p, h, r, dpsi) == r:                   # the innovation passes too
+                    s.mag_ok_s += dt if dt_usable(dt) else 0.0
+                    scalar_update(s, p, h, r, dpsi, heading_only=True)
+                elif s.mag_pass_s >= p.mag_new_s:                           # a steady field: the heading is wrong
+                    s.mag_ok_s = p.mag_min_ok_s
+                    scalar_update(s, p, h, gated_variance(s, p, h, r, dpsi), dpsi, heading_only=True)
+                else:
+                    s.mag_ok_s = 0.0
+            elif factor > 0.0:
+                scalar_update(s, p, h, gated_variance(s, p, h, r, dpsi), dpsi, heading_only=True)
     d = np.diag(s.p)
     if not (np.all(d >= 0.0) and np.all(np.isfinite(s.p))):
         s.p = initial_covariance(p)
