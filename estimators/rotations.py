@@ -290,9 +290,8 @@ def sensor_to_body(v_sensor, q_body_from_sensor) -> np.ndarray:
     """Sensor-frame vectors (…, 3) expressed in the body frame: ``v_body = q_bs ⊗ v_sensor ⊗ q_bs*``."""
     q, v = _f64(q_body_from_sensor), _f64(v_sensor)
     if q.shape == (4,) and v.ndim == 2 and v.shape[0] > _MANY:
-        # One mounting for a whole recording: the same rotation as one 3×3 matrix product (einsum, not BLAS's
-        # matmul, whose threads spin on a busy machine: a third of the elementwise formula's time either way).
-        return np.einsum("ij,kj->ik", v, quat_to_matrix(q))
+        # One mounting for a whole recording: one 3×3 matrix, ``v_body = v R(q)ᵀ``.
+        return _times_matrix(v, quat_to_matrix(q).T)
     return quat_rotate(q, v)
 
 
@@ -303,8 +302,27 @@ def body_to_sensor_quat(q_ned_from_body, q_body_from_sensor) -> np.ndarray:
         # ``q ⊗ p`` for one p is linear in q: ``q @ M(p)``, M the right-multiplication matrix of p.
         w, x, y, z = p
         m = np.array([[w, x, y, z], [-x, w, -z, y], [-y, z, w, -x], [-z, -y, x, w]])
-        return np.einsum("ij,jk->ik", q, m)
+        return _times_matrix(q, m)
     return quat_mul(q, p)
+
+
+def _times_matrix(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``rows @ m`` for many rows and one small matrix. An axis-aligned mounting (identity, z-up: the usual ones)
+    makes ``m`` a signed permutation (one ±1 per column, to rounding): each output column is then an input column,
+    negated or not — exact, and a fifth of the time of the product (measured on a million rows: numpy's einsum
+    took 0.2 s for the 4×4 of ``body_to_sensor_quat``). Otherwise the product itself (einsum, not BLAS's matmul,
+    whose threads spin on a busy machine)."""
+    out = np.empty((rows.shape[0], m.shape[1]))
+    if not (np.count_nonzero(np.abs(m) > 1e-12, axis=0) == 1).all() or not np.allclose(np.abs(m).max(axis=0), 1.0,
+                                                                                        rtol=0.0, atol=1e-12):
+        return np.einsum("ij,jk->ik", rows, m, out=out)
+    for j in range(m.shape[1]):
+        i = int(np.argmax(np.abs(m[:, j])))
+        if m[i, j] > 0.0:
+            out[:, j] = rows[:, i]
+        else:
+            np.negative(rows[:, i], out=out[:, j])
+    return out
 
 
 _MANY = 64  # rows from which one matrix product beats the elementwise formulas

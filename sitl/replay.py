@@ -37,7 +37,7 @@ import numpy as np
 from bridge.errors import InputError, check_writable
 from sitl.loaders import check_input, load
 from sitl.recording import Recording
-from sitl.run_estimator import make_estimator, run_estimator
+from sitl.run_estimator import body_samples, make_estimator, run_estimator
 
 log = logging.getLogger(__name__)
 
@@ -106,16 +106,17 @@ def params_table(est, name: str) -> str:
 
 
 def replay(recording: Recording, estimator: str = "acf", params: dict | None = None,
-           mounting: np.ndarray | None = None, built=None, score: bool = True) -> ReplayResult:
+           mounting: np.ndarray | None = None, built=None, score: bool = True, body=None) -> ReplayResult:
     """Run one estimator over a recording (batch, ``run_estimator``) and (``score``) score it against its
     reference.
 
-    ``built``: the estimator ``estimator`` already made with ``params`` (not made twice)."""
+    ``built``: the estimator ``estimator`` already made with ``params`` (not made twice); ``body``: the samples
+    already in the body frame (``run_estimator.body_samples(recording, mounting)``)."""
     has_mag = recording.has_mag  # a scan of the whole field: once
     log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
               dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
               "yes" if has_mag else "none (heading unobservable)")
-    run = run_estimator(recording, estimator, params, mounting, estimator=built)
+    run = run_estimator(recording, estimator, params, mounting, estimator=built, body=body)
     result = ReplayResult(
         t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
         rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,
@@ -173,11 +174,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--list-params", action="store_true", help="list the estimator's parameters and exit")
 
 
+def is_replay_process() -> bool:
+    """True when this process is the ``acf-bridge replay`` command itself, not a longer-lived process (a test,
+    a notebook) calling ``bridge.cli.main``."""
+    # acf-bridge [--log-level L] replay ...
+    return Path(sys.argv[0]).name == "acf-bridge" and "replay" in sys.argv[1:4]
+
+
+def exit_process_now() -> None:
+    """End the ``acf-bridge replay`` process here, exit status 0, without the interpreter's teardown.
+
+    Once the file is written and closed there is nothing left to do, but Python's teardown after numba (a
+    thousand modules, LLVM's engine) took 0.3–0.4 s of wall time per run on this machine (``/usr/bin/time``
+    against the time printed just before): a sixth of what the VQF script takes for the whole job. Logging's
+    handlers and the standard streams are flushed first; atexit handlers do not run (numba writes its cache when it
+    compiles, not at exit)."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def seconds_waited(t_run: float) -> float:
     """The wall time a user waited for this replay: from the process's start when the process is the
     ``acf-bridge replay`` command (its start-up and imports are part of the wait), else (``bridge.cli.main`` called
     in a longer-lived process: a test, a notebook) from ``run``'s start, ``t_run`` (``time.perf_counter()``)."""
-    if "replay" in sys.argv[1:4]:  # acf-bridge [--log-level L] replay ...
+    if is_replay_process():
         since_start = seconds_since_process_start()
         if since_start is not None:
             return since_start
@@ -212,30 +234,36 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--output", "missing", "give --output OUT.npz: where to write the attitude")
     check_writable(args.output, "--output")
     check_input(args.input)  # a wrong path: said before anything loads
-    # The recording is read in a thread while this one imports the estimator (numba) and loads its kernel from
-    # the cache (numba's start-up: most of a second of CPU): file reads release the GIL, and so do numba's LLVM
-    # calls for the most part. A bad estimator name, parameter or mounting is still reported before the
-    # recording's own defects, as before.
+    mounting = None
+    if args.mounting:
+        from estimators.rotations import parse_mounting
+
+        try:
+            mounting = parse_mounting(args.mounting)
+        except ValueError as exc:
+            raise InputError(f"--mounting {args.mounting!r}", str(exc),
+                             "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+    sliced = args.start_s > 0 or np.isfinite(args.stop_s)
+    # The recording is read, and rotated into the body frame, in a thread while this one imports the estimator
+    # (numba) and loads its kernel from the cache (numba's start-up: about a second of CPU, the largest part
+    # of a replay's wait): file reads and numpy's loops release the GIL, and so do numba's LLVM calls for the
+    # most part. Without --score the reference is not read at all. A bad estimator name or parameter is still
+    # reported before the recording's own defects.
     import estimators  # noqa: F401  (the package, before the thread: its cache directory is chosen once)
 
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        loading = pool.submit(load, args.input)
-        est = checked_estimator(args.estimator, params)
-        mounting = None
-        if args.mounting:
-            from estimators.rotations import parse_mounting
+    def load_in_body_frame():
+        rec = load(args.input, reference=args.score)
+        if sliced:
+            rec = rec.slice(args.start_s, args.stop_s)
+        return rec, body_samples(rec, mounting)
 
-            try:
-                mounting = parse_mounting(args.mounting)
-            except ValueError as exc:
-                raise InputError(f"--mounting {args.mounting!r}", str(exc),
-                                 "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        loading = pool.submit(load_in_body_frame)
+        est = checked_estimator(args.estimator, params)
         if hasattr(est, "load_kernels"):
             est.load_kernels()
-        recording = loading.result()
-    if args.start_s > 0 or np.isfinite(args.stop_s):
-        recording = recording.slice(args.start_s, args.stop_s)
-    result = replay(recording, args.estimator, params, mounting, built=est, score=args.score)
+        recording, body = loading.result()
+    result = replay(recording, args.estimator, params, mounting, built=est, score=args.score, body=body)
     write_npz(result, args.output)
     # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,
     # scoring, write), not the kernel's alone (given beside it).
@@ -256,8 +284,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): inclination (tilt) "
                   f"{r['inclination_rmse_deg']:.2f}°; heading not scored: the recording has no magnetometer data, "
                   "so heading is not observable (it drifts with the gyro)")
-    elif recording.ref_quat_wxyz is None:
+    elif recording.ref_quat_wxyz is None and not recording.meta.get("reference_not_loaded"):
         print("no reference in this recording: no error computed")
     else:
         print("the recording has a reference: add --score for the error against it")
+    if is_replay_process():
+        exit_process_now()
     return 0

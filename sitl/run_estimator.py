@@ -20,7 +20,18 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EstimatorRun", "make_estimator", "run_estimator"]
+__all__ = ["BodySamples", "EstimatorRun", "body_samples", "make_estimator", "run_estimator"]
+
+
+@dataclass(frozen=True)
+class BodySamples:
+    """A recording's samples rotated into the FRD body frame, ready for an estimator's ``batch``."""
+
+    gyr_rad_s: np.ndarray           # (N, 3) body frame
+    acc_m_s2: np.ndarray            # (N, 3) body frame
+    mag: np.ndarray                 # (N, 3) body frame, the recording's unit
+    dt_s: np.ndarray                # (N,) sample intervals
+    q_body_from_sensor: np.ndarray  # (4,) the mounting used
 
 
 @dataclass(frozen=True)
@@ -55,21 +66,32 @@ def make_estimator(name: str, params: dict[str, Any] | None = None, *, peers: bo
         raise ValueError(f"estimator {name}: {exc}") from exc
 
 
+def body_samples(recording, mounting: np.ndarray | None = None) -> BodySamples:
+    """``recording``'s samples in the body frame: the one frame change, sensor → body, by ``mounting`` (the
+    body-from-sensor quaternion) or else the recording's declared ``q_body_from_sensor``. numpy only (no
+    estimator kernel): ``acf-bridge replay`` runs it in its loading thread while numba starts."""
+    from estimators.rotations import sensor_to_body
+
+    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
+    return BodySamples(sensor_to_body(recording.gyr_rad_s, q_bs), sensor_to_body(recording.acc_m_s2, q_bs),
+                       sensor_to_body(recording.mag, q_bs), recording.dt_s(), q_bs)
+
+
 def run_estimator(recording, name: str, params: dict[str, Any] | None = None,
-                  mounting: np.ndarray | None = None, estimator=None) -> EstimatorRun:
+                  mounting: np.ndarray | None = None, estimator=None, body: BodySamples | None = None) -> EstimatorRun:
     """Run estimator ``name`` (or the ready ``estimator``) over ``recording`` in its body frame.
 
-    ``mounting``: the body-from-sensor quaternion to use instead of the recording's ``q_body_from_sensor``.
+    ``mounting``: the body-from-sensor quaternion to use instead of the recording's ``q_body_from_sensor``;
+    ``body``: the samples already rotated by ``body_samples(recording, mounting)`` (not rotated again).
     """
-    from estimators.rotations import body_to_sensor_quat, sensor_to_body
+    from estimators.rotations import body_to_sensor_quat
 
     est = estimator if estimator is not None else make_estimator(name, params)
-    q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
-    gyr = sensor_to_body(recording.gyr_rad_s, q_bs)  # the one frame change: sensor → body
-    acc = sensor_to_body(recording.acc_m_s2, q_bs)
-    mag = sensor_to_body(recording.mag, q_bs)
+    if body is None:
+        body = body_samples(recording, mounting)
     start = time.perf_counter()
-    series = est.batch(gyr, acc, mag, recording.dt_s())
+    series = est.batch(body.gyr_rad_s, body.acc_m_s2, body.mag, body.dt_s)
     seconds = time.perf_counter() - start
-    log.debug("%s over %s: %d samples in %.3f s", name, getattr(recording, "name", "?"), len(gyr), seconds)
+    log.debug("%s over %s: %d samples in %.3f s", name, getattr(recording, "name", "?"), len(body.dt_s), seconds)
+    q_bs = body.q_body_from_sensor
     return EstimatorRun(body_to_sensor_quat(series.quat_wxyz, q_bs), series, q_bs, seconds)

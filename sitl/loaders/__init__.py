@@ -90,8 +90,11 @@ def check_input(input: str) -> Path | None:
     return path
 
 
-def load(input: str) -> Recording:
-    """Load a recording or generate a scenario; see the module docstring for the accepted inputs."""
+def load(input: str, reference: bool = True) -> Recording:
+    """Load a recording or generate a scenario; see the module docstring for the accepted inputs.
+
+    ``reference=False``: a BROAD trial is loaded without its reference and movement mask (``meta["reference_not_loaded"]``
+    says it has them); the other inputs are read as they are (their references are small or derived)."""
     text = str(input)
     if text.startswith("scenario:"):
         from sitl.sim import scenarios
@@ -103,7 +106,7 @@ def load(input: str) -> Recording:
         if suffix in (".npz", ".hdf5", ".h5", ".mat"):
             from sitl.loaders import broad
 
-            rec = broad.load_broad(path)
+            rec = broad.load_broad(path, reference=reference)
         elif suffix == ".ulg":
             from sitl.loaders import ulog
 

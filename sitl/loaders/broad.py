@@ -13,13 +13,18 @@ Three containers hold the same arrays (the dataset's own layout, kept in ``../sh
 | ``sampling_rate`` | scalar | Hz (285.714) |
 | ``info`` | str | the trial's description (optional) |
 
-- ``.npz``: one array per name.
+- ``.npz``: one array per name (read by ``sitl.loaders.npz``: only the arrays asked for, stored members straight
+  from the file).
 - ``.hdf5``: one dataset per array at the file's root; ``sampling_rate`` (and ``info``) as root attributes
   (a root dataset of that name is accepted too).
 - ``.mat``: MATLAB variables of the same names (``scipy.io.loadmat``); ``movement`` is a column. MATLAB
   v7.3 files (HDF5 inside) are read with h5py, transposing MATLAB's column-major arrays.
 
 The sensor has z up, so the mounting is ``MOUNTING_Z_UP``; ``opt_quat`` is converted to NED here.
+
+``reference=False`` leaves the reference out (``opt_quat``, ``movement``, ``opt_pos``: 33 of the 105 MB of a
+million samples, and the ENU → NED conversion): their presence is still checked, and ``meta["reference_not_loaded"]``
+says that the file has one. ``acf-bridge replay`` without ``--score`` loads so.
 """
 from __future__ import annotations
 
@@ -31,19 +36,25 @@ import numpy as np
 
 from estimators.rotations import MOUNTING_Z_UP, enu_to_ned_quat
 from sitl.extras import require
-from sitl.loaders import require_keys
+from sitl.loaders import npz, require_keys
 from sitl.recording import Recording, RecordingError
 
 REQUIRED = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate")
+REFERENCE = ("opt_quat", "movement", "opt_pos")  # what reference=False leaves unread
 HINT = (
     "a BROAD trial needs imu_gyr, imu_acc, imu_mag, opt_quat, movement and sampling_rate "
     "(see sitl/loaders/broad.py); for other data use the CSV columns of sitl/loaders/csvfile.py"
 )
 
 
-def _read_npz(path: Path) -> dict[str, Any]:
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+def _read_npz(path: Path, reference: bool) -> dict[str, Any]:
+    """The arrays of the trial (without the reference's unless ``reference``); names present but not read map
+    to None, so that the required names can still be checked."""
+    names = npz.members(path)
+    wanted = [n for n in names if reference or n not in REFERENCE]
+    data: dict[str, Any] = dict.fromkeys(names)
+    data.update(npz.read_arrays(path, wanted))
+    return data
 
 
 def _read_hdf5(path: Path) -> dict[str, Any]:
@@ -107,12 +118,13 @@ def _unreadable(path: Path, suffix: str, exc: BaseException) -> RecordingError:
     )
 
 
-def load_broad(path: Path) -> Recording:
-    """Load one BROAD trial from .npz, .hdf5/.h5 or .mat."""
+def load_broad(path: Path, reference: bool = True) -> Recording:
+    """Load one BROAD trial from .npz, .hdf5/.h5 or .mat (``reference``: with the optical reference and the
+    movement mask; the .hdf5 and .mat containers are read whole either way)."""
     suffix = path.suffix.lower()
     try:
         if suffix == ".npz":
-            data = _read_npz(path)
+            data = _read_npz(path, reference)
         elif suffix in (".hdf5", ".h5"):
             data = _read_hdf5(path)
         else:
@@ -128,7 +140,7 @@ def load_broad(path: Path) -> Recording:
     require_keys(data.keys(), REQUIRED, str(path), HINT)
 
     try:
-        return _recording(path, suffix, data)
+        return _recording(path, suffix, data, reference)
     except RecordingError:
         raise
     except (ValueError, TypeError, IndexError) as exc:  # an array of text, a scalar where rows belong, ...
@@ -137,21 +149,26 @@ def load_broad(path: Path) -> Recording:
         ) from exc
 
 
-def _recording(path: Path, suffix: str, data: dict[str, Any]) -> Recording:
+def _recording(path: Path, suffix: str, data: dict[str, Any], reference: bool = True) -> Recording:
     rate_hz = float(np.asarray(data["sampling_rate"], dtype=np.float64).reshape(-1)[0])
     if not np.isfinite(rate_hz) or rate_hz <= 0:
         raise RecordingError(f"{path}: sampling_rate is {rate_hz!r}; it must be a positive rate in Hz")
     gyr = np.asarray(data["imu_gyr"], dtype=np.float64)
     n = gyr.shape[0] if gyr.ndim == 2 else -1
-    opt_quat = np.asarray(data["opt_quat"], dtype=np.float64)
-    if opt_quat.ndim != 2 or opt_quat.shape[1] != 4:
-        raise RecordingError(f"{path}: 'opt_quat' has shape {opt_quat.shape}; expected (N, 4) w, x, y, z")
     meta: dict[str, Any] = {"format": "broad", "container": suffix.lstrip("."), "t0_s": 0.0,
                             "reference": "optical motion capture (BROAD)"}
     info = _text(data.get("info"))
     if info:
         meta["info"] = info
-    if "opt_pos" in data:
+    if not reference:
+        meta["reference_not_loaded"] = True
+        return Recording(name=path.stem, t_s=np.arange(max(n, 0), dtype=np.float64) / rate_hz, gyr_rad_s=gyr,
+                         acc_m_s2=data["imu_acc"], mag=data["imu_mag"], mag_unit="uT",
+                         q_body_from_sensor=MOUNTING_Z_UP, rate_hz=rate_hz, meta=meta)
+    opt_quat = np.asarray(data["opt_quat"], dtype=np.float64)
+    if opt_quat.ndim != 2 or opt_quat.shape[1] != 4:
+        raise RecordingError(f"{path}: 'opt_quat' has shape {opt_quat.shape}; expected (N, 4) w, x, y, z")
+    if data.get("opt_pos") is not None:
         meta["opt_pos_m"] = np.asarray(data["opt_pos"], dtype=np.float64)
     return Recording(
         name=path.stem,

@@ -1,0 +1,41 @@
+"""How ``acf-bridge replay`` reads its input: the .npz reader (sitl/loaders/npz.py) and the load without the reference."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sitl.loaders import load, npz
+from sitl.recording import RecordingError
+
+
+def test_npz_reader_gives_what_np_load_gives_for_stored_compressed_and_fortran_members(tmp_path):
+    rng = np.random.default_rng(3)
+    arrays = {"rows": rng.normal(size=(500, 3)), "fortran": np.asfortranarray(rng.normal(size=(40, 4))),
+              "flags": rng.random(500) > 0.5, "scalar": np.float64(285.714), "text": np.array("a trial")}
+    stored, deflated = tmp_path / "stored.npz", tmp_path / "deflated.npz"
+    np.savez(stored, **arrays)
+    np.savez_compressed(deflated, **arrays)
+    for path in (stored, deflated):
+        got = npz.read_arrays(path, [*arrays, "absent"])
+        assert sorted(got) == sorted(arrays)
+        with np.load(path) as want:
+            for name in arrays:
+                assert got[name].dtype == want[name].dtype and got[name].shape == want[name].shape
+                assert np.array_equal(got[name], want[name]), (path.name, name)
+
+
+def test_a_cut_npz_is_refused_with_the_fix(tmp_path, fixtures_dir):
+    whole = (fixtures_dir / "broad" / "07_excerpt.npz").read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(RecordingError, match="copy it again in full"):
+        load(str(cut))
+
+
+def test_without_the_reference_the_imu_is_the_same_and_the_reference_is_only_named(fixtures_dir):
+    path = str(fixtures_dir / "broad" / "07_excerpt.npz")
+    full, lean = load(path), load(path, reference=False)
+    assert full.ref_quat_wxyz is not None and full.movement is not None
+    assert lean.ref_quat_wxyz is None and lean.movement is None and lean.meta["reference_not_loaded"]
+    for name in ("t_s", "gyr_rad_s", "acc_m_s2", "mag", "q_body_from_sensor"):
+        assert np.array_equal(getattr(full, name), getattr(lean, name)), name
