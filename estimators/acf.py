@@ -230,9 +230,8 @@ def error_form_reset(state, coeffs, s_qg, so, co, q):
         state[s_qg + i] = q[i]
     k, n = bank_size(coeffs, co)
     for i in range(k):
-        state[so + 1 + i] = 0.0
+        state[so + i] = 0.0
     bank_reset(state, so, coeffs, co)
-    state[so] = 0.0  # rediscretise at the next step
 
 
 @inline_kernel
@@ -253,27 +252,27 @@ def error_form_step(state, coeffs, s_qg, so, co, q_low, w, gyr_ok, dt, dt_rel_to
         kh = 1.0 - max_head / nh if nh > max_head else 0.0
         qg = K.quat_normalize(K.quat_mul(K.quat_exp((kt * e[0], kt * e[1], kh * e[2])), qg))
         e = K.quat_log(K.quat_mul(q_low, K.quat_conj(qg)))
-    state[so + 1] = e[0]
-    state[so + 2] = e[1]
-    state[so + 3] = e[2]
+    state[so] = e[0]                                                     # the bank's inputs at so + i
+    state[so + 1] = e[1]
+    state[so + 2] = e[2]
     if k == 6:                                                           # H: non-ideal models only
         we = K.quat_rotate(qg, w) if gyr_ok else (0.0, 0.0, 0.0)         # ω_e, earth frame
-        state[so + 4] = we[0]
-        state[so + 5] = we[1]
-        state[so + 6] = we[2]
+        state[so + 3] = we[0]
+        state[so + 4] = we[1]
+        state[so + 5] = we[2]
     bank_step(state, so, coeffs, co)
-    py = so + 1 + k
+    py = so + k                                                          # its outputs at so + K + i
     if k == 6:
         v = (state[py] + state[py + 3], state[py + 1] + state[py + 4], state[py + 2] + state[py + 5])  # F e + H ω_e
     else:
         v = (state[py], state[py + 1], state[py + 2])                    # F e
     q_out = K.quat_normalize(K.quat_mul(K.quat_exp(v), qg))
     # Re-anchor: q_G ← output, F's input history shifted by −v (its output drops by v, DC gain 1).
-    state[so + 1] = -v[0]
-    state[so + 2] = -v[1]
-    state[so + 3] = -v[2]
+    state[so] = -v[0]
+    state[so + 1] = -v[1]
+    state[so + 2] = -v[2]
     for i in range(3, k):
-        state[so + 1 + i] = 0.0
+        state[so + i] = 0.0
     bank_shift(state, so, coeffs, co)
     for i in range(4):
         state[s_qg + i] = q_out[i]

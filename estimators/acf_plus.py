@@ -376,6 +376,15 @@ def _bias_update(state, c, h, z, r_base, r_hph, r_scale):
 
 
 @inline_kernel
+def _north_east_rows(q):
+    """The north and east rows of ``R(q)`` (body → earth) for a unit ``q``: ``R(q)ᵀ e_x`` and ``R(q)ᵀ e_y``,
+    written out (rotating the unit vectors multiplied every zero of them: numba's flags keep ``0·x``)."""
+    w, x, y, z = q
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x))
+
+
+@inline_kernel
 def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     """Alignment from one sample ((2.10), (2.11), (2.5) via ``accmag_quat``): I = earth at this instant."""
     q0, _, ok_mag = K.accmag_quat_norms(acc, an, mag, mn, c[COEF.decl])
@@ -398,9 +407,7 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     state[s.obs_dist] = 0.0
     state[s.rho] = 0.0
     state[s.rho + 1] = 0.0
-    h0 = K.quat_rotate_inv(q0, (1.0, 0.0, 0.0))
-    h1 = K.quat_rotate_inv(q0, (0.0, 1.0, 0.0))
-    rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
+    rows = _north_east_rows(q0)
     for i in range(6):
         state[s.h_lp + i] = rows[i]
         state[s.h_lp_d + i] = 0.0
@@ -480,6 +487,8 @@ def _advance(state, c, gyr, acc, mag, dt):
     # 2.–4. accelerometer low-passed in I, observer on the result, inclination correction
     qinc = (state[s.q_inc], state[s.q_inc + 1], state[s.q_inc + 2], state[s.q_inc + 3])
     k_tilt = 0.0
+    q6 = (1.0, 0.0, 0.0, 0.0)
+    have_q6 = False  # q_6D = δ_inc ⊗ q_G, once per sample: step 5 needs it after the tilt correction, 6–7 after it
     if an > 0.0:
         a_i = K.quat_rotate(qg, acc)
         f00, f01, f10, f11 = c[COEF.f00], c[COEF.f01], c[COEF.f10], c[COEF.f11]
@@ -526,9 +535,8 @@ def _advance(state, c, gyr, acc, mag, dt):
             #    low-passes as ρ (the Butterworth, then ρ's own), so a body that turns faster than
             #    τ is not read as a bias
             q6 = K.quat_mul(qinc, qg)
-            h0 = K.quat_rotate_inv(q6, (1.0, 0.0, 0.0))
-            h1 = K.quat_rotate_inv(q6, (0.0, 1.0, 0.0))
-            rows = (h0[0], h0[1], h0[2], h1[0], h1[1], h1[2])
+            have_q6 = True
+            rows = _north_east_rows(q6)
             for i in range(6):
                 y, v = state[s.h_lp + i], state[s.h_lp_d + i]
                 state[s.h_lp + i] = f00 * y + f01 * v + (1.0 - f00) * rows[i]
@@ -550,7 +558,8 @@ def _advance(state, c, gyr, acc, mag, dt):
                 _bias_update(state, c, he0, z0, r_m, 4.0, ta / dt)
                 _bias_update(state, c, he1, z1, r_m, 4.0, ta / dt)
     # 6.–7. magnetic disturbance test and heading
-    q6 = K.quat_mul(qinc, qg)
+    if not have_q6:
+        q6 = K.quat_mul(qinc, qg)
     k_head = 0.0
     if mn > 0.0:
         m_e = K.quat_rotate(q6, mag)

@@ -71,10 +71,9 @@ def chain_reinit(state, coeffs, so, co):
     sb = so + CH_BANK
     for i in range(3):
         state[so + CH_A + i] = state[so + CH_O + i]
-        state[sb + 1 + i] = state[so + CH_O + i]
-        state[sb + 4 + i] = state[so + CH_G + i]
+        state[sb + i] = state[so + CH_O + i]          # the bank's inputs at sb + i
+        state[sb + 3 + i] = state[so + CH_G + i]
     bank_reset(state, sb, coeffs, co)
-    state[sb] = 0.0  # rediscretise at the next step
 
 
 @kernel
@@ -111,15 +110,15 @@ def chain_step(state, coeffs, so, co, a, ok_att, ok_head, w, dt, cos_pitch_min, 
     state[so + CH_A] = a_roll
     state[so + CH_A + 1] = a_pitch
     state[so + CH_A + 2] = a_yaw
-    state[sb + 1] = a_roll
-    state[sb + 2] = a_pitch
-    state[sb + 3] = a_yaw
+    state[sb] = a_roll
+    state[sb + 1] = a_pitch
+    state[sb + 2] = a_yaw
     for i in range(3):
         state[so + CH_G + i] = g[i]
-        state[sb + 4 + i] = g[i]
-    bank_step(state, sb, coeffs, co)  # O' = F_low·A + F_high·G (outputs at sb + 1 + K, K = 6)
+        state[sb + 3 + i] = g[i]
+    bank_step(state, sb, coeffs, co)  # O' = F_low·A + F_high·G (outputs at sb + K + i, K = 6)
     for i in range(3):
-        state[so + CH_O + i] = state[sb + 7 + i] + state[sb + 10 + i]
+        state[so + CH_O + i] = state[sb + 6 + i] + state[sb + 9 + i]
     return state[so + CH_O], state[so + CH_O + 1], state[so + CH_O + 2]
 
 

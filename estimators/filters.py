@@ -23,15 +23,20 @@ i.e. ``x⁺ = Φ x + Γ (u + u⁺)``. The state is the continuous state, so:
 
 Layout. An estimator keeps one flat float64 coefficient array and one flat state array (estimators.base), so a
 bank lives in them as two blocks, addressed by offsets ``co`` and ``so`` with plain index arithmetic (no array
-views in the hot path):
+views in the hot path). Both are declared once, below (``BANK_COEFFS``, ``BANK_STATE``: each slot's size a
+multiple of 1, K, K·N, K·N·N or N); the kernels' offsets and ``FilterBank.coeff_layout`` / ``state_layout`` (the
+``estimators._layout.Layout`` of a given bank, for ``describe`` and tests) are both generated from them:
 
-- coefficients at ``co``: ``[K, N, A (K·N·N), B (K·N), C (K·N), D (K), −A⁻¹B (K·N), order (K), row band lo
-  (K·N), hi (K·N)]`` (:meth:`FilterBank.coeff_block`; a filter's states beyond its own order are padding and never
-  touched by a step). Each filter is realised in real modal form (block-diagonal A, so Φ is block-diagonal too and a
-  step costs O(N)), and each row of Φ is only multiplied over its block, the band ``[lo, hi)``;
-- state at ``so``: ``[dt in use, u (K), y (K), u_prev (K), x (K·N), Γ (K·N), Φ (K·N·N), scratch (N)]``
-  (:meth:`FilterBank.state_size`). A caller writes the inputs at ``so + 1 + i`` and reads the outputs at
-  ``so + 1 + K + i``.
+- coefficients at ``co``: ``K, N``, the realisation ``A, B, C, D``, the steady state ``−A⁻¹B``, each filter's
+  order and the row bands ``[lo, hi)`` of A (a filter's states beyond its own order are padding and never
+  touched by a step; each filter is realised in real modal form, block-diagonal A, so Φ is block-diagonal too
+  and a step costs O(N), each row of Φ multiplied over its block only); then what is *derived* from them and
+  the interval — the interval in use, ``Γ`` and ``Φ`` — a cache the kernel refills when the interval changes
+  (a fresh block, 0 as the interval, discretises at its first step);
+- state at ``so``: the step's inputs ``u`` (K, written by the caller before ``bank_step``) and outputs ``y`` (K),
+  then what carries from sample to sample — the previous inputs and the continuous states ``x`` (K·N) — and a
+  scratch of N entries for a dense block's new state. A caller writes input ``i`` at ``so + i`` and reads
+  output ``i`` at ``so + K + i``.
 
 Angles must be filtered unwrapped (a linear filter across the ±180° seam is wrong): :func:`unwrap_to` keeps
 an angle continuous with the previous one.
@@ -43,6 +48,7 @@ from typing import Sequence
 import numpy as np
 
 from ._jit import inline_kernel, kernel
+from ._layout import Layout, Slot
 from ._vecquat import wrap_pi
 from .design import TF, realise
 
@@ -94,14 +100,24 @@ class FilterBank:
         self.n_filters, self.n_states = k, n
 
     def coeff_block(self) -> np.ndarray:
-        """``[K, N, A, B, C, D, −A⁻¹B, orders, row bands]`` flattened (see the module docstring)."""
-        return np.concatenate([[self.n_filters, self.n_states], self.a.ravel(), self.b.ravel(), self.c.ravel(),
-                               self.d, self.xss.ravel(), self.orders, self.row_lo.ravel(), self.row_hi.ravel()])
+        """``BANK_COEFFS`` filled: the realisation, and the derived Φ, Γ not yet computed (interval 0)."""
+        k, n = self.n_filters, self.n_states
+        block = self.coeff_layout().pack(
+            k_n=(k, n), a=self.a.ravel(), b=self.b.ravel(), c=self.c.ravel(), d=self.d, xss=self.xss.ravel(),
+            order=self.orders, row_lo=self.row_lo.ravel(), row_hi=self.row_hi.ravel(), dt=0.0, gam=0.0, phi=0.0)
+        return block
 
     def state_size(self) -> int:
-        """Floats of state the bank needs (see the module docstring)."""
-        k, n = self.n_filters, self.n_states
-        return 1 + 3 * k + 2 * k * n + k * n * n + n
+        """Floats of state (with its step's inputs, outputs and scratch) the bank needs (``BANK_STATE``)."""
+        return self.state_layout().size
+
+    def coeff_layout(self, start: int = 0) -> Layout:
+        """``BANK_COEFFS`` for this bank's K and N, from ``start``."""
+        return _concrete("filter bank coefficients", BANK_COEFFS, self.n_filters, self.n_states, start, "coefficients")
+
+    def state_layout(self, start: int = 0) -> Layout:
+        """``BANK_STATE`` for this bank's K and N, from ``start``."""
+        return _concrete("filter bank state", BANK_STATE, self.n_filters, self.n_states, start, "state")
 
     # Python-side conveniences (tests, tools): the same kernels on a private state.
     def run(self, u: np.ndarray, dt_s: float | np.ndarray, u0: np.ndarray | None = None) -> np.ndarray:
@@ -112,27 +128,25 @@ class FilterBank:
         coeffs = self.coeff_block()
         state = np.zeros(self.state_size())
         k = self.n_filters
-        state[1:1 + k] = u[0] if u0 is None else u0
+        state[0:k] = u[0] if u0 is None else u0
         bank_reset(state, 0, coeffs, 0)
         y = np.empty_like(u)
-        y[0] = self.dcgain * state[1:1 + k]
+        y[0] = self.dcgain * state[0:k]
         for i in range(1, u.shape[0]):
             bank_ensure_dt(state, 0, coeffs, 0, dts[i], DT_REL_TOL)
-            state[1:1 + k] = u[i]
+            state[0:k] = u[i]
             bank_step(state, 0, coeffs, 0)
-            y[i] = state[1 + k:1 + 2 * k]
+            y[i] = state[k:2 * k]
         return y
 
     def discretised(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``Φ (K, N, N), Γ (K, N)`` as the kernel computes them for the interval ``dt_s``."""
         coeffs = self.coeff_block()
-        state = np.zeros(self.state_size())
-        bank_set_dt(state, 0, coeffs, 0, dt_s)
+        bank_set_dt(coeffs, 0, dt_s)
         k, n = self.n_filters, self.n_states
-        p = _off_gam(0, k, n)
-        gam = state[p:p + k * n].reshape(k, n).copy()
-        p = _off_phi(0, k, n)
-        phi = state[p:p + k * n * n].reshape(k, n, n).copy()
+        layout = self.coeff_layout()
+        gam = layout.view(coeffs, "gam").reshape(k, n).copy()
+        phi = layout.view(coeffs, "phi").reshape(k, n, n).copy()
         return phi, gam
 
 
@@ -173,31 +187,66 @@ def _modal(a, b, c, d):
     return am, ti @ b, c @ t, d
 
 
-# --- offsets (state block at so, coefficient block at co) -------------------------------------------------
+# --- the two blocks, declared once ------------------------------------------------------------------------
+# Each slot: name, size as multiples of (1, K, K·N, K·N·N, N), role (estimators._layout.Slot), one sentence.
+_ONE, _K, _KN, _KNN, _N = (1, 0, 0, 0, 0), (0, 1, 0, 0, 0), (0, 0, 1, 0, 0), (0, 0, 0, 1, 0), (0, 0, 0, 0, 1)
+
+BANK_COEFFS = (
+    ("k_n", (2, 0, 0, 0, 0), "state", "K (filters) and N (states per filter, the largest order)"),
+    ("a", _KNN, "state", "A of each filter's realisation, N×N row-major"),
+    ("b", _KN, "state", "B of each filter"),
+    ("c", _KN, "state", "C of each filter"),
+    ("d", _K, "state", "D of each filter"),
+    ("xss", _KN, "state", "−A⁻¹B: each filter's steady state per unit constant input"),
+    ("order", _K, "state", "each filter's own order (the states beyond it are padding)"),
+    ("row_lo", _KN, "state", "per row of A, the first column of its diagonal block"),
+    ("row_hi", _KN, "state", "per row of A, the column after its diagonal block"),
+    ("dt", _ONE, "derived", "the interval Φ and Γ are for, s (0: none yet)"),
+    ("gam", _KN, "derived", "Γ = (I − ½TA)⁻¹·½TB of each filter"),
+    ("phi", _KNN, "derived", "Φ = (I − ½TA)⁻¹(I + ½TA) of each filter, N×N row-major"),
+)
+BANK_STATE = (
+    ("u", _K, "scratch", "this step's input of each filter (the caller writes it)"),
+    ("y", _K, "scratch", "this step's output of each filter"),
+    ("u_prev", _K, "state", "the previous step's input of each filter"),
+    ("x", _KN, "state", "each filter's continuous state, N entries"),
+    ("tmp", _N, "scratch", "a dense block's new state, within one step"),
+)
+
+
+def _prefix_offsets(declaration) -> dict[str, tuple[int, ...]]:
+    """Each slot's offset as multiples of (1, K, K·N, K·N·N, N); ``"end"``: the block's size."""
+    out, at = {}, (0, 0, 0, 0, 0)
+    for name, size, _, _ in declaration:
+        out[name] = at
+        at = tuple(a + b for a, b in zip(at, size))
+    out["end"] = at
+    return out
+
+
+def _count(multiples, k: int, n: int) -> int:
+    return multiples[0] + multiples[1] * k + multiples[2] * k * n + multiples[3] * k * n * n + multiples[4] * n
+
+
+def _concrete(title: str, declaration, k: int, n: int, start: int, kind: str) -> Layout:
+    return Layout(title, [Slot(name, _count(size, k, n), doc, role=role) for name, size, role, doc in declaration],
+                  start=start, kind=kind)
+
+
+# The kernels' offsets (module-level tuples: numba compiles them as constants).
+_C = _prefix_offsets(BANK_COEFFS)
+C_A, C_B, C_C, C_D, C_XSS, C_ORDER, C_LO, C_HI = (_C[n] for n in ("a", "b", "c", "d", "xss", "order", "row_lo",
+                                                                   "row_hi"))
+C_DT, C_GAM, C_PHI = _C["dt"], _C["gam"], _C["phi"]
+_S = _prefix_offsets(BANK_STATE)
+S_U, S_Y, S_UPREV, S_X, S_TMP = (_S[n] for n in ("u", "y", "u_prev", "x", "tmp"))
+
 
 @kernel
-def _off_uprev(so, k, n):
-    return so + 1 + 2 * k
-
-
-@kernel
-def _off_x(so, k, n):
-    return so + 1 + 3 * k
-
-
-@kernel
-def _off_gam(so, k, n):
-    return so + 1 + 3 * k + k * n
-
-
-@kernel
-def _off_phi(so, k, n):
-    return so + 1 + 3 * k + 2 * k * n
-
-
-@kernel
-def _off_tmp(so, k, n):
-    return so + 1 + 3 * k + 2 * k * n + k * n * n
+def _at(base, multiples, k, n):
+    """``base`` plus an offset given as multiples of (1, K, K·N, K·N·N, N)."""
+    return (base + multiples[0] + multiples[1] * k + multiples[2] * k * n + multiples[3] * k * n * n
+            + multiples[4] * n)
 
 
 @kernel
@@ -243,16 +292,17 @@ def _solve_inplace(m, r):
 
 
 @kernel
-def bank_set_dt(state, so, coeffs, co, dt):
-    """Trapezoidal Φ = (I − ½TA)⁻¹(I + ½TA), Γ = (I − ½TA)⁻¹·½TB of every filter, for the interval ``dt``."""
+def bank_set_dt(coeffs, co, dt):
+    """Trapezoidal Φ = (I − ½TA)⁻¹(I + ½TA), Γ = (I − ½TA)⁻¹·½TB of every filter, for the interval ``dt``:
+    derived coefficients, written into the bank's coefficient block."""
     k, n = bank_size(coeffs, co)
-    pa = co + 2
-    pb = pa + k * n * n
+    pa = _at(co, C_A, k, n)
+    pb = _at(co, C_B, k, n)
     h = 0.5 * dt
     m = np.empty((n, n))
     r = np.empty((n, n + 1))
-    pg = _off_gam(so, k, n)
-    pp = _off_phi(so, k, n)
+    pg = _at(co, C_GAM, k, n)
+    pp = _at(co, C_PHI, k, n)
     for f in range(k):
         for i in range(n):
             for j in range(n):
@@ -264,27 +314,29 @@ def bank_set_dt(state, so, coeffs, co, dt):
         _solve_inplace(m, r)
         for i in range(n):
             for j in range(n):
-                state[pp + (f * n + i) * n + j] = r[i, j]
-            state[pg + f * n + i] = r[i, n]
-    state[so] = dt
+                coeffs[pp + (f * n + i) * n + j] = r[i, j]
+            coeffs[pg + f * n + i] = r[i, n]
+    coeffs[_at(co, C_DT, k, n)] = dt
 
 
 @inline_kernel
 def bank_ensure_dt(state, so, coeffs, co, dt, rel_tol):
     """Rediscretise when ``dt`` differs from the interval in use by more than ``rel_tol`` (relative)."""
-    if abs(dt - state[so]) > rel_tol * state[so]:
-        bank_set_dt(state, so, coeffs, co, dt)
+    k, n = bank_size(coeffs, co)
+    in_use = coeffs[_at(co, C_DT, k, n)]
+    if abs(dt - in_use) > rel_tol * in_use:
+        bank_set_dt(coeffs, co, dt)
 
 
 @kernel
 def bank_reset(state, so, coeffs, co):
     """Start every filter at the steady state of the constant input now in the bank's ``u``."""
     k, n = bank_size(coeffs, co)
-    pxss = co + 2 + k * n * n + 2 * k * n + k
-    px = _off_x(so, k, n)
-    pu = _off_uprev(so, k, n)
+    pxss = _at(co, C_XSS, k, n)
+    px = _at(so, S_X, k, n)
+    pu = _at(so, S_UPREV, k, n)
     for f in range(k):
-        u = state[so + 1 + f]
+        u = state[so + f]
         for i in range(n):
             state[px + f * n + i] = coeffs[pxss + f * n + i] * u
         state[pu + f] = u
@@ -295,12 +347,12 @@ def bank_shift(state, so, coeffs, co):
     """Add the constant now in the bank's ``u`` to each filter's entire input history: the output shifts
     by DC-gain·u, exactly (superposition)."""
     k, n = bank_size(coeffs, co)
-    pxss = co + 2 + k * n * n + 2 * k * n + k
-    px = _off_x(so, k, n)
-    pu = _off_uprev(so, k, n)
-    po = pxss + k * n  # orders: the padding beyond a filter's order is never read, so left alone
+    pxss = _at(co, C_XSS, k, n)
+    px = _at(so, S_X, k, n)
+    pu = _at(so, S_UPREV, k, n)
+    po = _at(co, C_ORDER, k, n)  # the padding beyond a filter's order is never read, so left alone
     for f in range(k):
-        du = state[so + 1 + f]
+        du = state[so + f]
         for i in range(int(coeffs[po + f])):
             state[px + f * n + i] += coeffs[pxss + f * n + i] * du
         state[pu + f] += du
@@ -314,19 +366,19 @@ def bank_step(state, so, coeffs, co):
     blocks of the modal form written out (no inner loops, no scratch: a third of the looped step's time),
     larger blocks (the dense fallback) looped through the scratch."""
     k, n = bank_size(coeffs, co)
-    pc = co + 2 + k * n * n + k * n
-    pd = pc + k * n
-    po = pd + k + k * n
-    plo = po + k
-    phi_ = plo + k * n
-    px = _off_x(so, k, n)
-    pu = _off_uprev(so, k, n)
-    pg = _off_gam(so, k, n)
-    pp = _off_phi(so, k, n)
-    pt = _off_tmp(so, k, n)
+    pc = _at(co, C_C, k, n)
+    pd = _at(co, C_D, k, n)
+    po = _at(co, C_ORDER, k, n)
+    phi_ = _at(co, C_HI, k, n)
+    pg = _at(co, C_GAM, k, n)
+    pp = _at(co, C_PHI, k, n)
+    px = _at(so, S_X, k, n)
+    pu = _at(so, S_UPREV, k, n)
+    py = _at(so, S_Y, k, n)
+    pt = _at(so, S_TMP, k, n)
     for f in range(k):
         m = int(coeffs[po + f])
-        u = state[so + 1 + f]
+        u = state[so + f]
         us = state[pu + f] + u
         xf = px + f * n
         gf = pg + f * n
@@ -337,31 +389,31 @@ def bank_step(state, so, coeffs, co):
             hi = int(coeffs[phi_ + f * n + i])
             row = pp + (f * n + i) * n
             if hi == i + 1:                                   # 1×1 block (a real pole)
-                v = state[gf + i] * us + state[row + i] * state[xf + i]
+                v = coeffs[gf + i] * us + coeffs[row + i] * state[xf + i]
                 state[xf + i] = v
                 out += coeffs[cf + i] * v
             elif hi == i + 2:                                 # 2×2 block (a complex pair)
                 x0 = state[xf + i]
                 x1 = state[xf + i + 1]
-                v0 = state[gf + i] * us + state[row + i] * x0 + state[row + i + 1] * x1
-                v1 = state[gf + i + 1] * us + state[row + n + i] * x0 + state[row + n + i + 1] * x1
+                v0 = coeffs[gf + i] * us + coeffs[row + i] * x0 + coeffs[row + i + 1] * x1
+                v1 = coeffs[gf + i + 1] * us + coeffs[row + n + i] * x0 + coeffs[row + n + i + 1] * x1
                 state[xf + i] = v0
                 state[xf + i + 1] = v1
                 out += coeffs[cf + i] * v0
                 out += coeffs[cf + i + 1] * v1
             else:                                             # a dense block [i, hi)
                 for r in range(i, hi):
-                    acc = state[gf + r] * us
+                    acc = coeffs[gf + r] * us
                     rr = pp + (f * n + r) * n
                     for j in range(i, hi):
-                        acc += state[rr + j] * state[xf + j]
+                        acc += coeffs[rr + j] * state[xf + j]
                     state[pt + r - i] = acc
                 for r in range(i, hi):
                     v = state[pt + r - i]
                     state[xf + r] = v
                     out += coeffs[cf + r] * v
             i = hi
-        state[so + 1 + k + f] = out
+        state[py + f] = out
         state[pu + f] = u
 
 

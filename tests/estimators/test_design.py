@@ -162,19 +162,37 @@ def test_shift_moves_output_by_the_offset():
     np.testing.assert_allclose(shifted - base, 0.7, atol=1e-12)
     # And bank_shift adds it mid-stream to the state, which is the same thing.
     coeffs = bank.coeff_block()
-    s1 = np.zeros(bank.state_size())
-    s1[1] = u[0]
+    layout = bank.state_layout()  # the input and output slots by name
+    s1 = np.zeros(layout.size)
+    s1[layout.u] = u[0]
     F.bank_reset(s1, 0, coeffs, 0)
     for x in u[1:200]:
         F.bank_ensure_dt(s1, 0, coeffs, 0, 0.01, F.DT_REL_TOL)
-        s1[1] = x
+        s1[layout.u] = x
         F.bank_step(s1, 0, coeffs, 0)
-    s1[1] = 0.7
+    s1[layout.u] = 0.7
     F.bank_shift(s1, 0, coeffs, 0)
     for i, x in enumerate(u[200:]):
-        s1[1] = x + 0.7
+        s1[layout.u] = x + 0.7
         F.bank_step(s1, 0, coeffs, 0)
-        assert s1[2] == pytest.approx(shifted[200 + i], abs=1e-12)
+        assert s1[layout.y] == pytest.approx(shifted[200 + i], abs=1e-12)
+
+
+def test_bank_state_holds_only_what_evolves_and_the_coefficients_what_is_derived():
+    """Φ, Γ and the interval they are for live in the coefficients (refilled when the interval changes); the
+    state holds the filters' continuous states and previous inputs, besides the step's I/O and scratch."""
+    att, _ = D.Design(models=D.SensorModels.preset("thesis-mti")).chain_filters()
+    bank = F.FilterBank([att.f_low, att.h_rate])
+    k, n = bank.n_filters, bank.n_states
+    state, coeffs = bank.state_layout(), bank.coeff_layout()
+    assert {s.name: s.role for s in state.slots if s.role == "state"} == {"u_prev": "state", "x": "state"}
+    assert state.size == 3 * k + k * n + n
+    assert [s.name for s in coeffs.slots if s.role == "derived"] == ["dt", "gam", "phi"]
+    block = bank.coeff_block()
+    F.bank_set_dt(block, 0, 0.01)
+    phi, gam = bank.discretised(0.01)
+    np.testing.assert_array_equal(coeffs.view(block, "phi").reshape(k, n, n), phi)
+    assert coeffs.view(block, "dt")[0] == 0.01
 
 
 def test_unwrap_keeps_angles_continuous():
