@@ -17,7 +17,7 @@ from ._jit import kernel
 
 TINY = 1e-12  # below this norm a vector carries no direction
 
-__all__ = ["TINY", "dot3", "cross3", "norm3", "scale3", "vec3_ok", "row3", "quat_mul", "quat_conj", "quat_normalize",
+__all__ = ["TINY", "dot3", "cross3", "norm3", "scale3", "vec3_ok", "row3", "atan2_small", "quat_mul", "quat_conj", "quat_normalize",
            "quat_rotate", "quat_rotate_inv", "quat_exp", "quat_log", "quat_to_euler", "euler_to_quat",
            "matrix_rows_to_quat", "wrap_pi", "euler_rates", "euler_step", "quat_integrate"]
 
@@ -51,6 +51,22 @@ def vec3_ok(v):
     if not (n > TINY) or not math.isfinite(n):  # NaN fails both comparisons
         return 0.0
     return n
+
+
+@kernel
+def atan2_small(y, x):
+    """``atan2(y, x)``, by atan's Taylor series in ``t = y/x`` when ``x > 0`` and ``|t| < 0.06`` (a small angle:
+    a per-sample correction, a converged heading error), else libm's ``atan2``. The series runs to t¹⁵; the
+    first term left out, t¹⁷/17, is below 2e-22 of t there, under the last bit of a float64. Why: libm's
+    atan2 took a sixth of acf-plus's step (perf, BROAD at 285.7 Hz), and these two calls nearly always see a
+    small angle."""
+    if x > 0.0:
+        t = y / x
+        t2 = t * t
+        if t2 < 0.0036:
+            return t * (1.0 - t2 * (1.0 / 3.0 - t2 * (1.0 / 5.0 - t2 * (1.0 / 7.0 - t2 * (1.0 / 9.0 - t2 * (
+                1.0 / 11.0 - t2 * (1.0 / 13.0 - t2 * (1.0 / 15.0))))))))
+    return math.atan2(y, x)
 
 
 @kernel

@@ -515,7 +515,7 @@ def _advance(state, c, gyr, acc, mag, dt):
             # c: the shortest rotation taking ā's direction u onto −e_z, axis u × (−e_z) = (−u_y, u_x, 0)
             ux, uy, uz = a_e[0] / na, a_e[1] / na, a_e[2] / na
             sn = math.sqrt(ux * ux + uy * uy)
-            ang = math.atan2(sn, -uz)
+            ang = K.atan2_small(sn, -uz)
             if sn > 1e-12:
                 cx, cy = -uy / sn * ang, ux / sn * ang
             elif uz > 0.0:
@@ -625,7 +625,7 @@ def _advance(state, c, gyr, acc, mag, dt):
         if w_mag > 0.0 and he > 0.05 * mn:
             psi = state[s.psi_c]
             cp, sp = math.cos(psi), math.sin(psi)
-            e = K.wrap_pi(math.atan2(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[COEF.decl])
+            e = K.wrap_pi(K.atan2_small(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[COEF.decl])
             if not undisturbed:
                 k_head = w_mag * c[COEF.k_mag]
                 psi = K.wrap_pi(psi - k_head * e)
