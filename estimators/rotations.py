@@ -286,12 +286,18 @@ def ned_to_enu(v_ned) -> np.ndarray:
     return enu_to_ned(v_ned)
 
 
-def sensor_to_body(v_sensor, q_body_from_sensor) -> np.ndarray:
-    """Sensor-frame vectors (…, 3) expressed in the body frame: ``v_body = q_bs ⊗ v_sensor ⊗ q_bs*``."""
+def sensor_to_body(v_sensor, q_body_from_sensor, out: np.ndarray | None = None) -> np.ndarray:
+    """Sensor-frame vectors (…, 3) expressed in the body frame: ``v_body = q_bs ⊗ v_sensor ⊗ q_bs*``.
+
+    ``out``: an (N, 3) float64 array to write the result into; it may be ``v_sensor`` itself (rotated in place:
+    no second copy of a long recording)."""
     q, v = _f64(q_body_from_sensor), _f64(v_sensor)
     if q.shape == (4,) and v.ndim == 2 and v.shape[0] > _MANY:
         # One mounting for a whole recording: one 3×3 matrix, ``v_body = v R(q)ᵀ``.
-        return _times_matrix(v, quat_to_matrix(q).T)
+        return _times_matrix(v, quat_to_matrix(q).T, out)
+    if out is not None:
+        out[...] = quat_rotate(q, v)
+        return out
     return quat_rotate(q, v)
 
 
@@ -306,23 +312,34 @@ def body_to_sensor_quat(q_ned_from_body, q_body_from_sensor) -> np.ndarray:
     return quat_mul(q, p)
 
 
-def _times_matrix(rows: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """``rows @ m`` for many rows and one small matrix. An axis-aligned mounting (identity, z-up: the usual ones)
-    makes ``m`` a signed permutation (one ±1 per column, to rounding): each output column is then an input column,
-    negated or not — exact, and a fifth of the time of the product (measured on a million rows: numpy's einsum
-    took 0.2 s for the 4×4 of ``body_to_sensor_quat``). Otherwise the product itself (einsum, not BLAS's matmul,
-    whose threads spin on a busy machine)."""
-    out = np.empty((rows.shape[0], m.shape[1]))
-    if not (np.count_nonzero(np.abs(m) > 1e-12, axis=0) == 1).all() or not np.allclose(np.abs(m).max(axis=0), 1.0,
-                                                                                        rtol=0.0, atol=1e-12):
-        return np.einsum("ij,jk->ik", rows, m, out=out)
-    for j in range(m.shape[1]):
-        i = int(np.argmax(np.abs(m[:, j])))
-        if m[i, j] > 0.0:
-            out[:, j] = rows[:, i]
+def _times_matrix(rows: np.ndarray, m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``rows @ m`` for many rows and one small matrix, into ``out`` (which may be ``rows``: block by block,
+    through a buffer of ``_BLOCK`` rows). An axis-aligned mounting (identity, z-up: the usual ones) makes ``m`` a
+    signed permutation (one ±1 per column, to rounding): each output column is then an input column, negated or
+    not — exact, and a fifth of the time of the product (measured on a million rows: numpy's einsum took 0.2 s
+    for the 4×4 of ``body_to_sensor_quat``). Otherwise the product itself (einsum, not BLAS's matmul, whose
+    threads spin on a busy machine)."""
+    if out is None:
+        out = np.empty((rows.shape[0], m.shape[1]))
+    signed_permutation = ((np.count_nonzero(np.abs(m) > 1e-12, axis=0) == 1).all()
+                          and np.allclose(np.abs(m).max(axis=0), 1.0, rtol=0.0, atol=1e-12))
+    source = [int(np.argmax(np.abs(m[:, j]))) for j in range(m.shape[1])]
+    buf = np.empty((min(_BLOCK, rows.shape[0]), m.shape[1]))
+    for start in range(0, rows.shape[0], _BLOCK):
+        part, b = rows[start:start + _BLOCK], buf[:min(_BLOCK, rows.shape[0] - start)]
+        if signed_permutation:
+            for j, i in enumerate(source):
+                if m[i, j] > 0.0:
+                    b[:, j] = part[:, i]
+                else:
+                    np.negative(part[:, i], out=b[:, j])
         else:
-            np.negative(rows[:, i], out=out[:, j])
+            np.einsum("ij,jk->ik", part, m, out=b)
+        out[start:start + _BLOCK] = b
     return out
+
+
+_BLOCK = 16384  # rows per block of _times_matrix: its buffer stays in the cache
 
 
 _MANY = 64  # rows from which one matrix product beats the elementwise formulas

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.errors import InputError, check_writable
-from sitl.loaders import check_input, load
+from sitl.loaders import check_input, load, npz
 from sitl.recording import Recording
 from sitl.run_estimator import body_samples, make_estimator, run_estimator
 
@@ -146,8 +146,9 @@ def write_npz(result: ReplayResult, path: Path) -> None:
                       error_inclination_deg=np.degrees(incl))
     path.parent.mkdir(parents=True, exist_ok=True)
     # Uncompressed: deflating ~100 MB of float64 noise per million samples took longer than everything else
-    # together (3.8 s of 6.8 s) and saved little; np.load reads both alike.
-    np.savez(path, **arrays)
+    # together (3.8 s of 6.8 s) and saved little; np.load reads both alike. np.savez's file, without its copies
+    # (sitl/loaders/npz.py).
+    npz.write_arrays(path, arrays)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -255,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
         rec = load(args.input, reference=args.score)
         if sliced:
             rec = rec.slice(args.start_s, args.stop_s)
-        return rec, body_samples(rec, mounting)
+        return rec, body_samples(rec, mounting, in_place=True)  # rec is this run's alone
 
     with ThreadPoolExecutor(max_workers=1) as pool:
         loading = pool.submit(load_in_body_frame)

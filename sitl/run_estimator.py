@@ -66,15 +66,24 @@ def make_estimator(name: str, params: dict[str, Any] | None = None, *, peers: bo
         raise ValueError(f"estimator {name}: {exc}") from exc
 
 
-def body_samples(recording, mounting: np.ndarray | None = None) -> BodySamples:
+def body_samples(recording, mounting: np.ndarray | None = None, in_place: bool = False) -> BodySamples:
     """``recording``'s samples in the body frame: the one frame change, sensor → body, by ``mounting`` (the
     body-from-sensor quaternion) or else the recording's declared ``q_body_from_sensor``. numpy only (no
-    estimator kernel): ``acf-bridge replay`` runs it in its loading thread while numba starts."""
+    estimator kernel): ``acf-bridge replay`` runs it in its loading thread while numba starts.
+
+    ``in_place``: the recording's own arrays are rotated (no second copy of a long recording; the recording's
+    IMU arrays are then in the body frame: for a caller that loaded it for this run alone)."""
     from estimators.rotations import sensor_to_body
 
     q_bs = recording.q_body_from_sensor if mounting is None else np.asarray(mounting, dtype=np.float64)
-    return BodySamples(sensor_to_body(recording.gyr_rad_s, q_bs), sensor_to_body(recording.acc_m_s2, q_bs),
-                       sensor_to_body(recording.mag, q_bs), recording.dt_s(), q_bs)
+    rows = (recording.gyr_rad_s, recording.acc_m_s2, recording.mag)
+
+    def own(v) -> bool:  # rotatable in place: writable, float64, and no other field's memory
+        return (v.flags.writeable and v.flags.c_contiguous and v.dtype == np.float64
+                and not any(np.may_share_memory(v, w) for w in rows if w is not v))
+
+    gyr, acc, mag = (sensor_to_body(v, q_bs, out=v if in_place and own(v) else None) for v in rows)
+    return BodySamples(gyr, acc, mag, recording.dt_s(), q_bs)
 
 
 def run_estimator(recording, name: str, params: dict[str, Any] | None = None,

@@ -84,3 +84,33 @@ def _read_stored(f, info: zipfile.ZipInfo, path: Path) -> np.ndarray | None:
         raise RecordingError(f"{path}: member {info.filename!r} is cut short ({arr.size * dtype.itemsize} of "
                              f"{count * dtype.itemsize} bytes); the file is incomplete: copy it again in full")
     return arr.reshape(shape, order="F" if fortran else "C")
+
+
+WRITE_BLOCK_ROWS = 65536  # rows of a non-contiguous array made contiguous at a time while writing
+
+
+def write_arrays(path: Path, arrays: dict) -> None:
+    """The file ``np.savez(path, **arrays)`` writes (a zip of ``.npy`` members, stored, format 1.0 headers), each
+    array written from its own memory.
+
+    ``np.savez`` copies every array through ``tobytes`` on its way into the zip (for ``acf-bridge replay`` of a
+    million samples, 88 MB of fresh memory, whose first touch is dear on this virtual machine); here a contiguous
+    array goes to the file as it is, and a strided one (a column block of the estimator's output) a block of
+    rows at a time. zipfile still computes each member's CRC-32, so ``np.load`` checks what it reads."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
+        for name, value in arrays.items():
+            a = np.asanyarray(value)
+            if a.dtype.hasobject:
+                raise TypeError(f"write_arrays: {name!r} holds Python objects; give numbers or text")
+            with z.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array_header_1_0(f, np.lib.format.header_data_from_array_1_0(a))
+                if a.flags.c_contiguous:
+                    f.write(_bytes_of(a))
+                else:
+                    for start in range(0, a.shape[0], WRITE_BLOCK_ROWS):
+                        f.write(_bytes_of(np.ascontiguousarray(a[start:start + WRITE_BLOCK_ROWS])))
+
+
+def _bytes_of(a: np.ndarray) -> memoryview:
+    """The bytes of a C-contiguous array, without a copy."""
+    return memoryview(a.reshape(-1).view(np.uint8))

@@ -39,3 +39,30 @@ def test_without_the_reference_the_imu_is_the_same_and_the_reference_is_only_nam
     assert lean.ref_quat_wxyz is None and lean.movement is None and lean.meta["reference_not_loaded"]
     for name in ("t_s", "gyr_rad_s", "acc_m_s2", "mag", "q_body_from_sensor"):
         assert np.array_equal(getattr(full, name), getattr(lean, name)), name
+
+
+def test_npz_writer_gives_np_savez_file_contents_without_copying_first(tmp_path):
+    rng = np.random.default_rng(4)
+    block = rng.normal(size=(70000, 10))  # more rows than one write block, columns strided like the output's
+    arrays = {"t_s": np.arange(70000) / 285.7, "euler": block[:, 4:7], "q": np.array([0.0, 1.0, 0.0, 0.0]),
+              "info": np.array('{"estimator": "acf-plus"}'), "flags": rng.random(9) > 0.5}
+    ours, theirs = tmp_path / "ours.npz", tmp_path / "theirs.npz"
+    npz.write_arrays(ours, arrays)
+    np.savez(theirs, **arrays)
+    with np.load(ours) as a, np.load(theirs) as b:
+        assert a.files == b.files
+        for name in a.files:
+            assert a[name].dtype == b[name].dtype and np.array_equal(a[name], b[name]), name
+    assert ours.stat().st_size == theirs.stat().st_size  # stored, not deflated, the same headers
+
+
+def test_body_samples_in_place_rotate_the_recordings_own_arrays_to_the_same_values(fixtures_dir):
+    from sitl.run_estimator import body_samples
+
+    path = str(fixtures_dir / "broad" / "07_excerpt.npz")
+    copied = body_samples(load(path, reference=False))
+    rec = load(path, reference=False)
+    rotated = body_samples(rec, in_place=True)
+    assert rotated.gyr_rad_s is rec.gyr_rad_s and rotated.mag is rec.mag
+    for name in ("gyr_rad_s", "acc_m_s2", "mag", "dt_s"):
+        assert np.array_equal(getattr(copied, name), getattr(rotated, name), equal_nan=True), name
