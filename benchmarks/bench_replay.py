@@ -12,6 +12,11 @@ in the same run and interleaved (each round runs both once, so a load change on 
 
 Wall time is the best of ``--repeats`` rounds, after one untimed run of each (numba's on-disk cache and the page
 Cache warm). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
+
+Then (``--startup-rounds``, default 3) the fixed start-up that every replay pays before its first sample, each
+part's CPU seconds in a fresh interpreter (best of the rounds): numpy's import, ``import numba``, numba's
+typing and target registries with its array maths (``estimators._kernels``), the estimator's cached kernel
+loaded (``load_kernels``); and, beside them, ``import vqf`` — the VQF script's start-up.
 """
 from __future__ import annotations
 
@@ -58,6 +63,46 @@ def make_recording(path: Path, n: int) -> str:
     return f"{src.name} tiled ×{reps}"
 
 
+STARTUP_SCRIPT = '''\
+import sys, time
+clock = time.process_time
+t = clock()
+def part(name):
+    global t
+    now = clock()
+    print(f"{name}\\t{now - t:.4f}")
+    t = now
+import numpy
+part("import numpy")
+import vqf
+part("import vqf (the VQF script's start-up)")
+import estimators
+part("import estimators (its cache directory chosen)")
+import numba
+part("import numba")
+import estimators._kernels
+part("numba's registries and array maths (estimators._kernels)")
+est = estimators.make(sys.argv[1])
+part("the estimator's module")
+est.load_kernels()
+part("its cached batch kernel loaded (load_kernels)")
+'''
+
+
+def startup_parts(estimator: str, rounds: int) -> dict[str, float]:
+    """CPU seconds of each start-up part, best of ``rounds`` fresh interpreters."""
+    best: dict[str, float] = {}
+    for _ in range(rounds):
+        done = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT, estimator], capture_output=True, text=True,
+                              cwd=ROOT)
+        if done.returncode != 0:
+            raise SystemExit(f"start-up probe failed:\n{done.stderr[-2000:]}")
+        for line in done.stdout.splitlines():
+            name, seconds = line.split("\t")
+            best[name] = min(best.get(name, float("inf")), float(seconds))
+    return best
+
+
 def wall(cmd: list[str]) -> tuple[float, float]:
     """Wall seconds of one run of ``cmd`` as a subprocess, and its CPU seconds (user + system)."""
     before = os.times()
@@ -77,6 +122,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--estimator", default="acf")
     ap.add_argument("--score", action="store_true", help="run replay with --score (its scoring on its side)")
+    ap.add_argument("--startup-rounds", type=int, default=3, help="fresh interpreters timing the start-up (0: none)")
     args = ap.parse_args()
     try:
         import vqf  # noqa: F401
@@ -115,6 +161,15 @@ def main() -> int:
               f"(median of each: {np.median(t_vqf) / np.median(t_ours):.2f}; CPU, best of each: "
               f"{min(c_vqf) / min(c_ours):.2f}); target ≥ 1")
         print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    if args.startup_rounds > 0:
+        parts = startup_parts(args.estimator, args.startup_rounds)
+        print(f"\nstart-up before the first sample, CPU s, best of {args.startup_rounds} fresh interpreters "
+              f"(load average {os.getloadavg()[0]:.1f}):")
+        for name, seconds in parts.items():
+            print(f"  {name:<58s} {seconds:6.3f}")
+        numba_s = sum(v for k, v in parts.items() if "numba" in k or "kernel" in k or "module" in k)
+        print(f"  numba's share (import, registries, the estimator's module, its kernel) {numba_s:.3f} s: "
+              f"{numba_s / min(c_vqf):.0%} of the VQF script's whole CPU time ({min(c_vqf):.3f} s)")
     return 0
 
 
