@@ -34,9 +34,10 @@ multiple of 1, K, K·N, K·N·N or N); the kernels' offsets and ``FilterBank.coe
   the interval — the interval in use, ``Γ`` and ``Φ`` — a cache the kernel refills when the interval changes
   (a fresh block, 0 as the interval, discretises at its first step);
 - state at ``so``: the step's inputs ``u`` (K, written by the caller before ``bank_step``) and outputs ``y`` (K),
-  then what carries from sample to sample — the previous inputs and the continuous states ``x`` (K·N) — and a
-  scratch of N entries for a dense block's new state. A caller writes input ``i`` at ``so + i`` and reads
-  output ``i`` at ``so + K + i``.
+  then what carries from sample to sample — the previous inputs and the continuous states ``x`` (K·N). A caller
+  writes input ``i`` at ``so + i`` and reads output ``i`` at ``so + K + i``: ``u`` and ``y`` are the step's ports
+  (role ``scratch``), kept in the array because K (3 or 6) is known only at run time; a dense block's new
+  state (the fallback of ``_modal``) is the step's own local array.
 
 Angles must be filtered unwrapped (a linear filter across the ±180° seam is wrong): :func:`unwrap_to` keeps
 an angle continuous with the previous one.
@@ -210,7 +211,6 @@ BANK_STATE = (
     ("y", _K, "scratch", "this step's output of each filter"),
     ("u_prev", _K, "state", "the previous step's input of each filter"),
     ("x", _KN, "state", "each filter's continuous state, N entries"),
-    ("tmp", _N, "scratch", "a dense block's new state, within one step"),
 )
 
 
@@ -239,7 +239,7 @@ C_A, C_B, C_C, C_D, C_XSS, C_ORDER, C_LO, C_HI = (_C[n] for n in ("a", "b", "c",
                                                                    "row_hi"))
 C_DT, C_GAM, C_PHI = _C["dt"], _C["gam"], _C["phi"]
 _S = _prefix_offsets(BANK_STATE)
-S_U, S_Y, S_UPREV, S_X, S_TMP = (_S[n] for n in ("u", "y", "u_prev", "x", "tmp"))
+S_U, S_Y, S_UPREV, S_X = (_S[n] for n in ("u", "y", "u_prev", "x"))
 
 
 @kernel
@@ -375,7 +375,6 @@ def bank_step(state, so, coeffs, co):
     px = _at(so, S_X, k, n)
     pu = _at(so, S_UPREV, k, n)
     py = _at(so, S_Y, k, n)
-    pt = _at(so, S_TMP, k, n)
     for f in range(k):
         m = int(coeffs[po + f])
         u = state[so + f]
@@ -401,15 +400,16 @@ def bank_step(state, so, coeffs, co):
                 state[xf + i + 1] = v1
                 out += coeffs[cf + i] * v0
                 out += coeffs[cf + i + 1] * v1
-            else:                                             # a dense block [i, hi)
+            else:                                             # a dense block [i, hi): its own scratch
+                tmp = np.empty(hi - i)
                 for r in range(i, hi):
                     acc = coeffs[gf + r] * us
                     rr = pp + (f * n + r) * n
                     for j in range(i, hi):
                         acc += coeffs[rr + j] * state[xf + j]
-                    state[pt + r - i] = acc
+                    tmp[r - i] = acc
                 for r in range(i, hi):
-                    v = state[pt + r - i]
+                    v = tmp[r - i]
                     state[xf + r] = v
                     out += coeffs[cf + r] * v
             i = hi

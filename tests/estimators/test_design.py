@@ -186,7 +186,7 @@ def test_bank_state_holds_only_what_evolves_and_the_coefficients_what_is_derived
     k, n = bank.n_filters, bank.n_states
     state, coeffs = bank.state_layout(), bank.coeff_layout()
     assert {s.name: s.role for s in state.slots if s.role == "state"} == {"u_prev": "state", "x": "state"}
-    assert state.size == 3 * k + k * n + n
+    assert state.size == 3 * k + k * n
     assert [s.name for s in coeffs.slots if s.role == "derived"] == ["dt", "gam", "phi"]
     block = bank.coeff_block()
     F.bank_set_dt(block, 0, 0.01)
@@ -224,3 +224,20 @@ def test_bad_models_raise_with_the_fix():
         D.load_sensor_models("no-such-thing")
     with pytest.raises(ValueError, match="rad/s"):
         D.Design(highpass_corner_rad_s=-1.0)
+
+
+def test_a_dense_block_steps_like_scipys_bilinear_discretisation():
+    """A triple pole has no modal form (repeated eigenvalues): the bank keeps the dense realisation and steps
+    it through the step's own scratch; the output is scipy's bilinear discretisation of the same filter."""
+    from scipy import signal
+    tf = D.TF([1.0], [1.0, 3.0, 3.0, 1.0])  # 1/(s + 1)³
+    bank = F.FilterBank([tf])
+    assert bank.row_hi[0, 0] - bank.row_lo[0, 0] == 3  # one dense 3×3 block
+    dt = 0.01
+    u = np.sin(0.7 * np.arange(2000) * dt) + 0.5
+    y = bank.run(u[:, None], dt)[:, 0]
+    a, b, c, d = D.realise(tf)
+    ad, bd, cd, dd, _ = signal.cont2discrete((a, b[:, None], c[None, :], np.array([[d]])), dt, method="bilinear")
+    x0 = np.linalg.solve(np.eye(a.shape[0]) - ad, bd[:, 0] * u[0])
+    _, ref, _ = signal.dlsim((ad, bd, cd, dd, dt), u, x0=x0)
+    np.testing.assert_allclose(y, ref[:, 0], atol=1e-9)
