@@ -2,7 +2,7 @@
 """The README's two commands, on a machine with nothing but Python.
 
     python3 dev.py demo    set up .venv, then run the SITL demo on the bundled recording
-    python3 dev.py test    set up .venv, then run the whole test suite
+    python3 dev.py test    set up .venv, then run the whole test suite (python3 dev.py test ARGS: pytest ARGS)
 
 Set-up is a virtual environment in .venv with the package installed in editable mode and its
 test and benchmark extras; it is redone only when pyproject.toml changes.
@@ -13,6 +13,7 @@ import hashlib
 import os
 import subprocess
 import sys
+import time
 import venv
 from pathlib import Path
 
@@ -61,11 +62,33 @@ def main(argv: list[str]) -> int:
         if code != 0:
             return code
         return subprocess.call([str(acf), "sitl", "default", *rest], cwd=ROOT)
-    code = subprocess.call([str(py), "-m", "pytest", *rest], cwd=ROOT)
+    if rest:  # the user's own selection and options: one pytest run, as asked
+        return _pytest(py, rest)
+    return test_in_two_phases(py)
+
+
+def _pytest(py: Path, args: list[str]) -> int:
+    code = subprocess.call([str(py), "-m", "pytest", *args], cwd=ROOT)
     if code == 5:
         print("dev.py: pytest collected no tests", file=sys.stderr)
         return 1
     return code
+
+
+def test_in_two_phases(py: Path) -> int:
+    """The whole suite: first the tests that only compute, spread over the cores (pytest-xdist, a test file per
+    worker so that a file's kernels compile once), then the tests marked ``realtime`` in tests/conftest.py, which
+    pace real processes against the wall clock, one at a time with the machine to themselves."""
+    workers = min(os.cpu_count() or 1, 4)
+    t0 = time.monotonic()
+    spread = ["-n", str(workers), "--dist", "loadfile"] if workers > 1 else []
+    print(f"dev.py: phase 1 of 2, the computing tests on {workers} worker(s)", flush=True)
+    first = _pytest(py, [*spread, "-m", "not realtime"])
+    print("dev.py: phase 2 of 2, the real-time tests one at a time", flush=True)
+    second = _pytest(py, ["-m", "realtime"])
+    print(f"dev.py: the suite took {time.monotonic() - t0:.0f} s in two phases: "
+          f"{'passed' if first == second == 0 else 'FAILED'}", flush=True)
+    return first or second
 
 
 if __name__ == "__main__":

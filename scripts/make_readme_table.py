@@ -100,7 +100,7 @@ def inject_text(f: dict) -> str:
 def suite(cwd: Path | None = None, clean_clone: bool = False) -> Callable[[], dict]:
     def measure() -> dict:
         if not clean_clone:
-            code, text, seconds = _run([_python(), "-m", "pytest", "-q", "-p", "no:cacheprovider"], timeout_s=7200)
+            code, text, seconds = _run([sys.executable, "dev.py", "test"], timeout_s=7200)
             return _suite_figures(text, code, seconds)
         with tempfile.TemporaryDirectory() as tmp:  # /tmp/x/clone: no ../shared beside it
             clone = Path(tmp) / "clone"
@@ -108,23 +108,31 @@ def suite(cwd: Path | None = None, clean_clone: bool = False) -> Callable[[], di
             code, text, seconds = _run([sys.executable, "dev.py", "setup"], cwd=clone, timeout_s=7200)
             if code:
                 raise FigureMissing(f"suite, clean clone: dev.py setup failed: {text[-500:]}")
-            code, text, seconds = _run([sys.executable, "dev.py", "test", "-q", "-p", "no:cacheprovider"],
-                                       cwd=clone, timeout_s=7200)
+            code, text, seconds = _run([sys.executable, "dev.py", "test"], cwd=clone, timeout_s=7200)
             return _suite_figures(text, code, seconds)
     return measure
 
 
+SUMMARY = r"^=*\s*(\d+ (?:passed|failed|errors?)(?:, \d+ \w+)*) in ([\d.]+)s"
+
+
 def _suite_figures(text: str, code: int, seconds: float) -> dict:
-    line = _find(r"^=*\s*(\d+ (?:passed|failed|errors?)(?:, \d+ \w+)*) in [\d.]+s", text, "suite").group(1)
-    counts = {k: int(v) for v, k in re.findall(r"(\d+) (passed|failed|skipped|xfailed|xpassed|errors?)", line)}
+    """The counts of every pytest summary line in ``text`` added up (``dev.py test`` runs the suite in two
+    phases, each with its own summary)."""
+    _find(SUMMARY, text, "suite")
+    counts: dict[str, int] = {}
+    for line, _s in re.findall(SUMMARY, text, flags=re.M):
+        for v, k in re.findall(r"(\d+) (passed|failed|skipped|xfailed|xpassed|errors?)", line):
+            counts[k] = counts.get(k, 0) + int(v)
     return {"exit": code, "counts": counts, "seconds": round(seconds)}
 
 
 def suite_from_log(path: Path) -> dict:
-    """A suite row's figures from a saved ``dev.py test`` output: pytest's summary line and its own seconds."""
+    """A suite row's figures from a saved ``dev.py test`` output: the summary lines, and the seconds dev.py
+    says the whole took (or, from an older log, pytest's own)."""
     text = path.read_text(errors="replace")
-    seconds = float(_find(r"^=*\s*\d+ (?:passed|failed|errors?)(?:, \d+ \w+)* in ([\d.]+)s", text,
-                          f"suite log {path}").group(1))
+    total = re.search(r"^dev\.py: the suite took (\d+) s", text, flags=re.M)
+    seconds = float(total.group(1)) if total else sum(float(s) for _l, s in re.findall(SUMMARY, text, flags=re.M))
     figures = _suite_figures(text, 0, seconds)
     c = figures["counts"]
     figures["exit"] = 1 if c.get("failed") or c.get("error") or c.get("errors") else 0

@@ -23,7 +23,19 @@ def shared_dir() -> Path:
     return SHARED
 
 
+# Tests that pace real processes against the wall clock: a daemon or an emulator on a pty, the harness, the
+# closed-loop flights. `python3 dev.py test` runs them on their own, one at a time, after the others have run on
+# every core (pytest-xdist): their timing bounds hold for an otherwise idle machine, not beside a CPU-bound test.
+REALTIME = ("tests/bridge/daemon/", "tests/sitl/harness/", "tests/sitl/emulator/", "tests/test_readonly_install.py",
+            "tests/bridge/xsens/test_xsens_cli.py", "tests/bridge/xsens/test_xsens_session.py",
+            "tests/sitl/test_autopilot_sim.py")
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m` selects by marker
 def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.resolve().relative_to(ROOT).as_posix().startswith(REALTIME):
+            item.add_marker(pytest.mark.realtime)
     if (SHARED / "data").is_dir():
         return
     skip = pytest.mark.skip(reason=f"{SHARED} is absent: this test needs the shared data")
