@@ -79,7 +79,8 @@ def test_in_two_phases(py: Path) -> int:
     """The whole suite: first the tests that only compute, spread over the cores (pytest-xdist, a test file per
     worker so that a file's kernels compile once), then the tests marked ``realtime`` in tests/conftest.py, which
     pace real processes against the wall clock, one at a time with the machine to themselves."""
-    workers = min(os.cpu_count() or 1, 4)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = min(cores, 4)
     t0 = time.monotonic()
     spread = ["-n", str(workers), "--dist", "loadfile"] if workers > 1 else []
     print(f"dev.py: phase 1 of 2, the computing tests on {workers} worker(s)", flush=True)
