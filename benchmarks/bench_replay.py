@@ -120,7 +120,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--estimator", default="acf")
+    ap.add_argument("--estimator", default="acf-plus")  # the daemon's default
     ap.add_argument("--score", action="store_true", help="run replay with --score (its scoring on its side)")
     ap.add_argument("--startup-rounds", type=int, default=3, help="fresh interpreters timing the start-up (0: none)")
     args = ap.parse_args()

@@ -146,6 +146,34 @@ def suite_text(f: dict) -> str:
     return f"{', '.join(parts)} in {f['seconds'] / 60:.0f} min"
 
 
+_DAEMON_RUN: dict = {}
+
+
+def daemon_bench() -> Callable[[], dict]:
+    """Both daemon cases from one run of the benchmark, read from its ``--json`` (it exits 1 when a target is
+    missed: the figures are published either way, the target column says what was wanted)."""
+    def measure() -> dict:
+        if not _DAEMON_RUN:
+            out = Path(tempfile.gettempdir()) / f"make_readme_table-daemon-{os.getpid()}.json"
+            _code, text, _s = _run([_python(), "benchmarks/bench_daemon_latency.py", "--json", str(out)])
+            if not out.is_file():
+                raise FigureMissing(f"bench_daemon_latency.py wrote no figures: {text[-500:]}")
+            _DAEMON_RUN.update(json.loads(out.read_text()))
+        return _DAEMON_RUN
+    return measure
+
+
+def daemon_text(f: dict, rate_in_hz: float) -> str:
+    c = next(c for c in f["cases"] if c["rate_in_hz"] == rate_in_hz)
+    lat, met = c["latency_ms"], c["targets_met"]
+    missed = [k for k, ok in met.items() if not ok]
+    return (f"{100 * c['cpu_share']:.1f} % of a core ({c['cpu_us_per_sample']:.0f} µs per sample; bare pty→UDP "
+            f"relay {100 * c['relay_cpu_share']:.1f} %), {c['voluntary_switches_per_s']:.0f} wake-ups/s; latency p50 "
+            f"{lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms; {c['lost_samples']} of {c['samples_written']} lost; "
+            f"VmRSS {c['memory_kb'].get('VmRSS', 0) / 1024:.0f} MB (load average {c['load_average'][0]:.1f}): "
+            + ("all targets met" if not missed else "**not met: " + ", ".join(missed) + "**"))
+
+
 def bench(script: str, patterns: dict[str, str]) -> Callable[[], dict]:
     def measure() -> dict:
         code, text, _ = _run([_python(), f"benchmarks/{script}"])
@@ -177,7 +205,7 @@ ROWS: dict[str, RowSpec] = {
     "replay": RowSpec(
         "`acf-bridge replay` of 1 M samples, wall time from start to file written, vs a VQF script (load, "
         "`updateBatch`, `np.savez`)", "≥ the VQF script", "`.venv/bin/python benchmarks/bench_replay.py`",
-        bench("bench_replay.py", {"ours": r"acf-bridge replay --estimator acf: best ([\d.]+) s",
+        bench("bench_replay.py", {"ours": r"acf-bridge replay --estimator \S+: best ([\d.]+) s",
                                   "ours_rate": r"acf-bridge replay .*= ([\d,]+) samples/s wall",
                                   "vqf": r"VQF script .*best ([\d.]+) s",
                                   "vqf_rate": r"VQF script .*= ([\d,]+) samples/s wall",
@@ -190,13 +218,13 @@ ROWS: dict[str, RowSpec] = {
         bench("bench_xbus.py", {"line": r"^(.*4 KiB.*\d.*)$"}),
         lambda f: " ".join(f["line"].split())),
     "latency": RowSpec(
-        "daemon at 400 Hz: sample's last byte on the pty → its ATTITUDE_QUATERNION datagram",
-        "p50 ≤ 1 ms, p99 ≤ 3 ms, CPU ≤ 10 %, none lost", "`.venv/bin/python benchmarks/bench_daemon_latency.py`",
-        bench("bench_daemon_latency.py", {"p50": r"p50 ([\d.]+) ms \(target", "p99": r"p99 ([\d.]+) ms \(target",
-                                          "cpu": r"daemon CPU ([\d.]+) %", "lost": r"lost samples (\d+)",
-                                          "peer": r"peer \(bare pty→UDP relay.*?\): (p50 [\d.]+ ms\s+p99 [\d.]+ ms)"}),
-        lambda f: f"p50 {f['p50']} ms, p99 {f['p99']} ms; {f['cpu']} % of a core; {f['lost']} lost "
-                  f"(bare pty→UDP relay: {' '.join(f['peer'].split())})"),
+        "daemon, 400 Hz in / 50 Hz out (`acf-plus`, after `warm-up`): CPU, sample's last byte on the pty → its "
+        "ATTITUDE_QUATERNION datagram, lost samples, VmRSS",
+        "≤ 3 % of a core, p50 ≤ 0.5 ms, p99 ≤ 2 ms, 0 lost, ≤ 150 MB",
+        "`.venv/bin/python benchmarks/bench_daemon_latency.py`", daemon_bench(), lambda f: daemon_text(f, 400)),
+    "latency-2k": RowSpec(
+        "the same at 2 kHz in / 50 Hz out (an emulated MTi 600-series), same run",
+        "≤ 12 % of a core, 0 lost", "same", lambda: ROWS["latency"].measure(), lambda f: daemon_text(f, 2000)),
     "demo": RowSpec(
         "SITL demo (bundled BROAD excerpt, ×2)", "the printed thresholds", "`python3 dev.py demo`",
         demo(), demo_text),
