@@ -81,12 +81,16 @@ def main() -> int:
             continue
         except OSError:
             continue
-        bridge_addr = addr
         arrival = now_ns()
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:
             continue
+        # the bridge is the sender of system 1's other components (the vehicle's): MAVSDK, listening on the
+        # ground station's port, answers us too, and taking its address would send our heartbeats away from the
+        # bridge (which then, 5 s on, says the autopilot fell silent)
+        if any(m.get_srcSystem() == 1 and m.get_srcComponent() != 1 for m in msgs):
+            bridge_addr = addr
         for m in msgs:
             kind = m.get_type()
             if kind == "TIMESYNC":
