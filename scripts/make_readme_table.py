@@ -18,6 +18,7 @@ never a stale number. The table is written between the README's markers.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -146,22 +147,16 @@ def suite_text(f: dict) -> str:
     return f"{', '.join(parts)} in {f['seconds'] / 60:.0f} min"
 
 
-_DAEMON_RUN: dict = {}
-
-
-def daemon_bench() -> Callable[[], dict]:
+@functools.cache
+def daemon_figures() -> dict:
     """Both daemon cases from one run of the benchmark, read from its ``--json`` (it exits 1 when a target is
-    missed: the figures are published either way, the target column says what was wanted)."""
-    def measure() -> dict:
-        if not _DAEMON_RUN:
-            out = Path(tempfile.gettempdir()) / f"make_readme_table-daemon-{os.getpid()}.json"
-            _code, text, _s = _run([_python(), "benchmarks/bench_daemon_latency.py", "--json", str(out)])
-            if not out.is_file():
-                raise FigureMissing(f"bench_daemon_latency.py wrote no figures: {text[-500:]}")
-            _DAEMON_RUN.update(json.loads(out.read_text()))
-        return _DAEMON_RUN
-    return measure
-
+    missed: the figures are published either way, the target column says what was wanted); the two rows share
+    the run."""
+    out = Path(tempfile.gettempdir()) / f"make_readme_table-daemon-{os.getpid()}.json"
+    _code, text, _s = _run([_python(), "benchmarks/bench_daemon_latency.py", "--json", str(out)])
+    if not out.is_file():
+        raise FigureMissing(f"bench_daemon_latency.py wrote no figures: {text[-500:]}")
+    return json.loads(out.read_text())
 
 def daemon_text(f: dict, rate_in_hz: float) -> str:
     c = next(c for c in f["cases"] if c["rate_in_hz"] == rate_in_hz)
@@ -221,10 +216,10 @@ ROWS: dict[str, RowSpec] = {
         "daemon, 400 Hz in / 50 Hz out (`acf-plus`, after `warm-up`): CPU, sample's last byte on the pty → its "
         "ATTITUDE_QUATERNION datagram, lost samples, VmRSS",
         "≤ 3 % of a core, p50 ≤ 0.5 ms, p99 ≤ 2 ms, 0 lost, ≤ 150 MB",
-        "`.venv/bin/python benchmarks/bench_daemon_latency.py`", daemon_bench(), lambda f: daemon_text(f, 400)),
+        "`.venv/bin/python benchmarks/bench_daemon_latency.py`", daemon_figures, lambda f: daemon_text(f, 400)),
     "latency-2k": RowSpec(
         "the same at 2 kHz in / 50 Hz out (an emulated MTi 600-series), same run",
-        "≤ 12 % of a core, 0 lost", "same", lambda: ROWS["latency"].measure(), lambda f: daemon_text(f, 2000)),
+        "≤ 12 % of a core, 0 lost", "same", daemon_figures, lambda f: daemon_text(f, 2000)),
     "demo": RowSpec(
         "SITL demo (bundled BROAD excerpt, ×2)", "the printed thresholds", "`python3 dev.py demo`",
         demo(), demo_text),
