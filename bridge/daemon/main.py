@@ -294,6 +294,8 @@ class Daemon:
         outputs_before = self.telemetry.sent + self.telemetry.odometry_sent
         samples_before = self.samples_received
         items = self.session.poll(0.0, readable)
+        if items:  # the time after the read (``session.read_s``): this poll's samples had all arrived by then
+            now_s = max(now_s, self.session.read_s)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
                                            else DEVICE_POLL_INTERVAL_S)

@@ -168,6 +168,7 @@ class MtiSession:
         self._stalled = False
         self._reported_dropped = 0
         self._last_rx_s = 0.0
+        self.read_s = 0.0  # monotonic time just after the last read that returned bytes (see poll)
         self._reported_corrupt = 0
         self._reported_implausible = 0
         self._last_count_report_s = -1e9
@@ -495,6 +496,12 @@ class MtiSession:
             delay = self._schedule_retry(now)
             out.append(Event("lost", "error", f"MTi lost: {exc}; reconnecting", {"retry_in_s": delay}))
             return out
+        if chunk:
+            # the read's time is taken after it returned: every byte read had arrived by then, so a read time
+            # is only ever late (the sample clock's lower envelope relies on it). The time before the read
+            # can be earlier than the newest frame's arrival by however long the process was preempted in
+            # between (4 ms, measured on a loaded machine: the clock then took that point for the least delay)
+            now = self.read_s = time.monotonic()
         if self._pending:  # read while a request waited for its answer: before this chunk's frames
             pending, self._pending = self._pending, []
             for frame in pending:

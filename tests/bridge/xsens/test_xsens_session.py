@@ -255,3 +255,27 @@ def test_poll_never_blocks_on_a_slow_connection_attempt():
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_the_read_time_is_taken_after_the_read_even_when_the_process_stalls_before_it(link):
+    """``read_s`` bounds every read byte's arrival from above (the daemon's sample clock takes it as a late
+    point): a stall between poll's start and its read (a preempted process) must not make it early."""
+    with Emulator(_recording(), link) as emu:
+        session = MtiSession(link, rate_hz=100)
+        session.connect()
+        _collect(session, 1.0, until=lambda s, e: len(s) >= 5)
+        real_read = session._read_chunk
+        before_read = []
+
+        def stalled_read(timeout_s, readable=False):
+            time.sleep(0.05)  # preempted: five more frames arrive meanwhile
+            before_read.append(time.monotonic())
+            return real_read(timeout_s, readable)
+
+        session._read_chunk = stalled_read
+        for _ in range(5):
+            samples = [x for x in session.poll(0.0) if isinstance(x, ImuSample)]
+            assert len(samples) >= 4
+            assert session.read_s >= before_read[-1]
+        session.close()
+    assert emu.write_log().sample_index.size > 0
