@@ -135,6 +135,15 @@ def choose(digest: str | None = None, environ=None) -> tuple[Path | None, str]:
 
 
 _chosen: tuple[Path | None, str] | None = None
+_digest: str | None = None
+
+
+def digest() -> str:
+    """``source_digest()`` of this package, computed once per process."""
+    global _digest
+    if _digest is None:
+        _digest = source_digest()
+    return _digest
 
 
 def configure() -> tuple[Path | None, str]:
@@ -142,7 +151,7 @@ def configure() -> tuple[Path | None, str]:
     global _chosen
     if _chosen is None:
         try:
-            _chosen = choose()
+            _chosen = choose(digest())
         except OSError as exc:  # sources unreadable: numba's own defaults, never a crash at import
             log.warning("kernel cache: cannot hash the estimator sources (%s); numba's default cache applies", exc)
             _chosen = (None, "none")

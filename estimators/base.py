@@ -38,6 +38,7 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from . import _jit
 from . import _kernels as K
 from ._layout import HEADER, Layout
 
@@ -197,11 +198,21 @@ class Estimator:
         self._params = validate_params(dataclasses.replace(params, **overrides))
         self._coeffs = np.ascontiguousarray(self._coefficients(self._params), dtype=np.float64)
         self._state = self._initial_state()
-        self._step = type(self).step_kernel  # instance attribute: no method binding in the hot path
-        self._batch = type(self).batch_kernel
+        # ``_step`` and ``_batch``, the kernels as instance attributes (no method binding in the hot path), are
+        # set at their first use (``__getattr__``): numba is imported then, not when an estimator is made
         self._gyr = np.zeros(3)
         self._acc = np.zeros(3)
         self._mag = np.zeros(3)
+
+    def __getattr__(self, name: str):
+        # Only for attributes not set yet: the kernels' numba dispatchers, made (numba imported) at first use.
+        if name == "_step":
+            self._step = _jit.dispatcher(type(self).step_kernel)
+            return self._step
+        if name == "_batch":
+            self._batch = _jit.dispatcher(type(self).batch_kernel)
+            return self._batch
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -255,13 +266,15 @@ class Estimator:
         # The hot path of the daemon: every line here is paid per sample (about half of a call's time is this
         # wrapper; benchmarks/bench_estimators.py). The sample is copied into arrays the kernel has seen before
         # (numba's dispatcher types a known array faster than a fresh view), and the Attitude is built on the
-        # slot descriptors, without the dataclass's __init__.
+        # slot descriptors, without the dataclass's __init__. ``x[...] = v``, not ``x[:] = v``: the same copy (and
+        # the same error for a wrong shape), without the view numpy makes of ``x`` for a slice — 0.2–0.4 µs less
+        # each (benchmarks/bench_estimators.py).
         g = self._gyr
-        g[:] = gyr_rad_s
+        g[...] = gyr_rad_s
         a = self._acc
-        a[:] = acc_m_s2
+        a[...] = acc_m_s2
         m = self._mag
-        m[:] = _NAN if mag is None else mag
+        m[...] = _NAN if mag is None else mag
         out = _empty(_O_SIZE)  # fresh each sample: a returned Attitude never changes afterwards
         self._step(self._state, self._coeffs, g, a, m, float(dt_s), out)
         att = _new(Attitude)
@@ -296,13 +309,26 @@ class Estimator:
             self._batch(self._state, self._coeffs, gyr, acc, mag, dt, out)
         return AttitudeSeries(out[:, 0:4], out[:, 4:7], out[:, 7:10])
 
-    def load_kernels(self) -> None:
+    def load_kernels(self, ahead_of_time: bool = False) -> str:
         """Load (or compile) the batch kernel now, on a scratch copy of the state: the estimator is unchanged.
+        Returns which kernel ``batch`` runs: ``"ahead-of-time"`` or ``"numba"``.
 
-        numba loads a cached kernel at its first call (about half a second of CPU for the ACF); a caller can
-        overlap that with other work, as ``acf-bridge replay`` does with reading the recording."""
+        ``ahead_of_time``: the batch kernel built ahead of time for these sources (``estimators._aot``, by
+        ``acf-bridge warm-up``) if there is one, loaded without numba; else (said in one log line) numba's. numba
+        loads a cached kernel at its first call (about half a second of CPU for the ACF, and ``import numba``
+        before it); a caller can overlap that with other work, as ``acf-bridge replay`` does with reading the
+        recording."""
+        if ahead_of_time:
+            from . import _aot
+
+            batch = _aot.load(type(self))
+            if batch is not None:
+                self._batch = batch
+                return "ahead-of-time"
         z = np.zeros((1, 3))
-        self._batch(self._state.copy(), self._coeffs, z, z, z, np.full(1, 0.01), np.empty((1, K.O_SIZE)))
+        c = self._coeffs.copy()  # a kernel may keep a Δt cache in its coefficients: the scratch one's stays apart
+        self._batch(self._state.copy(), c, z, z, z, np.full(1, 0.01), np.empty((1, K.O_SIZE)))
+        return "numba"
 
     def reset(self) -> None:
         """Back to the state before the first sample (parameters kept); the next valid sample re-aligns."""
