@@ -112,7 +112,7 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
 
     ``built``: the estimator ``estimator`` already made with ``params`` (not made twice); ``body``: the samples
     already in the body frame (``run_estimator.body_samples(recording, mounting)``)."""
-    has_mag = recording.has_mag  # a scan of the whole field: once
+    has_mag = has_field(recording)
     log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
               dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
               "yes" if has_mag else "none (heading unobservable)")
@@ -132,6 +132,13 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
                                          errors_rad=result.errors_rad)
     log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), run.seconds)
     return result
+
+
+def has_field(recording: Recording, head_rows: int = 4096) -> bool:
+    """``recording.has_mag`` (a sample with a whole field anywhere), asked of the first rows first: a recording with a
+    magnetometer answers at once instead of scanning its whole field (40 ms per million samples)."""
+    head = recording.mag[:head_rows]
+    return bool(np.isfinite(head).all(axis=1).any()) or (len(recording.mag) > head_rows and recording.has_mag)
 
 
 def write_npz(result: ReplayResult, path: Path) -> None:
@@ -261,8 +268,7 @@ def run(args: argparse.Namespace) -> int:
     with ThreadPoolExecutor(max_workers=1) as pool:
         loading = pool.submit(load_in_body_frame)
         est = checked_estimator(args.estimator, params)
-        if hasattr(est, "load_kernels"):
-            est.load_kernels()
+        kernel = est.load_kernels(ahead_of_time=True)  # built by warm-up: no numba at all; else numba's
         recording, body = loading.result()
     result = replay(recording, args.estimator, params, mounting, built=est, score=args.score, body=body)
     write_npz(result, args.output)
@@ -272,7 +278,7 @@ def run(args: argparse.Namespace) -> int:
     n = len(recording)
     print(f"{recording.name}: {n} samples, {recording.duration_s:.1f} s, estimator {args.estimator}: "
           f"{wall_s:.2f} s wall from start to written ({n / wall_s:,.0f} samples/s; the estimator alone "
-          f"{result.seconds:.2f} s) -> {args.output}")
+          f"{result.seconds:.2f} s, {kernel} kernel) -> {args.output}")
     if result.rmse_deg is not None:
         r = result.rmse_deg
         where = "movement" if recording.movement is not None else "all samples"

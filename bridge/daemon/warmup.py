@@ -6,7 +6,9 @@ numba kernel and generating the MAVLink dialect. ``warm-up`` does both for the c
 (``estimators/_cache.py``: ``$CACHE_DIRECTORY`` under systemd) and the dialect's module with its bytecode
 (written even where ``PYTHONDONTWRITEBYTECODE`` is set: compiling 1.8 MB of generated source at every start
 costs the daemon about 60 MB of memory). ``install-service`` runs it as the service's user, so the first
-boot starts warm. ``--replay`` also compiles the batch kernel that ``acf-bridge replay`` uses.
+boot starts warm. It also builds the estimator's batch kernel ahead of time into the kernel cache
+(``estimators._aot``), so that ``acf-bridge replay`` starts without numba: that needs a C compiler, and without
+one warm-up says so in a warning and replay loads numba's kernel as before. ``--replay`` is kept for scripts.
 """
 from __future__ import annotations
 
@@ -68,9 +70,29 @@ def run(args) -> int:
         log.error("configuration error: %s", exc)
         return 2
     compile_estimator(estimator, batch=True)  # the daemon's backlogs and replay: both kernels
+    aot = build_ahead_of_time(estimator)
     module = dialect_bytecode()
     cache_dir, origin = _cache.configure()
     log.info("warm: estimator %s (%s) ready in %.1f s, kernel cache %s (from %s); MAVLink dialect %s",
-             cfg.estimator, "step and batch kernels",
+             cfg.estimator, "step and batch kernels" + (", batch ahead of time" if aot else ""),
              time.monotonic() - t0, cache_dir, origin, getattr(module, "__file__", "?"))
     return 0
+
+
+def build_ahead_of_time(estimator) -> bool:
+    """The estimator's batch kernel built ahead of time (``estimators._aot``: ``acf-bridge replay`` then starts
+    without numba), unless built already for these sources and this platform; False, said in a warning, when it
+    cannot be (no C compiler): replay then loads numba's kernel, as before."""
+    import logging
+
+    from estimators import _aot
+
+    if _aot.load(type(estimator), why_level=logging.DEBUG) is not None:
+        log.info("ahead-of-time kernel of %s: already built for these sources", estimator.name)
+        return True
+    try:
+        _aot.build(type(estimator))
+    except _aot.AheadOfTimeError as exc:
+        log.warning("%s", exc)
+        return False
+    return True
