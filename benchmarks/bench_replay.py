@@ -13,10 +13,12 @@ in the same run and interleaved (each round runs both once, so a load change on 
 Wall time is the best of ``--repeats`` rounds, after one untimed run of each (numba's on-disk cache and the page
 Cache warm). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
 
-Then (``--startup-rounds``, default 3) the fixed start-up that every replay pays before its first sample, each
-part's CPU seconds in a fresh interpreter (best of the rounds): numpy's import, ``import numba``, numba's
-typing and target registries with its array maths (``estimators._kernels``), the estimator's cached kernel
-loaded (``load_kernels``); and, beside them, ``import vqf`` — the VQF script's start-up.
+Then (``--startup-rounds``, default 3) the same replay cut into its phases in a fresh interpreter, CPU and wall
+seconds of each (best of the rounds), twice: with numba's cached kernel (``import numba``, its array maths and
+dispatchers, the first call: cache index, object code, typing) and with the ahead-of-time module that
+``acf-bridge warm-up`` builds (``estimators._aot``: no numba imported). The phases: the interpreter, numpy, the
+command's modules, the estimator (no numba), the kernel's load, the npz load, the rotation into the body frame,
+the run, the write.
 """
 from __future__ import annotations
 
@@ -63,48 +65,72 @@ def make_recording(path: Path, n: int) -> str:
     return f"{src.name} tiled ×{reps}"
 
 
-STARTUP_SCRIPT = '''\
+PHASES_SCRIPT = '''\
 import sys, time
-clock = time.process_time
-t = clock()
+from pathlib import Path
+cpu, clock = time.process_time, time.perf_counter
+t_cpu, t_wall = 0.0, 0.0  # the interpreter's own start: CPU since the process began
+t_wall = clock()
 def part(name):
-    global t
-    now = clock()
-    print(f"{name}\\t{now - t:.4f}")
-    t = now
-import numpy
+    global t_cpu, t_wall
+    now_cpu, now_wall = cpu(), clock()
+    print(f"{name}\\t{now_cpu - t_cpu:.4f}\\t{now_wall - t_wall:.4f}")
+    t_cpu, t_wall = now_cpu, now_wall
+part("interpreter start")
+import numpy as np
 part("import numpy")
-import vqf
-part("import vqf (the VQF script's start-up)")
+import bridge.cli, sitl.replay as R
+from sitl.loaders import load
+from sitl.run_estimator import body_samples
+part("the command's modules (bridge.cli, sitl.replay, loaders)")
 import estimators
-part("import estimators (its cache directory chosen)")
-import numba
-part("import numba")
-import estimators._kernels
-part("numba's registries and array maths (estimators._kernels)")
 est = estimators.make(sys.argv[1])
-part("the estimator's module")
-est.load_kernels()
-part("its cached batch kernel loaded (load_kernels)")
+part("estimators: digest, module, make (no numba)")
+if sys.argv[3] == "aot":
+    got = est.load_kernels(ahead_of_time=True)
+    part(f"first kernel call: {got} module loaded")
+else:
+    import numba
+    part("import numba")
+    from estimators import _jit
+    _jit.dispatcher(type(est).batch_kernel)
+    part("numba's array maths; every kernel a dispatcher")
+    got = est.load_kernels()
+    part("first kernel call: cache index, object code, typing")
+print(f"kernel\\t{got}\\t{'numba' in sys.modules}")
+rec = load(sys.argv[2], reference=False)
+part("npz load (reference not read)")
+body = body_samples(rec, None, in_place=True)
+part("rotation into the body frame")
+result = R.replay(rec, sys.argv[1], {}, None, built=est, score=False, body=body)
+part("the run (batch kernel, output, sensor-frame quaternion)")
+R.write_npz(result, Path(sys.argv[4]))
+part("the write")
 '''
 
 
-def startup_parts(estimator: str, rounds: int) -> dict[str, float]:
-    """CPU seconds of each start-up part, best of ``rounds`` fresh interpreters."""
-    best: dict[str, float] = {}
+def startup_parts(estimator: str, recording: Path, kernel: str, rounds: int, out: Path) -> tuple[dict, str]:
+    """CPU and wall seconds of each phase of a replay, best of ``rounds`` fresh interpreters, with the ``kernel``
+    ("aot": the ahead-of-time module, "jit": numba's cache); and which kernel ran."""
+    best: dict[str, list[float]] = {}
+    got = "?"
     for _ in range(rounds):
-        done = subprocess.run([sys.executable, "-c", STARTUP_SCRIPT, estimator], capture_output=True, text=True,
-                              cwd=ROOT)
+        done = subprocess.run([sys.executable, "-c", PHASES_SCRIPT, estimator, str(recording), kernel, str(out)],
+                              capture_output=True, text=True, cwd=ROOT)
         if done.returncode != 0:
-            raise SystemExit(f"start-up probe failed:\n{done.stderr[-2000:]}")
+            raise SystemExit(f"phase probe failed:\n{done.stderr[-2000:]}")
         for line in done.stdout.splitlines():
-            name, seconds = line.split("\t")
-            best[name] = min(best.get(name, float("inf")), float(seconds))
-    return best
+            name, a, b = line.split("\t")
+            if name == "kernel":
+                got = f"{a}{' (numba imported)' if b == 'True' else ''}"
+                continue
+            old = best.setdefault(name, [float("inf"), float("inf")])
+            best[name] = [min(old[0], float(a)), min(old[1], float(b))]
+    return best, got
 
 
-def wall(cmd: list[str]) -> tuple[float, float]:
-    """Wall seconds of one run of ``cmd`` as a subprocess, and its CPU seconds (user + system)."""
+def wall(cmd: list[str]) -> tuple[float, float, str]:
+    """Wall seconds of one run of ``cmd`` as a subprocess, its CPU seconds (user + system) and its output."""
     before = os.times()
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
@@ -113,7 +139,7 @@ def wall(cmd: list[str]) -> tuple[float, float]:
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
     cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
-    return seconds, cpu
+    return seconds, cpu, done.stdout
 
 
 def main() -> int:
@@ -141,13 +167,16 @@ def main() -> int:
         theirs = [sys.executable, str(script), str(rec), str(tmp / "vqf.npz")]
         print(f"recording: {args.samples:,} samples ({src}), {rec.stat().st_size / 1e6:.0f} MB")
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
-        wall(ours), wall(theirs)  # warm: numba's cache, the page cache
+        said = wall(ours)[2]  # warm: numba's cache, the page cache
+        wall(theirs)
+        kernel = "ahead-of-time" if "ahead-of-time kernel" in said else "numba's (no ahead-of-time module: warm-up)"
+        print(f"replay's kernel: {kernel}")
         t_ours, t_vqf, c_ours, c_vqf = [], [], [], []
         for _ in range(args.repeats):
-            w, c = wall(ours)
+            w, c, _ = wall(ours)
             t_ours.append(w)
             c_ours.append(c)
-            w, c = wall(theirs)
+            w, c, _ = wall(theirs)
             t_vqf.append(w)
             c_vqf.append(c)
         best_o, best_v = min(t_ours), min(t_vqf)
@@ -161,15 +190,17 @@ def main() -> int:
               f"(median of each: {np.median(t_vqf) / np.median(t_ours):.2f}; CPU, best of each: "
               f"{min(c_vqf) / min(c_ours):.2f}); target ≥ 1")
         print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-    if args.startup_rounds > 0:
-        parts = startup_parts(args.estimator, args.startup_rounds)
-        print(f"\nstart-up before the first sample, CPU s, best of {args.startup_rounds} fresh interpreters "
-              f"(load average {os.getloadavg()[0]:.1f}):")
-        for name, seconds in parts.items():
-            print(f"  {name:<58s} {seconds:6.3f}")
-        numba_s = sum(v for k, v in parts.items() if "numba" in k or "kernel" in k or "module" in k)
-        print(f"  numba's share (import, registries, the estimator's module, its kernel) {numba_s:.3f} s: "
-              f"{numba_s / min(c_vqf):.0%} of the VQF script's whole CPU time ({min(c_vqf):.3f} s)")
+        if args.startup_rounds > 0:
+            print(f"\nper phase, CPU s / wall s, best of {args.startup_rounds} fresh interpreters each "
+                  f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
+            for kernel in ("jit", "aot"):
+                parts, got = startup_parts(args.estimator, rec, kernel, args.startup_rounds, tmp / "phases.npz")
+                print(f"  {kernel}: the kernel {got}")
+                for name, (c, w) in parts.items():
+                    print(f"    {name:<58s} {c:6.3f} {w:6.3f}")
+                print(f"    {'sum':<58s} {sum(c for c, _ in parts.values()):6.3f} "
+                      f"{sum(w for _, w in parts.values()):6.3f}")
+            print(f"  load average at the end {os.getloadavg()[0]:.1f}")
     return 0
 
 

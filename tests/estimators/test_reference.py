@@ -92,3 +92,35 @@ def _compare(name, case, gyr, acc, mag, dt):
 @pytest.mark.parametrize("case", ["broad07", "broad02", "degenerate", "no_magnetometer", "pitch_90"])
 def test_kernel_matches_its_numpy_reference_sample_by_sample(cases, name, case):
     _compare(name, case, *cases[case])
+
+
+# --- the ahead-of-time batch kernel (estimators/_aot.py): the same source compiled by numba.pycc -------------
+
+def _acf_plus_ahead_of_time(**params):
+    from estimators.acf_plus import ACFPlus
+
+    est = ACFPlus(**params)
+    if est.load_kernels(ahead_of_time=True) != "ahead-of-time":
+        pytest.skip("no ahead-of-time kernel of acf-plus for these sources on this platform: 'acf-bridge warm-up' "
+                    "builds it (needs a C compiler); tests/estimators/test_cache_aot.py builds one on request")
+    return est
+
+
+@pytest.mark.parametrize("case", ["broad07", "degenerate"])
+def test_ahead_of_time_kernel_matches_the_numpy_reference_sample_by_sample(cases, case):
+    """acf-plus's module built ahead of time: its fastmath flags and error model are the JIT's, so it holds to the
+    reference as the JIT kernel does (tests/estimators/test_acf_plus_reference.py)."""
+    from estimators.reference.acf_plus import AcfPlusReference
+
+    gyr, acc, mag, dt = cases[case]
+    dt = np.broadcast_to(dt, (len(gyr),))
+    est = _acf_plus_ahead_of_time(rest_time_s=0.5)  # the excerpt's 2 s at rest then count
+    out = est.batch(gyr, acc, mag, dt)
+    ref = AcfPlusReference(est.params)
+    worst_att, worst_rate = 0.0, 0.0
+    for i in range(len(gyr)):
+        r_ref = ref.step(gyr[i], acc[i], mag[i], dt[i])
+        worst_att = max(worst_att, float(np.abs(R.quat_to_matrix(out.quat_wxyz[i]) - r_ref).max()))
+        worst_rate = max(worst_rate, float(np.abs(out.rates_rad_s[i] - ref.s.rates).max()))
+    assert worst_att <= TOL and worst_rate <= TOL, f"{case}: attitude off by {worst_att:.3g}, rates {worst_rate:.3g}"
+    assert np.abs(np.array(est.diagnostics()["gyro_bias_rad_s"]) - ref.s.bias).max() <= TOL
