@@ -70,7 +70,10 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=20_000)
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first allowed)")
     ap.add_argument("--repeats", type=int, default=5, help="timed rounds per peer (the best is reported)")
+    ap.add_argument("--estimator", action="append", choices=estimators.NAMES, metavar="NAME",
+                    help="only this estimator (repeatable; default: every one)")
     args = ap.parse_args()
+    names = tuple(args.estimator or estimators.NAMES)
     if hasattr(os, "sched_setaffinity"):
         cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
         os.sched_setaffinity(0, {cpu})
@@ -90,7 +93,7 @@ def main() -> int:
         runs[vqf_key] = run_vqf
     except ImportError:
         print("vqf not installed (pip install vqf): no peer figure")
-    for name in estimators.NAMES:
+    for name in names:
         est = estimators.make(name)
         est.batch(gyr[:100], acc[:100], mag[:100], dt)  # compile (or load the cache) outside the timing
 
@@ -115,7 +118,7 @@ def main() -> int:
     print(f"\n{'streaming update()':28s} {'median µs':>10s} {'p99 µs':>9s} {'CPU µs/call':>12s}")
     m = min(args.calls, n)
     medians, cpu_per_call = {}, {}
-    streams = {name: estimators.make(name).update for name in estimators.NAMES}
+    streams = {name: estimators.make(name).update for name in names}
     if vqf_key in results:
         peer = vqf.VQF(dt)
         streams["vqf (update, 9D)"] = lambda g, a, mg, h: peer.update(g, a, mg)
@@ -138,12 +141,13 @@ def main() -> int:
 
     print("\ntargets (batch: CPU time, one core, best of the rounds; update: median of single calls, and CPU per call):")
     vqf_rate = n / results[vqf_key][1] if vqf_key in results else float("nan")
-    for name in ("acf-plus", "acf", "pcf", "tsekf"):
+    for name in (k for k in ("acf-plus", "acf", "pcf", "tsekf") if k in names):
         rate = n / results[name][1]
         print(f"  {name:9s} batch {rate:11,.0f} samples/s = {rate / vqf_rate:5.2f} × vqf updateBatch "
               f"({vqf_rate:,.0f}; target ≥ 1); update() median {medians[name]:5.2f} µs, "
               f"{cpu_per_call[name]:5.2f} µs CPU/call (target ≤ 10)")
-    print(f"  acf batch {n / results['acf'][1]:,.0f} samples/s (issue 2 target ≥ 1,000,000)")
+    if "acf" in names:
+        print(f"  acf batch {n / results['acf'][1]:,.0f} samples/s (issue 2 target ≥ 1,000,000)")
     print(f"load average now {os.getloadavg()[0]:.1f} (1 min), {os.getloadavg()[1]:.1f} (5 min): the machine is shared; "
           "figures of one run are comparable with each other, not with another run's")
     return 0

@@ -129,6 +129,19 @@ def startup_parts(estimator: str, recording: Path, kernel: str, rounds: int, out
     return best, got
 
 
+def compile_bytecode() -> str:
+    """The project's modules compiled to bytecode, as ``pip install`` leaves an installed package (and the VQF
+    script's ``vqf``): with ``PYTHONDONTWRITEBYTECODE`` set (as here) an editable checkout would otherwise compile
+    its sources at every start — 0.06–0.12 s of CPU per replay, measured, that no installed copy pays."""
+    import compileall
+
+    ok = all(compileall.compile_dir(ROOT / pkg, quiet=1) for pkg in ("bridge", "estimators", "sitl", "mavlink_defs"))
+    note = " (PYTHONDONTWRITEBYTECODE is set: without this, every start compiled the sources)" \
+        if os.environ.get("PYTHONDONTWRITEBYTECODE") else ""
+    return ("the project's modules compiled beforehand (compileall), as an install has them" + note if ok
+            else "compileall failed for some module: the sources are compiled at every start")
+
+
 def wall(cmd: list[str]) -> tuple[float, float, str]:
     """Wall seconds of one run of ``cmd`` as a subprocess, its CPU seconds (user + system) and its output."""
     before = os.times()
@@ -166,6 +179,7 @@ def main() -> int:
         ours += ["--score"] if args.score else []
         theirs = [sys.executable, str(script), str(rec), str(tmp / "vqf.npz")]
         print(f"recording: {args.samples:,} samples ({src}), {rec.stat().st_size / 1e6:.0f} MB")
+        print(f"bytecode: {compile_bytecode()}")
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
         said = wall(ours)[2]  # warm: numba's cache, the page cache
         wall(theirs)

@@ -19,8 +19,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
-from importlib import metadata
+from typing import NamedTuple
 
 from bridge.errors import InputError, from_os_error
 
@@ -63,18 +64,75 @@ def commands() -> dict[str, tuple[str, str]]:
     return table
 
 
-def _entry_points() -> list:
-    try:
-        return list(metadata.entry_points(group=ENTRY_POINT_GROUP))
-    except TypeError:  # Python 3.10-3.11's selectable interface is the same; very old metadata has only dict
-        return list(metadata.entry_points().get(ENTRY_POINT_GROUP, []))
+class EntryPoint(NamedTuple):
+    name: str
+    value: str  # the module with the COMMANDS table
+
+
+def _entry_points() -> list[EntryPoint]:
+    """The entry points of ``ENTRY_POINT_GROUP``, from the ``entry_points.txt`` of every distribution installed on
+    ``sys.path`` (the first of each name, as ``importlib.metadata.entry_points`` takes them).
+
+    The same files importlib.metadata reads, without importing it: its import (the email parser, csv, inspect,
+    zipfile's path support) took 30–70 ms of every command's start here (``python -X importtime``), a tenth of what
+    ``acf-bridge replay`` spends before its first sample."""
+    seen: set[str] = set()
+    found: list[EntryPoint] = []
+    for entry in sys.path:
+        try:
+            names = sorted(os.listdir(entry or "."))
+        except OSError:  # not a directory (a zip), or gone
+            continue
+        for meta in names:
+            base = meta.removesuffix(".dist-info") if meta.endswith(".dist-info") else meta.removesuffix(".egg-info")
+            if base == meta:
+                continue
+            dist = base.split("-")[0].lower().replace("_", "-").replace(".", "-")
+            if dist in seen:
+                continue
+            seen.add(dist)
+            try:
+                with open(os.path.join(entry or ".", meta, "entry_points.txt"), encoding="utf-8") as f:
+                    text = f.read()
+            except OSError:
+                continue
+            found += _group_entries(text, ENTRY_POINT_GROUP)
+    return found
+
+
+def _group_entries(text: str, group: str) -> list[EntryPoint]:
+    """``name = value`` lines of section ``[group]`` of an ``entry_points.txt`` (an INI file)."""
+    out, section = [], None
+    for line in text.splitlines():
+        line = line.strip()
+        if not line or line[0] in "#;":
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1].strip()
+        elif section == group and "=" in line:
+            name, _, value = line.partition("=")
+            out.append(EntryPoint(name.strip(), value.strip()))
+    return out
 
 
 def version() -> str:
+    from importlib import metadata
+
     try:
         return metadata.version("acf-bridge")
     except metadata.PackageNotFoundError:
         return "unknown (not installed: pip install -e .)"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (importlib.metadata is slow to import)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"acf-bridge {version()}")  # to stdout, as argparse's own version action
+        parser.exit()
 
 
 def command_parser(name: str, table: dict[str, tuple[str, str]] | None = None) -> tuple[argparse.ArgumentParser, object]:
@@ -110,7 +168,7 @@ def _top_parser(table: dict[str, tuple[str, str]]) -> argparse.ArgumentParser:
     parser.add_argument("command", choices=list(table), metavar="COMMAND")
     parser.add_argument("--log-level", default="INFO", choices=LOG_LEVELS,
                         help="the project's log level (also accepted after the command)")
-    parser.add_argument("--version", action="version", version=f"acf-bridge {version()}")
+    parser.add_argument("--version", action=_VersionAction, help="show the installed version and exit")
     return parser
 
 

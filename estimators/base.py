@@ -65,6 +65,7 @@ _set_r = Attitude.rates_rad_s.__set__
 _empty = np.empty
 _NAN = math.nan
 _O_SIZE = K.O_SIZE
+_Q_SLICE, _E_SLICE, _R_SLICE = slice(K.O_Q, K.O_Q + 4), slice(K.O_EUL, K.O_EUL + 3), slice(K.O_RATES, K.O_RATES + 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -207,12 +208,22 @@ class Estimator:
     def __getattr__(self, name: str):
         # Only for attributes not set yet: the kernels' numba dispatchers, made (numba imported) at first use.
         if name == "_step":
-            self._step = _jit.dispatcher(type(self).step_kernel)
+            self._step = self._typed_step()
             return self._step
         if name == "_batch":
             self._batch = _jit.dispatcher(type(self).batch_kernel)
             return self._batch
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _typed_step(self):
+        """The step kernel's compiled entry for the argument types ``update`` passes, called without numba's
+        dispatch (which finds the overload from the types of all seven arguments on every call: 0.6–1.1 µs of
+        an ``update`` here, benchmarks/bench_estimators.py). ``update`` passes exactly these types every time:
+        the state and the coefficients (float64 vectors, replaced only by arrays of the same kind), its own
+        three input vectors, a float and a fresh float64 vector."""
+        disp = _jit.dispatcher(type(self).step_kernel)
+        args = (self._state, self._coeffs, self._gyr, self._acc, self._mag, 0.01, np.empty(K.O_SIZE))
+        return disp.compile(tuple(disp.typeof_pyval(a) for a in args))  # compiled, or loaded from the cache
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -264,11 +275,11 @@ class Estimator:
         """One sample (body frame FRD): gyro rad/s, specific force m/s², field (any unit; None or NaN: 6D)
         and the interval since the previous sample in s. Returns the attitude after this sample."""
         # The hot path of the daemon: every line here is paid per sample (about half of a call's time is this
-        # wrapper; benchmarks/bench_estimators.py). The sample is copied into arrays the kernel has seen before
-        # (numba's dispatcher types a known array faster than a fresh view), and the Attitude is built on the
-        # slot descriptors, without the dataclass's __init__. ``x[...] = v``, not ``x[:] = v``: the same copy (and
-        # the same error for a wrong shape), without the view numpy makes of ``x`` for a slice — 0.2–0.4 µs less
-        # each (benchmarks/bench_estimators.py).
+        # wrapper; benchmarks/bench_estimators.py). The sample is copied into the estimator's own arrays, so that
+        # the kernel's entry typed for them (``_typed_step``) takes it without numba's dispatch, and the Attitude
+        # is built on the slot descriptors, without the dataclass's __init__. ``x[...] = v``, not ``x[:] = v``:
+        # the same copy (and the same error for a wrong shape), without the view numpy makes of ``x`` for a
+        # slice — 0.2–0.4 µs less each.
         g = self._gyr
         g[...] = gyr_rad_s
         a = self._acc
@@ -278,9 +289,9 @@ class Estimator:
         out = _empty(_O_SIZE)  # fresh each sample: a returned Attitude never changes afterwards
         self._step(self._state, self._coeffs, g, a, m, float(dt_s), out)
         att = _new(Attitude)
-        _set_q(att, out[0:4])
-        _set_e(att, out[4:7])
-        _set_r(att, out[7:10])
+        _set_q(att, out[_Q_SLICE])
+        _set_e(att, out[_E_SLICE])
+        _set_r(att, out[_R_SLICE])
         return att
 
     def batch(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> AttitudeSeries:

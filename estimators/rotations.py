@@ -301,14 +301,20 @@ def sensor_to_body(v_sensor, q_body_from_sensor, out: np.ndarray | None = None) 
     return quat_rotate(q, v)
 
 
-def body_to_sensor_quat(q_ned_from_body, q_body_from_sensor) -> np.ndarray:
-    """The sensor frame's orientation from the body frame's: ``q_ned_from_sensor = q_ned_from_body ⊗ q_bs``."""
+def body_to_sensor_quat(q_ned_from_body, q_body_from_sensor, out: np.ndarray | None = None) -> np.ndarray:
+    """The sensor frame's orientation from the body frame's: ``q_ned_from_sensor = q_ned_from_body ⊗ q_bs``.
+
+    ``out``: an (N, 4) float64 array to write the result into; it may be ``q_ned_from_body`` itself (no second
+    array: for a million rows, 32 MB of fresh memory whose first touch took 0.07 s here)."""
     q, p = _f64(q_ned_from_body), _f64(q_body_from_sensor)
     if p.shape == (4,) and q.ndim == 2 and q.shape[0] > _MANY:
         # ``q ⊗ p`` for one p is linear in q: ``q @ M(p)``, M the right-multiplication matrix of p.
         w, x, y, z = p
         m = np.array([[w, x, y, z], [-x, w, -z, y], [-y, z, w, -x], [-z, -y, x, w]])
-        return _times_matrix(q, m)
+        return _times_matrix(q, m, out)
+    if out is not None:
+        out[...] = quat_mul(q, p)
+        return out
     return quat_mul(q, p)
 
 

@@ -116,7 +116,8 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
     log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
               dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
               "yes" if has_mag else "none (heading unobservable)")
-    run = run_estimator(recording, estimator, params, mounting, estimator=built, body=body)
+    # in place: the body's quaternion is not written out, only the sensor's (one (N, 4) array less to fill)
+    run = run_estimator(recording, estimator, params, mounting, estimator=built, body=body, in_place=True)
     result = ReplayResult(
         t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
         rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,

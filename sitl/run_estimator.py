@@ -39,7 +39,8 @@ class EstimatorRun:
     """The result of one estimator over one recording."""
 
     quat_wxyz: np.ndarray           # (N, 4) the sensor frame's orientation, NED from sensor
-    series: Any                     # the estimator's AttitudeSeries: NED from FRD body
+    series: Any                     # the estimator's AttitudeSeries: NED from FRD body (its quat_wxyz the
+                                    # sensor's after run_estimator(in_place=True))
     q_body_from_sensor: np.ndarray  # (4,) the mounting used
     seconds: float                  # wall time of the estimator's batch alone
 
@@ -87,11 +88,15 @@ def body_samples(recording, mounting: np.ndarray | None = None, in_place: bool =
 
 
 def run_estimator(recording, name: str, params: dict[str, Any] | None = None,
-                  mounting: np.ndarray | None = None, estimator=None, body: BodySamples | None = None) -> EstimatorRun:
+                  mounting: np.ndarray | None = None, estimator=None, body: BodySamples | None = None,
+                  in_place: bool = False) -> EstimatorRun:
     """Run estimator ``name`` (or the ready ``estimator``) over ``recording`` in its body frame.
 
     ``mounting``: the body-from-sensor quaternion to use instead of the recording's ``q_body_from_sensor``;
-    ``body``: the samples already rotated by ``body_samples(recording, mounting)`` (not rotated again).
+    ``body``: the samples already rotated by ``body_samples(recording, mounting)`` (not rotated again);
+    ``in_place``: the sensor's quaternion is written over the body's in the estimator's output, so that
+    ``series.quat_wxyz`` is ``quat_wxyz`` (no second (N, 4) array: for a caller that needs only the sensor's, as
+    ``acf-bridge replay``).
     """
     from estimators.rotations import body_to_sensor_quat
 
@@ -103,4 +108,5 @@ def run_estimator(recording, name: str, params: dict[str, Any] | None = None,
     seconds = time.perf_counter() - start
     log.debug("%s over %s: %d samples in %.3f s", name, getattr(recording, "name", "?"), len(body.dt_s), seconds)
     q_bs = body.q_body_from_sensor
-    return EstimatorRun(body_to_sensor_quat(series.quat_wxyz, q_bs), series, q_bs, seconds)
+    q_sensor = body_to_sensor_quat(series.quat_wxyz, q_bs, out=series.quat_wxyz if in_place else None)
+    return EstimatorRun(q_sensor, series, q_bs, seconds)

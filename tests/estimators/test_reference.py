@@ -106,10 +106,10 @@ def _acf_plus_ahead_of_time(**params):
     return est
 
 
-@pytest.mark.parametrize("case", ["broad07", "degenerate"])
-def test_ahead_of_time_kernel_matches_the_numpy_reference_sample_by_sample(cases, case):
+def test_ahead_of_time_kernel_matches_the_numpy_reference_sample_by_sample(cases, case="degenerate"):
     """acf-plus's module built ahead of time: its fastmath flags and error model are the JIT's, so it holds to the
-    reference as the JIT kernel does (tests/estimators/test_acf_plus_reference.py)."""
+    reference as the JIT kernel does (tests/estimators/test_acf_plus_reference.py). On the BROAD excerpt with
+    every kind of bad sample (``_degenerate``): the real motion and the degenerate paths in one run."""
     from estimators.reference.acf_plus import AcfPlusReference
 
     gyr, acc, mag, dt = cases[case]
