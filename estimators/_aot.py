@@ -19,6 +19,10 @@ builds it; it needs a C compiler (numba.pycc compiles its module glue with the p
 one warm-up says so and everything works as before, on the JIT. ``load`` returns None, with one log line saying
 why (none built for these sources, built for another platform, unloadable), and the caller falls back to the JIT.
 
+``numba.pycc`` is pending deprecation since numba 0.57 (still shipped in 0.68.1; its replacement is not yet
+released): its warning is silenced here, where the choice is made and written down. The day it is gone, ``build``
+says so and replay runs the JIT kernel.
+
 Calling convention: the module's ``batch`` does not check its arguments' types (numba's AOT wrapper trusts
 them): ``Estimator.batch`` hands it C-contiguous float64 arrays of the shapes the signature names, as it does
 the JIT kernel.
@@ -38,6 +42,7 @@ import sysconfig
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 from . import _cache, _jit
@@ -161,8 +166,12 @@ def build(estimator_cls, base: Path | None = None) -> Path:
     py_func = _jit.dispatcher(estimator_cls.batch_kernel).py_func  # numba imported: pycc needs its registries
     try:
         from numba.core import cpu
-        from numba.pycc import CC
-        import numba.pycc.compiler as pycc_compiler
+        from numba.core.errors import NumbaPendingDeprecationWarning
+
+        with warnings.catch_warnings():  # the pending deprecation of numba.pycc (module docstring)
+            warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
+            from numba.pycc import CC
+            import numba.pycc.compiler as pycc_compiler
     except ImportError as exc:
         raise AheadOfTimeError(f"ahead-of-time kernel of {name}: numba.pycc is not available ({exc}); numba "
                                "compiles the kernel at run time instead") from exc

@@ -58,7 +58,7 @@ def test_an_unloadable_module_falls_back_instead_of_failing(cache_dir, caplog):
 
 @pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("ACF_BRIDGE_TEST_AOT_BUILD") != "1",
-                    reason="builds a module with numba.pycc and the C compiler (about a minute): set "
+                    reason="builds a module with numba.pycc and the C compiler (15–60 s here): set "
                            "ACF_BRIDGE_TEST_AOT_BUILD=1 to run it")
 @pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 def test_a_module_built_here_is_loaded_without_numba_and_matches_the_reference(cache_dir, fixtures_dir):
