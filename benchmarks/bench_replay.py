@@ -11,7 +11,8 @@ in the same run and interleaved (each round runs both once, so a load change on 
   quaternions with ``np.savez`` (the contract of issue 10).
 
 Wall time is the best of ``--repeats`` rounds, after one untimed run of each (numba's on-disk cache and the page
-Cache warm). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
+Cache warm; ``acf-bridge warm-up`` run first when replay has no ahead-of-time kernel for these sources yet, as a
+user's install has after warm-up). Prints both rates in samples/s and their ratio; the target is replay ≥ VQF.
 
 Then (``--startup-rounds``, default 3) the same replay cut into its phases in a fresh interpreter, CPU and wall
 seconds of each (best of the rounds), twice: with numba's cached kernel (``import numba``, its array maths and
@@ -182,8 +183,15 @@ def main() -> int:
         print(f"bytecode: {compile_bytecode()}")
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
         said = wall(ours)[2]  # warm: numba's cache, the page cache
+        if "ahead-of-time kernel" not in said:  # what a user has after `acf-bridge warm-up` (it needs a C compiler)
+            t0 = time.perf_counter()
+            subprocess.run([str(exe), "warm-up", "--estimator", args.estimator], capture_output=True, text=True)
+            print(f"acf-bridge warm-up --estimator {args.estimator}: {time.perf_counter() - t0:.0f} s "
+                  "(no ahead-of-time kernel for these sources yet)")
+            said = wall(ours)[2]
         wall(theirs)
-        kernel = "ahead-of-time" if "ahead-of-time kernel" in said else "numba's (no ahead-of-time module: warm-up)"
+        kernel = ("ahead-of-time" if "ahead-of-time kernel" in said
+                  else "numba's (warm-up could not build the ahead-of-time one: see its warning)")
         print(f"replay's kernel: {kernel}")
         t_ours, t_vqf, c_ours, c_vqf = [], [], [], []
         for _ in range(args.repeats):
