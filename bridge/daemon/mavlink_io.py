@@ -173,7 +173,8 @@ class Endpoint:
             self.on_report(self.dialect.MAV_SEVERITY_NOTICE, f"MAVLink {self.url}: reachable again")
 
     # --- I/O -------------------------------------------------------------------------------------------
-    def write(self, buf) -> int:
+    def write(self, buf, frames: tuple | list | None = None) -> int:
+        """``buf`` on the link; ``frames``: the MAVLink frames ``buf`` joins (the tap logs each on its own)."""
         conn = self.conn
         if conn is None:
             return 0
@@ -195,7 +196,8 @@ class Endpoint:
             return 0
         self.sent += 1
         if self.tap is not None:
-            self.tap(bytes(buf), self.link_id - 1)
+            for frame in (buf,) if frames is None else frames:
+                self.tap(bytes(frame), self.link_id - 1)
         if self._failing and self.kind == "udpout":
             # a send that did not fail is no proof for UDP (the ICMP error comes later): wait for a clean period
             if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:
@@ -245,12 +247,6 @@ class Endpoint:
                         msg.get_type(), exc)
             sanitize(msg)
             mav.send(msg)
-
-    def send_frame(self, packer, values: tuple, source: tuple[int, int] | None = None) -> None:
-        """A message packed by ``wire.FramePacker`` (the per-sample path) from ``source``."""
-        if self.conn is None:
-            return
-        self.write(packer.frame(self.mav if source is None else self.source(*source), values))
 
     def read_messages(self) -> list:
         """Every complete message the transport has now (non-blocking)."""
@@ -338,10 +334,16 @@ class Links:
             if ep.conn is not None:
                 ep.send(msg, source)
 
-    def send_frame(self, packer, values: tuple, source: tuple[int, int] | None = None) -> None:
+    def send_frames(self, items: tuple) -> None:
+        """Several frames, ``(packer, values, source)`` each, in one write per link: one datagram on UDP. A
+        send costs more than packing here (a syscall that wakes the receiver: about a seventh of the daemon's CPU
+        at 2 kHz with one datagram per message), and receivers parse a datagram as a byte stream (MAVSDK,
+        pymavlink, PX4's and ArduPilot's receivers, QGroundControl), so the sample's messages go together."""
         for ep in self.endpoints:
             if ep.conn is not None:
-                ep.write(packer.frame(ep.mav if source is None else ep.source(*source), values))
+                frames = [packer.frame(ep.mav if source is None else ep.source(*source), values)
+                          for packer, values, source in items]
+                ep.write(b"".join(frames), frames)
 
     def changed(self) -> bool:
         """Whether an endpoint opened or closed since the last ``fds()``."""

@@ -225,13 +225,14 @@ class Telemetry:
         if w < 0.0:  # one hemisphere on the wire; q and −q are the same rotation
             w, x, y, z = -w, -x, -y, -z
         wx, wy, wz = f32(wx), f32(wy), f32(wz)
+        out = []  # this sample's messages: one write per link (Links.send_frames)
         if monitor:
             r, p, yaw = att.euler_rpy_rad.tolist()
             if math.isfinite(r + p + yaw):
                 tb = int(stamp_s * 1000.0) & _U32
                 source = self.monitor_source
-                self.links.send_frame(self._att_q, (tb, w, x, y, z, wx, wy, wz, *_REPR_OFFSET_UNUSED), source)
-                self.links.send_frame(self._att, (tb, _wrap_pi(r), _wrap_pi(p), _wrap_pi(yaw), wx, wy, wz), source)
+                out.append((self._att_q, (tb, w, x, y, z, wx, wy, wz, *_REPR_OFFSET_UNUSED), source))
+                out.append((self._att, (tb, _wrap_pi(r), _wrap_pi(p), _wrap_pi(yaw), wx, wy, wz), source))
                 self.sent += 1
             else:
                 self.nonfinite += 1
@@ -242,5 +243,7 @@ class Telemetry:
                       *pose_covariance(diag.get("attitude_var_rad2")), *_NAN21,
                       self.frame_id, self.child_frame_id, reset, self.estimator_type,
                       odometry_quality(diag, mag_seen))
-            self.links.send_frame(self._odom, values)
+            out.append((self._odom, values, None))
             self.odometry_sent += 1
+        if out:
+            self.links.send_frames(out)

@@ -164,10 +164,11 @@ class _Odometry:
     def __init__(self, d):
         self.mav, self.parser, self.got = d.MAVLink(None, srcSystem=1, srcComponent=200), d.MAVLink(None), []
 
-    def send_frame(self, packer, values, source=None):
-        msg = self.parser.decode(bytearray(packer.frame(self.mav, values)))
-        if msg.get_type() == "ODOMETRY":
-            self.got.append((msg.time_usec, msg.reset_counter))
+    def send_frames(self, items):
+        for packer, values, _source in items:
+            msg = self.parser.decode(bytearray(packer.frame(self.mav, values)))
+            if msg.get_type() == "ODOMETRY":
+                self.got.append((msg.time_usec, msg.reset_counter))
 
 
 def test_odometry_reset_counter_marks_every_change_of_its_time_base():

@@ -75,8 +75,9 @@ class _Capture:
         self.d, self.mav = _mav()
         self.got = []
 
-    def send_frame(self, packer, values, source=None):
-        self.got.append((source, _decode(packer.frame(self.mav, values))))
+    def send_frames(self, items):
+        for packer, values, source in items:
+            self.got.append((source, _decode(packer.frame(self.mav, values))))
 
 
 def _telemetry(**kw):
@@ -200,3 +201,36 @@ def test_an_autopilot_is_recognised_by_its_heartbeat():
     assert not watch.present(0.0)
     assert watch.on_heartbeat(beat(px4, d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_PX4), 0.0)
     assert watch.present(4.9) and not watch.present(5.1) and watch.component == 1
+
+
+def test_a_samples_messages_go_in_one_datagram_that_pymavlink_reads_whole_and_the_tap_logs_frame_by_frame():
+    """Over a real UDP socket: the monitoring pair and ODOMETRY of one estimate in one datagram (one send per
+    sample, not per message); a receiver that parses datagrams as byte streams gets all three, and the tap (the
+    tlog) still gets one frame per entry."""
+    import socket
+
+    from bridge.daemon.mavlink_io import Links
+
+    d = mavlink_defs.load()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5.0)
+    links = Links([f"udpout:127.0.0.1:{rx.getsockname()[1]}"], d, 1, 200)
+    tapped = []
+    links.tap_into(lambda frame, link: tapped.append(frame))
+    links.open_due(0.0)
+    try:
+        tel = T.Telemetry(d, links, system_id=1, component_id=200, monitor_system_id=101, standalone=False,
+                          attitude_rate_hz=50.0, odometry_rate_hz=50.0, odometry="on")
+        for k in range(3):
+            tel.on_estimate(1.0 + 0.02 * k, 0.02, _att([1, 0, 0, 0]), lambda: {"initialised": True}, True)
+        datagrams = [rx.recv(4096) for _ in range(3)]
+    finally:
+        links.close()
+        rx.close()
+    parser = d.MAVLink(None)
+    for buf in datagrams:
+        got = parser.parse_buffer(buf)
+        assert [m.get_type() for m in got] == ["ATTITUDE_QUATERNION", "ATTITUDE", "ODOMETRY"]
+    assert len(tapped) == 9 and all(len(_decode(f).get_msgbuf()) == len(f) for f in tapped)
+    assert b"".join(tapped) == b"".join(datagrams)
