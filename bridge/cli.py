@@ -74,8 +74,9 @@ def _entry_points() -> list[EntryPoint]:
     ``sys.path`` (the first of each name, as ``importlib.metadata.entry_points`` takes them).
 
     The same files importlib.metadata reads, without importing it: its import (the email parser, csv, inspect,
-    zipfile's path support) took 30–70 ms of every command's start here (``python -X importtime``), a tenth of what
-    ``acf-bridge replay`` spends before its first sample."""
+    zipfile's path support) and its scan took 30–70 ms of CPU of every command's start here (``python -X
+    importtime``, ``time.process_time``), up to a tenth of what ``acf-bridge replay`` spends before its first
+    sample."""
     seen: set[str] = set()
     found: list[EntryPoint] = []
     for entry in sys.path:
