@@ -66,3 +66,21 @@ def test_body_samples_in_place_rotate_the_recordings_own_arrays_to_the_same_valu
     assert rotated.gyr_rad_s is rec.gyr_rad_s and rotated.mag is rec.mag
     for name in ("gyr_rad_s", "acc_m_s2", "mag", "dt_s"):
         assert np.array_equal(getattr(copied, name), getattr(rotated, name), equal_nan=True), name
+
+
+def test_npz_writer_beyond_zip64_limits_is_read_back_by_zipfile_and_numpy(tmp_path, monkeypatch):
+    """Sizes and offsets past the 32-bit fields (a replay of tens of millions of samples) go into zip64 fields as
+    zipfile writes them: the limit is lowered here so that a small file takes that path."""
+    import zipfile
+
+    monkeypatch.setattr(npz, "_ZIP64_LIMIT", 1000)
+    rng = np.random.default_rng(5)
+    arrays = {"big": rng.normal(size=(300, 4)), "strided": rng.normal(size=(500, 10))[:, 4:7], "t": np.arange(3.0)}
+    path = tmp_path / "zip64.npz"
+    npz.write_arrays(path, arrays)
+    with zipfile.ZipFile(path) as z:
+        assert z.testzip() is None  # every member's CRC-32 checks
+        assert [i.filename for i in z.infolist()] == ["big.npy", "strided.npy", "t.npy"]
+    with np.load(path) as d:
+        for name, a in arrays.items():
+            assert np.array_equal(d[name], a), name
