@@ -1,5 +1,5 @@
 """The ahead-of-time batch kernels (estimators/_aot.py): found only when built from these sources for this platform,
-else the JIT with one log line saying why; built on request (slow: a C compiler and a minute of numba)."""
+else the JIT with one log line saying why; one built here where a C compiler and the Python headers are (slow)."""
 from __future__ import annotations
 
 import json
@@ -56,11 +56,16 @@ def test_an_unloadable_module_falls_back_instead_of_failing(cache_dir, caplog):
     assert len(est.batch(np.zeros((5, 3)), np.tile([0.0, 0.0, -9.81], (5, 1)), None, 0.01)) == 5
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(os.environ.get("ACF_BRIDGE_TEST_AOT_BUILD") != "1",
-                    reason="builds a module with numba.pycc and the C compiler (15–60 s here): set "
-                           "ACF_BRIDGE_TEST_AOT_BUILD=1 to run it")
-@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+def _python_headers() -> bool:
+    import sysconfig
+
+    return os.path.isfile(os.path.join(sysconfig.get_paths()["include"], "Python.h"))
+
+
+@pytest.mark.slow  # (15–60 s: numba.pycc and the C compiler; the path replay takes after warm-up, so it runs)
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                    reason="no C compiler: replay then runs the JIT kernel (tested everywhere else)")
+@pytest.mark.skipif(not _python_headers(), reason="no Python headers (python3-dev): no module can be built")
 def test_a_module_built_here_is_loaded_without_numba_and_matches_the_reference(cache_dir, fixtures_dir):
     import subprocess
     import sys
