@@ -123,6 +123,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels as K
+from ._layout import Layout, Slot
 from .base import AttitudeSeries, Estimator, param
 
 kernel = K.kernel
@@ -131,77 +132,105 @@ inline_kernel = K.inline_kernel
 __all__ = ["ACFPlus", "STATE", "COEF", "slot_view"]
 
 
-# --- named slots -----------------------------------------------------------------------------------------
+# --- the state and the coefficients, declared once by name (estimators/_layout.py) -----------------------
 
-def _slots(name: str, start: int, declaration: tuple[tuple[str, int], ...]):
-    """A namedtuple of the offsets of ``declaration`` ((slot, length) pairs) laid out from ``start``, plus
-    ``SIZE`` (the index after the last slot). numba reads a global namedtuple as constants."""
-    offsets, at = [], start
-    for _, size in declaration:
-        offsets.append(at)
-        at += size
-    layout = namedtuple(name, [n for n, _ in declaration] + ["SIZE"])(*offsets, at)
-    _LENGTHS[name] = declaration
-    return layout
+STATE = Layout("acf-plus state", [
+    Slot("q_g", 4, "gyro-propagated attitude q_G (body → quasi-inertial frame I)"),
+    Slot("q_inc", 4, "inclination correction δ_inc (I → 6D earth), horizontal rotations"),
+    Slot("psi_c", 1, "heading correction ψ_c about the earth vertical, rad"),
+    Slot("acc_lp", 3, "ā_I, the low-passed a_I, m/s²"),
+    Slot("acc_lp_d", 3, "its rate of change (the second-order filter's other state), m/s³"),
+    Slot("obs_r", 1, "observer noise ratio r ≥ 1 ((5.4), (5.5))"),
+    Slot("obs_dist", 1, "1 while (5.3) flags ā"),
+    Slot("ext_m_s2", 1, "‖free acceleration‖ of this sample, m/s²"),
+    Slot("rho", 2, "low-passed inclination-correction rate (earth north, east), rad/s"),
+    Slot("h_lp", 6, "rows north, east of R(q_6D) through the accelerometer's low-pass"),
+    Slot("h_lp_d", 6, "... its rates (the filter's other state), 1/s"),
+    Slot("h_eff", 6, "... and then through ρ's low-pass: the motion measurement's rows H"),
+    Slot("w2_lp", 1, "‖ω − b̂‖² low-passed over τ (the scale-factor term of the motion noise), rad²/s²"),
+    Slot("bias_p", 9, "bias covariance P, (rad/s)², row-major"),
+    Slot("rest_gyr", 3, "low-passed gyro for rest detection, rad/s"),
+    Slot("rest_acc", 3, "low-passed accelerometer for rest detection, m/s²"),
+    Slot("rest_t", 1, "time the rest conditions have held, s"),
+    Slot("at_rest", 1, "1 while at rest"),
+    Slot("mag_ref", 3, "1 once set; reference field norm (any unit) and dip (rad)"),
+    Slot("mag_cand", 3, "candidate: time consistent (s), norm, dip"),
+    Slot("mag_dist", 1, "1 while the field is rejected"),
+    Slot("mag_dist_t", 1, "time rejected so far, s"),
+    Slot("head_ok", 1, "1 once the heading is aligned from a field"),
+    Slot("head_elp", 1, "low-passed heading error, rad"),
+    Slot("head_fast", 1, "1 while the fast recovery runs"),
+    Slot("mag_ok_t", 1, "time the field has passed the test without a break, s"),
+    Slot("var", 2, "error-model variances, tilt and heading, rad²"),
+    Slot("free_acc", 3, "free acceleration, NED, m/s²"),
+    Slot("resets", 1, "reset counter"),
+    Slot("age", 1, "time since the alignment, s"),
+], start=K.S_HEADER)
+
+# The coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache
+# the kernel refills when Δt changes; NaN in ``dt`` forces it).
+COEF = Layout("acf-plus coefficients", [
+    Slot("g", 1, "gravity's magnitude g, m/s²"),
+    Slot("tau_acc", 1, "τ of the quasi-inertial low-pass (step 2), s"),
+    Slot("lead_wc2", 1, "ω_c² of the tilt lead (step 3a), rad²/s²"),
+    Slot("delta", 1, "δ of Suh's test (5.3)"),
+    Slot("grow", 1, "α₂ of (5.4), per s per g"),
+    Slot("bias_max", 1, "bound on each axis of the bias, rad/s"),
+    Slot("bias_q", 1, "bias random walk σ₀²/T_forget, (rad/s)²/s"),
+    Slot("bias_r_rest", 1, "rest measurement variance × Δt (σ_rest² τ_rest), (rad/s)² s"),
+    Slot("bias_r_motion", 1, "σ_motion² of the in-motion measurement, (rad/s)²"),
+    Slot("gyro_scale2", 1, "s², the scale-factor error squared"),
+    Slot("rest_gyr", 1, "rest threshold on the gyro deviations, rad/s"),
+    Slot("rest_acc", 1, "rest threshold on the accelerometer deviation, m/s²"),
+    Slot("rest_time", 1, "T_rest, s"),
+    Slot("tau_rest", 1, "τ_rest of the rest low-passes, s"),
+    Slot("mag_sn", 1, "σ_n, relative norm spread of the field"),
+    Slot("mag_sd", 1, "σ_dip, rad"),
+    Slot("mag_chi2", 1, "χ² threshold −2 ln p_fa (two degrees of freedom)"),
+    Slot("mag_new", 1, "T_new, s"),
+    Slot("mag_max", 1, "T_reject_max, s"),
+    Slot("fast_rad", 1, "heading_fast_rad, rad"),
+    Slot("fast_wait", 1, "heading_fast_wait_s, s"),
+    Slot("mag_min_ok", 1, "mag_min_ok_s, s"),
+    Slot("decl", 1, "declination, rad"),
+    Slot("arw2", 1, "N², (rad/s)²/Hz"),
+    Slot("var_incl", 1, "tilt measurement variance, rad²"),
+    Slot("var_head", 1, "heading measurement variance, rad²"),
+    Slot("p0", 1, "initial bias variance σ₀², (rad/s)²"),
+    Slot("tau_decay", 1, "τ of α₁ in (5.4), (5.5), s"),
+    Slot("tau_mag", 1, "τ_mag, s"),
+    Slot("tau_fast", 1, "τ_fast, s"),
+    Slot("tau_ref", 1, "T_ref, s"),
+    Slot("dt", 1, "the Δt the derived coefficients below were computed for, s (NaN: none yet)", role="derived"),
+    Slot("f00", 1, "Butterworth transition Φ₀₀", role="derived"),
+    Slot("f01", 1, "Butterworth Φ₀₁, s", role="derived"),
+    Slot("f10", 1, "Butterworth Φ₁₀, 1/s", role="derived"),
+    Slot("f11", 1, "Butterworth Φ₁₁", role="derived"),
+    Slot("a_rho", 1, "exp(−Δt/τ) of ρ's and lp(‖ω‖²)'s low-pass", role="derived"),
+    Slot("a_rest", 1, "exp(−Δt/τ_rest)", role="derived"),
+    Slot("a_obs", 1, "α₁ = exp(−Δt/τ_decay)", role="derived"),
+    Slot("k_mag", 1, "1 − exp(−Δt/τ_mag)", role="derived"),
+    Slot("k_fast", 1, "1 − exp(−Δt/τ_fast)", role="derived"),
+    Slot("a_fast", 1, "exp(−Δt/τ_fast)", role="derived"),
+    Slot("k_ref", 1, "1 − exp(−Δt/T_ref)", role="derived"),
+], kind="coefficients")
 
 
-_LENGTHS: dict[str, tuple[tuple[str, int], ...]] = {}
+def _offsets(layout: Layout):
+    """The layout's slot offsets as a namedtuple, for the kernels: numba reads a global namedtuple's fields as
+    compile-time constants (a ``Layout``'s attributes it cannot read)."""
+    names = [slot.name for slot in layout.slots]
+    return namedtuple(layout.title.replace("-", "_").replace(" ", "_"), names)(*(layout.offset(n) for n in names))
 
 
-def slot_view(layout, array: np.ndarray) -> dict:
+_S = _offsets(STATE)
+_C = _offsets(COEF)
+
+
+def slot_view(layout: Layout, array: np.ndarray) -> dict:
     """Every slot of ``layout`` read from ``array``: floats for one-long slots, array copies otherwise."""
-    out = {}
-    for name, size in _LENGTHS[type(layout).__name__]:
-        at = getattr(layout, name)
-        out[name] = float(array[at]) if size == 1 else np.array(array[at:at + size])
-    return out
-
-
-STATE = _slots("State", K.S_HEADER, (
-    ("q_g", 4),         # gyro-propagated attitude q_G (body → quasi-inertial frame I)
-    ("q_inc", 4),       # inclination correction δ_inc (I → 6D earth), horizontal rotations
-    ("psi_c", 1),       # heading correction ψ_c about the earth vertical, rad
-    ("acc_lp", 3),      # ā_I, the low-passed a_I, m/s²
-    ("acc_lp_d", 3),    # its rate of change (the second-order filter's other state), m/s³
-    ("obs_r", 1),       # observer noise ratio r ≥ 1 ((5.4), (5.5))
-    ("obs_dist", 1),    # 1 while (5.3) flags ā
-    ("ext_m_s2", 1),    # ‖free acceleration‖ of this sample, m/s²
-    ("rho", 2),         # low-passed inclination-correction rate (earth north, east), rad/s
-    ("h_lp", 6),        # rows north, east of R(q_6D) through the accelerometer's low-pass
-    ("h_lp_d", 6),      # ... its rates (the filter's other state), 1/s
-    ("h_eff", 6),       # ... and then through ρ's low-pass: the motion measurement's rows H
-    ("w2_lp", 1),       # ‖ω − b̂‖² low-passed over τ (the scale-factor term of the motion noise), rad²/s²
-    ("bias_p", 9),      # bias covariance P, (rad/s)², row-major
-    ("rest_gyr", 3),    # low-passed gyro for rest detection, rad/s
-    ("rest_acc", 3),    # low-passed accelerometer for rest detection, m/s²
-    ("rest_t", 1),      # time the rest conditions have held, s
-    ("at_rest", 1),     # 1 while at rest
-    ("mag_ref", 3),     # 1 once set; reference field norm (any unit) and dip (rad)
-    ("mag_cand", 3),    # candidate: time consistent (s), norm, dip
-    ("mag_dist", 1),    # 1 while the field is rejected
-    ("mag_dist_t", 1),  # time rejected so far, s
-    ("head_ok", 1),     # 1 once the heading is aligned from a field
-    ("head_elp", 1),    # low-passed heading error, rad
-    ("head_fast", 1),   # 1 while the fast recovery runs
-    ("mag_ok_t", 1),    # time the field has passed the test without a break, s
-    ("var", 2),         # error-model variances, tilt and heading, rad²
-    ("free_acc", 3),    # free acceleration, NED, m/s²
-    ("resets", 1),      # reset counter
-    ("age", 1),         # time since the alignment, s
-))
-
-# Coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache the
-# kernel refills when Δt changes; NaN in ``dt`` forces it).
-COEF = _slots("Coef", 0, (
-    ("g", 1), ("tau_acc", 1), ("lead_wc2", 1), ("delta", 1), ("grow", 1), ("bias_max", 1), ("bias_q", 1),
-    ("bias_r_rest", 1), ("bias_r_motion", 1), ("gyro_scale2", 1), ("rest_gyr", 1), ("rest_acc", 1), ("rest_time", 1),
-    ("tau_rest", 1), ("mag_sn", 1), ("mag_sd", 1), ("mag_chi2", 1), ("mag_new", 1), ("mag_max", 1),
-    ("fast_rad", 1), ("fast_wait", 1), ("mag_min_ok", 1), ("decl", 1), ("arw2", 1), ("var_incl", 1), ("var_head", 1), ("p0", 1),
-    ("tau_decay", 1), ("tau_mag", 1), ("tau_fast", 1), ("tau_ref", 1),
-    # derived from Δt:
-    ("dt", 1), ("f00", 1), ("f01", 1), ("f10", 1), ("f11", 1), ("a_rho", 1), ("a_rest", 1), ("a_obs", 1), ("k_mag", 1), ("k_fast", 1),
-    ("a_fast", 1), ("k_ref", 1),
-))
+    return {slot.name: (float(array[layout.offset(slot.name)]) if slot.size == 1
+                        else np.array(layout.view(array, slot.name))) for slot in layout.slots}
 
 
 @dataclass(frozen=True)
@@ -287,38 +316,38 @@ class ACFPlusParams:
 
 def coefficients(p: ACFPlusParams) -> np.ndarray:
     """The kernel's coefficient array for ``p`` (the Δt cache empty)."""
-    c = np.full(COEF.SIZE, np.nan)
-    c[COEF.g] = p.gravity_m_s2
-    c[COEF.tau_acc] = p.tau_acc_s
-    c[COEF.lead_wc2] = p.tilt_lead_rate_rad_s ** 2
-    c[COEF.delta] = p.acc_norm_threshold
-    c[COEF.grow] = p.observer_growth_1_s
-    c[COEF.bias_max] = p.bias_max_rad_s
-    c[COEF.bias_q] = p.bias_sd_init_rad_s ** 2 / p.bias_forget_s   # random walk: σ₀² reached after T_forget
-    c[COEF.bias_r_rest] = p.bias_sd_rest_rad_s ** 2 * p.rest_filter_s  # × 1/Δt: one value per τ_rest
-    c[COEF.bias_r_motion] = p.bias_sd_motion_rad_s ** 2
-    c[COEF.gyro_scale2] = p.gyro_scale_sd ** 2
-    c[COEF.rest_gyr] = p.rest_gyr_rad_s
-    c[COEF.rest_acc] = p.rest_acc_m_s2
-    c[COEF.rest_time] = p.rest_time_s
-    c[COEF.tau_rest] = p.rest_filter_s
-    c[COEF.mag_sn] = p.mag_norm_sd
-    c[COEF.mag_sd] = p.mag_dip_sd_rad
-    c[COEF.mag_chi2] = -2.0 * math.log(p.mag_false_alarm)  # χ² (2 degrees of freedom) quantile at 1 − p_fa
-    c[COEF.mag_new] = p.mag_new_s
-    c[COEF.mag_max] = p.mag_reject_max_s
-    c[COEF.fast_rad] = p.heading_fast_rad
-    c[COEF.fast_wait] = p.heading_fast_wait_s
-    c[COEF.mag_min_ok] = p.mag_min_ok_s
-    c[COEF.decl] = p.declination_rad
-    c[COEF.arw2] = p.gyro_noise_rad_s ** 2
-    c[COEF.var_incl] = p.incl_sd_rad ** 2
-    c[COEF.var_head] = p.head_sd_rad ** 2
-    c[COEF.p0] = p.bias_sd_init_rad_s ** 2
-    c[COEF.tau_decay] = p.observer_decay_s
-    c[COEF.tau_mag] = p.tau_mag_s
-    c[COEF.tau_fast] = p.heading_fast_tau_s
-    c[COEF.tau_ref] = p.mag_ref_tau_s
+    c = np.full(COEF.size, np.nan)
+    c[_C.g] = p.gravity_m_s2
+    c[_C.tau_acc] = p.tau_acc_s
+    c[_C.lead_wc2] = p.tilt_lead_rate_rad_s ** 2
+    c[_C.delta] = p.acc_norm_threshold
+    c[_C.grow] = p.observer_growth_1_s
+    c[_C.bias_max] = p.bias_max_rad_s
+    c[_C.bias_q] = p.bias_sd_init_rad_s ** 2 / p.bias_forget_s   # random walk: σ₀² reached after T_forget
+    c[_C.bias_r_rest] = p.bias_sd_rest_rad_s ** 2 * p.rest_filter_s  # × 1/Δt: one value per τ_rest
+    c[_C.bias_r_motion] = p.bias_sd_motion_rad_s ** 2
+    c[_C.gyro_scale2] = p.gyro_scale_sd ** 2
+    c[_C.rest_gyr] = p.rest_gyr_rad_s
+    c[_C.rest_acc] = p.rest_acc_m_s2
+    c[_C.rest_time] = p.rest_time_s
+    c[_C.tau_rest] = p.rest_filter_s
+    c[_C.mag_sn] = p.mag_norm_sd
+    c[_C.mag_sd] = p.mag_dip_sd_rad
+    c[_C.mag_chi2] = -2.0 * math.log(p.mag_false_alarm)  # χ² (2 degrees of freedom) quantile at 1 − p_fa
+    c[_C.mag_new] = p.mag_new_s
+    c[_C.mag_max] = p.mag_reject_max_s
+    c[_C.fast_rad] = p.heading_fast_rad
+    c[_C.fast_wait] = p.heading_fast_wait_s
+    c[_C.mag_min_ok] = p.mag_min_ok_s
+    c[_C.decl] = p.declination_rad
+    c[_C.arw2] = p.gyro_noise_rad_s ** 2
+    c[_C.var_incl] = p.incl_sd_rad ** 2
+    c[_C.var_head] = p.head_sd_rad ** 2
+    c[_C.p0] = p.bias_sd_init_rad_s ** 2
+    c[_C.tau_decay] = p.observer_decay_s
+    c[_C.tau_mag] = p.tau_mag_s
+    c[_C.tau_fast] = p.heading_fast_tau_s
+    c[_C.tau_ref] = p.mag_ref_tau_s
     return c
 
 
@@ -327,33 +356,33 @@ def coefficients(p: ACFPlusParams) -> np.ndarray:
 @inline_kernel
 def _refresh_dt(c, dt):
     """Every exp of the step, for this Δt (recomputed only when Δt changes)."""
-    if dt == c[COEF.dt]:
+    if dt == c[_C.dt]:
         return
-    c[COEF.dt] = dt
+    c[_C.dt] = dt
     # the second-order Butterworth low-pass of step 2, ω = √2/τ, ζ = 1/√2, discretised exactly (zero-order
     # hold): Φ = exp(A Δt) for A = [[0, 1], [−ω², −2ζω]], e^{At} = e^{−σt}(cos(ω_d t) I + sin(ω_d t)/ω_d (A + σI))
-    w = math.sqrt(2.0) / c[COEF.tau_acc]
+    w = math.sqrt(2.0) / c[_C.tau_acc]
     sig = w / math.sqrt(2.0)
     wd = w / math.sqrt(2.0)
     e = math.exp(-sig * dt)
     co, si = math.cos(wd * dt), math.sin(wd * dt) / wd
-    c[COEF.f00] = e * (co + sig * si)
-    c[COEF.f01] = e * si
-    c[COEF.f10] = -e * w * w * si
-    c[COEF.f11] = e * (co + (sig - 2.0 * sig) * si)
-    c[COEF.a_rho] = math.exp(-dt / c[COEF.tau_acc])
-    c[COEF.a_rest] = math.exp(-dt / c[COEF.tau_rest])
-    c[COEF.a_obs] = math.exp(-dt / c[COEF.tau_decay])         # α₁ of (5.4), (5.5)
-    c[COEF.k_mag] = 1.0 - math.exp(-dt / c[COEF.tau_mag])
-    c[COEF.k_fast] = 1.0 - math.exp(-dt / c[COEF.tau_fast])
-    c[COEF.a_fast] = math.exp(-dt / c[COEF.tau_fast])
-    c[COEF.k_ref] = 1.0 - math.exp(-dt / c[COEF.tau_ref])
+    c[_C.f00] = e * (co + sig * si)
+    c[_C.f01] = e * si
+    c[_C.f10] = -e * w * w * si
+    c[_C.f11] = e * (co + (sig - 2.0 * sig) * si)
+    c[_C.a_rho] = math.exp(-dt / c[_C.tau_acc])
+    c[_C.a_rest] = math.exp(-dt / c[_C.tau_rest])
+    c[_C.a_obs] = math.exp(-dt / c[_C.tau_decay])         # α₁ of (5.4), (5.5)
+    c[_C.k_mag] = 1.0 - math.exp(-dt / c[_C.tau_mag])
+    c[_C.k_fast] = 1.0 - math.exp(-dt / c[_C.tau_fast])
+    c[_C.a_fast] = math.exp(-dt / c[_C.tau_fast])
+    c[_C.k_ref] = 1.0 - math.exp(-dt / c[_C.tau_ref])
 
 
 @inline_kernel
 def _bias_update(state, c, h, z, r_base, r_hph, r_scale):
     """One scalar measurement ``z = h·b`` of the bias with variance ``(r_base + r_hph·hPhᵀ)·r_scale``."""
-    p = STATE.bias_p
+    p = _S.bias_p
     ph0 = state[p] * h[0] + state[p + 1] * h[1] + state[p + 2] * h[2]
     ph1 = state[p + 3] * h[0] + state[p + 4] * h[1] + state[p + 5] * h[2]
     ph2 = state[p + 6] * h[0] + state[p + 7] * h[1] + state[p + 8] * h[2]
@@ -364,7 +393,7 @@ def _bias_update(state, c, h, z, r_base, r_hph, r_scale):
     b = K.S_BIAS
     y = z - (h[0] * state[b] + h[1] * state[b + 1] + h[2] * state[b + 2])
     k0, k1, k2 = ph0 / s, ph1 / s, ph2 / s
-    bmax = c[COEF.bias_max]
+    bmax = c[_C.bias_max]
     state[b] = min(max(state[b] + k0 * y, -bmax), bmax)
     state[b + 1] = min(max(state[b + 1] + k1 * y, -bmax), bmax)
     state[b + 2] = min(max(state[b + 2] + k2 * y, -bmax), bmax)
@@ -387,10 +416,10 @@ def _north_east_rows(q):
 @inline_kernel
 def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     """Alignment from one sample ((2.10), (2.11), (2.5) via ``accmag_quat``): I = earth at this instant."""
-    q0, _, ok_mag = K.accmag_quat_norms(acc, an, mag, mn, c[COEF.decl])
+    q0, _, ok_mag = K.accmag_quat_norms(acc, an, mag, mn, c[_C.decl])
     K.set_state_quat(state, q0)
     state[K.S_INIT] = 1.0
-    s = STATE
+    s = _S
     for i in range(4):
         state[s.q_g + i] = q0[i]
         state[s.q_inc + i] = 1.0 if i == 0 else 0.0
@@ -402,7 +431,7 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
         state[s.rest_gyr + i] = gyr[i] if gyr_ok else 0.0
         state[s.rest_acc + i] = acc[i]
     for i in range(9):
-        state[s.bias_p + i] = c[COEF.p0] if i % 4 == 0 else 0.0
+        state[s.bias_p + i] = c[_C.p0] if i % 4 == 0 else 0.0
     state[s.obs_r] = 1.0
     state[s.obs_dist] = 0.0
     state[s.rho] = 0.0
@@ -423,19 +452,19 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     state[s.head_elp] = 0.0
     state[s.head_fast] = 0.0
     state[s.mag_ok_t] = 0.0
-    state[s.var] = c[COEF.var_incl]
-    state[s.var + 1] = c[COEF.var_head] if ok_mag else math.pi * math.pi
+    state[s.var] = c[_C.var_incl]
+    state[s.var + 1] = c[_C.var_head] if ok_mag else math.pi * math.pi
     fa = K.quat_rotate(q0, acc)
     state[s.free_acc] = fa[0]
     state[s.free_acc + 1] = fa[1]
-    state[s.free_acc + 2] = fa[2] + c[COEF.g]
-    state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + c[COEF.g]))
+    state[s.free_acc + 2] = fa[2] + c[_C.g]
+    state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + c[_C.g]))
 
 
 @inline_kernel
 def _advance(state, c, gyr, acc, mag, dt):
     """One sample (module docstring, steps 1–9); the attitude lands in the state's header."""
-    s = STATE
+    s = _S
     an = K.vec3_ok(acc)
     mn = K.vec3_ok(mag)
     if state[K.S_INIT] == 0.0:
@@ -456,13 +485,13 @@ def _advance(state, c, gyr, acc, mag, dt):
         qg = K.quat_integrate(qg, w, dt)
         for i in range(4):
             state[s.q_g + i] = qg[i]
-        ar = c[COEF.a_rho]
+        ar = c[_C.a_rho]
         state[s.w2_lp] = ar * state[s.w2_lp] + (1.0 - ar) * K.dot3(w, w)
     # 5. bias: random walk, rest detection, rest update
     for i in range(3):
-        state[s.bias_p + 4 * i] += c[COEF.bias_q] * dt
+        state[s.bias_p + 4 * i] += c[_C.bias_q] * dt
     if gok and an > 0.0:
-        a = c[COEF.a_rest]
+        a = c[_C.a_rest]
         for i in range(3):
             state[s.rest_gyr + i] = a * state[s.rest_gyr + i] + (1.0 - a) * gyr[i]
             state[s.rest_acc + i] = a * state[s.rest_acc + i] + (1.0 - a) * acc[i]
@@ -472,18 +501,18 @@ def _advance(state, c, gyr, acc, mag, dt):
         dg = K.norm3((gyr[0] - rg[0], gyr[1] - rg[1], gyr[2] - rg[2]))
         dr = K.norm3((rg[0] - state[b], rg[1] - state[b + 1], rg[2] - state[b + 2]))
         da = K.norm3((acc[0] - ra[0], acc[1] - ra[1], acc[2] - ra[2]))
-        if dg < c[COEF.rest_gyr] and dr < c[COEF.rest_gyr] and da < c[COEF.rest_acc]:
+        if dg < c[_C.rest_gyr] and dr < c[_C.rest_gyr] and da < c[_C.rest_acc]:
             state[s.rest_t] += dt
         else:
             state[s.rest_t] = 0.0
-        state[s.at_rest] = 1.0 if state[s.rest_t] >= c[COEF.rest_time] else 0.0
+        state[s.at_rest] = 1.0 if state[s.rest_t] >= c[_C.rest_time] else 0.0
     else:
         state[s.rest_t] = 0.0
         state[s.at_rest] = 0.0
     if state[s.at_rest] != 0.0:
         for i in range(3):
             h = (1.0 if i == 0 else 0.0, 1.0 if i == 1 else 0.0, 1.0 if i == 2 else 0.0)
-            _bias_update(state, c, h, state[s.rest_gyr + i], c[COEF.bias_r_rest], 0.0, 1.0 / dt)
+            _bias_update(state, c, h, state[s.rest_gyr + i], c[_C.bias_r_rest], 0.0, 1.0 / dt)
     # 2.–4. accelerometer low-passed in I, observer on the result, inclination correction
     qinc = (state[s.q_inc], state[s.q_inc + 1], state[s.q_inc + 2], state[s.q_inc + 3])
     k_tilt = 0.0
@@ -491,7 +520,7 @@ def _advance(state, c, gyr, acc, mag, dt):
     have_q6 = False  # q_6D = δ_inc ⊗ q_G, once per sample: step 5 needs it after the tilt correction, 6–7 after it
     if an > 0.0:
         a_i = K.quat_rotate(qg, acc)
-        f00, f01, f10, f11 = c[COEF.f00], c[COEF.f01], c[COEF.f10], c[COEF.f11]
+        f00, f01, f10, f11 = c[_C.f00], c[_C.f01], c[_C.f10], c[_C.f11]
         for i in range(3):
             y, v = state[s.acc_lp + i], state[s.acc_lp_d + i]
             state[s.acc_lp + i] = f00 * y + f01 * v + (1.0 - f00) * a_i[i]
@@ -499,13 +528,13 @@ def _advance(state, c, gyr, acc, mag, dt):
         a_e = K.quat_rotate(qinc, (state[s.acc_lp], state[s.acc_lp + 1], state[s.acc_lp + 2]))
         na = K.norm3(a_e)
         if na > K.TINY and math.isfinite(na):
-            g = c[COEF.g]
+            g = c[_C.g]
             f = abs(na * na / (g * g) - 1.0)                                   # (5.3) on ā
             ext = K.norm3((a_e[0], a_e[1], a_e[2] + g))
-            a1 = c[COEF.a_obs]
+            a1 = c[_C.a_obs]
             r = state[s.obs_r]
-            if f > c[COEF.delta]:
-                r = max(a1 * r + c[COEF.grow] * dt * ext / g, 1.0)              # (5.4)
+            if f > c[_C.delta]:
+                r = max(a1 * r + c[_C.grow] * dt * ext / g, 1.0)              # (5.4)
                 state[s.obs_dist] = 1.0
             else:
                 r = 1.0 + a1 * (r - 1.0)                                       # (5.5)
@@ -527,10 +556,10 @@ def _advance(state, c, gyr, acc, mag, dt):
             qinc = K.quat_normalize(K.quat_mul(K.quat_exp((cx, cy, 0.0)), qinc))
             for i in range(4):
                 state[s.q_inc + i] = qinc[i]
-            ar = c[COEF.a_rho]
+            ar = c[_C.a_rho]
             state[s.rho] = ar * state[s.rho] + (1.0 - ar) * cx / dt
             state[s.rho + 1] = ar * state[s.rho + 1] + (1.0 - ar) * cy / dt
-            k_tilt = w_acc * dt / c[COEF.tau_acc]
+            k_tilt = w_acc * dt / c[_C.tau_acc]
             # 5. bias in motion: ρ = −H (b − b̂) with H the rows north, east of R(q_6D) through the same
             #    low-passes as ρ (the Butterworth, then ρ's own), so a body that turns faster than
             #    τ is not read as a bias
@@ -543,7 +572,7 @@ def _advance(state, c, gyr, acc, mag, dt):
                 state[s.h_lp_d + i] = f10 * y + f11 * v - f10 * rows[i]
                 state[s.h_eff + i] = ar * state[s.h_eff + i] + (1.0 - ar) * state[s.h_lp + i]
             if (state[s.at_rest] == 0.0 and state[s.obs_dist] == 0.0 and gok
-                    and state[s.age] >= 3.0 * c[COEF.tau_acc]):
+                    and state[s.age] >= 3.0 * c[_C.tau_acc]):
                 he0 = (state[s.h_eff], state[s.h_eff + 1], state[s.h_eff + 2])
                 he1 = (state[s.h_eff + 3], state[s.h_eff + 4], state[s.h_eff + 5])
                 b = K.S_BIAS
@@ -552,8 +581,8 @@ def _advance(state, c, gyr, acc, mag, dt):
                 z1 = K.dot3(he1, bb) - state[s.rho + 1]
                 # noise: the bias's plausible change, the scale-factor error at the present rates, and the
                 # sustained acceleration the low-pass still holds (its tilt ext/g spread over τ)
-                ta = c[COEF.tau_acc]
-                r_m = (c[COEF.bias_r_motion] + c[COEF.gyro_scale2] * state[s.w2_lp]
+                ta = c[_C.tau_acc]
+                r_m = (c[_C.bias_r_motion] + c[_C.gyro_scale2] * state[s.w2_lp]
                        + (ext / (g * ta)) ** 2)
                 _bias_update(state, c, he0, z0, r_m, 4.0, ta / dt)
                 _bias_update(state, c, he1, z1, r_m, 4.0, ta / dt)
@@ -565,7 +594,7 @@ def _advance(state, c, gyr, acc, mag, dt):
         m_e = K.quat_rotate(q6, mag)
         he = math.sqrt(m_e[0] * m_e[0] + m_e[1] * m_e[1])
         dip = math.atan2(m_e[2], he)
-        if state[s.mag_ref] == 0.0 or state[s.age] < 2.0 * c[COEF.tau_acc]:
+        if state[s.mag_ref] == 0.0 or state[s.age] < 2.0 * c[_C.tau_acc]:
             # no reference yet, or the tilt still settling from a one-sample alignment (its dip is not yet
             # the field's): the field as it is now
             state[s.mag_ref] = 1.0
@@ -574,9 +603,9 @@ def _advance(state, c, gyr, acc, mag, dt):
             state[s.mag_cand] = 0.0
             state[s.mag_cand + 1] = mn
             state[s.mag_cand + 2] = dip
-            state[s.mag_ok_t] = max(state[s.mag_ok_t], c[COEF.mag_min_ok])
-        sn_, sd_, thr = c[COEF.mag_sn], c[COEF.mag_sd], c[COEF.mag_chi2]
-        kr = c[COEF.k_ref]
+            state[s.mag_ok_t] = max(state[s.mag_ok_t], c[_C.mag_min_ok])
+        sn_, sd_, thr = c[_C.mag_sn], c[_C.mag_sd], c[_C.mag_chi2]
+        kr = c[_C.k_ref]
         xn = (mn / state[s.mag_ref + 1] - 1.0) / sn_
         xd = (dip - state[s.mag_ref + 2]) / sd_
         chi2 = xn * xn + xd * xd
@@ -603,12 +632,12 @@ def _advance(state, c, gyr, acc, mag, dt):
             state[s.head_elp] = 0.0
             state[s.head_fast] = 0.0
             state[s.mag_dist_t] += dt
-            if state[s.mag_cand] >= c[COEF.mag_new] or state[s.mag_dist_t] >= c[COEF.mag_max]:
+            if state[s.mag_cand] >= c[_C.mag_new] or state[s.mag_dist_t] >= c[_C.mag_max]:
                 state[s.mag_ref + 1] = state[s.mag_cand + 1]                   # a new field accepted
                 state[s.mag_ref + 2] = state[s.mag_cand + 2]
                 state[s.mag_dist] = 0.0
                 state[s.mag_dist_t] = 0.0
-                state[s.mag_ok_t] = c[COEF.mag_min_ok]
+                state[s.mag_ok_t] = c[_C.mag_min_ok]
                 state[s.resets] += 1.0
                 undisturbed = True
             else:
@@ -618,45 +647,45 @@ def _advance(state, c, gyr, acc, mag, dt):
         # a strongly disturbed one not at all)
         w_mag = 0.0
         if undisturbed:
-            if state[s.mag_ok_t] >= c[COEF.mag_min_ok]:
+            if state[s.mag_ok_t] >= c[_C.mag_min_ok]:
                 w_mag = 1.0
         elif state[s.head_ok] != 0.0:
             w_mag = (thr / chi2) ** 2
         if w_mag > 0.0 and he > 0.05 * mn:
             psi = state[s.psi_c]
             cp, sp = math.cos(psi), math.sin(psi)
-            e = K.wrap_pi(K.atan2_small(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[COEF.decl])
+            e = K.wrap_pi(K.atan2_small(sp * m_e[0] + cp * m_e[1], cp * m_e[0] - sp * m_e[1]) - c[_C.decl])
             if not undisturbed:
-                k_head = w_mag * c[COEF.k_mag]
+                k_head = w_mag * c[_C.k_mag]
                 psi = K.wrap_pi(psi - k_head * e)
             elif state[s.head_ok] == 0.0:
                 psi = K.wrap_pi(psi - e)                                      # first field: aligned at once
                 state[s.head_ok] = 1.0
                 state[s.head_elp] = 0.0
-                state[s.var + 1] = c[COEF.var_head]
+                state[s.var + 1] = c[_C.var_head]
                 state[s.resets] += 1.0
             else:
-                af = c[COEF.a_fast]
+                af = c[_C.a_fast]
                 state[s.head_elp] = af * state[s.head_elp] + (1.0 - af) * e
                 # on beyond heading_fast_rad, off below a quarter of it (hysteresis: the recovery finishes)
-                lim = c[COEF.fast_rad] * (0.25 if state[s.head_fast] != 0.0 else 1.0)
-                fast = abs(state[s.head_elp]) > lim and state[s.mag_ok_t] >= c[COEF.fast_wait]
+                lim = c[_C.fast_rad] * (0.25 if state[s.head_fast] != 0.0 else 1.0)
+                fast = abs(state[s.head_elp]) > lim and state[s.mag_ok_t] >= c[_C.fast_wait]
                 state[s.head_fast] = 1.0 if fast else 0.0
-                k_head = c[COEF.k_fast] if fast else c[COEF.k_mag]
+                k_head = c[_C.k_fast] if fast else c[_C.k_mag]
                 psi = K.wrap_pi(psi - k_head * e)
             state[s.psi_c] = psi
     # output q = Rz(ψ_c) ⊗ δ_inc ⊗ q_G
     # with the tilt led over the low-pass's delay by the inclination correction's mean rate (step 3a)
     half = 0.5 * state[s.psi_c]
     w2 = state[s.w2_lp]
-    lead = c[COEF.tau_acc] * w2 / (w2 + c[COEF.lead_wc2])
+    lead = c[_C.tau_acc] * w2 / (w2 + c[_C.lead_wc2])
     q6o = K.quat_mul(K.quat_exp((lead * state[s.rho], lead * state[s.rho + 1], 0.0)), q6)
     q = K.quat_normalize(K.quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q6o))
     K.set_state_quat(state, q)
     # 8. free acceleration
     if an > 0.0:
         fa = K.quat_rotate(q, acc)
-        g = c[COEF.g]
+        g = c[_C.g]
         state[s.free_acc] = fa[0]
         state[s.free_acc + 1] = fa[1]
         state[s.free_acc + 2] = fa[2] + g
@@ -668,11 +697,11 @@ def _advance(state, c, gyr, acc, mag, dt):
     # 9. error-model variances: the gyro adds, each correction pulls towards the measurement's variance
     pb = (state[s.bias_p] + state[s.bias_p + 4] + state[s.bias_p + 8]) / 3.0
     vt = state[s.var]
-    vt += (c[COEF.arw2] + 2.0 * math.sqrt(max(vt * pb, 0.0))) * dt
-    state[s.var] = vt + min(k_tilt, 1.0) * (c[COEF.var_incl] - vt)
+    vt += (c[_C.arw2] + 2.0 * math.sqrt(max(vt * pb, 0.0))) * dt
+    state[s.var] = vt + min(k_tilt, 1.0) * (c[_C.var_incl] - vt)
     vh = state[s.var + 1]
-    vh += (c[COEF.arw2] + 2.0 * math.sqrt(max(vh * pb, 0.0))) * dt
-    state[s.var + 1] = vh + k_head * (c[COEF.var_head] - vh)
+    vh += (c[_C.arw2] + 2.0 * math.sqrt(max(vh * pb, 0.0))) * dt
+    state[s.var + 1] = vh + k_head * (c[_C.var_head] - vh)
 
 
 @kernel
@@ -696,7 +725,7 @@ def _batch_free(state, c, gyr, acc, mag, dt, out, free):
                  (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
         K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
         for j in range(3):
-            free[i, j] = state[STATE.free_acc + j]
+            free[i, j] = state[_S.free_acc + j]
 
 
 class ACFPlus(Estimator):
@@ -705,7 +734,7 @@ class ACFPlus(Estimator):
 
     name = "acf-plus"
     Params = ACFPlusParams
-    STATE_SIZE = STATE.SIZE
+    STATE_SIZE = STATE.end
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -721,7 +750,7 @@ class ACFPlus(Estimator):
     def _on_set_attitude(self, state: np.ndarray) -> None:
         # The forced attitude becomes the gyro frame's; the accelerometer history moves with it (re-expressed
         # from the old I frame to the new one), so the tilt and heading recover through the filters.
-        s = STATE
+        s = _S
         q = K.state_quat(state)
         q_old = (state[s.q_g], state[s.q_g + 1], state[s.q_g + 2], state[s.q_g + 3])
         if state[s.obs_r] == 0.0:  # never aligned: the filters start from this attitude
@@ -766,7 +795,7 @@ class ACFPlus(Estimator):
         return series, (free_rows[0] if free_rows else np.empty((0, 3)))
 
     def _diagnostics(self, state: np.ndarray) -> dict:
-        s = STATE
+        s = _S
         p = state[s.bias_p:s.bias_p + 9]
         vt, vh = float(state[s.var]), float(state[s.var + 1])
         return {
