@@ -106,6 +106,40 @@ sample:
    the correction's gain (tilt ``w Δt/τ``, heading ``k`` while the field is undisturbed). ``v`` grows while
    the filter runs on the gyro alone.
 
+Where it stands against VQF, and why (BROAD, the 12 trials in ../shared, 2026-12-16, defaults before
+``tau_mag_s`` became 13 s; RMSE over movement samples, acf-plus / VQF from one run):
+
+- *Inclination* ties VQF on ten trials (per trial within ±0.03°) because the error there is common to both:
+  the per-sample inclination errors of the two correlate at 0.95–1.00 on every trial but 21 and 30, and the
+  time constant hardly moves them (trial 07, fast rotation: 1.07° at τ = 1.5 s, 1.01° at 3 s, 1.08° at 6 s).
+  Both run the same mechanism (gravity low-passed in the gyro-propagated frame, Laidig & Seel 2023), so what
+  is left there is the sensor and the reference, not the filter. The margin (mean 0.675° against 0.699°) is
+  the tilt lead's (step 3a) on the fast trials: 21, 1.50° against 1.72°; 30, 1.16° against 1.25°. The rest is
+  a trade of τ: translation and vibration want it long (10: 0.31° → 0.23° at 6 s; 27: 0.40° → 0.29°), the
+  fast and magnetic trials short (21: 1.50° → 1.95°; 35: 0.66° → 0.79°). The observer (step 4) never acts
+  on these trials (δ from 0.02 to 0.2, α₂ = 0: identical figures) and the bias in motion barely
+  (σ_motion ×10 or ÷3: ±0.002° mean).
+- *Heading* is the larger part of the total, and there the magnetometer, not the gyro, limits it: with the
+  magnetometer removed (6D) the heading drifts 0.003–0.05 °/s over whole trials, while the field measured in
+  the lab pulls the heading 2–3° off as the body translates through it (10, 15: the error grows from 0.5° to
+  2.2–2.8° over the trial, both filters). A slower heading correction therefore helps every undisturbed
+  trial (τ_mag 9 → 20 s: 10, 1.84° → 1.36°; 15, 2.45° → 1.81°; 21, 3.69° → 2.90°) and hurts where the gyro
+  must carry the heading through fast motion or a disturbance (30: 1.23° → 2.59°, the error grows to −4° in
+  30 s of motion near the magnet and recovers at 1/τ_mag; 35: 1.05° → 1.94°). Cross-validation chose 13 s on
+  every fold. On trial 27 (−4.5° offset already at rest) and on the attached-magnet trials every filter loses.
+- Tried here and *not kept*, because they did not improve the held-out means (the same folds): the
+  magnetometer's heading measured with the led tilt (step 3a; 07 heading 1.31° → 1.21°, but 21 3.69° →
+  4.60°: mean total 2.259° → 2.319°); a Kalman gain for the heading from the error model (step 9), fast
+  after a rejection and slow in a steady field (the bias's 1σ it integrates grows to 0.35 °/s in motion while
+  the gyro drifts by 0.05 °/s at most; with a realistic random walk and selected by total, held out 2.156° /
+  2.256° (A/B, leave one group out) against 2.106° / 2.096° for the plain gain over a like grid of τ_mag, τ,
+  T_forget and σ_n); a heading gain growing with the rate (the gyro's
+  scale-factor error; mean total 2.30–2.43°); the vertical bias learnt from the heading correction's rate
+  like ρ (10: 1.87° → 1.97°: the lab field's slow error is read as a bias); a harder cut of the disturbed
+  field's weight ((χ²_thr/χ²)^p, p = 4 … ∞: 33 improves to 1.77°, 35 worsens to 2.83°; mean 2.27–2.31°);
+  and online hard-iron calibration (a sphere fit does not shrink the attached magnets' norm spread: 19.8 %
+  → 21.4 % on 33, so the disturbance is not a body-fixed offset).
+
 Bad input: ``Δt`` ≤ 0 or not finite skips the sample (output held); a non-finite or implausible gyro sample
 skips propagation; a zero or non-finite accelerometer skips steps 2–5's accelerometer parts; a zero or
 non-finite magnetometer (or None: 6D) skips 6–7.
@@ -245,7 +279,8 @@ class ACFPlusParams:
                                              "share of ρ that is the gyro's rate-proportional drift; the rate "
                                              "at which that drift equals ρ's accelerometer noise, rad/s "
                                              "(1e6: no lead).", lo_open=True, lo=0.0, hi=1e6)
-    tau_mag_s: float = param(9.0, "Time constant of the heading correction from the magnetometer, s.",
+    tau_mag_s: float = param(13.0, "Time constant of the heading correction from the magnetometer, s "
+                                   "(chosen by cross-validation, scripts/tune_acf_plus.py).",
                              lo_open=True, lo=0.0, hi=1000.0)
     acc_norm_threshold: float = param(0.05, "δ of Suh's test (5.3) on the low-passed accelerometer: external "
                                             "acceleration flagged while |‖ā‖²/g² − 1| > δ (dimensionless).",

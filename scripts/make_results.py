@@ -361,6 +361,9 @@ def _cv_section(est: str, cv: dict, made: str, printout: str) -> list[str]:
         n = max(names, key=lambda t: row[t]["total_rmse_deg"] - rows["vqf"][t]["total_rmse_deg"])
         return f"{row[n]['total_rmse_deg'] - rows['vqf'][n]['total_rmse_deg']:+.2f} ({n.split('_')[0]})"
 
+    tilt = cv.get("tilt_params") or []
+    selection = (f"{', '.join(f'`{k}`' for k in tilt)} by the lowest mean inclination RMSE, then the others by the "
+                 "lowest mean total RMSE" if tilt else "lowest mean total RMSE")
     fold_text = "; ".join(f"{f} = " + ", ".join(sorted(n.split("_")[0] for n in names if folds[n] == f))
                           for f in sorted(set(folds.values())))
     out = [
@@ -370,8 +373,8 @@ def _cv_section(est: str, cv: dict, made: str, printout: str) -> list[str]:
         "",
         f"Grid `{cv['grid']}` of `scripts/tune_{est.replace('-', '_')}.py`, {len(cv['points'])} points over "
         + ", ".join(f"`{k}` {{{', '.join(str(v) for v in vals)}}}" for k, vals in _grid_values(cv['points']).items())
-        + f"; folds by group: {fold_text}. *Held out*: each trial scored with the point chosen (lowest mean total "
-        "RMSE) on the other fold; *leave one group out*: each motion group scored with the point chosen on the "
+        + f"; folds by group: {fold_text}. *Held out*: each trial scored with the point chosen ({selection}) on "
+        "the other fold; *leave one group out*: each motion group scored with the point chosen on the "
         f"others. Mean RMSE over movement samples, degrees, VQF from the same run. The full printout: "
         f"[{printout}]({printout}).",
         "",

@@ -6,10 +6,23 @@ The trials are split by *group* into two folds (never a trial of one group in bo
 - fold A: rotation (02, 05, 07), tapping (24), attached magnet (33, 35);
 - fold B: translation (10, 15, 18), combined (21), vibration (27), stationary magnet (30).
 
-For every point of a small grid each trial is run once. *In-sample*: the point with the lowest mean total RMSE
-over all trials, scored on all of them (what ``evaluate broad --grid`` would report). *Held out*: the point
-chosen on fold A scored on fold B's trials and the point chosen on fold B scored on fold A's; the 12 held-out
-trial scores together give the held-out means. The selection criterion on a fold is its mean total RMSE.
+For every point of a small grid each trial is run once. *In-sample*: the point chosen on all trials, scored on
+all of them. *Held out*: the point chosen on fold A scored on fold B's trials and the point chosen on fold B
+scored on fold A's; the 12 held-out trial scores together give the held-out means.
+
+The selection on a set of trials follows issue 10's order of targets: the *tilt* parameters (``TILT_PARAMS``:
+the accelerometer's low-pass and the tilt lead; nothing else in the grid moves the inclination) are chosen by
+the set's mean inclination RMSE, then, with those fixed, the rest (the heading's) by its mean total RMSE. Chosen
+by total alone (until 2026-12-16) the tilt parameters followed the heading of one fast trial (21: a longer
+low-pass shortened its heading error, 3.69° → 3.13°) and the held-out inclination tied VQF's (0.700° against
+0.699°); chosen by inclination it is 0.675° held out.
+
+Not in the grid: the magnetometer test's noise figures (``mag_norm_sd``, ``mag_dip_sd_rad``). They are
+calibration figures, the spread of an undisturbed field over orientations, to be measured, not fitted to the
+error: in the seven undisturbed trials the norm's relative 1σ is 1.8–4.3 %, 2.7 % on average, the default.
+Tuned on the error they overfit to whether a fold holds the attached-magnet trials (2026-12-16, grid with
+``mag_norm_sd`` {0.02, 0.027, 0.04}: fold B chose 0.02 and trial 33 scored 3.71° held out against 2.79° at the
+default; held-out means 2.335° (A/B) and 2.326° (leave one group out) against 2.215° without it in the grid).
 A second split, *leave one group out*: for each motion group (rotation, translation, combined, tapping,
 vibration, stationary magnet, attached magnet) the point chosen on the other six groups' trials scores that
 group's trials (seven choices, each trial held out once).
@@ -46,9 +59,8 @@ GRIDS = {
     # the mechanisms' time constants and the two noise-model figures the prototype found sensitive
     "small": {
         "tau_acc_s": [2.0, 3.0, 4.5],
-        "tau_mag_s": [6.0, 9.0, 13.0],
-        "mag_norm_sd": [0.02, 0.027, 0.04],
         "tilt_lead_rate_rad_s": [2.0, 4.0, 1e6],   # 1e6: no tilt lead
+        "tau_mag_s": [6.0, 9.0, 13.0],
     },
     "wide": {
         "tau_acc_s": [1.5, 2.0, 3.0, 4.5, 6.0],
@@ -58,6 +70,9 @@ GRIDS = {
         "mag_dip_sd_rad": [0.02, 0.035, 0.07],
     },
 }
+
+#: The parameters chosen by mean inclination before the others are chosen by mean total (module docstring).
+TILT_PARAMS = ("tau_acc_s", "tilt_lead_rate_rad_s")
 
 
 MOTION_GROUPS = ("rotation", "translation", "combined", "tapping", "vibration", "stationary_magnet",
@@ -95,12 +110,15 @@ def summary(rows: dict[str, dict], names: list[str]) -> dict:
 
 
 def main(argv=None) -> int:
-    return cross_validate("acf-plus", GRIDS, _defaults, __doc__, argv)
+    return cross_validate("acf-plus", GRIDS, _defaults, __doc__, argv, tilt_params=TILT_PARAMS)
 
 
-def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None) -> int:
+def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None,
+                   tilt_params: tuple[str, ...] = ()) -> int:
     """Run ``estimator`` over every point of a grid on every trial and print the in-sample and held-out
-    figures (the module docstring says how); ``defaults_of(points)`` is the grid point equal to the defaults."""
+    figures (the module docstring says how); ``defaults_of(points)`` is the grid point equal to the defaults.
+    ``tilt_params``: the grid's parameters chosen first, by mean inclination RMSE (none: every parameter by
+    mean total RMSE)."""
     ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=ROOT.parent / "shared" / "data" / "broad")
     ap.add_argument("--grid", choices=sorted(grids), default="small")
@@ -125,9 +143,18 @@ def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None
             print(f"first point {time.perf_counter() - t0:.0f} s (includes compilation)", file=sys.stderr)
     print(f"{len(points)} points x {len(names)} trials in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
 
+    def lowest(candidates: list[int], on: list[str], metric: str) -> int:
+        means = [float(np.mean([results[i][n][metric] for n in on])) for i in candidates]
+        return candidates[int(np.argmin([m if math.isfinite(m) else math.inf for m in means]))]
+
+    tilt = [k for k in tilt_params if k in grid]
+
     def best(on: list[str]) -> int:
-        means = [np.mean([r[n]["total_rmse_deg"] for n in on]) for r in results]
-        return int(np.nanargmin([m if math.isfinite(m) else math.inf for m in means]))
+        candidates = list(range(len(points)))
+        if tilt:  # the tilt parameters by inclination, then the others by total among the points sharing them
+            first = lowest(candidates, on, "inclination_rmse_deg")
+            candidates = [i for i in candidates if all(points[i][k] == points[first][k] for k in tilt)]
+        return lowest(candidates, on, "total_rmse_deg")
 
     i_all = best(names)
     chosen = {f: best([n for n in names if folds[n] == f]) for f in FOLD_GROUPS}
@@ -144,6 +171,8 @@ def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None
 
     print(f"BROAD, {len(names)} trials in {args.data}, mean RMSE over movement samples, deg "
           f"(grid '{args.grid}', {len(points)} points)")
+    print("selection: " + (f"{', '.join(tilt)} by mean inclination, then the rest by mean total" if tilt
+                           else "every parameter by mean total"))
     print(f"{'':<38} {'total':>6} {'heading':>7} {'incl.':>7}")
     print(line("VQF defaults", vqf, names))
     defaults = (results[points.index(defaults_of(points))] if defaults_of(points) in points
@@ -179,7 +208,7 @@ def cross_validate(estimator: str, grids: dict, defaults_of, doc: str, argv=None
                                          "motion_groups": mgroup,
                                          "rows": {"vqf": vqf, "defaults": defaults, "in_sample": in_sample,
                                                   "held_out_ab": held, "leave_one_group_out": logo},
-                                         "chosen_all": points[i_all],
+                                         "chosen_all": points[i_all], "tilt_params": tilt,
                                          "chosen_fold": {f: points[i] for f, i in chosen.items()},
                                          "chosen_without_group": {g: points[i] for g, i in chosen_logo.items()}},
                                         indent=1))
