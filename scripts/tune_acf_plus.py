@@ -20,9 +20,11 @@ low-pass shortened its heading error, 3.69° → 3.13°) and the held-out inclin
 Not in the grid: the magnetometer test's noise figures (``mag_norm_sd``, ``mag_dip_sd_rad``). They are
 calibration figures, the spread of an undisturbed field over orientations, to be measured, not fitted to the
 error: in the seven undisturbed trials the norm's relative 1σ is 1.8–4.3 %, 2.7 % on average, the default.
-Tuned on the error they overfit to whether a fold holds the attached-magnet trials (2026-12-16, grid with
-``mag_norm_sd`` {0.02, 0.027, 0.04}: fold B chose 0.02 and trial 33 scored 3.71° held out against 2.79° at the
-default; held-out means 2.335° (A/B) and 2.326° (leave one group out) against 2.215° without it in the grid).
+Tuned on the error they overfit to whether a fold holds the attached-magnet trials (2026-12-16, the grid
+with ``mag_norm_sd`` {0.02, 0.027, 0.04} as well: fold B chose 0.02 and trial 33 scored 3.71° held out against
+2.79° at the default; held-out means, A/B and leave one group out, 2.335° / 2.326° selected by total alone and
+2.350° / 2.329° selected as here, against 2.215° / 2.215° without it in the grid. The τ_mag range matters too:
+with {9, 13, 20, 30} s leave-one-group-out is 2.324°, groups without the stationary magnet choosing 20 s).
 A second split, *leave one group out*: for each motion group (rotation, translation, combined, tapping,
 vibration, stationary magnet, attached magnet) the point chosen on the other six groups' trials scores that
 group's trials (seven choices, each trial held out once).
