@@ -137,8 +137,11 @@ Where it stands against VQF, and why (BROAD, the 12 trials in ../shared, 2026-12
   scale-factor error; mean total 2.30–2.43°); the vertical bias learnt from the heading correction's rate
   like ρ (10: 1.87° → 1.97°: the lab field's slow error is read as a bias); a harder cut of the disturbed
   field's weight ((χ²_thr/χ²)^p, p = 4 … ∞: 33 improves to 1.77°, 35 worsens to 2.83°; mean 2.27–2.31°);
-  and online hard-iron calibration (a sphere fit does not shrink the attached magnets' norm spread: 19.8 %
-  → 21.4 % on 33, so the disturbance is not a body-fixed offset).
+  online hard-iron calibration (a sphere fit does not shrink the attached magnets' norm spread: 19.8 %
+  → 21.4 % on 33, so the disturbance is not a body-fixed offset); and the tilt lead weighted by a measured
+  translation term, ``s² lp(‖ω‖²)/(s² lp(‖ω‖²) + lp(‖a_I + g e_z‖²)/(g τ)²)`` in place of ``ω_c`` (one
+  parameter fewer; mean inclination 0.689–0.696° against 0.675°: the fast combined trial translates too, and
+  21 lost most of its lead, 1.60–1.70° against 1.50°).
 
 Bad input: ``Δt`` ≤ 0 or not finite skips the sample (output held); a non-finite or implausible gyro sample
 skips propagation; a zero or non-finite accelerometer skips steps 2–5's accelerometer parts; a zero or
