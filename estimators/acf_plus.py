@@ -109,7 +109,7 @@ sample:
 Where it stands against VQF, and why (BROAD, the 12 trials in ../shared, 2026-12-16, defaults before
 ``tau_mag_s`` became 13 s; RMSE over movement samples, acf-plus / VQF from one run):
 
-- *Inclination* ties VQF on ten trials (per trial within ±0.03°) because the error there is common to both:
+- *Inclination* ties VQF on ten trials (per trial within ±0.035°) because the error there is common to both:
   the per-sample inclination errors of the two correlate at 0.95–1.00 on every trial but 21 and 30, and the
   time constant hardly moves them (trial 07, fast rotation: 1.07° at τ = 1.5 s, 1.01° at 3 s, 1.08° at 6 s).
   Both run the same mechanism (gravity low-passed in the gyro-propagated frame, Laidig & Seel 2023), so what
@@ -127,7 +127,7 @@ Where it stands against VQF, and why (BROAD, the 12 trials in ../shared, 2026-12
   must carry the heading through fast motion or a disturbance (30: 1.23° → 2.59°, the error grows to −4° in
   30 s of motion near the magnet and recovers at 1/τ_mag; 35: 1.05° → 1.94°). Cross-validation chose 13 s on
   every fold. On trial 27 (−4.5° offset already at rest) and on the attached-magnet trials every filter loses.
-- Tried here and *not kept*, because they did not improve the held-out means (the same folds): the
+- Tried here and *not kept* (worse in sample at the defaults already, or, the Kalman gain, held out): the
   magnetometer's heading measured with the led tilt (step 3a; 07 heading 1.31° → 1.21°, but 21 3.69° →
   4.60°: mean total 2.259° → 2.319°); a Kalman gain for the heading from the error model (step 9), fast
   after a rejection and slow in a steady field (the bias's 1σ it integrates grows to 0.35 °/s in motion while
