@@ -102,7 +102,7 @@ def _acf_plus_ahead_of_time(**params):
     est = ACFPlus(**params)
     if est.load_kernels(ahead_of_time=True) != "ahead-of-time":
         pytest.skip("no ahead-of-time kernel of acf-plus for these sources on this platform: 'acf-bridge warm-up' "
-                    "builds it (needs a C compiler); tests/estimators/test_cache_aot.py builds one on request")
+                    "builds it (needs a C compiler); tests/estimators/test_cache_aot.py builds PCF's wherever it can")
     return est
 
 
