@@ -63,7 +63,7 @@ Start, backlog, restart
 
 Predicting an arrival (``arrival_s``)
     A sample can be read no earlier than the fitted line: the daemon sleeps until shortly before the line's
-    time of the next sample it sends. Reads that are late (a backlog read in one go after such a sleep) add
+    time of the next sample it sends, once the hull spans ``ARRIVAL_BASELINE_S`` (a quarter second). Reads that are late (a backlog read in one go after such a sleep) add
     points above the hull: they never lower the line; the prompt reads of the samples it sends keep the
     envelope's vertices.
 
@@ -76,6 +76,7 @@ WINDOW_S = 30.0  # s of read time: hull vertices older than this drop out
 MIN_BASELINE_S = 0.01  # s of read time the hull must span before its slope replaces the prior rate
 MAX_RISE = 0.01  # the emitted line rises by at most this many s per s of read time ...
 SETTLED_S = 1.0  # ... once the hull spans this much read time (before: at once, by the correction needed)
+ARRIVAL_BASELINE_S = 0.25  # s of read time the hull must span before arrival_s predicts (see there)
 JUMP_AHEAD_S = 0.5  # a point this far below the fitted line is another clock (no read is that early)
 RATE_BOUNDS = (0.01, 100.0)  # host s per device s: a fit outside is noise (a stall between two reads)
 NEAR_ONE = 0.2  # a fitted rate this close to 1 is a quartz's ...
@@ -146,10 +147,14 @@ class SampleClock:
 
     def arrival_s(self, t_device_s: float) -> float | None:
         """The earliest boot-clock time a sample of device time ``t_device_s`` can be read at: the fitted line,
-        the least delay seen. Only once the hull spans ``SETTLED_S`` of read time (else None: at the start, after
-        a restart, without a device clock), for the daemon to sleep until shortly before a sample it needs."""
+        the least delay seen. Only once the hull spans ``ARRIVAL_BASELINE_S`` of read time (else None: at the
+        start, after a restart, without a device clock), for the daemon to sleep until shortly before a sample
+        it needs. A prediction looks one output interval ahead (20 ms at 50 Hz out), so a quarter second of
+        baseline is enough: a rate off by the reads' jitter over it (0.1 ms / 0.25 s, 400 ppm) moves it by
+        8 µs; a least delay not seen yet makes a wake late, and the daemon's margin grows after a late wake.
+        Until then every frame wakes the loop: 2000 wake-ups in the first second at 2 kHz with ``SETTLED_S``."""
         hull = self._hull
-        if self.offset_s is None or len(hull) < 2 or hull[-1][1] - hull[0][1] < SETTLED_S:
+        if self.offset_s is None or len(hull) < 2 or hull[-1][1] - hull[0][1] < ARRIVAL_BASELINE_S:
             return None
         return self.rate * t_device_s + self.offset_s
 

@@ -85,8 +85,8 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 # costs 4–5 % of a core at 400 Hz. Only the samples that are sent must be read at once, so after each read the
 # port leaves the wait until shortly before the next sent sample's earliest arrival (``clock.arrival_s``: its
 # device time on the fitted line); the loop then reads the backlog in one read and waits per frame for that
-# sample. Whenever the prediction cannot be trusted (clock not settled, no device clock, an event in the last
-# read: a gap, a reconnect, garbage) it reads per frame, as before. MAVLink input and timers stay in the wait.
+# sample. Whenever the prediction cannot be trusted (the clock's first quarter second, no device clock, an event
+# in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and timers stay in the wait.
 PARK_MARGIN_PERIODS = 0.5  # wake this many sample periods (plus the backlog's processing) before it ...
 PARK_MARGIN_MAX_PERIODS = 4.0  # ... more, doubling up to this, after a wake that found it already there
 PARK_MARGIN_DECAY = 0.95  # ... and back towards PARK_MARGIN_PERIODS by this factor per wake in time
