@@ -453,15 +453,7 @@ class Daemon:
         if len(samples) < BATCH_MIN_SAMPLES:
             att = None
             for s, dt in zip(samples, dts):
-                try:
-                    att = self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
-                except Exception as exc:  # as in _on_sample
-                    self.estimator_errors += 1
-                    self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR,
-                                    f"estimator failed on a sample: {exc!r}", 1, now_s)
-                    if self.estimator_errors == 1:
-                        log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
-                    att = None
+                att = self._update(s, dt, now_s)
             return att
         try:
             out = self.estimator.batch(np.array([s.gyr_rad_s for s in samples]),
@@ -476,6 +468,18 @@ class Daemon:
                               len(samples), samples[0].packet_counter, samples[-1].packet_counter)
             return None
         return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
+
+    def _update(self, s, dt: float, now_s: float):
+        """One sample through the estimator's ``update``: the attitude, None if the estimator failed."""
+        try:
+            return self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
+        except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
+            self.estimator_errors += 1
+            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
+                            1, now_s)
+            if self.estimator_errors == 1:
+                log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
+            return None
 
     def _report_bad(self, s, now_s: float) -> None:
         # the estimator skips what it cannot use (its contract); the operator hears about it
@@ -493,14 +497,8 @@ class Daemon:
         # overflow it in float64 (6 · 3.4e38 < 1.8e308)
         if not math.isfinite(gyr[0] + gyr[1] + gyr[2] + acc[0] + acc[1] + acc[2]):
             self._report_bad(s, now_s)
-        try:
-            att = self.estimator.update(gyr, acc, mag, dt)
-        except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
-            self.estimator_errors += 1
-            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
-                            1, now_s)
-            if self.estimator_errors == 1:
-                log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
+        att = self._update(s, dt, now_s)
+        if att is None:
             return
         # decimation by the device clock (a device without a clock: count samples at the nominal rate)
         telemetry = self.telemetry
