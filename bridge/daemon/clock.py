@@ -63,9 +63,9 @@ Start, backlog, restart
 
 Predicting an arrival (``arrival_s``)
     A sample can be read no earlier than the fitted line: the daemon sleeps until shortly before the line's
-    time of the next sample it sends, once the hull spans ``ARRIVAL_BASELINE_S`` (a quarter second). Reads that are late (a backlog read in one go after such a sleep) add
-    points above the hull: they never lower the line; the prompt reads of the samples it sends keep the
-    envelope's vertices.
+    time of the next sample it sends, once the hull spans ``ARRIVAL_BASELINE_S`` (a quarter second). Reads
+    that are late (a backlog read in one go after such a sleep) add points above the hull: they never lower
+    the line; the prompt reads of the samples it sends keep the envelope's vertices.
 
 Without a device time (``t_s`` NaN: a legacy MTi configured without SampleTimeFine) the read time is
 the stamp (the samples of one burst ``MIN_STEP_S`` apart).
