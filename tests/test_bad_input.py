@@ -273,6 +273,13 @@ ROWS: list[Row] = [
     Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"), _value("nope"), "nope", label="no preset"),
     Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"),
         _toml('format = "acf-sensor-models"\nversion = 1\n[acc]\nnum = "x"\n'), label="wrong value"),
+    Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"),
+        _toml('format = "acf-bridge-sensor-models"\nversion = 1\n[acc]\nnum = [2.0]\nden = [1.0]\n'),
+        label="DC gain not 1"),
+    Row("design", "--highpass-corner", ("design", "--highpass-corner", "{in}"), _value("5"), "--highpass-corner",
+        label="unstable compensator"),
+    Row("design", "--lowpass-corner", ("design", "--lowpass-corner", "{in}"), _value("-1"), "--lowpass-corner",
+        label="negative"),
     Row("design", "--rate", ("design", "--rate", "{in}"), _value("0"), "--rate", label="zero"),
     Row("design", "--plot", ("design", "--plot", "{in}"), _file_in_place_of_folder, label="a file"),
     # ---- evaluate broad

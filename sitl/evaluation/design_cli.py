@@ -114,11 +114,22 @@ def build_design(args: argparse.Namespace):
                      ("highpass_corner_rad_s", args.highpass_corner)):
         if arg is not None:
             corners[key] = arg
-    models = inputs.sensor_models(args.sensor_models if args.sensor_models is not None else p.sensor_models)
+    spec = args.sensor_models if args.sensor_models is not None else p.sensor_models
+    models = inputs.sensor_models(spec)
     observer = {}
     if hasattr(p, "kp_1_s"):
         observer = {"observer_kp_1_s": p.kp_1_s, "observer_ki_1_s2": p.ki_1_s2}
-    return d.Design(models=models, **corners, **observer)
+    try:
+        return d.Design(models=models, **corners, **observer)
+    except ValueError as exc:  # a model the design cannot use, or corners whose compensator is unstable
+        from bridge.errors import InputError
+
+        given = [flag for flag, arg in (("--lowpass-corner", args.lowpass_corner),
+                                        ("--lowpass-corner-mag", args.lowpass_corner_mag),
+                                        ("--highpass-corner", args.highpass_corner)) if arg is not None]
+        what = ", ".join(f"{k} {v:g}" for k, v in corners.items())
+        raise InputError(f"--sensor-models {spec} with {' '.join(given) or 'the corners'} ({what})", str(exc),
+                         "see estimators/design.py for what the design needs") from None
 
 
 def run(args: argparse.Namespace) -> int:
