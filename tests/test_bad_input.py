@@ -309,6 +309,10 @@ ROWS: list[Row] = [
     # ---- evaluate thesis
     *[Row("evaluate thesis", "--sensor-models", ("evaluate", "thesis", "--sensor-models", "{in}"), _defect(d, ".toml"),
           label=d) for d in ("missing", "garbage", "folder")],
+    Row("evaluate thesis", "--sensor-models", ("evaluate", "thesis", "--rows", "sine-y-1hz", "--estimators", "acf",
+                                               "--sensor-models", "{in}"),
+        _toml('format = "acf-bridge-sensor-models"\nversion = 1\n[acc]\nnum = [2.0]\nden = [1.0]\n'),
+        label="DC gain not 1"),
     Row("evaluate thesis", "--estimators", ("evaluate", "thesis", "--estimators", "{in}"), _value("foo"), "foo",
         label="unknown"),
     Row("evaluate thesis", "--rows", ("evaluate", "thesis", "--rows", "{in}"), _value("nope"), "nope",

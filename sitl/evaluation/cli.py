@@ -20,10 +20,13 @@ log = logging.getLogger(__name__)
 
 
 def _common(parser: argparse.ArgumentParser, default_estimators: str) -> None:
+    from estimators import NAMES
+    from sitl.evaluation.peers import PEER_NAMES
+
     parser.add_argument(
         "--estimators", default=default_estimators,
-        help="comma-separated: ours (acf, acf-euler, pcf, tsekf, cf, accmag, gyro) and peers "
-        "(vqf, vqf-offline, imufusion, madgwick, mahony: pip install 'acf-bridge[bench]')",
+        help=f"comma-separated: ours ({', '.join(NAMES)}) and peers ({', '.join(PEER_NAMES)}: pip install "
+        "'acf-bridge[bench]')",
     )
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the results as JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and Markdown tables here")
@@ -166,6 +169,7 @@ def _run_thesis(args: argparse.Namespace) -> int:
     estimators = _checked(broad.parse_estimators, args.estimators)
     rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
     _checked(thesis.select_rows, thesis.list_rows(args.rate, args.imu, args.sensor_models), rows)
+    _checked(thesis.check_estimators, estimators, args.sensor_models, args.corners)
     doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
                           corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))

@@ -305,6 +305,24 @@ def _estimator_params(est: str, sensor_models: str, corners: str = "defaults") -
     return out
 
 
+def check_estimators(estimators: Sequence[str], sensor_models: str, corners: str = "defaults") -> None:
+    """Build each estimator with the parameters the evaluation gives it, before any row runs: sensor models its
+    design cannot use (a DC gain other than 1, an unstable compensator with these corners) raise ValueError
+    naming them, instead of failing in every task."""
+    from sitl.evaluation.broad import make_estimator
+
+    for est in estimators:
+        params = _estimator_params(est, sensor_models, corners)
+        if "sensor_models" not in params:
+            continue
+        try:
+            make_estimator(est, params)
+        except ValueError as exc:
+            raise ValueError(f"--sensor-models {sensor_models} with --corners {corners}: {exc}; give models with "
+                             "unit DC gains (estimators/design.py), e.g. a file written by 'acf-bridge identify'"
+                             ) from None
+
+
 def conditions(doc: dict[str, Any]) -> list[str]:
     """The run's conditions and assumptions, printed with its tables."""
     m = doc["meta"]
