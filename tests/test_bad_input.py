@@ -300,6 +300,10 @@ ROWS: list[Row] = [
         lambda tmp: (_trial_folder(tmp), _toml("[acf]\nkp_1_s = []\n")(tmp))[1], label="empty list"),
     Row("evaluate broad", "--trials-json", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials-json", "{in}"),
         lambda tmp: (_trial_folder(tmp), str(tmp / "absent.json"))[1], label="missing"),
+    *[Row("evaluate broad", "--trials-json", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials-json", "{in}"),
+          lambda tmp, body=body: (_trial_folder(tmp), str(text(tmp, Path("t.json"), body)))[1], label=label)
+      for label, body in (("cut", '{"trials": {"07_excerpt": {"groups"'), ("a list", "[1, 2]"),
+                          ("no groups", '{"trials": {"07_excerpt": {"description": "x"}}}'))],
     Row("evaluate broad", "--json", ("evaluate", "broad", "--data", "{tmp}/trials", "--json", "{in}"),
         lambda tmp: (_trial_folder(tmp), str(folder(tmp, Path("x.json"))))[1], label="folder"),
     Row("evaluate broad", "--report", ("evaluate", "broad", "--data", "{tmp}/trials", "--report", "{in}"),

@@ -117,6 +117,7 @@ def _run_broad(args: argparse.Namespace) -> int:
         check_readable_file(args.grid, "grid file")
     if args.trials_json:
         check_readable_file(args.trials_json, "trials.json")
+        _checked(broad.load_trial_info, args.data, args.trials_json)
     estimators = _checked(broad.parse_estimators, args.estimators)
     grid = _checked(_read_grid, broad, args.grid) if args.grid else None
     trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
