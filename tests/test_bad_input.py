@@ -341,8 +341,13 @@ ROWS: list[Row] = [
     Row("run", "--config", ("run", "--config", "{in}"), _defect("folder", ".toml"), label="folder"),
     Row("run", "--config", ("run", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml('[device]\nport = "/dev/tt'), label="cut"),
-    Row("run", "--config", ("run", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'), "kp_1_s",
+    # the parameter must be the configured estimator's (the daemon's default is acf-plus, which has no kp_1_s: a
+    # row without the name would be refused as an unknown parameter and pass for the wrong reason)
+    Row("run", "--config", ("run", "--config", "{in}"),
+        _toml('[estimator]\nname = "acf"\n[estimator.params]\nkp_1_s = "0.5"\n'), "kp_1_s = '0.5' is text",
         label="text for a number"),
+    Row("run", "--config", ("run", "--config", "{in}"), _toml('[estimator.params]\ntau_acc_s = "3"\n'),
+        "tau_acc_s = '3' is text", label="text for a number (default estimator)"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml('[device]\nrate_hz = "50"\n'), "rate_hz",
         label="text for a rate"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml("[device]\nspeed = 3\n"), "speed", label="unknown key"),
@@ -357,8 +362,8 @@ ROWS: list[Row] = [
     # ---- warm-up (the daemon's configuration, checked as the daemon checks it)
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("missing", ".toml"), label="missing"),
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
-    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'),
-        "kp_1_s", label="text for a number"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\ntau_acc_s = "3"\n'),
+        "tau_acc_s = '3' is text", label="text for a number"),
     Row("warm-up", "--signing-key", ("warm-up", "--signing-key", "{in}"), _defect("missing", ".key"),
         label="missing"),
     Row("warm-up", "--estimator", ("warm-up", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),
