@@ -12,7 +12,8 @@ Here, from one recording of a single-axis sweep (roll, pitch or yaw) with a refe
 1. the sensor angles are computed in the FRD body frame: A from the accelerometer, M from the magnetometer
    (tilt-compensated with A's roll and pitch), G by summing the body rate about the swept axis (each gyro
    sample is the mean rate over the interval before it: docs/architecture.md);
-2. each path's response ``H(jω)``: for a stepped sine (the ``sweep`` scenario, or ``freqs_hz`` given) by a
+2. each path's response ``H(jω)``: for a stepped sine (the ``sweep`` scenario, or ``freqs_hz`` given:
+   ``--freqs-hz``) by a
    least-squares sine fit of the reference and of the sensor angle at each known frequency over the whole
    cycles of its segment (offset and trend fitted away: a gyro bias ramp), so every frequency of the sweep is
    seen whatever its place in the recording; otherwise (a chirp) Welch's averaged cross-spectra, kept where
@@ -101,21 +102,29 @@ def frequency_response(
 
 
 def stepped_sine_segments(t_s: np.ndarray, ref: np.ndarray, freqs_hz, min_cycles: int = 2) -> list[tuple[float, np.ndarray]]:
-    """(f, mask) per frequency of a stepped sine: where the reference's amplitude at f (demodulated over one
-    period) is at least half its largest, less the first and last cycle (the ramps), cut to whole cycles."""
+    """(f, mask) per frequency of a stepped sine: the stretch around the reference's largest amplitude at f
+    (demodulated over two periods) where that amplitude is at least half the largest, less the first and last
+    cycle (the ramps), cut to whole cycles.
+
+    Two periods, not one: a neighbouring step at f' leaks into the demodulate at f as sinc((f' − f)·window),
+    0.64 of its amplitude at f' = f/2 over one period (so the 1 Hz step counted as part of the 2 Hz one), 0 over
+    two. And one stretch, not the first to the last sample above half: another step's leak never joins it."""
     out = []
     dt = float(np.median(np.diff(t_s)))
     for f in freqs_hz:
         w = 2 * np.pi * f
-        n = max(int(round(1.0 / (f * dt))), 1)
+        n = max(int(round(2.0 / (f * dt))), 1)
         kernel = np.ones(n) / n
         z = np.convolve((ref - np.mean(ref)) * np.exp(-1j * w * t_s), kernel, mode="same")
         amp = np.abs(z)
-        on = amp >= 0.5 * amp.max()
+        peak = int(np.argmax(amp))
+        on = amp >= 0.5 * amp[peak]
         if not on.any():
             continue
-        idx = np.flatnonzero(on)
-        start, end = t_s[idx[0]] + 1.0 / f, t_s[idx[-1]] - 1.0 / f
+        below = np.flatnonzero(~on)
+        first = below[below < peak].max() + 1 if np.any(below < peak) else 0
+        last = below[below > peak].min() - 1 if np.any(below > peak) else len(t_s) - 1
+        start, end = t_s[first] + 1.0 / f, t_s[last] - 1.0 / f
         cycles = math.floor((end - start) * f)
         if cycles < min_cycles:
             log.warning("sweep frequency %g Hz: %d whole cycle(s) inside its segment; skipped", f, max(cycles, 0))

@@ -1,19 +1,23 @@
 """``acf-bridge identify``: fit chapter 3's sensor models from a sine-sweep recording with a reference.
 
-    acf-bridge identify INPUT [--reference recording|ENCODER.csv] [--axis roll|pitch|yaw]
+    acf-bridge identify INPUT [--reference recording|ENCODER.csv] [--axis roll|pitch|yaw] [--freqs-hz LIST]
                         [--out sensor-models.toml] [--base FILE] [--plot DIR] [--json OUT]
 
 INPUT is any recording ``sitl.loaders.load`` reads (.bin, .csv, .npz, ``scenario:...``). The reference is the
 recording's own reference orientation (``recording``, the default) or a rotary-table encoder log
-``t_s,angle_deg`` on the recording's clock. The written file is the sensor-models format of
-``estimators.design``: pass it to ``acf-bridge design --sensor-models FILE`` and to the daemon.
+``t_s,angle_deg`` on the recording's clock. A stepped-sine recording of one's own is fitted per frequency when
+``--freqs-hz`` names its steps (a ``scenario:sweep`` by its own schedule); anything else as a chirp. The written
+file is the sensor-models format of ``estimators.design``: pass it to ``acf-bridge design --sensor-models FILE``
+and to the daemon.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import math
 from pathlib import Path
+
+from sitl.jsonfile import write_json
 
 log = logging.getLogger(__name__)
 
@@ -29,6 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the sensor-models file to write (.toml or .json; default sensor-models.toml)")
     parser.add_argument("--base", metavar="FILE",
                         help="start from these sensor models (a file or preset) and replace only the identified paths")
+    parser.add_argument("--freqs-hz", metavar="LIST",
+                        help="the frequencies of a stepped-sine recording, comma-separated (e.g. 0.1,0.2,0.5,1,2): "
+                        "each is fitted by a sine over its own segment's whole cycles, so every step is seen; "
+                        "without it a recording is read as a chirp (Welch), a scenario:sweep by its own schedule")
     parser.add_argument("--segment-s", type=float, default=20.0,
                         help="Welch segment length, s (longer resolves lower frequencies; default 20)")
     parser.add_argument("--min-coherence", type=float, default=0.9,
@@ -38,6 +46,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default 1e-3; lower it for stepped sines whose high-frequency steps are short)")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write measured-vs-fit Bode plots here")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the measured responses and fits as JSON")
+
+
+def parse_freqs(text: str) -> tuple[float, ...]:
+    """``--freqs-hz 0.1,0.2,...``: positive, finite frequencies in Hz."""
+    from bridge.errors import InputError
+
+    try:
+        freqs = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        freqs = ()
+    if not freqs or not all(math.isfinite(f) and f > 0 for f in freqs):
+        raise InputError(f"--freqs-hz {text}", "not a list of frequencies",
+                         "give the stepped sine's frequencies in Hz, comma-separated, e.g. --freqs-hz 0.1,0.5,1,2")
+    return freqs
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,10 +87,11 @@ def run(args: argparse.Namespace) -> int:
             detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise InputError(f"--reference {args.reference}", f"not an encoder log ({detail})",
                              "write a CSV with the header t_s,angle_deg on the recording's clock") from exc
+    freqs_hz = parse_freqs(args.freqs_hz) if args.freqs_hz else None
     try:  # identify's ValueErrors are its verdicts on the input (no reference, too short, no coherence)
         results = identify.identify(recording, axis=args.axis, reference_rad=reference,
                                     segment_s=args.segment_s, min_coherence=args.min_coherence,
-                                    min_power=args.min_power)
+                                    min_power=args.min_power, freqs_hz=freqs_hz)
     except ValueError as exc:
         raise InputError(str(exc)) from exc
     models = identify.sensor_models(results, base=base, name=Path(args.out).stem)
@@ -79,8 +102,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: use it with 'acf-bridge design --sensor-models {args.out}'")
     doc = identify.as_json(results)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+        write_json(args.json, doc)
     if args.plot:
         from sitl.evaluation import report
 

@@ -144,3 +144,49 @@ def test_design_from_identified_models_is_within_a_fifth_of_a_decibel(mti_sweeps
         for c_true, c_found in ((d_true.c_ag_final, d_found.c_ag_final), (d_true.c_mg, d_found.c_mg)):
             diff_db = 20 * np.log10(np.abs(c_found.freqresp(w) / c_true.freqresp(w)))
             assert np.max(np.abs(diff_db)) < 0.2
+
+
+def stepped_pitch_sweep(freqs_hz=(0.1, 0.2, 0.5, 1.0, 2.0), cycles=4, amp_rad=np.radians(10.0)):
+    """A user's stepped-sine pitch recording, made here (not by sitl.sim): per frequency a one-cycle sin² ramp,
+    ``cycles`` full cycles, a one-cycle ramp down and 1 s at rest. The paths on a grid ten times finer: G_A by
+    the angle's derivatives, G_G by its integral; each gyro sample the mean rate over (t_{k−1}, t_k]."""
+    fine = 10
+    starts, t0 = [], 2.0
+    for f in freqs_hz:
+        starts.append((t0, (cycles + 2) / f, f))
+        t0 += (cycles + 2) / f + 1.0
+    tf = np.arange(int(round((t0 + 1.0) * RATE_HZ * fine)) + 1) / (RATE_HZ * fine)
+    th = np.zeros_like(tf)
+    for s0, length, f in starts:
+        tau = tf - s0
+        env = np.clip(np.minimum(tau, length - tau) * f, 0.0, 1.0)
+        th += amp_rad * np.sin(0.5 * np.pi * env) ** 2 * np.sin(2 * np.pi * f * tau) * ((tau >= 0) & (tau <= length))
+    d1 = np.gradient(th, tf)
+    th_acc = th + (TAU1 + TAU2) * d1 + TAU1 * TAU2 * np.gradient(d1, tf)
+    th_gyr = th + C_GYRO * np.concatenate([[0.0], np.cumsum(0.5 * (th[1:] + th[:-1]) * np.diff(tf))])
+    k = slice(None, None, fine)
+    t, zero = tf[k], np.zeros(tf[k].size)
+    rate = np.diff(th_gyr[k], prepend=0.0) * RATE_HZ
+    gyr = np.column_stack([zero, rate, zero])
+    return _recording(t, np.column_stack([zero, th[k], zero]), np.column_stack([zero, th_acc[k], zero]),
+                      np.column_stack([zero, th[k], zero]), gyr)
+
+
+def test_identify_fits_each_frequency_of_a_users_stepped_sine(tmp_path, monkeypatch, capsys):
+    """--freqs-hz: a stepped sine from outside sitl.sim is fitted per frequency (not by Welch), every coefficient
+    within 5 %, and the responses are written through the one JSON helper."""
+    import json
+
+    import sitl.loaders
+
+    freqs = (0.1, 0.2, 0.5, 1.0, 2.0)
+    rec = stepped_pitch_sweep(freqs)
+    monkeypatch.setattr(sitl.loaders, "load", lambda _: rec)
+    out, js = tmp_path / "m.toml", tmp_path / "m.json"
+    assert main(["identify", "sweep.csv", "--axis", "pitch", "--freqs-hz", ",".join(map(str, freqs)),
+                 "--out", str(out), "--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    assert doc["paths"]["acc"]["w_rad_s"] == pytest.approx([2 * np.pi * f for f in freqs])
+    found = design.load_sensor_models(out)
+    assert found.acc.num == pytest.approx([TAU1 * TAU2, TAU1 + TAU2, 1.0], rel=0.05)
+    assert found.gyro.num == pytest.approx([1.0, C_GYRO], rel=0.05)
