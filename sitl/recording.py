@@ -171,8 +171,8 @@ def check_time(t_s: np.ndarray, source: str) -> None:
     if back.size:
         i = int(back[0])
         raise RecordingError(
-            f"{source}: time does not increase strictly: row {i + 1} has t = {t_s[i + 1]!r} s after "
-            f"t = {t_s[i]!r} s ({back.size} such step(s)); sort the rows by time and drop duplicates"
+            f"{source}: time does not increase strictly: sample {i + 1} (counted from 0) has t = {t_s[i + 1]:.9g} s "
+            f"after t = {t_s[i]:.9g} s ({back.size} such step(s)); sort the rows by time and drop duplicates"
         )
 
 

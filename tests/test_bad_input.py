@@ -166,6 +166,15 @@ def _bad_cell_csv(tmp: Path) -> str:
     return str(path)
 
 
+def _time_back_csv(tmp: Path) -> str:
+    """A CSV whose third sample's time lies before the second's."""
+    path = tmp / "time_back.csv"
+    rows = ["0,0,0,0,0,0,-9.81", "0.01,0,0,0,0,0,-9.81", "0.005,0,0,0,0,0,-9.81", "0.02,0,0,0,0,0,-9.81"]
+    path.write_text(",".join(("t_s", "gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s", "acc_x_m_s2", "acc_y_m_s2",
+                              "acc_z_m_s2")) + "\n" + "\n".join(rows) + "\n")
+    return str(path)
+
+
 def _file_in_place_of_folder(tmp: Path) -> str:
     path = tmp / "a_file"
     path.write_text("x")
@@ -206,6 +215,8 @@ ROWS: list[Row] = [
     *_file_rows("identify", "INPUT", ("identify", "{in}", "--out", "{tmp}/m.toml"), defects=SOME_DEFECTS),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _bad_cell_csv, "line 21, column",
         label=".csv:bad cell"),
+    Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _time_back_csv, "t = 0.005 s after t = 0.01 s",
+        label=".csv:time back"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("scenario:nope"), "nope",
         label="unknown scenario"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("recording.txt"), "recording.txt",
