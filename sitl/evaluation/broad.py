@@ -263,7 +263,12 @@ def evaluate(
     points = {est: grid_points(grid.get(est)) for est in estimator_names}
     for est, pts in points.items():
         for point in pts:
-            make_estimator(est, dict(point))  # a wrong parameter name or value fails before the long run
+            try:  # a wrong parameter name or value fails before the long run, naming the grid's entry
+                make_estimator(est, dict(point))
+            except ValueError as exc:
+                if not grid.get(est):
+                    raise
+                raise ValueError(f"--grid [{est}] {', '.join(f'{k} = {v!r}' for k, v in point)}: {exc}") from None
     # trial-major order, so consecutive tasks on one worker reuse the loaded trial
     tasks = [
         TrialTask(str(path), est, point)
