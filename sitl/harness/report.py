@@ -12,6 +12,7 @@ import numpy as np
 
 from estimators import rotations as rot
 from sitl.extras import require
+from sitl.harness.runner import AFTER_END  # the mark the runner puts on events after the stream's end
 
 
 def _fmt(value, unit: str = "", digits: int = 2) -> str:
@@ -69,7 +70,6 @@ def replay_table(name: str, cmp, *, speed: float, rate_hz: float, samples: int |
     return "\n".join(lines)
 
 
-AFTER_END = "  (after the end of the stream: expected)"  # sitl.harness.runner's mark
 
 
 def _lost_text(cmp, samples: int | None) -> str:

@@ -38,6 +38,10 @@ from sitl.harness.compare import Comparison, Thresholds, compare
 from sitl.harness.daemon_process import DaemonProcess
 from sitl.harness.receiver import Receiver
 
+#: The mark on an event that came after the stream ran out (the daemon's stall report): the end, not a fault;
+#: sitl.harness.report lists such events apart.
+AFTER_END = "  (after the end of the stream: expected)"
+
 log = logging.getLogger(__name__)
 
 BAUD = 921600  # what an MTi streaming 100–400 Hz of MTData2 needs
@@ -233,7 +237,7 @@ class Chain:
         written = self.emulator.write_log().t_write_s  # the last frame written: the stream's end (replay or flight)
         ended = min([ev["t_s"] for ev in self.emulator.events() if ev["kind"] == "finished"]
                     + ([float(written[-1])] if len(written) else []), default=math.inf)
-        out = [f"{t - t0:+7.2f} s  {text}" + ("  (after the end of the stream: expected)" if t > ended else "")
+        out = [f"{t - t0:+7.2f} s  {text}" + (AFTER_END if t > ended else "")
                for t, text in rows if not text.startswith(quiet)]
         out += [f"emulator: {n} frames {kind}" for kind, n in counts.items()]
         return out
