@@ -248,6 +248,10 @@ ROWS: list[Row] = [
         label="not a probability"),
     Row("emulate", "--rate", ("emulate", "default", "--link", LINK, "--rate", "{in}"), _value("-5"), "-5",
         label="negative"),
+    *[Row("emulate", flag, ("emulate", "default", "--link", LINK, f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--stall", "3:-1", "negative length"), ("--stall", "nan:1", "not a time"),
+                             ("--vanish", "-2:1", "negative start"), ("--linger", "-3", "negative"),
+                             ("--baud", "7", "not an MTi baud rate"))],
     # ---- sitl's other inputs
     Row("sitl", "--json", ("sitl", "default", "--json", "{in}"), lambda tmp: str(folder(tmp, Path("x.json"))),
         label="folder"),
@@ -257,6 +261,9 @@ ROWS: list[Row] = [
     Row("sitl", "--inject-drop", ("sitl", "default", "--inject-drop", "{in}"), _value("5"), "5",
         label="not a probability"),
     Row("sitl", "--speed", ("sitl", "default", "--speed", "{in}"), _value("-1"), "-1", label="negative"),
+    *[Row("sitl", flag, ("sitl", "default", f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--warmup", "-2", "negative"), ("--stop-daemon-at", "-1", "negative"),
+                             ("--inject-stall", "5:0", "zero length"), ("--inject-vanish", "inf:1", "not a time"))],
     Row("sitl", "--short", ("sitl", "--closed-loop", "--short", "{in}"), _value("scenario:steps"), "--short",
         label="with an INPUT"),
     # ---- identify's other inputs

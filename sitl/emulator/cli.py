@@ -22,12 +22,43 @@ from bridge.errors import InputError
 log = logging.getLogger(__name__)
 
 
-def _at_duration(text: str) -> tuple[float, float]:
+def time_window(text: str) -> tuple[float, float]:
+    """argparse type: ``AT:SECONDS`` (``AT`` alone: one second), a start ≥ 0 s and a length > 0 s (the stall and
+    vanish faults of ``emulate`` and ``sitl``)."""
+    at_text, _, length_text = text.partition(":")
     try:
-        at, _, duration = text.partition(":")
-        return float(at), float(duration or 1.0)
+        at, length = float(at_text), float(length_text or 1.0)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, e.g. 2.5:1.0") from None
+        at = length = math.nan
+    if not (math.isfinite(at) and at >= 0 and math.isfinite(length) and length > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, a start of 0 s or later and a length above "
+                                         "0 s, e.g. 2.5:1.0")
+    return at, length
+
+
+def nonnegative(text: str) -> float:
+    """argparse type: a finite number of seconds, 0 or more."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x >= 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number of seconds, 0 or more")
+    return x
+
+
+def baud_rate(text: str) -> int:
+    """argparse type: a baud rate an MTi can be set to (bridge.xsens.messages.BAUD_TO_CODE)."""
+    from bridge.xsens.messages import BAUD_TO_CODE
+
+    try:
+        baud = int(text)
+    except ValueError:
+        baud = -1
+    if baud not in BAUD_TO_CODE:
+        raise argparse.ArgumentTypeError(f"{text!r}: not an MTi baud rate; give one of "
+                                         f"{', '.join(map(str, sorted(BAUD_TO_CODE)))}")
+    return baud
 
 
 def probability(text: str) -> float:
@@ -72,21 +103,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="playback speed, × real time (0: as fast as the reader takes it)")
     parser.add_argument("--loop", action="store_true", help="start again at the end of the recording")
-    parser.add_argument("--baud", type=int, default=115200, help="the emulated device's baud rate")
+    parser.add_argument("--baud", type=baud_rate, default=115200, help="the emulated device's baud rate")
     parser.add_argument("--legacy", action="store_true", help="emulate a legacy MTi (MTData 0x32)")
     parser.add_argument("--drop", type=probability, default=0.0, metavar="P", help="drop each frame with probability P")
     parser.add_argument("--corrupt", type=probability, default=0.0, metavar="P",
                         help="flip bytes in each frame with probability P")
-    parser.add_argument("--stall", type=_at_duration, default=None, metavar="AT:SECONDS",
+    parser.add_argument("--stall", type=time_window, default=None, metavar="AT:SECONDS",
                         help="stop streaming at AT s (recording time) for SECONDS")
-    parser.add_argument("--vanish", type=_at_duration, default=None, metavar="AT:SECONDS",
+    parser.add_argument("--vanish", type=time_window, default=None, metavar="AT:SECONDS",
                         help="remove the port at AT s for SECONDS, then power up again")
     parser.add_argument("--sign", type=_axes, default="", metavar="SENSOR_AXIS[,...]",
                         help="send this axis of this sensor negated (a sign error), e.g. gyr_y or gyr_x,acc_z")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random faults")
     parser.add_argument("--write-log", default=None, metavar="FILE.npz", help="save the write log at exit")
     parser.add_argument("--events", default=None, metavar="FILE.jsonl", help="save the emulator events at exit")
-    parser.add_argument("--linger", type=float, default=1.0, metavar="S",
+    parser.add_argument("--linger", type=nonnegative, default=1.0, metavar="S",
                         help="keep the port open this long after the recording ends")
 
 

@@ -19,7 +19,7 @@ import math
 import sys
 
 from bridge.errors import InputError, check_writable
-from sitl.emulator.cli import probability
+from sitl.emulator.cli import nonnegative, probability, time_window
 
 log = logging.getLogger(__name__)
 
@@ -32,14 +32,6 @@ def _positive(text: str) -> float:
     if not (math.isfinite(x) and x > 0):
         raise argparse.ArgumentTypeError(f"{text!r}: give a positive number")
     return x
-
-
-def _window(text: str) -> tuple[float, float]:
-    try:
-        at, _, length = text.partition(":")
-        return float(at), float(length or 1.0)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected AT_S:FOR_S, e.g. 5:1.5") from exc
 
 
 def _axes(text: str) -> tuple[str, ...]:
@@ -72,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the daemon's ATTITUDE rate (replay default 50, closed loop 100)")
     parser.add_argument("--duration", type=_positive, default=None, metavar="S",
                         help="replay (or, closed loop, fly) only the first S seconds of the recording")
-    parser.add_argument("--warmup", type=float, default=2.0, metavar="S",
+    parser.add_argument("--warmup", type=nonnegative, default=2.0, metavar="S",
                         help="seconds of recording time left out of the attitude error (estimator start-up)")
     faults = parser.add_argument_group("fault injection (through the real chain)")
     faults.add_argument("--inject-mounting", metavar="SPEC",
@@ -80,13 +72,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     faults.add_argument("--inject-sign", type=_axes, metavar="SENSOR_AXIS[,...]",
                         help="the emulated MTi sends this axis of this sensor negated in every frame (a sign "
                              "error of the sensor data): gyr_x gyr_y gyr_z acc_x acc_y acc_z mag_x mag_y mag_z")
-    faults.add_argument("--inject-stall", type=_window, metavar="AT_S:FOR_S",
+    faults.add_argument("--inject-stall", type=time_window, metavar="AT_S:FOR_S",
                         help="the emulated MTi stops sending at AT_S (recording time) for FOR_S seconds")
-    faults.add_argument("--inject-vanish", type=_window, metavar="AT_S:FOR_S",
+    faults.add_argument("--inject-vanish", type=time_window, metavar="AT_S:FOR_S",
                         help="the emulated MTi's port disappears at AT_S for FOR_S seconds")
     faults.add_argument("--inject-drop", type=probability, metavar="P", help="drop each frame with probability P")
     faults.add_argument("--inject-corrupt", type=probability, metavar="P", help="corrupt each frame with probability P")
-    faults.add_argument("--stop-daemon-at", type=float, metavar="S",
+    faults.add_argument("--stop-daemon-at", type=nonnegative, metavar="S",
                         help="stop the daemon at S seconds (recording or simulated time)")
 
 
