@@ -275,6 +275,9 @@ ROWS: list[Row] = [
         _defect("garbage", ".csv"), label="garbage"),
     Row("identify", "--reference", ("identify", "scenario:sine", "--reference", "{in}"), _defect("garbage", ".csv"),
         "--axis", label="without --axis"),
+    *[Row("identify", flag, ("identify", "scenario:sine", f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--segment-s", "-1", "negative"), ("--segment-s", "nan", "not a number"),
+                             ("--min-coherence", "2", "above 1"), ("--min-power", "-1", "negative"))],
     Row("identify", "--freqs-hz", ("identify", "scenario:sine", "--freqs-hz", "{in}"), _value("0.1,x"), "0.1,x",
         label="not a number"),
     Row("identify", "--freqs-hz", ("identify", "scenario:sine", "--freqs-hz", "{in}"), _value("-1"), "-1",
