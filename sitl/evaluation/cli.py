@@ -168,11 +168,14 @@ def _run_thesis(args: argparse.Namespace) -> int:
             print(f"{'':<28} {row.spec}")
         return 0
     estimators = _checked(broad.parse_estimators, args.estimators)
-    rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows is not None else None
+    if rows == []:
+        raise InputError(f"--rows {args.rows!r}", "names no row", "give rows, prefixes or groups (rotary, extacc, "
+                         "sine, ...; 'acf-bridge evaluate thesis --list' lists them), or leave --rows out for all")
     _checked(thesis.select_rows, thesis.list_rows(args.rate, args.imu, args.sensor_models), rows)
     _checked(thesis.check_estimators, estimators, args.sensor_models, args.corners)
-    doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
-                          corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
+    doc = _checked(thesis.evaluate, estimators, rows=rows, rate_hz=args.rate, imu=args.imu,
+                   sensor_models=args.sensor_models, corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))
     if args.json:
         write_json(doc, args.json)

@@ -69,10 +69,10 @@ def _run_dask(fn: Callable[[Any], Any], tasks: list[Any], address: str, label: s
     log.info("running %d %s on the Dask scheduler at %s", len(tasks), label, address)
     try:
         client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
-    except OSError as exc:
+    except (OSError, ValueError, TypeError) as exc:  # no scheduler there, or not an address at all
         raise RuntimeError(
-            f"Dask scheduler {address}: cannot connect ({exc}) — start one with 'dask scheduler' and "
-            "'dask worker ADDRESS', or drop --scheduler to run on the local cores"
+            f"--scheduler {address}: cannot connect ({exc}) — start one with 'dask scheduler' and "
+            "'dask worker ADDRESS' and give its tcp://HOST:PORT, or drop --scheduler to run on the local cores"
         ) from exc
     try:
         futures = client.map(fn, tasks, pure=False)
