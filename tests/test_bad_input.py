@@ -318,6 +318,8 @@ ROWS: list[Row] = [
         lambda tmp: (_trial_folder(tmp), "foo")[1], "foo", label="unknown"),
     Row("evaluate broad", "--trials", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials", "{in}"),
         lambda tmp: (_trial_folder(tmp), "nope")[1], "nope", label="unknown"),
+    Row("evaluate broad", "--trials", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials", "{in}"),
+        lambda tmp: (_trial_folder(tmp), ",")[1], "--trials", label="empty list"),
     *[Row("evaluate broad", "--grid", ("evaluate", "broad", "--data", "{tmp}/trials", "--grid", "{in}"),
           lambda tmp, d=d: (_trial_folder(tmp), _defect(d, ".toml")(tmp))[1], label=d)
       for d in ("missing", "empty", "garbage", "folder")],

@@ -133,26 +133,28 @@ def load_trial_info(data_dir: Path, trials_json: Path | None = None) -> dict[str
     candidates = [trials_json] if trials_json else [Path(data_dir) / "trials.json", Path(data_dir).parent / "trials.json"]
     for path in candidates:
         if path and Path(path).is_file():
-            return _checked_trial_info(Path(path))
+            return _checked_trial_info(Path(path), "--trials-json" if trials_json else "the trials.json beside --data")
     if trials_json:
         raise FileNotFoundError(f"--trials-json {trials_json}: no such file")
     return None
 
 
-def _checked_trial_info(path: Path) -> dict[str, Any]:
+def _checked_trial_info(path: Path, flag: str = "--trials-json") -> dict[str, Any]:
     """BROAD's trials.json: ``{"trials": {name: {"groups": [...]}}, "groups": [{"name": ...}, ...]}``, or a
-    ValueError naming the file and what is wrong (read before any trial runs)."""
-    fix = "give BROAD's own trials.json (its repository's top folder), or leave --trials-json out"
+    ValueError naming the file (``flag``: how it was found) and what is wrong (read before any trial runs)."""
+    fix = ("give BROAD's own trials.json (its repository's top folder), or leave --trials-json out"
+           if flag == "--trials-json" else "replace it with BROAD's own, or move it away (groups then come from the "
+           "trial names)")
     try:
         info = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--trials-json {path}: not valid JSON ({exc}); {fix}") from None
+        raise ValueError(f"{flag} {path}: not valid JSON ({exc}); {fix}") from None
     trials = info.get("trials", {}) if isinstance(info, dict) else None
     groups = info.get("groups", []) if isinstance(info, dict) else None
     if not (isinstance(trials, dict) and all(isinstance(t, dict) and isinstance(t.get("groups"), list)
                                              for t in trials.values())
             and isinstance(groups, list) and all(isinstance(g, dict) and "name" in g for g in groups)):
-        raise ValueError(f"--trials-json {path}: not BROAD's layout (an object with \"trials\": {{name: "
+        raise ValueError(f"{flag} {path}: not BROAD's layout (an object with \"trials\": {{name: "
                          f"{{\"groups\": [...]}}}} and \"groups\": [{{\"name\": ...}}]); {fix}")
     return info
 

@@ -120,7 +120,10 @@ def _run_broad(args: argparse.Namespace) -> int:
         _checked(broad.load_trial_info, args.data, args.trials_json)
     estimators = _checked(broad.parse_estimators, args.estimators)
     grid = _checked(_read_grid, broad, args.grid) if args.grid else None
-    trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
+    trials = [t.strip() for t in args.trials.split(",") if t.strip()] if args.trials is not None else None
+    if trials == []:
+        raise InputError(f"--trials {args.trials!r}", "names no trial",
+                         "give trial names (the file names without suffix), or leave --trials out for all")
     if trials:
         paths = [p for p in paths if broad.trial_name(p) in set(trials)]
     _check_trials(paths)
