@@ -75,6 +75,29 @@ def _pytest(py: Path, args: list[str]) -> int:
     return code
 
 
+# A share of the estimators (every k-th of estimators.NAMES), compiled or loaded from the kernel cache.
+_COMPILE_SHARE = """import sys, estimators
+from bridge.daemon.warmup import compile_estimator
+share, of = int(sys.argv[1]), int(sys.argv[2])
+for name in estimators.NAMES[share::of]:
+    compile_estimator(estimators.make(name), batch=True)
+"""
+
+
+def compile_kernels(py: Path, workers: int) -> None:
+    """Every estimator's kernels compiled once before the suite, a share per core: on a fresh machine (an empty
+    kernel cache) the first phase's workers would otherwise each compile the same estimator at the same time,
+    since every test file uses several. A warm cache makes this a load of a few seconds. A failure here is
+    left to the tests to report."""
+    t0 = time.monotonic()
+    print(f"dev.py: compiling the estimator kernels on {workers} core(s) (a few seconds when cached)", flush=True)
+    shares = [subprocess.Popen([str(py), "-c", _COMPILE_SHARE, str(k), str(workers)], cwd=ROOT)
+              for k in range(workers)]
+    codes = [s.wait() for s in shares]
+    print(f"dev.py: kernels ready in {time.monotonic() - t0:.0f} s"
+          + ("" if not any(codes) else " (a share failed: the tests will say why)"), flush=True)
+
+
 def test_in_two_phases(py: Path) -> int:
     """The whole suite: first the tests that only compute, spread over the cores (pytest-xdist, a test file per
     worker so that a file's kernels compile once), then the tests marked ``realtime`` in tests/conftest.py, which
@@ -82,6 +105,7 @@ def test_in_two_phases(py: Path) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     workers = min(cores, 4)
     t0 = time.monotonic()
+    compile_kernels(py, workers)
     spread = ["-n", str(workers), "--dist", "loadfile"] if workers > 1 else []
     print(f"dev.py: phase 1 of 2, the computing tests on {workers} worker(s)", flush=True)
     first = _pytest(py, [*spread, "-m", "not realtime"])

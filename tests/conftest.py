@@ -29,12 +29,21 @@ def shared_dir() -> Path:
 REALTIME = ("tests/bridge/daemon/", "tests/sitl/harness/", "tests/sitl/emulator/", "tests/test_readonly_install.py",
             "tests/bridge/xsens/test_xsens_cli.py", "tests/bridge/xsens/test_xsens_session.py",
             "tests/sitl/test_autopilot_sim.py")
+# ... except the files there that only compute (no process paced against the clock: configuration, packing,
+# signing, unit files, the read-only install's compile and first sample, the harness's offline comparison):
+# they run in the first phase, on every core.
+COMPUTING = ("tests/bridge/daemon/test_config.py", "tests/bridge/daemon/test_clocks_and_signing.py",
+             "tests/bridge/daemon/test_messages.py", "tests/bridge/daemon/test_service_units.py",
+             "tests/bridge/daemon/test_lean.py", "tests/test_readonly_install.py",
+             "tests/sitl/harness/test_harness_compare.py", "tests/sitl/harness/test_vehicle.py",
+             "tests/sitl/harness/test_controller.py", "tests/sitl/harness/test_report.py")
 
 
 @pytest.hookimpl(tryfirst=True)  # before `-m` selects by marker
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.resolve().relative_to(ROOT).as_posix().startswith(REALTIME):
+        where = item.path.resolve().relative_to(ROOT).as_posix()
+        if where.startswith(REALTIME) and not where.startswith(COMPUTING):
             item.add_marker(pytest.mark.realtime)
     if (SHARED / "data").is_dir():
         return
