@@ -7,7 +7,8 @@ ahead of time loads in milliseconds and needs no numba at run time.
 
 One implementation: the module is the estimator's own ``batch_kernel`` — the same Python function numba
 compiles at run time (``Kernel.py_func``) — compiled by ``numba.pycc`` with the same options as the JIT
-(``estimators._jit.OPTIONS``: the numpy error model, the fastmath flags, the GIL released), which ``numba.pycc``
+(``estimators._jit.OPTIONS``: the numpy error model, the fastmath flags, the GIL released; no reference counting
+for an ``uncounted_kernel``), which ``numba.pycc``
 does not take as arguments, so they are set on its compiler's flags for the duration of the build. For the host
 CPU (``target_cpu = "host"``), like the JIT. tests/estimators/test_reference.py holds the module to the numpy
 reference within 1e-12, as it holds the JIT.
@@ -163,7 +164,9 @@ def build(estimator_cls, base: Path | None = None) -> Path:
     if path is None:
         raise AheadOfTimeError(f"ahead-of-time kernel of {name}: no writable kernel cache directory — set "
                                "NUMBA_CACHE_DIR to a writable directory")
-    py_func = _jit.dispatcher(estimator_cls.batch_kernel).py_func  # numba imported: pycc needs its registries
+    dispatcher = _jit.dispatcher(estimator_cls.batch_kernel)  # numba imported: pycc needs its registries
+    py_func = dispatcher.py_func
+    counted = bool(dispatcher.targetoptions.get("_nrt", True))  # an ``uncounted_kernel`` is built so too
     try:
         from numba.core import cpu
         from numba.core.errors import NumbaPendingDeprecationWarning
@@ -185,6 +188,7 @@ def build(estimator_cls, base: Path | None = None) -> Path:
         flags.error_model = _jit.OPTIONS["error_model"]
         flags.fastmath = cpu.FastMathOptions(set(_jit.OPTIONS["fastmath"]))
         flags.release_gil = bool(_jit.OPTIONS["nogil"])
+        flags.nrt = counted
         return real_compile(typingctx, targetctx, func, args, return_type, flags, locals, **kw)
 
     try:

@@ -89,6 +89,13 @@ kernel = _declare(OPTIONS)
 #: take the state arrays: a real call makes numba count references to each array argument, two atomic
 #: operations per array per call, measured at about a tenth of the ACF's step. Costs compile time.
 inline_kernel = _declare({**OPTIONS, "inline": "always"})
+#: The same without numba's reference counting (its runtime, NRT), for a per-sample loop over state arrays that
+#: makes no array of its own: numba counts references to every array an ``inline_kernel`` takes, and its pass
+#: that removes redundant counts gives up across branches (numba issue #2350), so that acf-plus's loop kept
+#: four atomic counter updates per sample (a tenth of the replay's samples in ``perf``: ``NRT_incref``,
+#: ``NRT_decref``). ``_nrt`` is numba's own option (numba/core/options.py), not documented: the kernels
+#: declared so must not allocate (numba refuses to compile ``np.empty`` in them, it does not miscompile it).
+uncounted_kernel = _declare({**OPTIONS, "_nrt": False})
 
 
 def dispatcher(k):

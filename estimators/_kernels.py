@@ -13,10 +13,10 @@ from __future__ import annotations
 
 from ._attitude import *  # noqa: F401,F403
 from ._attitude import __all__ as _attitude_all
-from ._jit import FAST, inline_kernel, kernel  # noqa: F401
+from ._jit import FAST, inline_kernel, kernel, uncounted_kernel  # noqa: F401
 from ._layout import *  # noqa: F401,F403
 from ._layout import __all__ as _layout_all
 from ._vecquat import *  # noqa: F401,F403
 from ._vecquat import __all__ as _vecquat_all
 
-__all__ = ["FAST", "kernel", "inline_kernel", *_vecquat_all, *_attitude_all, *_layout_all]
+__all__ = ["FAST", "kernel", "inline_kernel", "uncounted_kernel", *_vecquat_all, *_attitude_all, *_layout_all]

@@ -165,8 +165,9 @@ from .base import AttitudeSeries, Estimator, param
 
 kernel = K.kernel
 inline_kernel = K.inline_kernel
+uncounted_kernel = K.uncounted_kernel  # the entry kernels: no reference counts (estimators._jit)
 
-__all__ = ["ACFPlus", "STATE", "COEF", "slot_view"]
+__all__ = ["ACFPlus", "STATE", "LAST", "COEF", "slot_view"]
 
 
 # --- the state and the coefficients, declared once by name (estimators/_layout.py) -----------------------
@@ -177,9 +178,8 @@ STATE = Layout("acf-plus state", [
     Slot("psi_c", 1, "heading correction ψ_c about the earth vertical, rad"),
     Slot("acc_lp", 3, "ā_I, the low-passed a_I, m/s²"),
     Slot("acc_lp_d", 3, "its rate of change (the second-order filter's other state), m/s³"),
-    Slot("obs_r", 1, "observer noise ratio r ≥ 1 ((5.4), (5.5))"),
-    Slot("obs_dist", 1, "1 while (5.3) flags ā"),
-    Slot("ext_m_s2", 1, "‖free acceleration‖ of this sample, m/s²"),
+    Slot("obs_r", 1, "observer noise ratio r ≥ 1 ((5.4), (5.5))", diag="float", key="observer_ratio"),
+    Slot("obs_dist", 1, "1 while (5.3) flags ā", diag="bool", key="observer_disturbed"),
     Slot("rho", 2, "low-passed inclination-correction rate (earth north, east), rad/s"),
     Slot("h_lp", 6, "rows north, east of R(q_6D) through the accelerometer's low-pass"),
     Slot("h_lp_d", 6, "... its rates (the filter's other state), 1/s"),
@@ -189,20 +189,27 @@ STATE = Layout("acf-plus state", [
     Slot("rest_gyr", 3, "low-passed gyro for rest detection, rad/s"),
     Slot("rest_acc", 3, "low-passed accelerometer for rest detection, m/s²"),
     Slot("rest_t", 1, "time the rest conditions have held, s"),
-    Slot("at_rest", 1, "1 while at rest"),
+    Slot("at_rest", 1, "1 while at rest", diag="bool"),
     Slot("mag_ref", 3, "1 once set; reference field norm (any unit) and dip (rad)"),
     Slot("mag_cand", 3, "candidate: time consistent (s), norm, dip"),
-    Slot("mag_dist", 1, "1 while the field is rejected"),
+    Slot("mag_dist", 1, "1 while the field is rejected", diag="bool", key="mag_disturbed"),
     Slot("mag_dist_t", 1, "time rejected so far, s"),
     Slot("head_ok", 1, "1 once the heading is aligned from a field"),
     Slot("head_elp", 1, "low-passed heading error, rad"),
-    Slot("head_fast", 1, "1 while the fast recovery runs"),
+    Slot("head_fast", 1, "1 while the fast recovery runs", diag="bool", key="heading_recovery"),
     Slot("mag_ok_t", 1, "time the field has passed the test without a break, s"),
     Slot("var", 2, "error-model variances, tilt and heading, rad²"),
-    Slot("free_acc", 3, "free acceleration, NED, m/s²"),
-    Slot("resets", 1, "reset counter"),
+    Slot("resets", 1, "reset counter", diag="int", key="reset_counter"),
     Slot("age", 1, "time since the alignment, s"),
 ], start=K.S_HEADER)
+
+# What the last sample gave beside the attitude (step 8), after the state: written by each step, read by
+# ``diagnostics()`` and ``batch_free_acc``, never by the next step.
+LAST = Layout("acf-plus outputs of the last sample", [
+    Slot("free_acc", 3, "free acceleration, NED, m/s² (NaN: no usable accelerometer)", diag="floats",
+         key="free_acc_earth_m_s2", role="scratch"),
+    Slot("ext_m_s2", 1, "‖free acceleration‖, m/s²", diag="float", key="external_acceleration", role="scratch"),
+], start=STATE.end, kind="scratch")
 
 # The coefficients: the parameters as the kernel reads them, then the ones derived for the last Δt (a cache
 # the kernel refills when Δt changes; NaN in ``dt`` forces it).
@@ -261,6 +268,7 @@ def _offsets(layout: Layout):
 
 
 _S = _offsets(STATE)
+_L = _offsets(LAST)
 _C = _offsets(COEF)
 
 
@@ -391,10 +399,17 @@ def coefficients(p: ACFPlusParams) -> np.ndarray:
 
 # --- the step --------------------------------------------------------------------------------------------
 
+#: A relative change of Δt below this is the rounding of the time stamps, not a change of the rate: the
+#: coefficients derived for the last Δt are kept. (t = k/f in float64 is off by up to half an ulp of t, at
+#: t = 3500 s 2e-13 s, so Δt = diff(t) wanders by up to 1e-10 of 3.5 ms: compared exactly, every exp of the step
+#: was recomputed on six samples in ten of a million-sample recording. Coefficients for a Δt off by 1e-9 are off
+#: by about 1e-9 Δt/τ ≈ 1e-12 of themselves.)
+DT_REL_TOL = 1e-9
+
 @inline_kernel
 def _refresh_dt(c, dt):
-    """Every exp of the step, for this Δt (recomputed only when Δt changes)."""
-    if dt == c[_C.dt]:
+    """Every exp of the step, for this Δt (recomputed only when Δt changes by more than DT_REL_TOL)."""
+    if abs(dt - c[_C.dt]) <= DT_REL_TOL * c[_C.dt]:  # False while c[dt] is NaN (none yet)
         return
     c[_C.dt] = dt
     # the second-order Butterworth low-pass of step 2, ω = √2/τ, ζ = 1/√2, discretised exactly (zero-order
@@ -493,10 +508,10 @@ def _initialise(state, c, gyr, gyr_ok, acc, an, mag, mn):
     state[s.var] = c[_C.var_incl]
     state[s.var + 1] = c[_C.var_head] if ok_mag else math.pi * math.pi
     fa = K.quat_rotate(q0, acc)
-    state[s.free_acc] = fa[0]
-    state[s.free_acc + 1] = fa[1]
-    state[s.free_acc + 2] = fa[2] + c[_C.g]
-    state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + c[_C.g]))
+    state[_L.free_acc] = fa[0]
+    state[_L.free_acc + 1] = fa[1]
+    state[_L.free_acc + 2] = fa[2] + c[_C.g]
+    state[_L.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + c[_C.g]))
 
 
 @inline_kernel
@@ -724,14 +739,14 @@ def _advance(state, c, gyr, acc, mag, dt):
     if an > 0.0:
         fa = K.quat_rotate(q, acc)
         g = c[_C.g]
-        state[s.free_acc] = fa[0]
-        state[s.free_acc + 1] = fa[1]
-        state[s.free_acc + 2] = fa[2] + g
-        state[s.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + g))
+        state[_L.free_acc] = fa[0]
+        state[_L.free_acc + 1] = fa[1]
+        state[_L.free_acc + 2] = fa[2] + g
+        state[_L.ext_m_s2] = K.norm3((fa[0], fa[1], fa[2] + g))
     else:
         for i in range(3):
-            state[s.free_acc + i] = math.nan
-        state[s.ext_m_s2] = math.nan
+            state[_L.free_acc + i] = math.nan
+        state[_L.ext_m_s2] = math.nan
     # 9. error-model variances: the gyro adds, each correction pulls towards the measurement's variance
     pb = (state[s.bias_p] + state[s.bias_p + 4] + state[s.bias_p + 8]) / 3.0
     vt = state[s.var]
@@ -742,13 +757,13 @@ def _advance(state, c, gyr, acc, mag, dt):
     state[s.var + 1] = vh + k_head * (c[_C.var_head] - vh)
 
 
-@kernel
+@uncounted_kernel
 def _step(state, c, gyr, acc, mag, dt, out):
     _advance(state, c, (gyr[0], gyr[1], gyr[2]), (acc[0], acc[1], acc[2]), (mag[0], mag[1], mag[2]), dt)
     K.write_output(state, out)
 
 
-@kernel
+@uncounted_kernel
 def _batch(state, c, gyr, acc, mag, dt, out):
     for i in range(gyr.shape[0]):
         _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
@@ -756,14 +771,14 @@ def _batch(state, c, gyr, acc, mag, dt, out):
         K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
 
 
-@kernel
+@uncounted_kernel
 def _batch_free(state, c, gyr, acc, mag, dt, out, free):
     for i in range(gyr.shape[0]):
         _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
                  (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
         K.write_output_row(state, K.quat_to_euler(K.state_quat(state)), out, i)
         for j in range(3):
-            free[i, j] = state[_S.free_acc + j]
+            free[i, j] = state[_L.free_acc + j]
 
 
 class ACFPlus(Estimator):
@@ -772,7 +787,8 @@ class ACFPlus(Estimator):
 
     name = "acf-plus"
     Params = ACFPlusParams
-    STATE_SIZE = STATE.end
+    STATE = STATE  # its slots marked ``diag`` are diagnostics() by name, as LAST's
+    SCRATCH = LAST
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
 
@@ -833,19 +849,12 @@ class ACFPlus(Estimator):
         return series, (free_rows[0] if free_rows else np.empty((0, 3)))
 
     def _diagnostics(self, state: np.ndarray) -> dict:
+        """The values computed from slots (the slots themselves: ``STATE``'s and ``LAST``'s marked ``diag``)."""
         s = _S
         p = state[s.bias_p:s.bias_p + 9]
         vt, vh = float(state[s.var]), float(state[s.var + 1])
         return {
-            "observer_disturbed": bool(state[s.obs_dist]),
-            "external_acceleration": float(state[s.ext_m_s2]),
-            "observer_ratio": float(state[s.obs_r]),
-            "at_rest": bool(state[s.at_rest]),
-            "mag_disturbed": bool(state[s.mag_dist]),
-            "heading_recovery": bool(state[s.head_fast]),
             "gyro_bias_sd_rad_s": float(math.sqrt(max((p[0] + p[4] + p[8]) / 3.0, 0.0))),
             "attitude_var_rad2": (vt, vt, vh),
-            "reset_counter": int(state[s.resets]),
-            "free_acc_earth_m_s2": tuple(float(x) for x in state[s.free_acc:s.free_acc + 3]),
-            "gimbal_branch": 0,
+            "gimbal_branch": 0,  # no Euler branch to report: the attitude is a quaternion throughout
         }

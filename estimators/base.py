@@ -8,7 +8,9 @@ An estimator is three things (docs/architecture.md, style.md):
 - a state: one float64 array. Its first ``S_HEADER`` entries are a common header (``estimators._layout.HEADER``:
   ``S_Q`` attitude quaternion, ``S_INIT`` aligned flag, ``S_BIAS`` gyro bias, ``S_RATES`` held output rates),
   the estimator's own state follows, declared once as a ``Layout`` of named slots (``STATE``) that generates
-  its offsets and the plain values ``diagnostics()`` reports;
+  its offsets and the plain values ``diagnostics()`` reports; per-sample scratch (what one step writes and
+  the next does not read) comes after the state, a layout of its own (``SCRATCH``, its ``diag`` slots
+  reported too), so that the state holds only what the filter carries;
 - one compiled step kernel ``step(state, coeffs, gyr, acc, mag, dt, out)`` (``coeffs``: a float64 array
   derived from the parameters by ``_coefficients``; ``out``: ``O_SIZE`` floats, quaternion, Euler angles,
   rates) and a batch kernel that loops over the samples calling that same step. Numba cannot cache a
@@ -174,7 +176,8 @@ class Estimator:
     """Base of every estimator: parameters, state, the streaming ``update`` and the ``batch`` call.
 
     Subclasses set ``name``, ``Params``, ``STATE`` (the ``Layout`` of their state after the header; or a bare
-    ``STATE_SIZE``), ``step_kernel``, ``batch_kernel`` and implement ``_coefficients(params) -> float64 array``;
+    ``STATE_SIZE``), optionally ``SCRATCH`` (the layout after it), ``step_kernel``, ``batch_kernel`` and implement
+    ``_coefficients(params) -> float64 array``;
     they may extend ``_initial_state`` and ``_diagnostics`` (for values computed from the state rather than
     read off a slot).
     """
@@ -182,6 +185,7 @@ class Estimator:
     name: ClassVar[str] = ""
     Params: ClassVar[type]
     STATE: ClassVar[Layout | None] = None
+    SCRATCH: ClassVar[Layout | None] = None
     STATE_SIZE: ClassVar[int] = K.S_HEADER
     step_kernel: ClassVar[Any]
     batch_kernel: ClassVar[Any]
@@ -228,8 +232,9 @@ class Estimator:
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         if "STATE" in cls.__dict__ and cls.STATE is not None and "STATE_SIZE" not in cls.__dict__:
-            cls.STATE_SIZE = cls.STATE.end  # the layout is the declaration of the state's size (unless scratch
-            # follows it: then the class gives STATE_SIZE itself)
+            # the layouts are the declaration of the array's size (unless scratch not declared as a layout
+            # follows: then the class gives STATE_SIZE itself)
+            cls.STATE_SIZE = cls.SCRATCH.end if cls.SCRATCH is not None else cls.STATE.end
 
     # --- subclass hooks ---
     def _coefficients(self, params: Any) -> np.ndarray:
@@ -318,7 +323,7 @@ class Estimator:
         out = np.empty((n, K.O_SIZE))
         if n:
             self._batch(self._state, self._coeffs, gyr, acc, mag, dt, out)
-        return AttitudeSeries(out[:, 0:4], out[:, 4:7], out[:, 7:10])
+        return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
 
     def load_kernels(self, ahead_of_time: bool = False) -> str:
         """Load (or compile) the batch kernel now, on a scratch copy of the state: the estimator is unchanged.
@@ -364,8 +369,9 @@ class Estimator:
         estimator's own)."""
         s = self._state
         d = HEADER.diagnostics(s)  # initialised, gyro_bias_rad_s
-        if self.STATE is not None:
-            d.update(self.STATE.diagnostics(s))
+        for layout in (self.STATE, self.SCRATCH):
+            if layout is not None:
+                d.update(layout.diagnostics(s))
         d.update(self._diagnostics(s))
         return d
 
