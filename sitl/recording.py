@@ -84,7 +84,7 @@ class Recording:
     def dt_s(self) -> np.ndarray:
         """Sample intervals (N,): the first one is the nominal interval 1/rate_hz."""
         dt = np.empty_like(self.t_s)
-        dt[1:] = np.diff(self.t_s)
+        np.subtract(self.t_s[1:], self.t_s[:-1], out=dt[1:])  # np.diff's values, without its (N − 1,) temporary
         if len(dt):
             dt[0] = 1.0 / self.rate_hz if math.isfinite(self.rate_hz) and self.rate_hz > 0 else dt[1:2].sum()
         return dt

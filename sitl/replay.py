@@ -22,11 +22,19 @@ scoring, write) to the written file; ``benchmarks/bench_replay.py`` measures it 
 """
 from __future__ import annotations
 
+import os
+import sys
+
+if "numpy" not in sys.modules:  # this process is the command: nothing imported numpy before it
+    # One BLAS thread: replay calls no BLAS, but OpenBLAS starts a thread per core when numpy is imported and
+    # that thread spins for a while, taking the second core from the loading thread (blas_thread_server in
+    # ``perf``; wall time 0.15–0.5 s longer per run in four interleaved pairs on this loaded 2-core machine).
+    # A user's own setting is kept.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import json
 import logging
-import os
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field

@@ -160,9 +160,11 @@ def _recording(path: Path, suffix: str, data: dict[str, Any], reference: bool = 
     info = _text(data.get("info"))
     if info:
         meta["info"] = info
+    t_s = np.arange(max(n, 0), dtype=np.float64)
+    t_s /= rate_hz  # in place: the same quotients without a second (N,) array (8 MB of fresh memory per million)
     if not reference:
         meta["reference_not_loaded"] = True
-        return Recording(name=path.stem, t_s=np.arange(max(n, 0), dtype=np.float64) / rate_hz, gyr_rad_s=gyr,
+        return Recording(name=path.stem, t_s=t_s, gyr_rad_s=gyr,
                          acc_m_s2=data["imu_acc"], mag=data["imu_mag"], mag_unit="uT",
                          q_body_from_sensor=MOUNTING_Z_UP, rate_hz=rate_hz, meta=meta)
     opt_quat = np.asarray(data["opt_quat"], dtype=np.float64)
@@ -172,7 +174,7 @@ def _recording(path: Path, suffix: str, data: dict[str, Any], reference: bool = 
         meta["opt_pos_m"] = np.asarray(data["opt_pos"], dtype=np.float64)
     return Recording(
         name=path.stem,
-        t_s=np.arange(max(n, 0), dtype=np.float64) / rate_hz,
+        t_s=t_s,
         gyr_rad_s=gyr,
         acc_m_s2=data["imu_acc"],
         mag=data["imu_mag"],
