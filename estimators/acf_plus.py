@@ -147,9 +147,11 @@ Bad input: ``Δt`` ≤ 0 or not finite skips the sample (output held); a non-fin
 skips propagation; a zero or non-finite accelerometer skips steps 2–5's accelerometer parts; a zero or
 non-finite magnetometer (or None: 6D) skips 6–7.
 
-State and coefficients are declared once by name (``STATE``, ``COEF`` below); ``estimators.reference.
-acf_plus`` is the same step in plain numpy, rotation matrices instead of quaternions, and
-tests/estimators/test_acf_plus_reference.py holds the two to 1e-12 sample by sample.
+State and coefficients are declared once by name (``STATE``, ``COEF`` below; the slots marked ``diag`` are what
+``diagnostics()`` reports); what a step gives beside the attitude (step 8) is kept apart from the state, after it
+(``LAST``: the next step never reads it), and the coefficients derived for the last Δt are on the coefficients'
+side. ``estimators.reference.acf_plus`` is the same step in plain numpy, rotation matrices instead of quaternions,
+and tests/estimators/test_acf_plus_reference.py holds the two to 1e-12 sample by sample.
 """
 from __future__ import annotations
 

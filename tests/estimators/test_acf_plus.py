@@ -145,3 +145,29 @@ def test_registered_and_parameters_within_the_mavlink_id_length():
     est = estimators.make("acf-plus")
     ids = param_ids([p.name for p in est.param_items()])
     assert all(len(v) <= 16 for v in ids.values()) and len(set(ids.values())) == len(ids)
+
+
+def test_time_stamp_rounding_keeps_the_filters_and_a_real_rate_change_rediscretises_them():
+    # Δt = diff(t) wanders by ulps of t (estimators.acf_plus.DT_REL_TOL): the filters keep the coefficients of the
+    # first interval (the attitude moves only by the stamps' own 1e-10 of the gyro's integration), while a rate
+    # that really changes (here halved) is taken at its first sample.
+    from estimators.acf_plus import COEF
+
+    q = wavy_motion(3000, DT, seed=3)
+    gyr, acc, mag = imu_from_quats(q, DT)
+    t = 1e4 + np.arange(3000) * DT  # a late stretch of a long log: t's ulp is 1.8e-12 s
+    dt_stamps = np.diff(t, prepend=t[0] - DT)
+    assert np.ptp(dt_stamps) > 0.0
+    exact = ACFPlus().batch(gyr, acc, mag, DT)
+    est = ACFPlus()
+    first = est.batch(gyr[:2], acc[:2], mag[:2], dt_stamps[:2])  # aligned, then discretised for dt_stamps[1]
+    k_ref = est._coeffs[COEF.k_ref]
+    est._coeffs[COEF.k_ref] = k_ref * (1.0 + 1e-15)  # a mark that a rediscretisation would overwrite
+    rest = est.batch(gyr[2:], acc[2:], mag[2:], dt_stamps[2:])
+    assert est._coeffs[COEF.k_ref] == k_ref * (1.0 + 1e-15)
+    stamped = np.vstack([first.quat_wxyz, rest.quat_wxyz])
+    assert np.max(np.abs(stamped - exact.quat_wxyz)) < 1e-10
+    est = ACFPlus()
+    est.batch(gyr[:1500], acc[:1500], mag[:1500], DT)
+    est.batch(gyr[1500:], acc[1500:], mag[1500:], 2.0 * DT)
+    assert est._coeffs[COEF.dt] == 2.0 * DT
