@@ -28,10 +28,11 @@ from bridge.errors import InputError, from_os_error
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "acf_bridge.commands"
-PROJECT_LOGGERS = ("bridge", "estimators", "sitl", "mavlink_defs")
+RUNTIME_LOGGERS = ("bridge", "estimators", "mavlink_defs")  # and the package of every registered command
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 EXIT_INPUT = 2  # a wrong input or flag: what argparse uses for a wrong flag
 EXIT_MISSING_EXTRA = 3  # an optional dependency is not installed; the message says which pip install brings it
+EXIT_PIPE_CLOSED = 141  # stdout's reader left early: 128 + SIGPIPE, as a shell reports a tool ended by it
 
 
 class Parser(argparse.ArgumentParser):
@@ -193,15 +194,33 @@ def _take_log_level(argv: list[str]) -> tuple[str, list[str]]:
     return level, rest
 
 
-def configure_logging(level: str) -> dict[str, int]:
+def project_loggers(table: dict[str, tuple[str, str]] | None = None) -> tuple[str, ...]:
+    """The runtime's packages and those that registered commands (``sitl`` when installed): the loggers that
+    ``--log-level`` sets."""
+    table = commands() if table is None else table
+    return tuple(dict.fromkeys((*RUNTIME_LOGGERS, *(module.split(".")[0] for module, _ in table.values()))))
+
+
+def configure_logging(level: str, table: dict[str, tuple[str, str]] | None = None) -> dict[str, int]:
     """The project's loggers at ``level``, everyone else's at WARNING, all to stderr; returns the levels the
     project's loggers had (``main`` puts them back, for callers in the same process such as tests)."""
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         stream=sys.stderr)
-    before = {name: logging.getLogger(name).level for name in PROJECT_LOGGERS}
-    for name in PROJECT_LOGGERS:
+    names = project_loggers(table)
+    before = {name: logging.getLogger(name).level for name in names}
+    for name in names:
         logging.getLogger(name).setLevel(getattr(logging, level))
     return before
+
+
+def _stdout_closed() -> int:
+    """The reader of our output went away (``acf-bridge ... | head``): what it read was written, so no
+    traceback; stdout goes to /dev/null so that the interpreter's last flush cannot fail again. 141 is what a
+    shell reports for a process ended by SIGPIPE, as other tools in a pipeline end."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return EXIT_PIPE_CLOSED
 
 
 def _say(name: str, exc: BaseException) -> None:
@@ -228,9 +247,13 @@ def main(argv: list[str] | None = None) -> int:
     name, rest = argv[0], argv[1:]
     parser, module = command_parser(name, table)
     args = parser.parse_args(rest)
-    levels_before = configure_logging(log_level)
+    levels_before = configure_logging(log_level, table)
     try:
-        return int(module.run(args) or 0)
+        code = int(module.run(args) or 0)
+        sys.stdout.flush()  # here, where a closed pipe is caught, rather than at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        return _stdout_closed()
     except InputError as exc:
         _say(name, exc)
         return EXIT_INPUT

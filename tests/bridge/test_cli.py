@@ -37,8 +37,31 @@ def test_log_level_is_accepted_after_the_command_and_only_the_project_logs_at_de
     names = re.findall(r"^\S+ \S+ (DEBUG|INFO|WARNING|ERROR) (\S+):", done.stderr, flags=re.M)
     assert any(level == "DEBUG" for level, _ in names), done.stderr[-2000:]
     foreign = {name for level, name in names if level in ("DEBUG", "INFO")
-               and name.split(".")[0] not in cli.PROJECT_LOGGERS}
+               and name.split(".")[0] not in cli.project_loggers()}
     assert not foreign, f"debug/info lines from other libraries: {sorted(foreign)}"
+
+
+def test_the_project_loggers_are_the_runtime_s_and_the_packages_that_registered_commands():
+    assert cli.project_loggers() == ("bridge", "estimators", "mavlink_defs", "sitl")
+    assert cli.project_loggers({"run": ("bridge.daemon.main", "")}) == cli.RUNTIME_LOGGERS
+
+
+def test_output_into_a_closed_pipe_ends_quietly_with_sigpipe_s_status():
+    """``replay --list-params | head -1`` where ``head`` has left: stdout's reader is gone before the command
+    writes (its read end closed here at once), so every write fails; no BrokenPipeError traceback."""
+    import os
+
+    exe = Path(sys.executable).with_name("acf-bridge")
+    command = [str(exe)] if exe.exists() else [sys.executable, "-m", "bridge.cli"]
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run([*command, "replay", "--estimator", "acf-plus", "--list-params"], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
+    assert done.returncode == cli.EXIT_PIPE_CLOSED, done.stderr
 
 
 def test_configure_logging_sets_the_project_loggers_not_the_root():
