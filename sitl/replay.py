@@ -175,7 +175,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("input", nargs="?", help="the recording or scenario to replay")
     parser.add_argument("--estimator", default="acf", metavar="NAME",
-                        help="acf (default), acf-euler, pcf, tsekf, cf, accmag or gyro")
+                        help="acf (default), acf-plus (the daemon's default), acf-euler, pcf, tsekf, cf, accmag "
+                             "or gyro")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                         help="an estimator parameter (repeatable); --list-params shows them")
     parser.add_argument("--mounting", metavar="SPEC",
@@ -260,6 +261,12 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise InputError(f"--mounting {args.mounting!r}", str(exc),
                              "write z-up, identity, 'roll,pitch,yaw deg' or 'w,x,y,z'") from None
+    for flag, value in (("--start-s", args.start_s), ("--stop-s", args.stop_s)):
+        if np.isnan(value) or (flag == "--start-s" and not np.isfinite(value)):
+            raise InputError(f"{flag} {value}", "not a time", "give seconds from the recording's start, e.g. 10")
+    if args.stop_s <= args.start_s:
+        raise InputError(f"--start-s {args.start_s} --stop-s {args.stop_s}", "an empty stretch",
+                         "give a --stop-s after --start-s")
     sliced = args.start_s > 0 or np.isfinite(args.stop_s)
     # The recording is read, and rotated into the body frame, in a thread while this one imports the estimator
     # (numba) and loads its kernel from the cache (numba's start-up: about a second of CPU, the largest part
@@ -279,6 +286,9 @@ def run(args: argparse.Namespace) -> int:
         est = checked_estimator(args.estimator, params)
         kernel = est.load_kernels(ahead_of_time=True)  # built by warm-up: no numba at all; else numba's
         recording, body = loading.result()
+    if not np.isfinite(recording.gyr_rad_s).all(axis=1).any():
+        raise InputError(recording.meta.get("source", args.input), "no gyroscope sample is a number (all NaN or "
+                         "infinite)", "the estimators integrate the gyro: give a recording that has one")
     result = replay(recording, args.estimator, params, mounting, built=est, score=args.score, body=body)
     write_npz(result, args.output)
     # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,

@@ -175,6 +175,26 @@ def _time_back_csv(tmp: Path) -> str:
     return str(path)
 
 
+def _nan_gyro_csv(tmp: Path) -> str:
+    """A CSV whose gyro columns are all NaN."""
+    path = tmp / "nan_gyro.csv"
+    rows = [f"{0.01 * k:.2f},nan,nan,nan,0,0,-9.81" for k in range(20)]
+    path.write_text(",".join(("t_s", "gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s", "acc_x_m_s2", "acc_y_m_s2",
+                              "acc_z_m_s2")) + "\n" + "\n".join(rows) + "\n")
+    return str(path)
+
+
+def _gyro_two_columns_npz(tmp: Path) -> str:
+    """A BROAD-layout .npz whose gyro has two columns."""
+    import numpy as np
+
+    path = tmp / "two_columns.npz"
+    n = 50
+    np.savez(path, imu_gyr=np.zeros((n, 2)), imu_acc=np.tile([0.0, 0.0, 9.81], (n, 1)), imu_mag=np.zeros((n, 3)),
+             opt_quat=np.tile([1.0, 0, 0, 0], (n, 1)), movement=np.ones(n, bool), sampling_rate=np.array(100.0))
+    return str(path)
+
+
 def _file_in_place_of_folder(tmp: Path) -> str:
     path = tmp / "a_file"
     path.write_text("x")
@@ -235,6 +255,14 @@ ROWS: list[Row] = [
         "sideways", label="unknown"),
     Row("replay", "--start-s", ("replay", "default", "-o", "{tmp}/o.npz", "--start-s", "{in}"), _value("1e6"),
         "window", label="after the end"),
+    Row("replay", "--start-s", ("replay", "default", "-o", "{tmp}/o.npz", "--start-s", "{in}"), _value("nan"),
+        "--start-s nan", label="nan"),
+    Row("replay", "--stop-s", ("replay", "default", "-o", "{tmp}/o.npz", "--start-s", "5", "--stop-s", "{in}"),
+        _value("2"), "--stop-s 2", label="before the start"),
+    Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _nan_gyro_csv, "no gyroscope sample",
+        label=".csv:gyro all NaN"),
+    Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _gyro_two_columns_npz, "{in}",
+        label=".npz:gyro of two columns"),
     # ---- emulate's other inputs
     Row("emulate", "--link", ("emulate", "default", "--link", "{in}"), lambda tmp: str(tmp / "no" / "such" / "mti"),
         label="folder missing"),

@@ -121,6 +121,10 @@ def load(input: str, reference: bool = True) -> Recording:
             rec = csvfile.load_csv(path)
     except OSError as exc:  # the file vanished or became unreadable while being read
         raise RecordingError(str(from_os_error(exc))) from exc
+    except RecordingError as exc:  # a defect the Recording found names the recording: say which file it is
+        if str(path) in str(exc):
+            raise
+        raise RecordingError(f"{path}: {exc}") from None
     rec.meta.setdefault("source", str(path))
     if suffix == ".bin":
         _report_cut_frame(path, rec)
