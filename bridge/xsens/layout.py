@@ -37,10 +37,15 @@ _SCALARS = {"PacketCounter": ("counter", "H", 2), "SampleTimeFine": ("ticks", "I
 class FrameLayout:
     """Reads frames of one MTData2 layout (see the module docstring). ``size``: a frame's bytes on the wire."""
 
-    __slots__ = ("size", "data_length", "bid", "_unpack", "_headers", "_expected", "_pick", "_constants")
+    __slots__ = ("size", "data_length", "bid", "_unpack", "_headers", "_expected", "_pick", "_constants",
+                 "header_bytes", "offsets")
 
     def __init__(self, size: int, data_length: int, bid: int, unpack: Callable, headers: Callable,
-                 expected: tuple, pick: Callable, constants: tuple):
+                 expected: tuple, pick: Callable, constants: tuple, header_bytes: tuple = (),
+                 offsets: dict | None = None):
+        # for the compiled reader (``fastread``): the same layout as byte positions on the wire
+        self.header_bytes = header_bytes  # (position, value) of every byte ``read`` checks
+        self.offsets = offsets or {}  # builder field -> (position of its first byte, its size in bytes)
         self.size = size
         self.data_length = data_length
         self.bid = bid
@@ -62,6 +67,8 @@ class FrameLayout:
         expected = [PREAMBLE, frame.bid, MTDATA2, n]
         header_idx = [0, 1, 2, 3]
         where: dict[str, Any] = {}  # builder field -> index (scalar) or slice (vector) in the unpacked tuple
+        at: dict[str, tuple[int, int]] = {}  # builder field -> (its first byte in the frame, its item's size)
+        header_bytes = [(0, PREAMBLE), (1, frame.bid), (2, MTDATA2), (3, n)]
         k, off = 4, 0
         while off < n:
             if off + 3 > n:
@@ -70,6 +77,7 @@ class FrameLayout:
             if off + 3 + size > n:
                 return None
             code.append("HB")
+            header_bytes += [(4 + off, did >> 8), (5 + off, did & 0xFF), (6 + off, size)]
             header_idx += [k, k + 1]
             expected += [did, size]
             k += 2
@@ -80,6 +88,7 @@ class FrameLayout:
                     return None  # decoded otherwise (fixed point) or kept raw: the general path's business
                 code.append("3f" if fmt == mtdata2.FLOAT32 else "3d")
                 where[_VECTORS[name]] = slice(k, k + 3)  # a later packet of the same name wins, as in a dict
+                at[_VECTORS[name]] = (7 + off, size // 3)
                 k += 3
             elif name in _SCALARS:
                 field, item, item_size = _SCALARS[name]
@@ -87,6 +96,7 @@ class FrameLayout:
                     return None
                 code.append(item)
                 where[field] = k
+                at[field] = (7 + off, item_size)
                 k += 1
             elif size:
                 code.append(f"{size}x")  # not used by the builder: skipped, its header checked
@@ -106,8 +116,12 @@ class FrameLayout:
             status, clip = where.get("status_byte", zero_at), noclip_at  # the status byte has no clipping flags
         picks = (where.get("counter", none_at), where.get("ticks", none_at), acc, gyr, where.get("mag", nan3_at),
                  status, clip)
+        offsets = {"counter": at.get("counter"), "ticks": at.get("ticks"), "acc": at.get("acc", at.get("acc_hr")),
+                   "gyr": at.get("gyr", at.get("gyr_hr")), "mag": at.get("mag"),
+                   "status": at.get("status_word", at.get("status_byte"))}
         return cls(n + 5, n, frame.bid, struct.Struct("".join(code)).unpack_from,
-                   operator.itemgetter(*header_idx), tuple(expected), operator.itemgetter(*picks), constants)
+                   operator.itemgetter(*header_idx), tuple(expected), operator.itemgetter(*picks), constants,
+                   tuple(header_bytes), offsets)
 
     def read(self, buf, pos: int) -> tuple | None:
         """The builder's arguments ``(counter, ticks, acc, gyr, mag, status, clipping_mask)`` of the frame of

@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
-from . import codec, legacy, messages as xm, mtdata2, stream
+from . import codec, fastread, legacy, messages as xm, mtdata2, stream
 from .layout import FrameLayout
 from .samples import ImuSample, SampleBuilder, limits_for_product
 
@@ -157,6 +157,7 @@ class MtiSession:
         # the stream's data frame, once decoded by the general path: later frames of it are read by one struct
         self._layout: FrameLayout | None = None
         self._layouts: dict[tuple, FrameLayout | None] = {}  # by (length, first packet header): a stream may mix
+        self._fast: fastread.FastReader | None = None  # the compiled common case (poll's ``block``)
         self._failures = 0
         self._next_attempt_s = 0.0
         self._last_failure_text = ""
@@ -467,12 +468,17 @@ class MtiSession:
         self._next_attempt_s = now + delay
         return delay
 
-    def poll(self, timeout_s: float = 0.05, readable: bool = False) -> list[ImuSample | Event]:
+    def poll(self, timeout_s: float = 0.05, readable: bool = False,
+             block: "fastread.SampleBlock | None" = None) -> list[ImuSample | Event]:
         """What arrived within ``timeout_s``: samples and events. Reconnects by itself; never raises for
         the device (a programming error still raises). ``readable``: the caller's poll has just reported
-        input (POLLIN) on ``fileno()``, so the port is read without waiting on it again."""
+        input (POLLIN) on ``fileno()``, so the port is read without waiting on it again. ``block``: the
+        read's first samples may come in it instead (``fastread``: its ``n`` samples, then the list's items,
+        in stream order)."""
         now = time.monotonic()
         out: list[ImuSample | Event] = []
+        if block is not None:
+            block.n = 0
         if self._worker is None and self._ser is None:
             if now < self._next_attempt_s:
                 time.sleep(max(0.0, min(timeout_s, self._next_attempt_s - now)))
@@ -506,8 +512,28 @@ class MtiSession:
             pending, self._pending = self._pending, []
             for frame in pending:
                 self._on_frame(frame, out, now)
+            block = None  # (their samples come first: in the list)
         layout = self._layout
-        if layout is not None and chunk:
+        if block is not None and layout is not None and chunk and not self._stalled and self._fast_applies(layout):
+            # the common case compiled (fastread): the frames it takes are the block's samples; from the first
+            # it does not take on, the path below, unchanged, in Python
+            self._last_rx_s = now
+            parser = self.parser
+            parser.bytes_fed += len(chunk)
+            parser._buf += chunk
+            known, frames = [], []
+            if len(parser._buf) >= parser._need:
+                self._fast.read(block, now)
+                if block.n:
+                    self._last_sample_s = now
+                if parser._buf:
+                    known, frames = parser.feed_known(b"", layout)
+            build = self.builder.build_values
+            for values in known:
+                sample = build(*values, now)
+                if sample is not None:
+                    self._on_sample(sample, out, now)
+        elif layout is not None and chunk:
             # the stream's own frames by one struct each; whatever else the chunk holds by the general path
             self._last_rx_s = now
             known, frames = self.parser.feed_known(chunk, layout)
@@ -522,6 +548,12 @@ class MtiSession:
             self._on_frame(frame, out, now)
         self._check_stream(now, out)
         return out
+
+    def _fast_applies(self, layout: FrameLayout) -> bool:
+        fast = self._fast
+        if fast is None:
+            fast = self._fast = fastread.FastReader(self.builder, self.parser)
+        return fast.usable and fast.applies(layout)
 
     def _connect_worker(self) -> None:
         try:
