@@ -445,14 +445,19 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
         gc.enable()
         prof = cProfile.Profile()
         prof.runcall(feed, frames[5 * part:8 * part])
-        calls = pstats.Stats(prof).total_calls / (3 * part)
+        stats = pstats.Stats(prof)
+        calls = stats.total_calls / (3 * part)
+        # where they are: the functions called most, per sample
+        top = sorted(((nc, f"{Path(file).name}:{name}") for (file, _, name), (_, nc, *_) in stats.stats.items()),
+                     reverse=True)[:10]
     finally:
         os.close(master)
         os.close(slave)
         daemon.session._ser = daemon.session._fd = None
         daemon.links.close()
         sink.close()
-    return {"warm_us": best, "calls": calls, "blocks": blocks}
+    return {"warm_us": best, "calls": calls, "blocks": blocks,
+            "top_calls": [(where, n / (3 * part)) for n, where in top]}
 
 
 def main() -> int:
@@ -531,6 +536,7 @@ def main() -> int:
         print(f"  the daemon's per-sample path in-process (Daemon._poll_device, an output interval's backlog in one "
               f"read, the sample to send in another): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
               f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
+        print("    most called, per sample: " + ", ".join(f"{where} {n:.2f}" for where, n in path["top_calls"]))
         met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
                "p99": bool(p99 <= 2.0), "memory": mem.get("VmRSS", 1e9) <= 150 * 1024}
         ok &= all(met.values())

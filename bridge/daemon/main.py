@@ -175,6 +175,16 @@ class Daemon:
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
+        # the compiled per-read path (issue 12 item 6: bridge.xsens.fastread, fastpath): a read's common-case
+        # samples as arrays; off with a recorder (it writes every estimate, one by one)
+        self._block = self._plan = None
+        if self.recorder is None:
+            from bridge.xsens.fastread import SampleBlock
+
+            from .fastpath import Plan
+
+            self._block = SampleBlock()
+            self._plan = Plan(len(self._block.t_s))
         self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
@@ -230,6 +240,10 @@ class Daemon:
         try:
             with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
                 took_s = compile_estimator(self.estimator, batch=True)  # (a backlog goes through the batch kernel)
+                if self._block is not None:
+                    from .fastpath import load_kernels
+
+                    load_kernels()  # the per-read path's
         finally:
             done.set()
             beat.join()
@@ -293,8 +307,10 @@ class Daemon:
         ImuSample = self._sample_type
         outputs_before = self.telemetry.sent + self.telemetry.odometry_sent
         samples_before = self.samples_received
-        items = self.session.poll(0.0, readable)
-        if items:  # the time after the read (``session.read_s``): this poll's samples had all arrived by then
+        block = self._block
+        items = self.session.poll(0.0, readable, block)
+        n_block = block.n if block is not None else 0
+        if items or n_block:  # the time after the read (``session.read_s``): this poll's samples had all arrived by then
             now_s = max(now_s, self.session.read_s)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
@@ -302,6 +318,11 @@ class Daemon:
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
         observed = False
+        if n_block:  # the block's samples come first (fastread), then the items
+            observed = True
+            newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None)
+            self.clock.observe(float(block.t_s[n_block - 1]) if newest is None else newest.t_s, now_s - self.t0)
+            self._on_block(block, now_s)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
@@ -319,7 +340,7 @@ class Daemon:
                 self._on_event(item, now_s)
         if run:
             self._on_samples(run, now_s)
-        self._plan_device_wake(now_s, len(items) != self.samples_received - samples_before,
+        self._plan_device_wake(now_s, len(items) + n_block != self.samples_received - samples_before,
                                self.telemetry.sent + self.telemetry.odometry_sent != outputs_before,
                                self.samples_received - samples_before)
 
@@ -455,19 +476,62 @@ class Daemon:
             for s, dt in zip(samples, dts):
                 att = self._update(s, dt, now_s)
             return att
+        return self._batch(np.array([s.gyr_rad_s for s in samples]), np.array([s.acc_m_s2 for s in samples]),
+                           np.array([s.mag for s in samples]), np.array(dts), now_s, samples[0].packet_counter,
+                           samples[-1].packet_counter)
+
+    def _batch(self, gyr, acc, mag, dts, now_s: float, first_counter, last_counter):
+        """``Estimator.batch`` over (N, 3) arrays: the attitude after the last sample, None if it failed."""
         try:
-            out = self.estimator.batch(np.array([s.gyr_rad_s for s in samples]),
-                                       np.array([s.acc_m_s2 for s in samples]), np.array([s.mag for s in samples]),
-                                       np.array(dts))
+            out = self.estimator.batch(gyr, acc, mag, dts)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip them, say so
-            self.estimator_errors += len(samples)
+            n = len(dts)
+            self.estimator_errors += n
             self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
-                            len(samples), now_s)
-            if self.estimator_errors == len(samples):  # the first failure: its traceback once
-                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator,
-                              len(samples), samples[0].packet_counter, samples[-1].packet_counter)
+                            n, now_s)
+            if self.estimator_errors == n:  # the first failure: its traceback once
+                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n,
+                              first_counter, last_counter)
             return None
         return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
+
+    def _on_block(self, block, now_s: float) -> None:
+        """``_on_samples`` for a block of samples (``fastread.SampleBlock``, all finite and plausible): the
+        intervals and the samples that go out by one compiled call (``fastpath``), the estimator over each
+        stretch that ends at one of them in one ``batch``, then its messages."""
+        n = block.n
+        plan = self._plan
+        telemetry = self.telemetry
+        att_stream, odom_stream = telemetry.attitude, telemetry.odometry_stream
+        st = plan.state
+        st[0] = math.nan if self.prev_t_s is None else self.prev_t_s
+        st[1] = self.dt_nominal_s
+        st[2] = att_stream.phase
+        st[3] = att_stream.rate_hz
+        st[4] = odom_stream.phase
+        st[5] = odom_stream.rate_hz
+        st[6] = 1.0 if telemetry.odometry_on else 0.0
+        m = plan.run(block.t_s, n)
+        self.prev_t_s = float(st[0])
+        self.dt_nominal_s = float(st[1])
+        att_stream.phase = float(st[2])
+        odom_stream.phase = float(st[4])
+        t_s, gyr, acc, mag, counter, dts = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter, plan.dts
+        start = 0
+        for j in range(m + 1):
+            end = int(plan.sent[j]) + 1 if j < m else n
+            if end <= start:
+                continue
+            att = self._batch(gyr[start:end], acc[start:end], mag[start:end], dts[start:end], now_s,
+                              int(counter[start]), int(counter[end - 1]))
+            if att is not None and j < m:
+                kind = int(plan.kinds[j])
+                i = end - 1
+                telemetry.send(self.clock.stamp(float(t_s[i]), now_s - self.t0), bool(kind & 1), bool(kind & 2),
+                               att, self.estimator.diagnostics, bool(mag[i, 0] == mag[i, 0]))
+            start = end
+        self.samples_received += n
+        self.last_sample_s = now_s
 
     def _update(self, s, dt: float, now_s: float):
         """One sample through the estimator's ``update``: the attitude, None if the estimator failed."""

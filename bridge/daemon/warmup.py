@@ -70,6 +70,9 @@ def run(args) -> int:
         log.error("configuration error: %s", exc)
         return 2
     compile_estimator(estimator, batch=True)  # the daemon's backlogs and replay: both kernels
+    from .fastpath import load_kernels
+
+    load_kernels()  # the daemon's per-read path (bridge/daemon/fastpath.py, bridge/xsens/fastread.py)
     aot = build_ahead_of_time(estimator)
     module = dialect_bytecode()
     cache_dir, origin = _cache.configure()

@@ -216,7 +216,13 @@ def load_kernel():
             g = globals()
             for name in ("_number", "_vector", "_uint"):
                 g[name] = numba.njit(inline="always", **opts)(g[name])
-            _kernel = numba.njit(**opts)(_read_block)
+            kernel = numba.njit(**opts)(_read_block)
+            # the first call compiles (or loads from the cache) for the types ``FastReader.read`` passes: now
+            b = SampleBlock(1)
+            i64, f64 = np.zeros(16, dtype=np.int64), np.zeros(3)
+            kernel(bytearray(), 0, i64, i64, i64, BID_MASTER, i64, f64, f64, np.eye(3), i64, f64, 0.0, b.t_s,
+                   b.counter, b.gyr_rad_s, b.acc_m_s2, b.mag, b.status_word, b.clipping, b._scratch, b._f32, b._f64)
+            _kernel = kernel
         return _kernel
 
 

@@ -158,6 +158,7 @@ class MtiSession:
         self._layout: FrameLayout | None = None
         self._layouts: dict[tuple, FrameLayout | None] = {}  # by (length, first packet header): a stream may mix
         self._fast: fastread.FastReader | None = None  # the compiled common case (poll's ``block``)
+        self.fast_samples = 0  # samples it took
         self._failures = 0
         self._next_attempt_s = 0.0
         self._last_failure_text = ""
@@ -525,6 +526,7 @@ class MtiSession:
             if len(parser._buf) >= parser._need:
                 self._fast.read(block, now)
                 if block.n:
+                    self.fast_samples += block.n
                     self._last_sample_s = now
                 if parser._buf:
                     known, frames = parser.feed_known(b"", layout)
