@@ -16,10 +16,7 @@ import threading
 
 import numpy as np
 
-# plan's state (float64): written from the daemon before the call, back after it
-ST_PREV_T_S, ST_DT_NOMINAL_S, ST_ATT_PHASE, ST_ATT_RATE_HZ, ST_ODOM_PHASE, ST_ODOM_RATE_HZ, ST_ODOM_ON = range(7)
-STATE_SIZE = 7
-SENT_MONITOR, SENT_ODOMETRY = 1, 2  # ``kinds``: what a listed sample sends
+SENT_MONITOR, SENT_ODOMETRY = 1, 2  # what a listed sample sends (``Plan.sent``'s second column)
 
 DT_MAX_S = 1.0  # (as Daemon._sample_dt: an interval of a second or more is not integrated)
 NOMINAL_GAIN = 0.02  # (as Daemon._sample_dt: the nominal period's smoothing)
@@ -34,14 +31,7 @@ def _due(phase: float, step: float) -> tuple[float, bool]:
     return (phase - 1.0 if phase < 2.0 else 0.0), True
 
 
-def _plan(t_s, n, st, dts, sent, kinds):
-    prev = st[0]
-    nominal = st[1]
-    att_phase = st[2]
-    att_rate = st[3]
-    odom_phase = st[4]
-    odom_rate = st[5]
-    odom_on = st[6] != 0.0
+def _plan(t_s, n, prev, nominal, att_phase, att_rate, odom_phase, odom_rate, odom_on, dts, sent):
     m = 0
     for i in range(n):
         t = t_s[i]
@@ -60,14 +50,10 @@ def _plan(t_s, n, st, dts, sent, kinds):
         odom_phase, odom = _due(odom_phase, odom_rate * step)
         odom = odom and odom_on
         if monitor or odom:
-            sent[m] = i
-            kinds[m] = (SENT_MONITOR if monitor else 0) | (SENT_ODOMETRY if odom else 0)
+            sent[m, 0] = i
+            sent[m, 1] = (SENT_MONITOR if monitor else 0) | (SENT_ODOMETRY if odom else 0)
             m += 1
-    st[0] = prev
-    st[1] = nominal
-    st[2] = att_phase
-    st[4] = odom_phase
-    return m
+    return m, prev, nominal, att_phase, odom_phase
 
 
 _lock = threading.Lock()
@@ -88,21 +74,26 @@ def load_kernels():
             g = globals()
             g["_due"] = numba.njit(inline="always", **opts)(g["_due"])
             kernel = numba.njit(**opts)(_plan)
-            plan = Plan(1)  # the first call compiles (or loads from the cache) for the types ``Plan.run`` passes: now
-            kernel(np.zeros(1), 0, plan.state, plan.dts, plan.sent, plan.kinds)
+            # the first call compiles (or loads from the cache) for the types ``Plan.run`` passes: now; then its
+            # compiled entry for them, called without numba's dispatch
+            plan = Plan(1)
+            args = (np.zeros(1), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, plan.dts, plan.sent)
+            kernel(*args)
+            kernel = kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
             _kernel = kernel
         return _kernel
 
 
 class Plan:
-    """Preallocated arrays for ``plan`` over one block."""
+    """Preallocated arrays for ``plan`` over one block: the intervals, and the samples that go out."""
 
     def __init__(self, capacity: int):
-        self.state = np.zeros(STATE_SIZE)
         self.dts = np.zeros(capacity)
-        self.sent = np.zeros(capacity, dtype=np.int64)
-        self.kinds = np.zeros(capacity, dtype=np.int64)
+        self.sent = np.zeros((capacity, 2), dtype=np.int64)  # (index in the block, SENT_* bits)
 
-    def run(self, t_s: np.ndarray, n: int) -> int:
-        """Intervals (``dts``) and the samples that go out (``sent[:m]``, ``kinds[:m]``) of ``t_s[:n]``; m."""
-        return (_kernel or load_kernels())(t_s, n, self.state, self.dts, self.sent, self.kinds)
+    def run(self, t_s: np.ndarray, n: int, prev_t_s: float, dt_nominal_s: float, att_phase: float,
+            att_rate_hz: float, odom_phase: float, odom_rate_hz: float, odom_on: bool) -> tuple:
+        """Intervals (``dts``) and the samples that go out (``sent[:m]``) of ``t_s[:n]`` from the daemon's state
+        (``prev_t_s`` NaN for none); (m, prev_t_s, dt_nominal_s, att_phase, odom_phase) after them."""
+        return (_kernel or load_kernels())(t_s, n, prev_t_s, dt_nominal_s, att_phase, att_rate_hz, odom_phase,
+                                           odom_rate_hz, odom_on, self.dts, self.sent)

@@ -477,11 +477,12 @@ class Daemon:
                 att = self._update(s, dt, now_s)
             return att
         return self._batch(np.array([s.gyr_rad_s for s in samples]), np.array([s.acc_m_s2 for s in samples]),
-                           np.array([s.mag for s in samples]), np.array(dts), now_s, samples[0].packet_counter,
-                           samples[-1].packet_counter)
+                           np.array([s.mag for s in samples]), np.array(dts), now_s,
+                           (samples[0].packet_counter, samples[-1].packet_counter))
 
-    def _batch(self, gyr, acc, mag, dts, now_s: float, first_counter, last_counter):
-        """``Estimator.batch`` over (N, 3) arrays: the attitude after the last sample, None if it failed."""
+    def _batch(self, gyr, acc, mag, dts, now_s: float, counters):
+        """``Estimator.batch`` over (N, 3) arrays: the attitude after the last sample, None if it failed.
+        ``counters``: the samples' packet counters (the first and the last are named if it fails)."""
         try:
             out = self.estimator.batch(gyr, acc, mag, dts)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip them, say so
@@ -491,7 +492,7 @@ class Daemon:
                             n, now_s)
             if self.estimator_errors == n:  # the first failure: its traceback once
                 log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n,
-                              first_counter, last_counter)
+                              counters[0], counters[-1])
             return None
         return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
 
@@ -503,29 +504,21 @@ class Daemon:
         plan = self._plan
         telemetry = self.telemetry
         att_stream, odom_stream = telemetry.attitude, telemetry.odometry_stream
-        st = plan.state
-        st[0] = math.nan if self.prev_t_s is None else self.prev_t_s
-        st[1] = self.dt_nominal_s
-        st[2] = att_stream.phase
-        st[3] = att_stream.rate_hz
-        st[4] = odom_stream.phase
-        st[5] = odom_stream.rate_hz
-        st[6] = 1.0 if telemetry.odometry_on else 0.0
-        m = plan.run(block.t_s, n)
-        self.prev_t_s = float(st[0])
-        self.dt_nominal_s = float(st[1])
-        att_stream.phase = float(st[2])
-        odom_stream.phase = float(st[4])
+        m, prev_t_s, self.dt_nominal_s, att_stream.phase, odom_stream.phase = plan.run(
+            block.t_s, n, math.nan if self.prev_t_s is None else self.prev_t_s, self.dt_nominal_s, att_stream.phase,
+            att_stream.rate_hz, odom_stream.phase, odom_stream.rate_hz, telemetry.odometry_on)
+        self.prev_t_s = prev_t_s
         t_s, gyr, acc, mag, counter, dts = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter, plan.dts
+        sent = plan.sent
         start = 0
         for j in range(m + 1):
-            end = int(plan.sent[j]) + 1 if j < m else n
+            end = int(sent[j, 0]) + 1 if j < m else n
             if end <= start:
                 continue
             att = self._batch(gyr[start:end], acc[start:end], mag[start:end], dts[start:end], now_s,
-                              int(counter[start]), int(counter[end - 1]))
+                              counter[start:end])
             if att is not None and j < m:
-                kind = int(plan.kinds[j])
+                kind = int(sent[j, 1])
                 i = end - 1
                 telemetry.send(self.clock.stamp(float(t_s[i]), now_s - self.t0), bool(kind & 1), bool(kind & 2),
                                att, self.estimator.diagnostics, bool(mag[i, 0] == mag[i, 0]))

@@ -16,8 +16,8 @@ jump, an implausible value, a clock going back, the block full) and leaves that 
 in the buffer: ``FrameParser.feed_known`` and the builder then go on from there in Python, exactly as they
 would have for the whole read. The Python path stays the reference: tests/bridge/xsens/test_xsens_fastread.py
 holds the two to the same samples, field by field and bit for bit, on recorded MTi streams cut into random
-reads and damaged at random. The builder's state crosses the call in two small arrays (``_BUILDER_INTS``,
-``_BUILDER_FLOATS``) and is written back after it, so either path may take any read.
+reads and damaged at random. The builder's state crosses the call as arguments and comes back as its result, so
+either path may take any read.
 
 numba is imported at the first ``read_block`` (or ``load_kernel``), after the estimators' kernels (their
 cache directory, ``estimators._cache``, holds this one too; numba stamps it with this file).
@@ -31,7 +31,7 @@ import threading
 
 import numpy as np
 
-from .codec import BID_MASTER, PREAMBLE
+from .codec import PREAMBLE
 from .samples import CLIPPING_MASK
 from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S
 
@@ -39,44 +39,46 @@ log = logging.getLogger(__name__)
 
 BLOCK_SAMPLES = 2048  # samples one call builds at most (a full 64 kB read of the smallest IMU frame: ~1400)
 
-# the layout as integers (``spec``): the frame's size, then (first byte, item size) of each field, -1 when absent
-_SPEC_FIELDS = ("counter", "ticks", "acc", "gyr", "mag", "status")
-# the builder's state across a call (written back after it)
-_I_LAST_COUNTER, _I_REF_TICKS, _I_PERIOD_TICKS, _I_CLOCK_LAST, _I_CLOCK_TOTAL = range(5)
-_F_REF_ARRIVAL_S, _F_LAST_T_S = range(2)
+_SPEC_FIELDS = ("counter", "ticks", "acc", "gyr", "mag", "status")  # in the layout's ints, in this order
 
 
 class SampleBlock:
     """The samples of one read, as arrays (body frame, SI units, as ``ImuSample``'s fields); ``n`` of them."""
 
-    __slots__ = ("n", "t_s", "counter", "gyr_rad_s", "acc_m_s2", "mag", "status_word", "clipping", "_scratch",
-                 "_f32", "_f64")
+    __slots__ = ("n", "t_s", "vectors", "ints", "gyr_rad_s", "acc_m_s2", "mag", "counter", "status_word", "clipping")
 
     def __init__(self, capacity: int = BLOCK_SAMPLES):
         self.n = 0
         self.t_s = np.zeros(capacity)
-        self.counter = np.zeros(capacity, dtype=np.int64)
-        self.gyr_rad_s = np.zeros((capacity, 3))
-        self.acc_m_s2 = np.zeros((capacity, 3))
-        self.mag = np.zeros((capacity, 3))
-        self.status_word = np.zeros(capacity, dtype=np.int64)
-        self.clipping = np.zeros(capacity, dtype=np.uint8)
-        self._scratch = np.zeros(8, dtype=np.uint8)  # a number's bytes, host order, read back as float
-        self._f32 = self._scratch.view(np.float32)
-        self._f64 = self._scratch.view(np.float64)
+        self.vectors = np.zeros((3, capacity, 3))  # gyr, acc, mag: each (capacity, 3) and C-contiguous
+        self.ints = np.zeros((capacity, 3), dtype=np.int64)  # counter, status word, clipping (0/1)
+        self.gyr_rad_s, self.acc_m_s2, self.mag = self.vectors
+        self.counter, self.status_word, self.clipping = self.ints.T
 
 
-def _spec(layout) -> np.ndarray | None:
-    """``layout.FrameLayout`` as the kernel reads it, or None when it lacks what the common case needs."""
+def _layout_ints(layout, bid: int, axes) -> np.ndarray | None:
+    """``layout.FrameLayout`` as the kernel reads it (``_L_*`` below), or None when it lacks what the common case
+    needs; ``axes``: the builder's signed permutation (None: its matrix)."""
     off = layout.offsets
     if off.get("counter") is None or off.get("ticks") is None:
         return None  # continuity and time by other rules: the Python path
-    spec = [layout.size]
+    ints = [layout.size]
     for name in _SPEC_FIELDS:
         pos, size = off.get(name) or (-1, 0)
-        spec += [pos, size]
-    spec.append(CLIPPING_MASK if (off.get("status") or (0, 0))[1] == 4 else 0)  # StatusByte: no clipping flags
-    return np.array(spec, dtype=np.int64)
+        ints += [pos, size]
+    ints.append(CLIPPING_MASK if (off.get("status") or (0, 0))[1] == 4 else 0)  # StatusByte: no clipping flags
+    ints.append(bid)
+    ints += [a for a, _ in axes] if axes is not None else [-1, -1, -1]
+    hb = layout.header_bytes
+    ints.append(len(hb))
+    ints += [p for p, _ in hb] + [v for _, v in hb]
+    return np.array(ints, dtype=np.int64)
+
+
+# layout ints: the frame's size, (first byte, item size) of counter, ticks, acc, gyr, mag, status (-1: absent), the
+# clipping mask, the bus id, the permutation's axes (-1: the matrix), the count of header bytes, their positions,
+# their values; layout floats: the limits (acc, gyr, mag), the rotation's rows, the permutation's signs
+_L_CLIP, _L_BID, _L_AXES, _L_HEADERS = 13, 14, 15, 18
 
 
 # --- the kernel (compiled by numba at first use) ------------------------------------------------------------
@@ -101,23 +103,25 @@ def _uint(buf, at, size):
     return v
 
 
-def _read_block(buf, n, spec, header_pos, header_val, bid, bi, bf, limits, rows, axes, signs, now_s,
-                t_out, counter_out, gyr_out, acc_out, mag_out, status_out, clip_out, scratch, f32, f64):
-    size = spec[0]
-    c_at, t_at, a_at, a_sz, g_at, g_sz, m_at, m_sz, s_at, s_sz = (spec[1], spec[3], spec[5], spec[6], spec[7],
-                                                                  spec[8], spec[9], spec[10], spec[11], spec[12])
-    clip_mask = spec[13]
-    a_lim, g_lim, m_lim = limits[0], limits[1], limits[2]
-    last_counter = bi[0]
-    ref_ticks = bi[1]
-    period = bi[2]
-    clock_last = bi[3]
-    total = bi[4]
+def _read_block(buf, n, li, lf, last_counter, ref_ticks, period, clock_last, total, t_out, v_out, i_out):
+    scratch = np.empty(8, dtype=np.uint8)
+    f32 = scratch.view(np.float32)
+    f64 = scratch.view(np.float64)
+    size = li[0]
+    c_at, t_at, a_at, a_sz, g_at, g_sz, m_at, m_sz, s_at, s_sz = (li[1], li[3], li[5], li[6], li[7], li[8], li[9],
+                                                                  li[10], li[11], li[12])
+    clip_mask = li[_L_CLIP]
+    bid = li[_L_BID]
+    permuted = li[_L_AXES] >= 0
+    n_headers = li[_L_HEADERS]
+    a_lim, g_lim, m_lim = lf[0], lf[1], lf[2]
     half_stf = STF_MODULUS // 2
     cap = t_out.shape[0]
     nan = math.nan
     pos = 0
     k = 0
+    if last_counter < 0 or ref_ticks < 0 or period <= 0 or clock_last < 0:
+        return k, pos, last_counter, ref_ticks, clock_last, total
     while pos + size <= n and k < cap:
         end = pos + size - 1  # the checksum byte
         if buf[end] == PREAMBLE:
@@ -132,8 +136,8 @@ def _read_block(buf, n, spec, header_pos, header_val, bid, bi, bf, limits, rows,
         if inner or total_sum & 0xFF:
             break
         same = True
-        for h in range(header_pos.shape[0]):
-            if buf[pos + header_pos[h]] != header_val[h]:
+        for h in range(n_headers):
+            if buf[pos + li[_L_HEADERS + 1 + h]] != li[_L_HEADERS + 1 + n_headers + h]:
                 same = False
                 break
         if not same:
@@ -141,8 +145,6 @@ def _read_block(buf, n, spec, header_pos, header_val, bid, bi, bf, limits, rows,
         # continuity_holds, its common case: the next counter, the clock one or two periods on
         counter = _uint(buf, pos + c_at, 2)
         ticks = _uint(buf, pos + t_at, 4)
-        if last_counter < 0 or ref_ticks < 0 or period <= 0 or clock_last < 0:
-            break
         if (counter - last_counter) % COUNTER_MODULUS != 1:
             break
         d_ticks = (ticks - ref_ticks) % STF_MODULUS
@@ -168,34 +170,29 @@ def _read_block(buf, n, spec, header_pos, header_val, bid, bi, bf, limits, rows,
         clock_last = ticks
         total += step
         t_out[k] = total / TICKS_PER_S
-        counter_out[k] = counter
-        if axes[0] >= 0:  # a signed permutation: each body axis one sensor axis
+        if permuted:  # a signed permutation: each body axis one sensor axis
             g = (gx, gy, gz)
             a = (ax, ay, az)
             m = (mx, my, mz)
             for r in range(3):
-                sign = signs[r]
-                gyr_out[k, r] = sign * g[axes[r]]
-                acc_out[k, r] = sign * a[axes[r]]
-                mag_out[k, r] = sign * m[axes[r]]
+                axis = li[_L_AXES + r]
+                sign = lf[12 + r]
+                v_out[0, k, r] = sign * g[axis]
+                v_out[1, k, r] = sign * a[axis]
+                v_out[2, k, r] = sign * m[axis]
         else:
             for r in range(3):
-                gyr_out[k, r] = rows[r, 0] * gx + rows[r, 1] * gy + rows[r, 2] * gz
-                acc_out[k, r] = rows[r, 0] * ax + rows[r, 1] * ay + rows[r, 2] * az
-                mag_out[k, r] = rows[r, 0] * mx + rows[r, 1] * my + rows[r, 2] * mz
+                r0, r1, r2 = lf[3 + 3 * r], lf[4 + 3 * r], lf[5 + 3 * r]
+                v_out[0, k, r] = r0 * gx + r1 * gy + r2 * gz
+                v_out[1, k, r] = r0 * ax + r1 * ay + r2 * az
+                v_out[2, k, r] = r0 * mx + r1 * my + r2 * mz
         status = _uint(buf, pos + s_at, s_sz) if s_at >= 0 else 0
-        status_out[k] = status
-        clip_out[k] = 1 if status & clip_mask else 0
+        i_out[k, 0] = counter
+        i_out[k, 1] = status
+        i_out[k, 2] = 1 if status & clip_mask else 0
         k += 1
         pos = end + 1
-    if k:
-        bi[0] = last_counter
-        bi[1] = ref_ticks
-        bi[3] = clock_last
-        bi[4] = total
-        bf[0] = now_s
-        bf[1] = t_out[k - 1]
-    return k, pos
+    return k, pos, last_counter, ref_ticks, clock_last, total
 
 
 _lock = threading.Lock()
@@ -217,79 +214,65 @@ def load_kernel():
             for name in ("_number", "_vector", "_uint"):
                 g[name] = numba.njit(inline="always", **opts)(g[name])
             kernel = numba.njit(**opts)(_read_block)
-            # the first call compiles (or loads from the cache) for the types ``FastReader.read`` passes: now
+            # the first call compiles (or loads from the cache) for the types ``FastReader.read`` passes: now;
+            # then its compiled entry for them, called without numba's dispatch (2–4 µs a call here)
             b = SampleBlock(1)
-            i64, f64 = np.zeros(16, dtype=np.int64), np.zeros(3)
-            kernel(bytearray(), 0, i64, i64, i64, BID_MASTER, i64, f64, f64, np.eye(3), i64, f64, 0.0, b.t_s,
-                   b.counter, b.gyr_rad_s, b.acc_m_s2, b.mag, b.status_word, b.clipping, b._scratch, b._f32, b._f64)
+            args = (bytearray(), 0, np.zeros(32, dtype=np.int64), np.zeros(15), 0, 0, 1, 0, 0, b.t_s, b.vectors,
+                    b.ints)
+            kernel(*args)
+            kernel = kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
             _kernel = kernel
         return _kernel
 
 
 class FastReader:
-    """One session's compiled reader: the layout's spec and the builder's state across calls."""
+    """One session's compiled reader: the layout as arrays, and the builder's state across calls."""
 
     def __init__(self, builder, parser):
         self.builder = builder
         self.parser = parser
         self._layout = None
-        self._spec = None
-        self._header_pos = self._header_val = None
-        self._bi = np.zeros(5, dtype=np.int64)
-        self._bf = np.zeros(2)
-        self._limits = np.zeros(3)
-        self._rows = np.array(builder._r_rows, dtype=np.float64)
+        self._ints = None
+        self._limits_of = None
         axes = builder._axes
-        self._axes = np.array([a for a, _ in axes] if axes is not None else [-1, -1, -1], dtype=np.int64)
-        self._signs = np.array([s for _, s in axes] if axes is not None else [0.0, 0.0, 0.0])
+        self._axes = axes
+        self._floats = np.zeros(15)
+        self._floats[3:12] = np.array(builder._r_rows, dtype=np.float64).ravel()
+        if axes is not None:
+            self._floats[12:15] = [s for _, s in axes]
         self.usable = sys.byteorder == "little" and parser._bid is not None
 
     def applies(self, layout) -> bool:
-        """Whether this layout is read by the kernel (compiles its spec the first time)."""
+        """Whether this layout is read by the kernel (made into arrays the first time)."""
         if layout is not self._layout:
             self._layout = layout
-            self._spec = _spec(layout)
-            if self._spec is not None:
-                hb = layout.header_bytes
-                self._header_pos = np.array([p for p, _ in hb], dtype=np.int64)
-                self._header_val = np.array([v for _, v in hb], dtype=np.int64)
-        return self._spec is not None
+            self._ints = _layout_ints(layout, self.parser._bid, self._axes)
+        return self._ints is not None
 
     def read(self, block: SampleBlock, now_s: float) -> None:
         """The common-case frames at the head of the parser's buffer into ``block`` (``block.n``), consumed
         from the buffer; the builder's state moved on past them. The caller has checked ``applies``."""
         b = self.builder
         clock = b._clock
-        if (b._last_counter is None or b._ref_ticks is None or not b._period_ticks or clock._last is None
-                or b._pending_gap):
+        last_counter, ref_ticks, clock_last = b._last_counter, b._ref_ticks, clock._last
+        if last_counter is None or ref_ticks is None or clock_last is None or not b._period_ticks or b._pending_gap:
             block.n = 0  # not the common case (the stream's start, a reconnect, a gap to report)
             return
-        bi = self._bi
-        bi[0] = b._last_counter
-        bi[1] = b._ref_ticks
-        bi[2] = b._period_ticks
-        bi[3] = clock._last
-        bi[4] = clock._total
         lim = b.limits
-        limits = self._limits
-        limits[0] = lim.acc_m_s2
-        limits[1] = lim.gyr_rad_s
-        limits[2] = lim.mag
+        if lim is not self._limits_of:  # (set per product at each connect)
+            self._limits_of = lim
+            self._floats[0:3] = (lim.acc_m_s2, lim.gyr_rad_s, lim.mag)
         parser = self.parser
         buf = parser._buf
-        k, pos = (_kernel or load_kernel())(
-            buf, len(buf), self._spec, self._header_pos, self._header_val, parser._bid, bi, self._bf, limits,
-            self._rows, self._axes, self._signs, now_s, block.t_s, block.counter, block.gyr_rad_s, block.acc_m_s2, block.mag,
-            block.status_word, block.clipping, block._scratch, block._f32, block._f64)
+        k, pos, b._last_counter, b._ref_ticks, clock._last, total = (_kernel or load_kernel())(
+            buf, len(buf), self._ints, self._floats, last_counter, ref_ticks, b._period_ticks, clock_last,
+            clock._total, block.t_s, block.vectors, block.ints)
         block.n = k
         if k:
-            b._last_counter = int(bi[0])
-            b._ref_ticks = int(bi[1])
-            clock._last = int(bi[3])
-            clock._total = int(bi[4])
+            clock._total = total
             b._ref_arrival_s = now_s
             b._rejected_in_a_row = 0
-            b._last_t_s = float(self._bf[1])
+            b._last_t_s = total / TICKS_PER_S  # (the last sample's t_s, the same division)
             b.samples += k
             del buf[:pos]
             parser.frames += k

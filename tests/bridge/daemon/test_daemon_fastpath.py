@@ -37,10 +37,8 @@ def test_plan_gives_the_python_rules_intervals_and_outputs(seed):
     ref = SimpleNamespace(prev_t_s=None if seed < 2 else 9.99, dt_nominal_s=0.0025, attitude=Decimator(att_rate),
                           odometry_stream=Decimator(odom_rate), odometry_on=odom_on)
     plan = fastpath.Plan(len(t))
-    st = plan.state
-    st[:] = (math.nan if ref.prev_t_s is None else ref.prev_t_s, ref.dt_nominal_s, 1.0, att_rate, 1.0, odom_rate,
-             float(odom_on))
-    m = plan.run(t, len(t))
+    m, prev, nominal, att_phase, odom_phase = plan.run(t, len(t), math.nan if ref.prev_t_s is None else ref.prev_t_s,
+                                                        ref.dt_nominal_s, 1.0, att_rate, 1.0, odom_rate, odom_on)
     want_dts, want_sent = [], []
     for i, ti in enumerate(t):
         dt = Daemon._sample_dt(ref, float(ti))
@@ -49,10 +47,9 @@ def test_plan_gives_the_python_rules_intervals_and_outputs(seed):
         if monitor or odom:
             want_sent.append((i, (fastpath.SENT_MONITOR if monitor else 0) | (fastpath.SENT_ODOMETRY if odom else 0)))
     assert plan.dts.tolist() == want_dts  # bit for bit
-    assert list(zip(plan.sent[:m].tolist(), plan.kinds[:m].tolist())) == want_sent
-    assert st[fastpath.ST_DT_NOMINAL_S] == ref.dt_nominal_s
-    assert (st[fastpath.ST_ATT_PHASE], st[fastpath.ST_ODOM_PHASE]) == (ref.attitude.phase, ref.odometry_stream.phase)
-    assert st[fastpath.ST_PREV_T_S] == ref.prev_t_s or (math.isnan(st[0]) and math.isnan(ref.prev_t_s))
+    assert [tuple(x) for x in plan.sent[:m].tolist()] == want_sent
+    assert (nominal, att_phase, odom_phase) == (ref.dt_nominal_s, ref.attitude.phase, ref.odometry_stream.phase)
+    assert prev == ref.prev_t_s or (math.isnan(prev) and math.isnan(ref.prev_t_s))
 
 
 def _stream(n: int, rate_hz: float, seed: int) -> bytes:
