@@ -188,7 +188,7 @@ def _niced(nice: int):
 
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
-               profile: Path | None = None) -> dict:
+               profile: Path | None = None, keep_log: Path | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
@@ -199,7 +199,8 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     with open(log_path, "wb") as log:
         prof = ["-m", "cProfile", "-o", str(profile)] if profile else []
         daemon = subprocess.Popen(
-            [sys.executable, *prof, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
+            [sys.executable, *prof, "-m", "bridge.cli", *(["--log-level", "DEBUG"] if keep_log else []), "run",
+             "--estimator", estimator, "--device", str(link),
              "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
@@ -223,6 +224,8 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
         emu.stop()
     wl = emu.write_log()
     text = log_path.read_text(errors="replace")
+    if keep_log:
+        keep_log.write_text(text)
     got = re.findall(r"(\d+) samples received", text)
     received = int(got[-1]) if got else None
     wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them late\)", text)
@@ -475,6 +478,9 @@ def main() -> int:
     ap.add_argument("--nice", type=int, default=0,
                     help="run everything (emulator, daemon, relay, receiver) at this niceness (the unit uses "
                          "Nice=-10; needs root)")
+    ap.add_argument("--slow-log", type=Path, metavar="DIR",
+                    help="run the daemon at --log-level DEBUG and keep its log as DIR/daemon-RATE.log: each output "
+                         "sent > 1.5 ms after its sample's stamp is a 'slow output' line with its wake's story")
     args = ap.parse_args()
     cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
     if args.profile:
@@ -496,7 +502,10 @@ def main() -> int:
         load_start = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
             prof = args.profile / f"daemon-{rate_in:g}.prof" if args.profile else None
-            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof)
+            if args.slow_log:
+                args.slow_log.mkdir(parents=True, exist_ok=True)
+            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof,
+                           keep_log=args.slow_log / f"daemon-{rate_in:g}.log" if args.slow_log else None)
             p = run_relay(args.seconds, rate_in, Path(tmp))
         runs.append((rate_in, rate_out, d, p, load_start, os.getloadavg()[0]))
     for rate_in, rate_out, d, p, load_start, load_end in runs:

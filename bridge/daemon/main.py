@@ -99,6 +99,7 @@ TIMER_QUIET_S = 0.002  # timers due this close before a sent sample's wake-up wa
 TIMER_DEFER_MAX_S = 0.05  # ... by at most this much (their work, a HEARTBEAT's packing, is the latency tail)
 PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
 BATCH_MIN_SAMPLES = 4  # a read of this many samples in a row goes through the estimator in one call per stretch
+SLOW_OUTPUT_S = 1.5e-3  # at DEBUG, an output sent this long after its sample's stamp is logged with its wake's story
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -212,6 +213,10 @@ class Daemon:
         self.parked_late = 0  # ... that found the sample to send already there
         self.processing_s_per_sample = PROCESSING_S_PER_SAMPLE
         self._woke_parked = False
+        # the wake's story, for the slow-output log (at DEBUG only: see _trace_output)
+        self._trace = log.isEnabledFor(logging.DEBUG)
+        self._wake_s = self._wake_deadline_s = 0.0
+        self._wake_samples = 0
 
     @property
     def samples_sent(self) -> int:
@@ -317,6 +322,7 @@ class Daemon:
                                            else DEVICE_POLL_INTERVAL_S)
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
+        self._wake_samples = n_block + len(items)
         observed = False
         if n_block:  # the block's samples come first (fastread), then the items
             observed = True
@@ -463,8 +469,10 @@ class Daemon:
                 att = self._estimate(samples[start:k + 1], dts, now_s)
                 start, dts = k + 1, []
                 if att is not None and (monitor or odom):
-                    telemetry.send(self.clock.stamp(s.t_s, now_s - self.t0), monitor, odom, att,
-                                   self.estimator.diagnostics, s.mag[0] == s.mag[0])
+                    stamp_s = self.clock.stamp(s.t_s, now_s - self.t0)
+                    telemetry.send(stamp_s, monitor, odom, att, self.estimator.diagnostics, s.mag[0] == s.mag[0])
+                    if self._trace:
+                        self._trace_output(stamp_s, s.t_s, k + 1)
         self.samples_received += len(samples)
         self.last_sample_s = now_s
 
@@ -520,8 +528,11 @@ class Daemon:
             if att is not None and j < m:
                 kind = int(sent[j, 1])
                 i = end - 1
-                telemetry.send(self.clock.stamp(float(t_s[i]), now_s - self.t0), bool(kind & 1), bool(kind & 2),
-                               att, self.estimator.diagnostics, bool(mag[i, 0] == mag[i, 0]))
+                stamp_s = self.clock.stamp(float(t_s[i]), now_s - self.t0)
+                telemetry.send(stamp_s, bool(kind & 1), bool(kind & 2), att, self.estimator.diagnostics,
+                               bool(mag[i, 0] == mag[i, 0]))
+                if self._trace:
+                    self._trace_output(stamp_s, float(t_s[i]), i + 1)
             start = end
         self.samples_received += n
         self.last_sample_s = now_s
@@ -569,6 +580,25 @@ class Daemon:
             recorder.estimate(s.t_s, int(stamp_s * 1000.0), s.packet_counter, s.gap, att)
         if monitor or odom:
             telemetry.send(stamp_s, monitor, odom, att, self.estimator.diagnostics, mag[0] == mag[0])
+            if self._trace:
+                self._trace_output(stamp_s, s.t_s, None)
+
+    def _trace_output(self, stamp_s: float, t_device_s: float, processed: int | None) -> None:
+        """At DEBUG: an output sent more than SLOW_OUTPUT_S after its sample's stamp (the least delay the sample
+        clock has seen: about when it arrived), with what the loop did in that wake (issue 12's p99 tail)."""
+        done_s = time.monotonic()
+        late_s = done_s - self.t0 - stamp_s
+        if late_s <= SLOW_OUTPUT_S:
+            return
+        session = self.session
+        log.debug("slow output: sent %.2f ms after its sample's stamp (device time %.4f s); its wake came %.2f ms "
+                  "after its deadline (%s), the read %.2f ms after the wake: %d bytes, %d samples (%s of them "
+                  "processed before this one), the send %.2f ms after the read",
+                  1e3 * late_s, t_device_s,
+                  1e3 * (self._wake_s - self._wake_deadline_s),
+                  "a parked wake" if self._woke_parked else "waiting per frame",
+                  1e3 * (session.read_s - self._wake_s), session.read_bytes, self._wake_samples,
+                  "?" if processed is None else processed - 1, 1e3 * (done_s - session.read_s))
 
     # --- MAVLink input: routed by type to the microservices ---
     def _on_link_readable(self, ep) -> None:
@@ -737,6 +767,8 @@ class Daemon:
                 ready = select.select(wanted, (), (), timeout if timeout > 0.0 else 0.0)[0]
                 self.wakeups += 1
                 now = time.monotonic()
+                if self._trace:
+                    self._wake_s, self._wake_deadline_s = now, deadline
                 # the sensor first: its latency is the product (HUP/ERR read as readable: the session finds out why)
                 if wake_s is None:
                     if fd is not None and fd in ready:

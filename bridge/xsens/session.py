@@ -170,7 +170,8 @@ class MtiSession:
         self._stalled = False
         self._reported_dropped = 0
         self._last_rx_s = 0.0
-        self.read_s = 0.0  # monotonic time just after the last read that returned bytes (see poll)
+        self.read_s = 0.0  # monotonic time just after the last read that returned bytes (see poll) ...
+        self.read_bytes = 0  # ... and how many it returned
         self._reported_corrupt = 0
         self._reported_implausible = 0
         self._last_count_report_s = -1e9
@@ -509,6 +510,7 @@ class MtiSession:
             # can be earlier than the newest frame's arrival by however long the process was preempted in
             # between (4 ms, measured on a loaded machine: the clock then took that point for the least delay)
             now = self.read_s = time.monotonic()
+            self.read_bytes = len(chunk)
         if self._pending:  # read while a request waited for its answer: before this chunk's frames
             pending, self._pending = self._pending, []
             for frame in pending:
