@@ -16,6 +16,9 @@ import threading
 
 import numpy as np
 
+from estimators._layout import O_EUL, O_Q, O_RATES, O_SIZE  # an estimator's output row (the batch kernel's)
+
+OUT_QUAT, OUT_EULER, OUT_RATES = slice(O_Q, O_Q + 4), slice(O_EUL, O_EUL + 3), slice(O_RATES, O_RATES + 3)
 SENT_MONITOR, SENT_ODOMETRY = 1, 2  # what a listed sample sends (``Plan.sent``'s second column)
 
 DT_MAX_S = 1.0  # (as Daemon._sample_dt: an interval of a second or more is not integrated)
@@ -90,6 +93,7 @@ class Plan:
     def __init__(self, capacity: int):
         self.dts = np.zeros(capacity)
         self.sent = np.zeros((capacity, 2), dtype=np.int64)  # (index in the block, SENT_* bits)
+        self.out = np.zeros((capacity, O_SIZE))  # the estimator's rows for a stretch
 
     def run(self, t_s: np.ndarray, n: int, prev_t_s: float, dt_nominal_s: float, att_phase: float,
             att_rate_hz: float, odom_phase: float, odom_rate_hz: float, odom_on: bool) -> tuple:

@@ -182,10 +182,11 @@ class Daemon:
         if self.recorder is None:
             from bridge.xsens.fastread import SampleBlock
 
-            from .fastpath import Plan
+            from .fastpath import OUT_EULER, OUT_QUAT, OUT_RATES, Plan
 
             self._block = SampleBlock()
             self._plan = Plan(len(self._block.t_s))
+            self._row = (OUT_QUAT, OUT_EULER, OUT_RATES)
         self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
@@ -494,15 +495,18 @@ class Daemon:
         try:
             out = self.estimator.batch(gyr, acc, mag, dts)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip them, say so
-            n = len(dts)
-            self.estimator_errors += n
-            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
-                            n, now_s)
-            if self.estimator_errors == n:  # the first failure: its traceback once
-                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n,
-                              counters[0], counters[-1])
+            self._estimator_failed(exc, len(dts), now_s, counters)
             return None
         return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
+
+    def _estimator_failed(self, exc: Exception, n: int, now_s: float, counters) -> None:
+        """The estimator raised on ``n`` samples: they are skipped, counted and reported (the first traceback once)."""
+        self.estimator_errors += n
+        self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}", n,
+                        now_s)
+        if self.estimator_errors == n:
+            log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n, counters[0],
+                          counters[-1])
 
     def _on_block(self, block, now_s: float) -> None:
         """``_on_samples`` for a block of samples (``fastread.SampleBlock``, all finite and plausible): the
@@ -518,19 +522,30 @@ class Daemon:
         self.prev_t_s = prev_t_s
         t_s, gyr, acc, mag, counter, dts = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter, plan.dts
         sent = plan.sent
+        est = self.estimator
+        out = plan.out
+        q_at, e_at, r_at = self._row
         start = 0
         for j in range(m + 1):
             end = int(sent[j, 0]) + 1 if j < m else n
             if end <= start:
                 continue
-            att = self._batch(gyr[start:end], acc[start:end], mag[start:end], dts[start:end], now_s,
-                              counter[start:end])
-            if att is not None and j < m:
+            # the estimator's batch kernel (``Estimator.batch`` without its checks and copies: the block's arrays are
+            # float64, C-contiguous, (N, 3)), its rows into ``out`` from the first
+            try:
+                est._batch(est._state, est._coeffs, gyr[start:end], acc[start:end], mag[start:end], dts[start:end],
+                           out)
+            except Exception as exc:
+                self._estimator_failed(exc, end - start, now_s, counter[start:end])
+                start = end
+                continue
+            if j < m:
                 kind = int(sent[j, 1])
                 i = end - 1
+                row = out[end - 1 - start].tolist()
                 stamp_s = self.clock.stamp(float(t_s[i]), now_s - self.t0)
-                telemetry.send(stamp_s, bool(kind & 1), bool(kind & 2), att, self.estimator.diagnostics,
-                               bool(mag[i, 0] == mag[i, 0]))
+                telemetry.send_values(stamp_s, bool(kind & 1), bool(kind & 2), row[q_at], row[e_at], row[r_at],
+                                      est.diagnostics, bool(mag[i, 0] == mag[i, 0]))
                 if self._trace:
                     self._trace_output(stamp_s, float(t_s[i]), i + 1)
             start = end

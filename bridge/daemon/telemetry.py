@@ -217,8 +217,14 @@ class Telemetry:
 
     def send(self, stamp_s: float, monitor: bool, odom: bool, att, diagnostics, mag_seen: bool) -> None:
         """The messages ``due`` said, for one estimate with its sample's stamp (boot clock, s)."""
-        w, x, y, z = att.quat_wxyz.tolist()
-        wx, wy, wz = att.rates_rad_s.tolist()
+        self.send_values(stamp_s, monitor, odom, att.quat_wxyz.tolist(), att.euler_rpy_rad.tolist(),
+                         att.rates_rad_s.tolist(), diagnostics, mag_seen)
+
+    def send_values(self, stamp_s: float, monitor: bool, odom: bool, quat_wxyz, euler_rpy_rad, rates_rad_s,
+                    diagnostics, mag_seen: bool) -> None:
+        """``send`` for an estimate as plain floats (sequences of 4, 3 and 3)."""
+        w, x, y, z = quat_wxyz
+        wx, wy, wz = rates_rad_s
         if not math.isfinite(w + x + y + z + wx + wy + wz):
             self.nonfinite += 1
             return
@@ -227,7 +233,7 @@ class Telemetry:
         wx, wy, wz = f32(wx), f32(wy), f32(wz)
         out = []  # this sample's messages: one write per link (Links.send_frames)
         if monitor:
-            r, p, yaw = att.euler_rpy_rad.tolist()
+            r, p, yaw = euler_rpy_rad
             if math.isfinite(r + p + yaw):
                 tb = int(stamp_s * 1000.0) & _U32
                 source = self.monitor_source

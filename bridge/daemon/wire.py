@@ -115,9 +115,7 @@ class FramePacker:
     def frame(self, mav, values: tuple) -> bytes:
         """One MAVLink 2 frame from ``mav``'s source ids, sequence and signing; advances its sequence."""
         payload = self._payload.pack(*values)
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:  # MAVLink 2 payload truncation
-            n -= 1
+        n = len(payload.rstrip(b"\0")) or 1  # MAVLink 2 payload truncation (of trailing zeros, keeping one byte)
         signing = mav.signing
         signed = signing.sign_outgoing
         header = _HEADER.pack(PROTOCOL_MARKER_V2, n, IFLAG_SIGNED if signed else 0, 0, mav.seq, mav.srcSystem,

@@ -82,9 +82,8 @@ def _daemon(tmp_path, name: str, fast: bool, rate_hz: float) -> Daemon:
 
 def _run(d: Daemon, wire: bytes, cuts: list[int]) -> list:
     sent = []
-    d.telemetry.send = lambda stamp, mon, odom, att, diag, mag: sent.append(
-        (mon, odom, att.quat_wxyz.tolist(), att.euler_rpy_rad.tolist(), att.rates_rad_s.tolist(), mag,
-         diag()["initialised"]))
+    d.telemetry.send_values = lambda stamp, mon, odom, q, e, r, diag, mag: sent.append(
+        (mon, odom, list(q), list(e), list(r), mag, diag()["initialised"]))  # (both paths send through it)
     r, w = os.pipe()
     os.set_blocking(r, False)
     d.session._ser, d.session._fd = object(), r
