@@ -13,8 +13,8 @@ out (an MTi 600-series at its top rate).
 - CPU: the daemon's utime + stime over the streaming interval, as a share of one core.
 - Wake-ups: the daemon's context switches over the same interval (/proc/PID/status: voluntary ones are its
   returns from waiting, what a wake-up costs here is most of its CPU), and its own count from its stop line
-  (the loop's returns from ``select``, those that read a backlog, and those that found the sample to send
-  already there: late).
+  (the loop's returns from ``select``, those that read a backlog, and those of them that came before the
+  sample to send had arrived: it was then waited for per frame, a second wake-up).
 - Memory: VmRSS (and its anonymous and file-backed parts, /proc/PID/status) while streaming.
 - Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
   no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
@@ -228,14 +228,14 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
         keep_log.write_text(text)
     got = re.findall(r"(\d+) samples received", text)
     received = int(got[-1]) if got else None
-    wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them late\)", text)
+    wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them before", text)
     span = wall1 - wall0
     return {"written": int(len(wl.t_write_s)), "received": received, "datagrams": len(stamps),
             "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / span,
             "memory_kb": memory,
             "switches_per_s": {k: (memory[k] - status0[k]) / span
                                for k in ("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")},
-            "stop_line": dict(zip(("wakeups", "seconds", "backlog_reads", "late"), map(float, wakes[-1])))
+            "stop_line": dict(zip(("wakeups", "seconds", "backlog_reads", "early"), map(float, wakes[-1])))
             if wakes else None}
 
 
@@ -530,7 +530,7 @@ def main() -> int:
               f"({switches['voluntary_ctxt_switches'] / rate_in:.2f} per sample; the relay wakes once per frame), "
               f"{switches['nonvoluntary_ctxt_switches']:.0f} involuntary per s" +
               (f"; the daemon's own count: {stop['wakeups'] / stop['seconds']:.0f} per s over its life, "
-               f"{stop['backlog_reads']:.0f} backlog reads, {stop['late']:.0f} of them late"
+               f"{stop['backlog_reads']:.0f} backlog reads, {stop['early']:.0f} of them before the sample to send"
                if stop else "; no stop line"))
         print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
               f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")

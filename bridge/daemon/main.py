@@ -10,7 +10,7 @@ through the estimator and is decimated by ``telemetry`` (the monitoring pair and
 one that goes out (or is recorded) is stamped with its own device time on the boot clock (``clock``), all
 before the loop looks at anything else: a sample's latency is its parse, one estimator step and, when due,
 the packs and sends. Between two samples that go out, the port is out of the wait (see
-``PARK_MARGIN_PERIODS``): a wake-up costs more here than a sample's processing. The only other thread is
+``PARK_LAG_S``): a wake-up costs more here than a sample's processing. The only other thread is
 ``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search). The garbage
 collector is kept out of the sample path (frozen after start, young generation collected by a 1 s timer).
 
@@ -81,23 +81,37 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 
 
 # --- fewer wake-ups (issue 12 item 6) ------------------------------------------------------------------------
-# A wake-up costs more CPU than a sample's processing (about 100 µs here, a nested VM): waking per frame alone
-# costs 4–5 % of a core at 400 Hz. Only the samples that are sent must be read at once, so after each read the
-# port leaves the wait until shortly before the next sent sample's earliest arrival (``clock.arrival_s``: its
-# device time on the fitted line); the loop then reads the backlog in one read and waits per frame for that
-# sample. Whenever the prediction cannot be trusted (the clock's first quarter second, no device clock, an event
-# in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and timers stay in the wait.
-PARK_MARGIN_PERIODS = 0.5  # wake this many sample periods (plus the backlog's processing) before it ...
-PARK_MARGIN_MAX_PERIODS = 4.0  # ... more, doubling up to this, after a wake that found it already there
-PARK_MARGIN_DECAY = 0.95  # ... and back towards PARK_MARGIN_PERIODS by this factor per wake in time
-PARK_MIN_SAMPLES = 3  # park when the sample to send is this many samples ahead or more: the frames before it
-# would each wake the loop, the park costs one wake-up (2 ahead: one frame's wake-up for one timer's, no gain)
+# A wake-up costs more CPU than a sample's processing (a nested VM here: the Python that runs after a wake runs
+# cold, 5–8 times its warm cost): waking per frame alone costs 4–5 % of a core at 400 Hz. Only the samples that
+# are sent must be read at once, so after each read the port leaves the wait until just after the next sent
+# sample's earliest arrival (``clock.arrival_s``: its device time on the fitted line, the least delay seen),
+# and that one read takes the backlog and the sample to send together: one wake-up per output. The lag after
+# the line tracks a high percentile of what the wake-up and the sample's own delay add to it (a stochastic
+# approximation: a wake that missed the sample moves it later by PARK_LAG_MISS_S, one that found it earlier by
+# PARK_LAG_HIT_S, so that about one wake in PARK_LAG_MISS_S / PARK_LAG_HIT_S + 1 misses); a timer wakes this
+# process 0.1–0.2 ms after its deadline here, so the lag settles below zero. A missed sample is waited for per
+# frame (a second wake-up). Whenever the prediction cannot be trusted (the clock's first quarter second, no
+# device clock, an event in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and
+# timers stay in the wait.
+PARK_LAG_S = 0.0  # s after the fitted arrival of the sample to send, at the start ...
+PARK_LAG_MISS_S, PARK_LAG_HIT_S = 5e-5, 5e-6  # ... moved later by the first after a miss, earlier by the second ...
+PARK_LAG_MIN_S, PARK_LAG_MAX_S = -5e-4, 5e-4  # ... within these
+PARK_LAG_MAX_PERIODS = 0.5  # and never further than this many sample periods from the line
+PARK_MIN_SAMPLES = 2  # park when the sample to send is this many samples ahead or more: the frames up to it
+# would each wake the loop, the park's one read takes them all
+PARK_ONE_READ_MAX = 16  # ... up to this many. A longer backlog (2 kHz in: 40 samples an output) is read shortly
+# before the sample to send arrives, which then has a read of its own (a per-frame wait): the backlog's processing
+# stays out of its latency. That wake comes PARK_MARGIN_PERIODS (plus the backlog's processing) before the sample's
+# fitted arrival, more (doubling up to PARK_MARGIN_MAX_PERIODS) after a wake that found it already there.
+PARK_MARGIN_PERIODS = 0.5
+PARK_MARGIN_MAX_PERIODS = 4.0
+PARK_MARGIN_DECAY = 0.95  # (back towards PARK_MARGIN_PERIODS by this factor per wake in time)
+PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
 PARKED_BYTES_MAX = 3072  # what may queue on the port meanwhile: within the tty line discipline's 4 kB buffer
 PARKED_FRAME_BYTES = 256  # a frame's size to assume for that when the session does not know it
 PARK_MAX_S = 0.25  # never longer than this (a low output rate): stall checks and HUP stay timely
 TIMER_QUIET_S = 0.002  # timers due this close before a sent sample's wake-up wait until it is out ...
 TIMER_DEFER_MAX_S = 0.05  # ... by at most this much (their work, a HEARTBEAT's packing, is the latency tail)
-PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
 BATCH_MIN_SAMPLES = 4  # a read of this many samples in a row goes through the estimator in one call per stretch
 SLOW_OUTPUT_S = 1.5e-3  # at DEBUG, an output sent this long after its sample's stamp is logged with its wake's story
 
@@ -205,14 +219,17 @@ class Daemon:
         self.next_device_poll_s = 0.0
         self.next_timer_s = 0.0  # the earliest of the deadlines above
         self.next_gc_s = 0.0
-        # the port's place in the wait (see PARK_MARGIN_PERIODS)
+        # the port's place in the wait (see PARK_LAG_S)
         self.wakeups = 0  # the loop's returns from its wait
         self.device_wake_s: float | None = None  # monotonic: the port is out of the wait until then; None: per frame
         self.quiet_from_s = math.inf  # monotonic: from here timers wait until the next sent sample is out
+        self.park_lag_s = PARK_LAG_S
         self.park_margin_periods = PARK_MARGIN_PERIODS
-        self.parked_wakes = 0  # wake-ups to read a backlog
-        self.parked_late = 0  # ... that found the sample to send already there
         self.processing_s_per_sample = PROCESSING_S_PER_SAMPLE
+        self.parked_late = 0  # long backlogs' early wakes that found the sample to send already there
+        self._park_samples = 1
+        self.parked_wakes = 0  # wake-ups to read a backlog
+        self.parked_early = 0  # ... that came before the sample to send (it was then waited for per frame)
         self._woke_parked = False
         # the wake's story, for the slow-output log (at DEBUG only: see _trace_output)
         self._trace = log.isEnabledFor(logging.DEBUG)
@@ -353,21 +370,28 @@ class Daemon:
 
     def _plan_device_wake(self, read_s: float, events: bool, sent: bool, samples: int) -> None:
         """After a read at ``read_s`` (``samples`` read, an output ``sent`` or not, ``events`` among them): leave
-        the port out of the wait until shortly before the next sample to send can arrive (``device_wake_s``),
-        or read per frame (None) when that time cannot be trusted."""
+        the port out of the wait until just after the next sample to send can arrive (``device_wake_s``), or read
+        per frame (None) when that time cannot be trusted."""
         woke_parked, self._woke_parked = self._woke_parked, False
         if woke_parked:
             self.parked_wakes += 1
-            if sent:  # the sample to send was there before the loop woke: its latency grew; wake earlier
-                self.parked_late += 1
-                self.park_margin_periods = min(PARK_MARGIN_MAX_PERIODS, 2.0 * self.park_margin_periods)
-            else:
-                self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
-            if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
-                # (a read preempted by another process counts at most twice the estimate: a loaded machine's
-                # preemptions would otherwise make every wake early, and early wakes read frames one by one)
-                took = min((time.monotonic() - read_s) / samples, 2.0 * self.processing_s_per_sample)
-                self.processing_s_per_sample += 0.1 * (took - self.processing_s_per_sample)
+            if not self._park_samples:
+                pass  # a wake the port's buffer or PARK_MAX_S brought forward: it says nothing about the lag
+            elif self._park_samples < 0:  # a long backlog's early wake (PARK_ONE_READ_MAX)
+                if sent:  # the sample to send was there before the loop woke: its latency grew; wake earlier
+                    self.parked_late += 1
+                    self.park_margin_periods = min(PARK_MARGIN_MAX_PERIODS, 2.0 * self.park_margin_periods)
+                else:
+                    self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
+                if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
+                    # (a read preempted by another process counts at most twice the estimate)
+                    took = min((time.monotonic() - read_s) / samples, 2.0 * self.processing_s_per_sample)
+                    self.processing_s_per_sample += 0.1 * (took - self.processing_s_per_sample)
+            elif samples >= self._park_samples:  # it was there: one wake up to it; try a shorter lag (less latency)
+                self.park_lag_s = max(PARK_LAG_MIN_S, self.park_lag_s - PARK_LAG_HIT_S)
+            else:  # not yet: the loop waits for it per frame; wake later next time
+                self.parked_early += 1
+                self.park_lag_s = min(PARK_LAG_MAX_S, self.park_lag_s + PARK_LAG_MISS_S)
         self.device_wake_s = None
         self.quiet_from_s = math.inf
         t_last = self.prev_t_s
@@ -379,18 +403,24 @@ class Daemon:
         if arrival is None or not math.isfinite(arrival):
             return
         period_s = self.clock.rate * dt
-        # early enough to read and process the backlog (the ahead − 1 samples before it) before it arrives
-        backlog_s = (ahead - 1) * self.processing_s_per_sample
-        wake = self.t0 + arrival - period_s * self.park_margin_periods - backlog_s
+        early = ahead > PARK_ONE_READ_MAX
+        if early:  # the backlog first, then the sample to send by a read of its own
+            backlog_s = (ahead - 1) * self.processing_s_per_sample
+            lag_s = -period_s * self.park_margin_periods - backlog_s
+        else:  # the backlog and the sample to send in one read
+            lag_s = max(-PARK_LAG_MAX_PERIODS * period_s, min(self.park_lag_s, PARK_LAG_MAX_PERIODS * period_s))
+        wake = self.t0 + arrival + lag_s
         self.quiet_from_s = wake - TIMER_QUIET_S
         frame_bytes = self.session.frame_bytes or PARKED_FRAME_BYTES
         # never later than the samples' own spacing from now puts it (a read is never early: the sample to
         # send arrives by then unless the stream stalls), whatever the line says (a fit through a loaded
         # machine's late reads), nor than the port's buffer allows
-        wake = min(wake, read_s + (ahead - PARK_MARGIN_PERIODS) * period_s - backlog_s,
-                   read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
+        wake = min(wake, read_s + ahead * period_s + lag_s)
+        capped = read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s)
         if ahead >= PARK_MIN_SAMPLES and wake > read_s:
-            self.device_wake_s = wake
+            self.device_wake_s = min(wake, capped)
+            # the samples the parked read should find (-1: a long backlog's early wake)
+            self._park_samples = 0 if wake > capped else -1 if early else ahead
 
     def _on_event(self, ev, now_s: float) -> None:
         d = self.dialect
@@ -812,10 +842,11 @@ class Daemon:
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
             b = self.session.builder
             log.info("stopping (%s): %d samples received, %d sent, %d ODOMETRY, %d with NaN, %d gaps (%d missing), "
-                     "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them late)",
+                     "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them before "
+                     "the sample to send, %d long backlogs' after it)",
                      signame, self.samples_received, self.samples_sent, self.telemetry.odometry_sent,
                      self.bad_samples, b.gap_events, b.missing, self.signing.rejected, self.wakeups,
-                     time.monotonic() - self.t0, self.parked_wakes, self.parked_late)
+                     time.monotonic() - self.t0, self.parked_wakes, self.parked_early, self.parked_late)
             self.notifier.stopping()
             try:
                 self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_POWEROFF, self.cfg.standalone))
@@ -841,6 +872,17 @@ def _next_tick(due_s: float, interval_s: float, now_s: float) -> float:
     return nxt if nxt > now_s else now_s + interval_s
 
 
+def _tight_timer_slack() -> None:
+    """This thread's timer slack down to 1 µs (Linux ``prctl(PR_SET_TIMERSLACK)``; the default 50 µs is added to
+    every timed wake, and the loop's parked wakes are timed): the daemon's own process only."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, in ns
+    except (OSError, AttributeError):
+        pass  # not Linux: the platform's slack
+
+
 def run(args) -> int:
     _setup_journal_logging()
     try:
@@ -856,6 +898,7 @@ def run(args) -> int:
     except OSError as exc:
         log.error("cannot start: %s", exc)
         return 2  # a path or device the configuration names: the CLI's input-error status (issue 13)
+    _tight_timer_slack()
     return daemon.run()
 
 

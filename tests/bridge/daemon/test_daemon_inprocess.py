@@ -91,9 +91,9 @@ def test_heartbeat_says_boot_while_the_kernels_compile_however_long(daemon, monk
 
 
 def test_between_sent_samples_the_loop_does_not_wake_per_frame(tmp_path):
-    """400 Hz in, 50 Hz out (issue 12 item 6): once the sample clock has settled (1 s), the loop reads an
-    output interval's backlog in one read and the sample to send in another, about 2 wake-ups per output
-    instead of 8 frames; every sample still arrives and every eighth goes out."""
+    """400 Hz in, 50 Hz out (issue 12 item 6): once the sample clock has settled (a quarter second), the loop
+    reads an output interval's backlog and the sample to send in one read, just after that sample arrives:
+    about one wake-up per output instead of 8 frames; every sample still arrives and every eighth goes out."""
     import os
     import signal
     import threading
@@ -146,4 +146,4 @@ def test_between_sent_samples_the_loop_does_not_wake_per_frame(tmp_path):
     assert d.samples_received == n and abs(d.samples_sent - n / 8) <= 1
     assert d.parked_wakes >= frames_late / 8 * 0.5  # the backlog of most output intervals in one read
     assert wakeups_late[1] - wakeups_late[0] < 0.5 * frames_late, (wakeups_late, frames_late)
-    assert d.parked_late <= max(2, d.parked_wakes // 4)  # and woken before the sample to send, mostly
+    assert d.parked_early <= max(2, d.parked_wakes // 4)  # and woken after the sample to send, mostly
