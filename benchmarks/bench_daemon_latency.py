@@ -23,9 +23,12 @@ out (an MTi 600-series at its top rate).
   output), parse (XBus framing and the MTData2 packets read by the stream's one struct,
   ``FrameParser.feed_known``), build the sample (``SampleBuilder.build_values``), estimator update, pack (the
   two messages, built and packed), send (two UDP datagrams); pack and send happen once per output, so per
-  sample they are divided by the decimation. Then the daemon's own path in this process (``_poll_device`` as
-  its loop calls it: the backlog of one output interval in one read, then the sample to send in another):
-  Python calls, allocations and CPU per sample.
+  sample they are divided by the decimation. Those are the Python path's (the reference, and the fallback for
+  whatever is not the common case); the compiled path's stages follow (``fastread`` framing, decoding and
+  building a read's samples, ``fastpath.plan``, the estimator's batch kernel), for reads of one output
+  interval. Then the daemon's own path in this process (``_poll_device`` as its loop calls it: an output
+  interval's frames in one read; a backlog longer than ``PARK_ONE_READ_MAX`` in one and the sample to send in
+  another): Python calls, allocations, CPU per sample and the functions called most.
 - ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not).
 
 Targets (issue 12): 400 Hz ≤ 3 % of a core, 2 kHz ≤ 12 % with 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms,
@@ -373,6 +376,53 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     return med
 
 
+def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
+    """Median µs per sample of the daemon's compiled per-read path (its common case), one output interval's frames
+    a read: framing + decode + build (``fastread``, with its Python around the kernel), the intervals and outputs
+    (``fastpath.plan``), the estimator's batch kernel over the read."""
+    import estimators
+    from bridge.daemon import fastpath
+    from bridge.xsens import codec, fastread
+    from bridge.xsens.layout import FrameLayout
+    from bridge.xsens.samples import SampleBuilder
+    from estimators.rotations import parse_mounting
+
+    fastpath.load_kernels()
+    frames = _frames(rate_hz, n)
+    every = int(round(rate_hz / out_hz))
+    clock = time.perf_counter_ns
+    parser = codec.FrameParser()
+    builder = SampleBuilder(q_body_from_sensor=parse_mounting("z-up"), rate_hz=rate_hz)
+    layout = FrameLayout.compile(codec.decode(frames[0]))
+    for f in frames[:2]:  # the stream's start sets the builder's references (the Python path)
+        known, _ = parser.feed_known(f, layout)
+        for v in known:
+            builder.build_values(*v, 0.0)
+    reader = fastread.FastReader(builder, parser)
+    assert reader.applies(layout)
+    block, plan = fastread.SampleBlock(), fastpath.Plan(fastread.BLOCK_SAMPLES)
+    est = estimators.make(estimator)
+    est.load_kernels()
+    cost: dict[str, list[float]] = {"fastread": [], "plan": [], "estimator": []}
+    prev = math.nan
+    for k in range(2, len(frames) - every, every):
+        parser._buf += b"".join(frames[k:k + every])
+        t0 = clock()
+        reader.read(block, 0.0)
+        t1 = clock()
+        m = block.n
+        m_out, prev, *_ = plan.run(block.t_s, m, prev, 1.0 / rate_hz, 0.0, out_hz, 0.0, out_hz, False)
+        t2 = clock()
+        est._batch(est._state, est._coeffs, block.gyr_rad_s[:m], block.acc_m_s2[:m], block.mag[:m], plan.dts[:m],
+                   plan.out)
+        t3 = clock()
+        if m:
+            cost["fastread"].append((t1 - t0) / m)
+            cost["plan"].append((t2 - t1) / m)
+            cost["estimator"].append((t3 - t2) / m)
+    return {k: float(np.median(v)) / 1e3 for k, v in cost.items()}
+
+
 def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
     """The daemon's own per-sample path in this process: a ``Daemon`` (its links to a UDP sink) whose session
     reads a pty this function writes one frame at a time, ``Daemon._poll_device`` run on each (read, parse,
@@ -416,12 +466,17 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
 
     every = max(1, int(round(rate_hz / out_hz)))
 
+    from bridge.daemon.main import PARK_ONE_READ_MAX
+
+    split = every > PARK_ONE_READ_MAX
+
     def feed(chunk: list[bytes], costs: list[int] | None = None) -> None:
-        # as the loop reads once the clock is settled: one output interval's backlog in one read, then the
-        # sample to send in a read of its own; CPU per sample
+        # as the loop reads once the clock is settled: one output interval's frames in one read (a long backlog:
+        # the backlog in one read, then the sample to send in a read of its own); CPU per sample
         for k in range(0, len(chunk) - every + 1, every):
             took = 0
-            for burst in (chunk[k:k + every - 1], chunk[k + every - 1:k + every]):
+            bursts = (chunk[k:k + every - 1], chunk[k + every - 1:k + every]) if split else (chunk[k:k + every],)
+            for burst in bursts:
                 if burst:
                     os.write(master, b"".join(burst))  # (the device's side: not timed)
                     t0 = clock()
@@ -510,6 +565,7 @@ def main() -> int:
         runs.append((rate_in, rate_out, d, p, load_start, os.getloadavg()[0]))
     for rate_in, rate_out, d, p, load_start, load_end in runs:
         stages = stage_costs_us(rate_in, rate_out, args.estimator)
+        compiled = compiled_stage_costs_us(rate_in, rate_out, args.estimator)
         path = daemon_path_cost(rate_in, rate_out, args.estimator)
         lost = d["written"] - d["received"] if d["received"] is not None else None
         lat, first = d["latency"]
@@ -539,11 +595,16 @@ def main() -> int:
         print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
               f" MB, file-backed {mem.get('RssFile', 0) / 1024:.0f} MB (shared libraries); peak {mem.get('VmHWM', 0) / 1024:.0f} MB")
         total = sum(stages.values())
-        print("  per-stage, µs per sample (median, in-process): " +
-              ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + f"; sum {total:.1f} "
-              f"(the rest of {per_sample_us:.0f}: the wake-ups, the loop, timers, the Python between stages)")
-        print(f"  the daemon's per-sample path in-process (Daemon._poll_device, an output interval's backlog in one "
-              f"read, the sample to send in another): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
+        print("  per-stage, µs per sample (median, in-process), the Python path (a read per frame; the daemon's "
+              "reference and fallback): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+              + f"; sum {total:.1f}")
+        print(f"  the compiled path, an output interval's {int(round(rate_in / rate_out))} frames a read, µs per "
+              "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items()) + "; then per output "
+              f"pack {stages['pack'] * rate_in / rate_out:.1f} and send {stages['send'] * rate_in / rate_out:.1f} µs "
+              f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, the clock, timers, the Python "
+              "between stages)")
+        print(f"  the daemon's per-sample path in-process (Daemon._poll_device as the loop reads, an output interval "
+              f"a read): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
               f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
         print("    most called, per sample: " + ", ".join(f"{where} {n:.2f}" for where, n in path["top_calls"]))
         met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
@@ -558,7 +619,8 @@ def main() -> int:
             "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
             "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
             "lost_samples": lost, "relay_lost": p["written"] - p["received"],
-            "memory_kb": mem, "stages_us_per_sample": stages, "path": path, "targets_met": met})
+            "memory_kb": mem, "stages_us_per_sample": stages, "compiled_stages_us_per_sample": compiled, "path": path,
+            "targets_met": met})
     print("\ntargets met" if ok else "\ntargets NOT met")
     report["targets_met"] = ok
     if args.json:

@@ -94,7 +94,9 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 # device clock, an event in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and
 # timers stay in the wait.
 PARK_LAG_S = 0.0  # s after the fitted arrival of the sample to send, at the start ...
-PARK_LAG_MISS_S, PARK_LAG_HIT_S = 5e-5, 5e-6  # ... moved later by the first after a miss, earlier by the second ...
+PARK_LAG_MISS_S, PARK_LAG_HIT_S = 3e-5, 1e-5  # ... moved later by the first after a miss, earlier by the second
+# (one wake in four misses: 400 Hz, loaded machine, 15 s runs, A/B: 3.0–3.2 % of a core and p50 0.34–0.44 ms; one in
+# eleven (5e-5, 5e-6): 2.7–3.1 % and p50 0.53–0.78 ms, the latency then waits on the source's jitter) ...
 PARK_LAG_MIN_S, PARK_LAG_MAX_S = -5e-4, 5e-4  # ... within these
 PARK_LAG_MAX_PERIODS = 0.5  # and never further than this many sample periods from the line
 PARK_MIN_SAMPLES = 2  # park when the sample to send is this many samples ahead or more: the frames up to it
@@ -333,7 +335,7 @@ class Daemon:
         block = self._block
         items = self.session.poll(0.0, readable, block)
         n_block = block.n if block is not None else 0
-        if items or n_block:  # the time after the read (``session.read_s``): this poll's samples had all arrived by then
+        if items or n_block:  # the time after the read (``session.read_s``): this poll's samples had all come by then
             now_s = max(now_s, self.session.read_s)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
@@ -344,7 +346,7 @@ class Daemon:
         observed = False
         if n_block:  # the block's samples come first (fastread), then the items
             observed = True
-            newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None)
+            newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None) if items else None
             self.clock.observe(float(block.t_s[n_block - 1]) if newest is None else newest.t_s, now_s - self.t0)
             self._on_block(block, now_s)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
@@ -550,7 +552,8 @@ class Daemon:
             block.t_s, n, math.nan if self.prev_t_s is None else self.prev_t_s, self.dt_nominal_s, att_stream.phase,
             att_stream.rate_hz, odom_stream.phase, odom_stream.rate_hz, telemetry.odometry_on)
         self.prev_t_s = prev_t_s
-        t_s, gyr, acc, mag, counter, dts = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter, plan.dts
+        t_s, gyr, acc, mag, counter = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter
+        dts = plan.dts
         sent = plan.sent
         est = self.estimator
         out = plan.out

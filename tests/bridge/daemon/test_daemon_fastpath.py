@@ -113,3 +113,15 @@ def test_the_block_path_sends_what_the_sample_by_sample_path_sends(tmp_path, rat
                                                                        slow.dt_nominal_s)
     assert fast.session.builder.gap_events == slow.session.builder.gap_events > 0
     assert fast.session.fast_samples > 0.8 * fast.samples_received  # the block path took most of them
+
+
+def test_an_estimator_failure_in_the_block_path_skips_its_samples_and_is_counted(tmp_path):
+    d = _daemon(tmp_path, "broken", True, 400.0)
+    def broken(*args):
+        raise FloatingPointError("kernel blew up")
+
+    d.estimator._batch = broken  # the block path's call, and the sample-by-sample path's below
+    d.estimator.update = broken
+    sent = _run(d, _stream(100, 400.0, seed=5), [7 * 69, 69])
+    assert sent == [] and d.session.fast_samples > 50  # nothing sent, nothing raised out of the loop
+    assert d.estimator_errors == d.samples_received == d.session.builder.samples  # every sample counted
