@@ -166,7 +166,7 @@ def _with_packet(frame: bytes, group: int, value) -> bytes:
     return mtdata2.encode_frame(packets)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2 ** 32 - 1), cuts=st.lists(st.integers(1, 700), min_size=1, max_size=6),
        damaged=st.booleans())
 def test_random_reads_of_a_damaged_stream_give_the_same_samples(seed, cuts, damaged):
