@@ -1,7 +1,7 @@
 """The stream's own data frames, framed and built into samples by one compiled call per read (issue 12 item 6).
 
 ``FrameParser.feed_known`` + ``SampleBuilder.build_values`` cost 20–30 Python calls per sample; a daemon at
-2 kHz makes 60 000 of them a second. ``read_block`` does the common case of both in one numba call over the
+2 kHz makes 60 000 of them a second. ``FastReader.read`` does the common case of both in one numba call over the
 parser's buffer (its carried-over tail and the new bytes): for each frame at the head of the buffer it applies
 feed_known's framing rule (the whole frame in the buffer, no preamble as its checksum byte, no preamble and bus
 id inside it, its checksum holding), checks every header byte of the stream's ``layout.FrameLayout``, decodes
@@ -19,12 +19,11 @@ holds the two to the same samples, field by field and bit for bit, on recorded M
 reads and damaged at random. The builder's state crosses the call as arguments and comes back as its result, so
 either path may take any read.
 
-numba is imported at the first ``read_block`` (or ``load_kernel``), after the estimators' kernels (their
+numba is imported at the first ``FastReader.read`` (or ``load_kernel``), after the estimators' kernels (their
 cache directory, ``estimators._cache``, holds this one too; numba stamps it with this file).
 """
 from __future__ import annotations
 
-import logging
 import math
 import sys
 import threading
@@ -34,8 +33,6 @@ import numpy as np
 from .codec import PREAMBLE
 from .samples import CLIPPING_MASK
 from .stream import COUNTER_MODULUS, STF_MODULUS, TICKS_PER_S
-
-log = logging.getLogger(__name__)
 
 BLOCK_SAMPLES = 2048  # samples one call builds at most (a full 64 kB read of the smallest IMU frame: ~1400)
 
