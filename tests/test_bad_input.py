@@ -166,6 +166,15 @@ def _bad_cell_csv(tmp: Path) -> str:
     return str(path)
 
 
+def _time_back_csv(tmp: Path) -> str:
+    """A CSV whose third sample's time lies before the second's."""
+    path = tmp / "time_back.csv"
+    rows = ["0,0,0,0,0,0,-9.81", "0.01,0,0,0,0,0,-9.81", "0.005,0,0,0,0,0,-9.81", "0.02,0,0,0,0,0,-9.81"]
+    path.write_text(",".join(("t_s", "gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s", "acc_x_m_s2", "acc_y_m_s2",
+                              "acc_z_m_s2")) + "\n" + "\n".join(rows) + "\n")
+    return str(path)
+
+
 def _file_in_place_of_folder(tmp: Path) -> str:
     path = tmp / "a_file"
     path.write_text("x")
@@ -206,6 +215,8 @@ ROWS: list[Row] = [
     *_file_rows("identify", "INPUT", ("identify", "{in}", "--out", "{tmp}/m.toml"), defects=SOME_DEFECTS),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _bad_cell_csv, "line 21, column",
         label=".csv:bad cell"),
+    Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _time_back_csv, "t = 0.005 s after t = 0.01 s",
+        label=".csv:time back"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("scenario:nope"), "nope",
         label="unknown scenario"),
     Row("replay", "INPUT", ("replay", "{in}", "--output", "{tmp}/o.npz"), _value("recording.txt"), "recording.txt",
@@ -237,6 +248,10 @@ ROWS: list[Row] = [
         label="not a probability"),
     Row("emulate", "--rate", ("emulate", "default", "--link", LINK, "--rate", "{in}"), _value("-5"), "-5",
         label="negative"),
+    *[Row("emulate", flag, ("emulate", "default", "--link", LINK, f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--stall", "3:-1", "negative length"), ("--stall", "nan:1", "not a time"),
+                             ("--vanish", "-2:1", "negative start"), ("--linger", "-3", "negative"),
+                             ("--baud", "7", "not an MTi baud rate"))],
     # ---- sitl's other inputs
     Row("sitl", "--json", ("sitl", "default", "--json", "{in}"), lambda tmp: str(folder(tmp, Path("x.json"))),
         label="folder"),
@@ -246,6 +261,9 @@ ROWS: list[Row] = [
     Row("sitl", "--inject-drop", ("sitl", "default", "--inject-drop", "{in}"), _value("5"), "5",
         label="not a probability"),
     Row("sitl", "--speed", ("sitl", "default", "--speed", "{in}"), _value("-1"), "-1", label="negative"),
+    *[Row("sitl", flag, ("sitl", "default", f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--warmup", "-2", "negative"), ("--stop-daemon-at", "-1", "negative"),
+                             ("--inject-stall", "5:0", "zero length"), ("--inject-vanish", "inf:1", "not a time"))],
     Row("sitl", "--short", ("sitl", "--closed-loop", "--short", "{in}"), _value("scenario:steps"), "--short",
         label="with an INPUT"),
     # ---- identify's other inputs
@@ -257,6 +275,13 @@ ROWS: list[Row] = [
         _defect("garbage", ".csv"), label="garbage"),
     Row("identify", "--reference", ("identify", "scenario:sine", "--reference", "{in}"), _defect("garbage", ".csv"),
         "--axis", label="without --axis"),
+    *[Row("identify", flag, ("identify", "scenario:sine", f"{flag}={{in}}"), _value(v), v, label=label)
+      for flag, v, label in (("--segment-s", "-1", "negative"), ("--segment-s", "nan", "not a number"),
+                             ("--min-coherence", "2", "above 1"), ("--min-power", "-1", "negative"))],
+    Row("identify", "--freqs-hz", ("identify", "scenario:sine", "--freqs-hz", "{in}"), _value("0.1,x"), "0.1,x",
+        label="not a number"),
+    Row("identify", "--freqs-hz", ("identify", "scenario:sine", "--freqs-hz", "{in}"), _value("-1"), "-1",
+        label="negative"),
     Row("identify", "--base", ("identify", "scenario:sine", "--base", "{in}"), _defect("missing", ".toml"),
         label="missing"),
     Row("identify", "--base", ("identify", "scenario:sine", "--base", "{in}"), _defect("garbage", ".toml"),
@@ -273,6 +298,13 @@ ROWS: list[Row] = [
     Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"), _value("nope"), "nope", label="no preset"),
     Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"),
         _toml('format = "acf-sensor-models"\nversion = 1\n[acc]\nnum = "x"\n'), label="wrong value"),
+    Row("design", "--sensor-models", ("design", "--sensor-models", "{in}"),
+        _toml('format = "acf-bridge-sensor-models"\nversion = 1\n[acc]\nnum = [2.0]\nden = [1.0]\n'),
+        label="DC gain not 1"),
+    Row("design", "--highpass-corner", ("design", "--highpass-corner", "{in}"), _value("5"), "--highpass-corner",
+        label="unstable compensator"),
+    Row("design", "--lowpass-corner", ("design", "--lowpass-corner", "{in}"), _value("-1"), "--lowpass-corner",
+        label="negative"),
     Row("design", "--rate", ("design", "--rate", "{in}"), _value("0"), "--rate", label="zero"),
     Row("design", "--plot", ("design", "--plot", "{in}"), _file_in_place_of_folder, label="a file"),
     # ---- evaluate broad
@@ -286,13 +318,23 @@ ROWS: list[Row] = [
         lambda tmp: (_trial_folder(tmp), "foo")[1], "foo", label="unknown"),
     Row("evaluate broad", "--trials", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials", "{in}"),
         lambda tmp: (_trial_folder(tmp), "nope")[1], "nope", label="unknown"),
+    Row("evaluate broad", "--trials", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials", "{in}"),
+        lambda tmp: (_trial_folder(tmp), ",")[1], "--trials", label="empty list"),
     *[Row("evaluate broad", "--grid", ("evaluate", "broad", "--data", "{tmp}/trials", "--grid", "{in}"),
           lambda tmp, d=d: (_trial_folder(tmp), _defect(d, ".toml")(tmp))[1], label=d)
       for d in ("missing", "empty", "garbage", "folder")],
     Row("evaluate broad", "--grid", ("evaluate", "broad", "--data", "{tmp}/trials", "--grid", "{in}"),
         lambda tmp: (_trial_folder(tmp), _toml("[acf]\nkp_1_s = []\n")(tmp))[1], label="empty list"),
+    Row("evaluate broad", "--grid", ("evaluate", "broad", "--data", "{tmp}/trials", "--estimators", "acf", "--grid",
+                                     "{in}"),
+        lambda tmp: (_trial_folder(tmp), _toml('[acf]\nkp_1_s = [0.5, "a"]\n')(tmp))[1], "--grid [acf] kp_1_s",
+        label="wrong value"),
     Row("evaluate broad", "--trials-json", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials-json", "{in}"),
         lambda tmp: (_trial_folder(tmp), str(tmp / "absent.json"))[1], label="missing"),
+    *[Row("evaluate broad", "--trials-json", ("evaluate", "broad", "--data", "{tmp}/trials", "--trials-json", "{in}"),
+          lambda tmp, body=body: (_trial_folder(tmp), str(text(tmp, Path("t.json"), body)))[1], label=label)
+      for label, body in (("cut", '{"trials": {"07_excerpt": {"groups"'), ("a list", "[1, 2]"),
+                          ("no groups", '{"trials": {"07_excerpt": {"description": "x"}}}'))],
     Row("evaluate broad", "--json", ("evaluate", "broad", "--data", "{tmp}/trials", "--json", "{in}"),
         lambda tmp: (_trial_folder(tmp), str(folder(tmp, Path("x.json"))))[1], label="folder"),
     Row("evaluate broad", "--report", ("evaluate", "broad", "--data", "{tmp}/trials", "--report", "{in}"),
@@ -302,12 +344,24 @@ ROWS: list[Row] = [
     # ---- evaluate thesis
     *[Row("evaluate thesis", "--sensor-models", ("evaluate", "thesis", "--sensor-models", "{in}"), _defect(d, ".toml"),
           label=d) for d in ("missing", "garbage", "folder")],
+    Row("evaluate thesis", "--sensor-models", ("evaluate", "thesis", "--rows", "sine-y-1hz", "--estimators", "acf",
+                                               "--sensor-models", "{in}"),
+        _toml('format = "acf-bridge-sensor-models"\nversion = 1\n[acc]\nnum = [2.0]\nden = [1.0]\n'),
+        label="DC gain not 1"),
     Row("evaluate thesis", "--estimators", ("evaluate", "thesis", "--estimators", "{in}"), _value("foo"), "foo",
         label="unknown"),
     Row("evaluate thesis", "--rows", ("evaluate", "thesis", "--rows", "{in}"), _value("nope"), "nope",
         label="unknown"),
     Row("evaluate thesis", "--rate", ("evaluate", "thesis", "--rate", "{in}"), _value("-1"), "--rate",
         label="negative"),
+    Row("evaluate thesis", "--rows", ("evaluate", "thesis", "--rows", "{in}"), _value(","), "--rows",
+        label="empty list"),
+    Row("evaluate thesis", "--scheduler", ("evaluate", "thesis", "--rows", "sine-y-1hz", "--estimators", "gyro",
+                                           "--scheduler", "{in}"), _value("nonsense"), "--scheduler nonsense",
+        label="not an address"),
+    Row("evaluate broad", "--scheduler", ("evaluate", "broad", "--data", "{tmp}/trials", "--estimators", "gyro",
+                                          "--scheduler", "{in}"),
+        lambda tmp: (_trial_folder(tmp), "nonsense")[1], "--scheduler nonsense", label="not an address"),
     Row("evaluate thesis", "--json", ("evaluate", "thesis", "--json", "{in}"),
         lambda tmp: str(folder(tmp, Path("x.json"))), label="folder"),
     Row("evaluate thesis", "--report", ("evaluate", "thesis", "--report", "{in}"), _file_in_place_of_folder,
@@ -326,8 +380,13 @@ ROWS: list[Row] = [
     Row("run", "--config", ("run", "--config", "{in}"), _defect("folder", ".toml"), label="folder"),
     Row("run", "--config", ("run", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml('[device]\nport = "/dev/tt'), label="cut"),
-    Row("run", "--config", ("run", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'), "kp_1_s",
+    # the parameter must be the configured estimator's (the daemon's default is acf-plus, which has no kp_1_s: a
+    # row without the name would be refused as an unknown parameter and pass for the wrong reason)
+    Row("run", "--config", ("run", "--config", "{in}"),
+        _toml('[estimator]\nname = "acf"\n[estimator.params]\nkp_1_s = "0.5"\n'), "kp_1_s = '0.5' is text",
         label="text for a number"),
+    Row("run", "--config", ("run", "--config", "{in}"), _toml('[estimator.params]\ntau_acc_s = "3"\n'),
+        "tau_acc_s = '3' is text", label="text for a number (default estimator)"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml('[device]\nrate_hz = "50"\n'), "rate_hz",
         label="text for a rate"),
     Row("run", "--config", ("run", "--config", "{in}"), _toml("[device]\nspeed = 3\n"), "speed", label="unknown key"),
@@ -342,8 +401,8 @@ ROWS: list[Row] = [
     # ---- warm-up (the daemon's configuration, checked as the daemon checks it)
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("missing", ".toml"), label="missing"),
     Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _defect("garbage", ".toml"), label="garbage"),
-    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\nkp_1_s = "0.5"\n'),
-        "kp_1_s", label="text for a number"),
+    Row("warm-up", "--config", ("warm-up", "--config", "{in}"), _toml('[estimator.params]\ntau_acc_s = "3"\n'),
+        "tau_acc_s = '3' is text", label="text for a number"),
     Row("warm-up", "--signing-key", ("warm-up", "--signing-key", "{in}"), _defect("missing", ".key"),
         label="missing"),
     Row("warm-up", "--estimator", ("warm-up", "--estimator", "{in}"), _value("foo"), "foo", label="unknown"),

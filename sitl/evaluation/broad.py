@@ -133,10 +133,30 @@ def load_trial_info(data_dir: Path, trials_json: Path | None = None) -> dict[str
     candidates = [trials_json] if trials_json else [Path(data_dir) / "trials.json", Path(data_dir).parent / "trials.json"]
     for path in candidates:
         if path and Path(path).is_file():
-            return json.loads(Path(path).read_text())
+            return _checked_trial_info(Path(path), "--trials-json" if trials_json else "the trials.json beside --data")
     if trials_json:
         raise FileNotFoundError(f"--trials-json {trials_json}: no such file")
     return None
+
+
+def _checked_trial_info(path: Path, flag: str = "--trials-json") -> dict[str, Any]:
+    """BROAD's trials.json: ``{"trials": {name: {"groups": [...]}}, "groups": [{"name": ...}, ...]}``, or a
+    ValueError naming the file (``flag``: how it was found) and what is wrong (read before any trial runs)."""
+    fix = ("give BROAD's own trials.json (its repository's top folder), or leave --trials-json out"
+           if flag == "--trials-json" else "replace it with BROAD's own, or move it away (groups then come from the "
+           "trial names)")
+    try:
+        info = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{flag} {path}: not valid JSON ({exc}); {fix}") from None
+    trials = info.get("trials", {}) if isinstance(info, dict) else None
+    groups = info.get("groups", []) if isinstance(info, dict) else None
+    if not (isinstance(trials, dict) and all(isinstance(t, dict) and isinstance(t.get("groups"), list)
+                                             for t in trials.values())
+            and isinstance(groups, list) and all(isinstance(g, dict) and "name" in g for g in groups)):
+        raise ValueError(f"{flag} {path}: not BROAD's layout (an object with \"trials\": {{name: "
+                         f"{{\"groups\": [...]}}}} and \"groups\": [{{\"name\": ...}}]); {fix}")
+    return info
 
 
 _NAME_GROUPS = (
@@ -245,7 +265,12 @@ def evaluate(
     points = {est: grid_points(grid.get(est)) for est in estimator_names}
     for est, pts in points.items():
         for point in pts:
-            make_estimator(est, dict(point))  # a wrong parameter name or value fails before the long run
+            try:  # a wrong parameter name or value fails before the long run, naming the grid's entry
+                make_estimator(est, dict(point))
+            except ValueError as exc:
+                if not grid.get(est):
+                    raise
+                raise ValueError(f"--grid [{est}] {', '.join(f'{k} = {v!r}' for k, v in point)}: {exc}") from None
     # trial-major order, so consecutive tasks on one worker reuse the loaded trial
     tasks = [
         TrialTask(str(path), est, point)

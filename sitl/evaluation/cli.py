@@ -20,10 +20,13 @@ log = logging.getLogger(__name__)
 
 
 def _common(parser: argparse.ArgumentParser, default_estimators: str) -> None:
+    from estimators import NAMES
+    from sitl.evaluation.peers import PEER_NAMES
+
     parser.add_argument(
         "--estimators", default=default_estimators,
-        help="comma-separated: ours (acf, acf-euler, pcf, tsekf, cf, accmag, gyro) and peers "
-        "(vqf, vqf-offline, imufusion, madgwick, mahony: pip install 'acf-bridge[bench]')",
+        help=f"comma-separated: ours ({', '.join(NAMES)}) and peers ({', '.join(PEER_NAMES)}: pip install "
+        "'acf-bridge[bench]')",
     )
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the results as JSON here")
     parser.add_argument("--report", type=Path, metavar="DIR", help="write PNG plots and Markdown tables here")
@@ -114,9 +117,13 @@ def _run_broad(args: argparse.Namespace) -> int:
         check_readable_file(args.grid, "grid file")
     if args.trials_json:
         check_readable_file(args.trials_json, "trials.json")
+        _checked(broad.load_trial_info, args.data, args.trials_json)
     estimators = _checked(broad.parse_estimators, args.estimators)
     grid = _checked(_read_grid, broad, args.grid) if args.grid else None
-    trials = [t.strip() for t in args.trials.split(",")] if args.trials else None
+    trials = [t.strip() for t in args.trials.split(",") if t.strip()] if args.trials is not None else None
+    if trials == []:
+        raise InputError(f"--trials {args.trials!r}", "names no trial",
+                         "give trial names (the file names without suffix), or leave --trials out for all")
     if trials:
         paths = [p for p in paths if broad.trial_name(p) in set(trials)]
     _check_trials(paths)
@@ -164,10 +171,14 @@ def _run_thesis(args: argparse.Namespace) -> int:
             print(f"{'':<28} {row.spec}")
         return 0
     estimators = _checked(broad.parse_estimators, args.estimators)
-    rows = [r.strip() for r in args.rows.split(",")] if args.rows else None
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows is not None else None
+    if rows == []:
+        raise InputError(f"--rows {args.rows!r}", "names no row", "give rows, prefixes or groups (rotary, extacc, "
+                         "sine, ...; 'acf-bridge evaluate thesis --list' lists them), or leave --rows out for all")
     _checked(thesis.select_rows, thesis.list_rows(args.rate, args.imu, args.sensor_models), rows)
-    doc = thesis.evaluate(estimators, rows=rows, rate_hz=args.rate, imu=args.imu, sensor_models=args.sensor_models,
-                          corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
+    _checked(thesis.check_estimators, estimators, args.sensor_models, args.corners)
+    doc = _checked(thesis.evaluate, estimators, rows=rows, rate_hz=args.rate, imu=args.imu,
+                   sensor_models=args.sensor_models, corners=args.corners, jobs=args.jobs, scheduler=args.scheduler)
     print(thesis.format_tables(doc))
     if args.json:
         write_json(doc, args.json)
