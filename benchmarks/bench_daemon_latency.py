@@ -13,8 +13,8 @@ out (an MTi 600-series at its top rate).
 - CPU: the daemon's utime + stime over the streaming interval, as a share of one core.
 - Wake-ups: the daemon's context switches over the same interval (/proc/PID/status: voluntary ones are its
   returns from waiting, what a wake-up costs here is most of its CPU), and its own count from its stop line
-  (the loop's returns from ``select``, those that read a backlog, and those that found the sample to send
-  already there: late).
+  (the loop's returns from ``select``, those that read a backlog, and those of them that came before the
+  sample to send had arrived: it was then waited for per frame, a second wake-up).
 - Memory: VmRSS (and its anonymous and file-backed parts, /proc/PID/status) while streaming.
 - Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
   no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
@@ -23,9 +23,12 @@ out (an MTi 600-series at its top rate).
   output), parse (XBus framing and the MTData2 packets read by the stream's one struct,
   ``FrameParser.feed_known``), build the sample (``SampleBuilder.build_values``), estimator update, pack (the
   two messages, built and packed), send (two UDP datagrams); pack and send happen once per output, so per
-  sample they are divided by the decimation. Then the daemon's own path in this process (``_poll_device`` as
-  its loop calls it: the backlog of one output interval in one read, then the sample to send in another):
-  Python calls, allocations and CPU per sample.
+  sample they are divided by the decimation. Those are the Python path's (the reference, and the fallback for
+  whatever is not the common case); the compiled path's stages follow (``fastread`` framing, decoding and
+  building a read's samples, ``fastpath.plan``, the estimator's batch kernel), for reads of one output
+  interval. Then the daemon's own path in this process (``_poll_device`` as its loop calls it: an output
+  interval's frames in one read; a backlog longer than ``PARK_ONE_READ_MAX`` in one and the sample to send in
+  another): Python calls, allocations, CPU per sample and the functions called most.
 - ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not).
 
 Targets (issue 12): 400 Hz ≤ 3 % of a core, 2 kHz ≤ 12 % with 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms,
@@ -188,7 +191,7 @@ def _niced(nice: int):
 
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
-               profile: Path | None = None) -> dict:
+               profile: Path | None = None, keep_log: Path | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
@@ -199,7 +202,8 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     with open(log_path, "wb") as log:
         prof = ["-m", "cProfile", "-o", str(profile)] if profile else []
         daemon = subprocess.Popen(
-            [sys.executable, *prof, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
+            [sys.executable, *prof, "-m", "bridge.cli", *(["--log-level", "DEBUG"] if keep_log else []), "run",
+             "--estimator", estimator, "--device", str(link),
              "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
@@ -223,16 +227,18 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
         emu.stop()
     wl = emu.write_log()
     text = log_path.read_text(errors="replace")
+    if keep_log:
+        keep_log.write_text(text)
     got = re.findall(r"(\d+) samples received", text)
     received = int(got[-1]) if got else None
-    wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them late\)", text)
+    wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them before", text)
     span = wall1 - wall0
     return {"written": int(len(wl.t_write_s)), "received": received, "datagrams": len(stamps),
             "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / span,
             "memory_kb": memory,
             "switches_per_s": {k: (memory[k] - status0[k]) / span
                                for k in ("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")},
-            "stop_line": dict(zip(("wakeups", "seconds", "backlog_reads", "late"), map(float, wakes[-1])))
+            "stop_line": dict(zip(("wakeups", "seconds", "backlog_reads", "early"), map(float, wakes[-1])))
             if wakes else None}
 
 
@@ -370,6 +376,53 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
     return med
 
 
+def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
+    """Median µs per sample of the daemon's compiled per-read path (its common case), one output interval's frames
+    a read: framing + decode + build (``fastread``, with its Python around the kernel), the intervals and outputs
+    (``fastpath.plan``), the estimator's batch kernel over the read."""
+    import estimators
+    from bridge.daemon import fastpath
+    from bridge.xsens import codec, fastread
+    from bridge.xsens.layout import FrameLayout
+    from bridge.xsens.samples import SampleBuilder
+    from estimators.rotations import parse_mounting
+
+    fastpath.load_kernels()
+    frames = _frames(rate_hz, n)
+    every = int(round(rate_hz / out_hz))
+    clock = time.perf_counter_ns
+    parser = codec.FrameParser()
+    builder = SampleBuilder(q_body_from_sensor=parse_mounting("z-up"), rate_hz=rate_hz)
+    layout = FrameLayout.compile(codec.decode(frames[0]))
+    for f in frames[:2]:  # the stream's start sets the builder's references (the Python path)
+        known, _ = parser.feed_known(f, layout)
+        for v in known:
+            builder.build_values(*v, 0.0)
+    reader = fastread.FastReader(builder, parser)
+    assert reader.applies(layout)
+    block, plan = fastread.SampleBlock(), fastpath.Plan(fastread.BLOCK_SAMPLES)
+    est = estimators.make(estimator)
+    est.load_kernels()
+    cost: dict[str, list[float]] = {"fastread": [], "plan": [], "estimator": []}
+    prev = math.nan
+    for k in range(2, len(frames) - every, every):
+        parser._buf += b"".join(frames[k:k + every])
+        t0 = clock()
+        reader.read(block, 0.0)
+        t1 = clock()
+        m = block.n
+        m_out, prev, *_ = plan.run(block.t_s, m, prev, 1.0 / rate_hz, 0.0, out_hz, 0.0, out_hz, False)
+        t2 = clock()
+        est._batch(est._state, est._coeffs, block.gyr_rad_s[:m], block.acc_m_s2[:m], block.mag[:m], plan.dts[:m],
+                   plan.out)
+        t3 = clock()
+        if m:
+            cost["fastread"].append((t1 - t0) / m)
+            cost["plan"].append((t2 - t1) / m)
+            cost["estimator"].append((t3 - t2) / m)
+    return {k: float(np.median(v)) / 1e3 for k, v in cost.items()}
+
+
 def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
     """The daemon's own per-sample path in this process: a ``Daemon`` (its links to a UDP sink) whose session
     reads a pty this function writes one frame at a time, ``Daemon._poll_device`` run on each (read, parse,
@@ -413,12 +466,17 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
 
     every = max(1, int(round(rate_hz / out_hz)))
 
+    from bridge.daemon.main import PARK_ONE_READ_MAX
+
+    split = every > PARK_ONE_READ_MAX
+
     def feed(chunk: list[bytes], costs: list[int] | None = None) -> None:
-        # as the loop reads once the clock is settled: one output interval's backlog in one read, then the
-        # sample to send in a read of its own; CPU per sample
+        # as the loop reads once the clock is settled: one output interval's frames in one read (a long backlog:
+        # the backlog in one read, then the sample to send in a read of its own); CPU per sample
         for k in range(0, len(chunk) - every + 1, every):
             took = 0
-            for burst in (chunk[k:k + every - 1], chunk[k + every - 1:k + every]):
+            bursts = (chunk[k:k + every - 1], chunk[k + every - 1:k + every]) if split else (chunk[k:k + every],)
+            for burst in bursts:
                 if burst:
                     os.write(master, b"".join(burst))  # (the device's side: not timed)
                     t0 = clock()
@@ -445,14 +503,19 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
         gc.enable()
         prof = cProfile.Profile()
         prof.runcall(feed, frames[5 * part:8 * part])
-        calls = pstats.Stats(prof).total_calls / (3 * part)
+        stats = pstats.Stats(prof)
+        calls = stats.total_calls / (3 * part)
+        # where they are: the functions called most, per sample
+        top = sorted(((nc, f"{Path(file).name}:{name}") for (file, _, name), (_, nc, *_) in stats.stats.items()),
+                     reverse=True)[:10]
     finally:
         os.close(master)
         os.close(slave)
         daemon.session._ser = daemon.session._fd = None
         daemon.links.close()
         sink.close()
-    return {"warm_us": best, "calls": calls, "blocks": blocks}
+    return {"warm_us": best, "calls": calls, "blocks": blocks,
+            "top_calls": [(where, n / (3 * part)) for n, where in top]}
 
 
 def main() -> int:
@@ -470,6 +533,9 @@ def main() -> int:
     ap.add_argument("--nice", type=int, default=0,
                     help="run everything (emulator, daemon, relay, receiver) at this niceness (the unit uses "
                          "Nice=-10; needs root)")
+    ap.add_argument("--slow-log", type=Path, metavar="DIR",
+                    help="run the daemon at --log-level DEBUG and keep its log as DIR/daemon-RATE.log: each output "
+                         "sent > 1.5 ms after its sample's stamp is a 'slow output' line with its wake's story")
     args = ap.parse_args()
     cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
     if args.profile:
@@ -491,11 +557,15 @@ def main() -> int:
         load_start = os.getloadavg()[0]
         with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
             prof = args.profile / f"daemon-{rate_in:g}.prof" if args.profile else None
-            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof)
+            if args.slow_log:
+                args.slow_log.mkdir(parents=True, exist_ok=True)
+            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof,
+                           keep_log=args.slow_log / f"daemon-{rate_in:g}.log" if args.slow_log else None)
             p = run_relay(args.seconds, rate_in, Path(tmp))
         runs.append((rate_in, rate_out, d, p, load_start, os.getloadavg()[0]))
     for rate_in, rate_out, d, p, load_start, load_end in runs:
         stages = stage_costs_us(rate_in, rate_out, args.estimator)
+        compiled = compiled_stage_costs_us(rate_in, rate_out, args.estimator)
         path = daemon_path_cost(rate_in, rate_out, args.estimator)
         lost = d["written"] - d["received"] if d["received"] is not None else None
         lat, first = d["latency"]
@@ -516,7 +586,7 @@ def main() -> int:
               f"({switches['voluntary_ctxt_switches'] / rate_in:.2f} per sample; the relay wakes once per frame), "
               f"{switches['nonvoluntary_ctxt_switches']:.0f} involuntary per s" +
               (f"; the daemon's own count: {stop['wakeups'] / stop['seconds']:.0f} per s over its life, "
-               f"{stop['backlog_reads']:.0f} backlog reads, {stop['late']:.0f} of them late"
+               f"{stop['backlog_reads']:.0f} backlog reads, {stop['early']:.0f} of them before the sample to send"
                if stop else "; no stop line"))
         print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
               f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
@@ -525,12 +595,18 @@ def main() -> int:
         print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
               f" MB, file-backed {mem.get('RssFile', 0) / 1024:.0f} MB (shared libraries); peak {mem.get('VmHWM', 0) / 1024:.0f} MB")
         total = sum(stages.values())
-        print("  per-stage, µs per sample (median, in-process): " +
-              ", ".join(f"{k} {v:.1f}" for k, v in stages.items()) + f"; sum {total:.1f} "
-              f"(the rest of {per_sample_us:.0f}: the wake-ups, the loop, timers, the Python between stages)")
-        print(f"  the daemon's per-sample path in-process (Daemon._poll_device, an output interval's backlog in one "
-              f"read, the sample to send in another): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
+        print("  per-stage, µs per sample (median, in-process), the Python path (a read per frame; the daemon's "
+              "reference and fallback): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+              + f"; sum {total:.1f}")
+        print(f"  the compiled path, an output interval's {int(round(rate_in / rate_out))} frames a read, µs per "
+              "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items()) + "; then per output "
+              f"pack {stages['pack'] * rate_in / rate_out:.1f} and send {stages['send'] * rate_in / rate_out:.1f} µs "
+              f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, the clock, timers, the Python "
+              "between stages)")
+        print(f"  the daemon's per-sample path in-process (Daemon._poll_device as the loop reads, an output interval "
+              f"a read): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
               f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
+        print("    most called, per sample: " + ", ".join(f"{where} {n:.2f}" for where, n in path["top_calls"]))
         met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
                "p99": bool(p99 <= 2.0), "memory": mem.get("VmRSS", 1e9) <= 150 * 1024}
         ok &= all(met.values())
@@ -543,7 +619,8 @@ def main() -> int:
             "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
             "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
             "lost_samples": lost, "relay_lost": p["written"] - p["received"],
-            "memory_kb": mem, "stages_us_per_sample": stages, "path": path, "targets_met": met})
+            "memory_kb": mem, "stages_us_per_sample": stages, "compiled_stages_us_per_sample": compiled, "path": path,
+            "targets_met": met})
     print("\ntargets met" if ok else "\ntargets NOT met")
     report["targets_met"] = ok
     if args.json:

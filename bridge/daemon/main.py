@@ -10,7 +10,7 @@ through the estimator and is decimated by ``telemetry`` (the monitoring pair and
 one that goes out (or is recorded) is stamped with its own device time on the boot clock (``clock``), all
 before the loop looks at anything else: a sample's latency is its parse, one estimator step and, when due,
 the packs and sends. Between two samples that go out, the port is out of the wait (see
-``PARK_MARGIN_PERIODS``): a wake-up costs more here than a sample's processing. The only other thread is
+``PARK_LAG_S``): a wake-up costs more here than a sample's processing. The only other thread is
 ``MtiSession``'s, while it (re)connects to the device (wake-up, configuration, baud search). The garbage
 collector is kept out of the sample path (frozen after start, young generation collected by a 1 s timer).
 
@@ -81,24 +81,41 @@ CONNECTING_POLL_INTERVAL_S = 0.002  # ... and this often while it connects in it
 
 
 # --- fewer wake-ups (issue 12 item 6) ------------------------------------------------------------------------
-# A wake-up costs more CPU than a sample's processing (about 100 µs here, a nested VM): waking per frame alone
-# costs 4–5 % of a core at 400 Hz. Only the samples that are sent must be read at once, so after each read the
-# port leaves the wait until shortly before the next sent sample's earliest arrival (``clock.arrival_s``: its
-# device time on the fitted line); the loop then reads the backlog in one read and waits per frame for that
-# sample. Whenever the prediction cannot be trusted (the clock's first quarter second, no device clock, an event
-# in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and timers stay in the wait.
-PARK_MARGIN_PERIODS = 0.5  # wake this many sample periods (plus the backlog's processing) before it ...
-PARK_MARGIN_MAX_PERIODS = 4.0  # ... more, doubling up to this, after a wake that found it already there
-PARK_MARGIN_DECAY = 0.95  # ... and back towards PARK_MARGIN_PERIODS by this factor per wake in time
-PARK_MIN_SAMPLES = 3  # park when the sample to send is this many samples ahead or more: the frames before it
-# would each wake the loop, the park costs one wake-up (2 ahead: one frame's wake-up for one timer's, no gain)
+# A wake-up costs more CPU than a sample's processing (a nested VM here: the Python that runs after a wake runs
+# cold, 5–8 times its warm cost): waking per frame alone costs 4–5 % of a core at 400 Hz. Only the samples that
+# are sent must be read at once, so after each read the port leaves the wait until just after the next sent
+# sample's earliest arrival (``clock.arrival_s``: its device time on the fitted line, the least delay seen),
+# and that one read takes the backlog and the sample to send together: one wake-up per output. The lag after
+# the line tracks a high percentile of what the wake-up and the sample's own delay add to it (a stochastic
+# approximation: a wake that missed the sample moves it later by PARK_LAG_MISS_S, one that found it earlier by
+# PARK_LAG_HIT_S, so that about one wake in PARK_LAG_MISS_S / PARK_LAG_HIT_S + 1 misses); a timer wakes this
+# process 0.1–0.2 ms after its deadline here, so the lag settles below zero. A missed sample is waited for per
+# frame (a second wake-up). Whenever the prediction cannot be trusted (the clock's first quarter second, no
+# device clock, an event in the last read: a gap, a reconnect, garbage) it reads per frame. MAVLink input and
+# timers stay in the wait.
+PARK_LAG_S = 0.0  # s after the fitted arrival of the sample to send, at the start ...
+PARK_LAG_MISS_S, PARK_LAG_HIT_S = 3e-5, 1e-5  # ... moved later by the first after a miss, earlier by the second
+# (one wake in four misses: 400 Hz, loaded machine, 15 s runs, A/B: 3.0–3.2 % of a core and p50 0.34–0.44 ms; one in
+# eleven (5e-5, 5e-6): 2.7–3.1 % and p50 0.53–0.78 ms, the latency then waits on the source's jitter) ...
+PARK_LAG_MIN_S, PARK_LAG_MAX_S = -5e-4, 5e-4  # ... within these
+PARK_LAG_MAX_PERIODS = 0.5  # and never further than this many sample periods from the line
+PARK_MIN_SAMPLES = 2  # park when the sample to send is this many samples ahead or more: the frames up to it
+# would each wake the loop, the park's one read takes them all
+PARK_ONE_READ_MAX = 16  # ... up to this many. A longer backlog (2 kHz in: 40 samples an output) is read shortly
+# before the sample to send arrives, which then has a read of its own (a per-frame wait): the backlog's processing
+# stays out of its latency. That wake comes PARK_MARGIN_PERIODS (plus the backlog's processing) before the sample's
+# fitted arrival, more (doubling up to PARK_MARGIN_MAX_PERIODS) after a wake that found it already there.
+PARK_MARGIN_PERIODS = 0.5
+PARK_MARGIN_MAX_PERIODS = 4.0
+PARK_MARGIN_DECAY = 0.95  # (back towards PARK_MARGIN_PERIODS by this factor per wake in time)
+PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
 PARKED_BYTES_MAX = 3072  # what may queue on the port meanwhile: within the tty line discipline's 4 kB buffer
 PARKED_FRAME_BYTES = 256  # a frame's size to assume for that when the session does not know it
 PARK_MAX_S = 0.25  # never longer than this (a low output rate): stall checks and HUP stay timely
 TIMER_QUIET_S = 0.002  # timers due this close before a sent sample's wake-up wait until it is out ...
 TIMER_DEFER_MAX_S = 0.05  # ... by at most this much (their work, a HEARTBEAT's packing, is the latency tail)
-PROCESSING_S_PER_SAMPLE = 30e-6  # the backlog's processing per sample, until measured
 BATCH_MIN_SAMPLES = 4  # a read of this many samples in a row goes through the estimator in one call per stretch
+SLOW_OUTPUT_S = 1.5e-3  # at DEBUG, an output sent this long after its sample's stamp is logged with its wake's story
 
 
 # --- the daemon ---------------------------------------------------------------------------------------------
@@ -175,6 +192,17 @@ class Daemon:
         self.session = MtiSession(cfg.device_port, cfg.device_baud, cfg.device_rate_hz,
                                   q_body_from_sensor=parse_mounting(cfg.mounting), configure=cfg.device_configure,
                                   raw_sink=self.recorder.raw_bytes if self.recorder is not None else None)
+        # the compiled per-read path (issue 12 item 6: bridge.xsens.fastread, fastpath): a read's common-case
+        # samples as arrays; off with a recorder (it writes every estimate, one by one)
+        self._block = self._plan = None
+        if self.recorder is None:
+            from bridge.xsens.fastread import SampleBlock
+
+            from .fastpath import OUT_EULER, OUT_QUAT, OUT_RATES, Plan
+
+            self._block = SampleBlock()
+            self._plan = Plan(len(self._block.t_s))
+            self._row = (OUT_QUAT, OUT_EULER, OUT_RATES)
         self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
@@ -193,15 +221,22 @@ class Daemon:
         self.next_device_poll_s = 0.0
         self.next_timer_s = 0.0  # the earliest of the deadlines above
         self.next_gc_s = 0.0
-        # the port's place in the wait (see PARK_MARGIN_PERIODS)
+        # the port's place in the wait (see PARK_LAG_S)
         self.wakeups = 0  # the loop's returns from its wait
         self.device_wake_s: float | None = None  # monotonic: the port is out of the wait until then; None: per frame
         self.quiet_from_s = math.inf  # monotonic: from here timers wait until the next sent sample is out
+        self.park_lag_s = PARK_LAG_S
         self.park_margin_periods = PARK_MARGIN_PERIODS
-        self.parked_wakes = 0  # wake-ups to read a backlog
-        self.parked_late = 0  # ... that found the sample to send already there
         self.processing_s_per_sample = PROCESSING_S_PER_SAMPLE
+        self.parked_late = 0  # long backlogs' early wakes that found the sample to send already there
+        self._park_samples = 1
+        self.parked_wakes = 0  # wake-ups to read a backlog
+        self.parked_early = 0  # ... that came before the sample to send (it was then waited for per frame)
         self._woke_parked = False
+        # the wake's story, for the slow-output log (at DEBUG only: see _trace_output)
+        self._trace = log.isEnabledFor(logging.DEBUG)
+        self._wake_s = self._wake_deadline_s = 0.0
+        self._wake_samples = 0
 
     @property
     def samples_sent(self) -> int:
@@ -230,6 +265,10 @@ class Daemon:
         try:
             with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
                 took_s = compile_estimator(self.estimator, batch=True)  # (a backlog goes through the batch kernel)
+                if self._block is not None:
+                    from .fastpath import load_kernels
+
+                    load_kernels()  # the per-read path's
         finally:
             done.set()
             beat.join()
@@ -293,15 +332,23 @@ class Daemon:
         ImuSample = self._sample_type
         outputs_before = self.telemetry.sent + self.telemetry.odometry_sent
         samples_before = self.samples_received
-        items = self.session.poll(0.0, readable)
-        if items:  # the time after the read (``session.read_s``): this poll's samples had all arrived by then
+        block = self._block
+        items = self.session.poll(0.0, readable, block)
+        n_block = block.n if block is not None else 0
+        if items or n_block:  # the time after the read (``session.read_s``): this poll's samples had all come by then
             now_s = max(now_s, self.session.read_s)
         # while the session connects (in its own thread) look often: the first samples wait for it
         self.next_device_poll_s = now_s + (CONNECTING_POLL_INTERVAL_S if self.session.connecting
                                            else DEVICE_POLL_INTERVAL_S)
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
+        self._wake_samples = n_block + len(items)
         observed = False
+        if n_block:  # the block's samples come first (fastread), then the items
+            observed = True
+            newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None) if items else None
+            self.clock.observe(float(block.t_s[n_block - 1]) if newest is None else newest.t_s, now_s - self.t0)
+            self._on_block(block, now_s)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
@@ -319,27 +366,34 @@ class Daemon:
                 self._on_event(item, now_s)
         if run:
             self._on_samples(run, now_s)
-        self._plan_device_wake(now_s, len(items) != self.samples_received - samples_before,
+        self._plan_device_wake(now_s, len(items) + n_block != self.samples_received - samples_before,
                                self.telemetry.sent + self.telemetry.odometry_sent != outputs_before,
                                self.samples_received - samples_before)
 
     def _plan_device_wake(self, read_s: float, events: bool, sent: bool, samples: int) -> None:
         """After a read at ``read_s`` (``samples`` read, an output ``sent`` or not, ``events`` among them): leave
-        the port out of the wait until shortly before the next sample to send can arrive (``device_wake_s``),
-        or read per frame (None) when that time cannot be trusted."""
+        the port out of the wait until just after the next sample to send can arrive (``device_wake_s``), or read
+        per frame (None) when that time cannot be trusted."""
         woke_parked, self._woke_parked = self._woke_parked, False
         if woke_parked:
             self.parked_wakes += 1
-            if sent:  # the sample to send was there before the loop woke: its latency grew; wake earlier
-                self.parked_late += 1
-                self.park_margin_periods = min(PARK_MARGIN_MAX_PERIODS, 2.0 * self.park_margin_periods)
-            else:
-                self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
-            if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
-                # (a read preempted by another process counts at most twice the estimate: a loaded machine's
-                # preemptions would otherwise make every wake early, and early wakes read frames one by one)
-                took = min((time.monotonic() - read_s) / samples, 2.0 * self.processing_s_per_sample)
-                self.processing_s_per_sample += 0.1 * (took - self.processing_s_per_sample)
+            if not self._park_samples:
+                pass  # a wake the port's buffer or PARK_MAX_S brought forward: it says nothing about the lag
+            elif self._park_samples < 0:  # a long backlog's early wake (PARK_ONE_READ_MAX)
+                if sent:  # the sample to send was there before the loop woke: its latency grew; wake earlier
+                    self.parked_late += 1
+                    self.park_margin_periods = min(PARK_MARGIN_MAX_PERIODS, 2.0 * self.park_margin_periods)
+                else:
+                    self.park_margin_periods = max(PARK_MARGIN_PERIODS, PARK_MARGIN_DECAY * self.park_margin_periods)
+                if samples > 1:  # what a backlog costs to process, so that it is done before the sample arrives
+                    # (a read preempted by another process counts at most twice the estimate)
+                    took = min((time.monotonic() - read_s) / samples, 2.0 * self.processing_s_per_sample)
+                    self.processing_s_per_sample += 0.1 * (took - self.processing_s_per_sample)
+            elif samples >= self._park_samples:  # it was there: one wake up to it; try a shorter lag (less latency)
+                self.park_lag_s = max(PARK_LAG_MIN_S, self.park_lag_s - PARK_LAG_HIT_S)
+            else:  # not yet: the loop waits for it per frame; wake later next time
+                self.parked_early += 1
+                self.park_lag_s = min(PARK_LAG_MAX_S, self.park_lag_s + PARK_LAG_MISS_S)
         self.device_wake_s = None
         self.quiet_from_s = math.inf
         t_last = self.prev_t_s
@@ -351,18 +405,24 @@ class Daemon:
         if arrival is None or not math.isfinite(arrival):
             return
         period_s = self.clock.rate * dt
-        # early enough to read and process the backlog (the ahead − 1 samples before it) before it arrives
-        backlog_s = (ahead - 1) * self.processing_s_per_sample
-        wake = self.t0 + arrival - period_s * self.park_margin_periods - backlog_s
+        early = ahead > PARK_ONE_READ_MAX
+        if early:  # the backlog first, then the sample to send by a read of its own
+            backlog_s = (ahead - 1) * self.processing_s_per_sample
+            lag_s = -period_s * self.park_margin_periods - backlog_s
+        else:  # the backlog and the sample to send in one read
+            lag_s = max(-PARK_LAG_MAX_PERIODS * period_s, min(self.park_lag_s, PARK_LAG_MAX_PERIODS * period_s))
+        wake = self.t0 + arrival + lag_s
         self.quiet_from_s = wake - TIMER_QUIET_S
         frame_bytes = self.session.frame_bytes or PARKED_FRAME_BYTES
         # never later than the samples' own spacing from now puts it (a read is never early: the sample to
         # send arrives by then unless the stream stalls), whatever the line says (a fit through a loaded
         # machine's late reads), nor than the port's buffer allows
-        wake = min(wake, read_s + (ahead - PARK_MARGIN_PERIODS) * period_s - backlog_s,
-                   read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s))
+        wake = min(wake, read_s + ahead * period_s + lag_s)
+        capped = read_s + min(PARK_MAX_S, PARKED_BYTES_MAX / frame_bytes * period_s)
         if ahead >= PARK_MIN_SAMPLES and wake > read_s:
-            self.device_wake_s = wake
+            self.device_wake_s = min(wake, capped)
+            # the samples the parked read should find (-1: a long backlog's early wake)
+            self._park_samples = 0 if wake > capped else -1 if early else ahead
 
     def _on_event(self, ev, now_s: float) -> None:
         d = self.dialect
@@ -442,8 +502,10 @@ class Daemon:
                 att = self._estimate(samples[start:k + 1], dts, now_s)
                 start, dts = k + 1, []
                 if att is not None and (monitor or odom):
-                    telemetry.send(self.clock.stamp(s.t_s, now_s - self.t0), monitor, odom, att,
-                                   self.estimator.diagnostics, s.mag[0] == s.mag[0])
+                    stamp_s = self.clock.stamp(s.t_s, now_s - self.t0)
+                    telemetry.send(stamp_s, monitor, odom, att, self.estimator.diagnostics, s.mag[0] == s.mag[0])
+                    if self._trace:
+                        self._trace_output(stamp_s, s.t_s, k + 1)
         self.samples_received += len(samples)
         self.last_sample_s = now_s
 
@@ -455,19 +517,73 @@ class Daemon:
             for s, dt in zip(samples, dts):
                 att = self._update(s, dt, now_s)
             return att
+        return self._batch(np.array([s.gyr_rad_s for s in samples]), np.array([s.acc_m_s2 for s in samples]),
+                           np.array([s.mag for s in samples]), np.array(dts), now_s,
+                           (samples[0].packet_counter, samples[-1].packet_counter))
+
+    def _batch(self, gyr, acc, mag, dts, now_s: float, counters):
+        """``Estimator.batch`` over (N, 3) arrays: the attitude after the last sample, None if it failed.
+        ``counters``: the samples' packet counters (the first and the last are named if it fails)."""
         try:
-            out = self.estimator.batch(np.array([s.gyr_rad_s for s in samples]),
-                                       np.array([s.acc_m_s2 for s in samples]), np.array([s.mag for s in samples]),
-                                       np.array(dts))
+            out = self.estimator.batch(gyr, acc, mag, dts)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip them, say so
-            self.estimator_errors += len(samples)
-            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
-                            len(samples), now_s)
-            if self.estimator_errors == len(samples):  # the first failure: its traceback once
-                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator,
-                              len(samples), samples[0].packet_counter, samples[-1].packet_counter)
+            self._estimator_failed(exc, len(dts), now_s, counters)
             return None
         return self._attitude_type(out.quat_wxyz[-1], out.euler_rpy_rad[-1], out.rates_rad_s[-1])
+
+    def _estimator_failed(self, exc: Exception, n: int, now_s: float, counters) -> None:
+        """The estimator raised on ``n`` samples: they are skipped, counted and reported (the first traceback once)."""
+        self.estimator_errors += n
+        self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}", n,
+                        now_s)
+        if self.estimator_errors == n:
+            log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n, counters[0],
+                          counters[-1])
+
+    def _on_block(self, block, now_s: float) -> None:
+        """``_on_samples`` for a block of samples (``fastread.SampleBlock``, all finite and plausible): the
+        intervals and the samples that go out by one compiled call (``fastpath``), the estimator over each
+        stretch that ends at one of them in one ``batch``, then its messages."""
+        n = block.n
+        plan = self._plan
+        telemetry = self.telemetry
+        att_stream, odom_stream = telemetry.attitude, telemetry.odometry_stream
+        m, prev_t_s, self.dt_nominal_s, att_stream.phase, odom_stream.phase = plan.run(
+            block.t_s, n, math.nan if self.prev_t_s is None else self.prev_t_s, self.dt_nominal_s, att_stream.phase,
+            att_stream.rate_hz, odom_stream.phase, odom_stream.rate_hz, telemetry.odometry_on)
+        self.prev_t_s = prev_t_s
+        t_s, gyr, acc, mag, counter = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter
+        dts = plan.dts
+        sent = plan.sent
+        est = self.estimator
+        out = plan.out
+        q_at, e_at, r_at = self._row
+        start = 0
+        for j in range(m + 1):
+            end = int(sent[j, 0]) + 1 if j < m else n
+            if end <= start:
+                continue
+            # the estimator's batch kernel (``Estimator.batch`` without its checks and copies: the block's arrays are
+            # float64, C-contiguous, (N, 3)), its rows into ``out`` from the first
+            try:
+                est._batch(est._state, est._coeffs, gyr[start:end], acc[start:end], mag[start:end], dts[start:end],
+                           out)
+            except Exception as exc:
+                self._estimator_failed(exc, end - start, now_s, counter[start:end])
+                start = end
+                continue
+            if j < m:
+                kind = int(sent[j, 1])
+                i = end - 1
+                row = out[end - 1 - start].tolist()
+                stamp_s = self.clock.stamp(float(t_s[i]), now_s - self.t0)
+                telemetry.send_values(stamp_s, bool(kind & 1), bool(kind & 2), row[q_at], row[e_at], row[r_at],
+                                      est.diagnostics, bool(mag[i, 0] == mag[i, 0]))
+                if self._trace:
+                    self._trace_output(stamp_s, float(t_s[i]), i + 1)
+            start = end
+        self.samples_received += n
+        self.last_sample_s = now_s
 
     def _update(self, s, dt: float, now_s: float):
         """One sample through the estimator's ``update``: the attitude, None if the estimator failed."""
@@ -512,6 +628,25 @@ class Daemon:
             recorder.estimate(s.t_s, int(stamp_s * 1000.0), s.packet_counter, s.gap, att)
         if monitor or odom:
             telemetry.send(stamp_s, monitor, odom, att, self.estimator.diagnostics, mag[0] == mag[0])
+            if self._trace:
+                self._trace_output(stamp_s, s.t_s, None)
+
+    def _trace_output(self, stamp_s: float, t_device_s: float, processed: int | None) -> None:
+        """At DEBUG: an output sent more than SLOW_OUTPUT_S after its sample's stamp (the least delay the sample
+        clock has seen: about when it arrived), with what the loop did in that wake (issue 12's p99 tail)."""
+        done_s = time.monotonic()
+        late_s = done_s - self.t0 - stamp_s
+        if late_s <= SLOW_OUTPUT_S:
+            return
+        session = self.session
+        log.debug("slow output: sent %.2f ms after its sample's stamp (device time %.4f s); its wake came %.2f ms "
+                  "after its deadline (%s), the read %.2f ms after the wake: %d bytes, %d samples (%s of them "
+                  "processed before this one), the send %.2f ms after the read",
+                  1e3 * late_s, t_device_s,
+                  1e3 * (self._wake_s - self._wake_deadline_s),
+                  "a parked wake" if self._woke_parked else "waiting per frame",
+                  1e3 * (session.read_s - self._wake_s), session.read_bytes, self._wake_samples,
+                  "?" if processed is None else processed - 1, 1e3 * (done_s - session.read_s))
 
     # --- MAVLink input: routed by type to the microservices ---
     def _on_link_readable(self, ep) -> None:
@@ -680,6 +815,8 @@ class Daemon:
                 ready = select.select(wanted, (), (), timeout if timeout > 0.0 else 0.0)[0]
                 self.wakeups += 1
                 now = time.monotonic()
+                if self._trace:
+                    self._wake_s, self._wake_deadline_s = now, deadline
                 # the sensor first: its latency is the product (HUP/ERR read as readable: the session finds out why)
                 if wake_s is None:
                     if fd is not None and fd in ready:
@@ -708,10 +845,11 @@ class Daemon:
             signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
             b = self.session.builder
             log.info("stopping (%s): %d samples received, %d sent, %d ODOMETRY, %d with NaN, %d gaps (%d missing), "
-                     "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them late)",
+                     "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them before "
+                     "the sample to send, %d long backlogs' after it)",
                      signame, self.samples_received, self.samples_sent, self.telemetry.odometry_sent,
                      self.bad_samples, b.gap_events, b.missing, self.signing.rejected, self.wakeups,
-                     time.monotonic() - self.t0, self.parked_wakes, self.parked_late)
+                     time.monotonic() - self.t0, self.parked_wakes, self.parked_early, self.parked_late)
             self.notifier.stopping()
             try:
                 self.links.send(S.heartbeat(self.dialect, self.dialect.MAV_STATE_POWEROFF, self.cfg.standalone))
@@ -737,6 +875,17 @@ def _next_tick(due_s: float, interval_s: float, now_s: float) -> float:
     return nxt if nxt > now_s else now_s + interval_s
 
 
+def _tight_timer_slack() -> None:
+    """This thread's timer slack down to 1 µs (Linux ``prctl(PR_SET_TIMERSLACK)``; the default 50 µs is added to
+    every timed wake, and the loop's parked wakes are timed): the daemon's own process only."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, in ns
+    except (OSError, AttributeError):
+        pass  # not Linux: the platform's slack
+
+
 def run(args) -> int:
     _setup_journal_logging()
     try:
@@ -752,6 +901,7 @@ def run(args) -> int:
     except OSError as exc:
         log.error("cannot start: %s", exc)
         return 2  # a path or device the configuration names: the CLI's input-error status (issue 13)
+    _tight_timer_slack()
     return daemon.run()
 
 
