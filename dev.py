@@ -75,12 +75,16 @@ def _pytest(py: Path, args: list[str]) -> int:
     return code
 
 
-# A share of the estimators (every k-th of estimators.NAMES), compiled or loaded from the kernel cache.
+# A share of the estimators (every k-th of estimators.NAMES), compiled or loaded from the kernel cache; the last
+# share also the daemon's per-read kernels.
 _COMPILE_SHARE = """import sys, estimators
 from bridge.daemon.warmup import compile_estimator
 share, of = int(sys.argv[1]), int(sys.argv[2])
 for name in estimators.NAMES[share::of]:
     compile_estimator(estimators.make(name), batch=True)
+if share == of - 1:  # the daemon's per-read kernels (bridge/daemon/fastpath.py, bridge/xsens/fastread.py)
+    from bridge.daemon.fastpath import load_kernels
+    load_kernels()
 """
 
 

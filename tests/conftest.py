@@ -34,7 +34,8 @@ REALTIME = ("tests/bridge/daemon/", "tests/sitl/harness/", "tests/sitl/emulator/
 # they run in the first phase, on every core.
 COMPUTING = ("tests/bridge/daemon/test_config.py", "tests/bridge/daemon/test_clocks_and_signing.py",
              "tests/bridge/daemon/test_messages.py", "tests/bridge/daemon/test_service_units.py",
-             "tests/bridge/daemon/test_lean.py", "tests/test_readonly_install.py",
+             "tests/bridge/daemon/test_lean.py", "tests/bridge/daemon/test_daemon_fastpath.py",
+             "tests/test_readonly_install.py",
              "tests/sitl/harness/test_harness_compare.py", "tests/sitl/harness/test_vehicle.py",
              "tests/sitl/harness/test_controller.py", "tests/sitl/harness/test_report.py")
 
