@@ -18,6 +18,7 @@ import threading
 import numpy as np
 
 from bridge.errors import InputError
+from sitl.argtypes import nonnegative_s, probability
 
 log = logging.getLogger(__name__)
 
@@ -36,17 +37,6 @@ def time_window(text: str) -> tuple[float, float]:
     return at, length
 
 
-def nonnegative(text: str) -> float:
-    """argparse type: a finite number of seconds, 0 or more."""
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number of seconds, 0 or more")
-    return x
-
-
 def baud_rate(text: str) -> int:
     """argparse type: a baud rate an MTi can be set to (bridge.xsens.messages.BAUD_TO_CODE)."""
     from bridge.xsens.messages import BAUD_TO_CODE
@@ -59,17 +49,6 @@ def baud_rate(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r}: not an MTi baud rate; give one of "
                                          f"{', '.join(map(str, sorted(BAUD_TO_CODE)))}")
     return baud
-
-
-def probability(text: str) -> float:
-    """argparse type: a probability from 0 to 1 (the fault options of ``emulate`` and ``sitl``)."""
-    try:
-        p = float(text)
-    except ValueError:
-        p = math.nan
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a probability from 0 to 1, e.g. 0.01")
-    return p
 
 
 def _axes(text: str) -> str:
@@ -117,7 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random faults")
     parser.add_argument("--write-log", default=None, metavar="FILE.npz", help="save the write log at exit")
     parser.add_argument("--events", default=None, metavar="FILE.jsonl", help="save the emulator events at exit")
-    parser.add_argument("--linger", type=nonnegative, default=1.0, metavar="S",
+    parser.add_argument("--linger", type=nonnegative_s, default=1.0, metavar="S",
                         help="keep the port open this long after the recording ends")
 
 

@@ -17,6 +17,7 @@ import logging
 import math
 from pathlib import Path
 
+from sitl.argtypes import fraction, positive_s
 from sitl.jsonfile import write_json
 
 log = logging.getLogger(__name__)
@@ -37,37 +38,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the frequencies of a stepped-sine recording, comma-separated (e.g. 0.1,0.2,0.5,1,2): "
                         "each is fitted by a sine over its own segment's whole cycles, so every step is seen; "
                         "without it a recording is read as a chirp (Welch), a scenario:sweep by its own schedule")
-    parser.add_argument("--segment-s", type=_positive_s, default=20.0,
+    parser.add_argument("--segment-s", type=positive_s, default=20.0,
                         help="Welch segment length, s (longer resolves lower frequencies; default 20)")
-    parser.add_argument("--min-coherence", type=_fraction, default=0.9,
+    parser.add_argument("--min-coherence", type=fraction, default=0.9,
                         help="use only frequencies with at least this coherence (default 0.9)")
-    parser.add_argument("--min-power", type=_fraction, default=1e-3,
+    parser.add_argument("--min-power", type=fraction, default=1e-3,
                         help="use only frequencies where the reference's power is at least this fraction of its peak "
                         "(default 1e-3; lower it for stepped sines whose high-frequency steps are short)")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write measured-vs-fit Bode plots here")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the measured responses and fits as JSON")
-
-
-def _positive_s(text: str) -> float:
-    """argparse type: a positive, finite number of seconds."""
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number of seconds, e.g. 20")
-    return x
-
-
-def _fraction(text: str) -> float:
-    """argparse type: a number from 0 to 1 (a coherence, a share of the peak power)."""
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not 0.0 <= x <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a number from 0 to 1")
-    return x
 
 
 def parse_freqs(text: str) -> tuple[float, ...]:

@@ -15,23 +15,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 
 from bridge.errors import InputError, check_writable
-from sitl.emulator.cli import nonnegative, probability, time_window
+from sitl.argtypes import nonnegative_s, positive, probability
+from sitl.emulator.cli import time_window
 
 log = logging.getLogger(__name__)
-
-
-def _positive(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give a positive number")
-    return x
 
 
 def _axes(text: str) -> tuple[str, ...]:
@@ -54,17 +44,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "or scenario:NAME[?k=v]; with --closed-loop optional: the vehicle then flies INPUT's "
                              "reference attitude as its setpoint (INPUT must have one), without INPUT the default "
                              "plan of 20° steps and gusts")
-    parser.add_argument("--speed", type=_positive, default=None,
+    parser.add_argument("--speed", type=positive, default=None,
                         help="recording (or simulated) seconds per wall-clock second (replay default 2, closed loop 1)")
     parser.add_argument("--closed-loop", action="store_true", help="fly a simulated vehicle on the daemon's attitude")
     parser.add_argument("--short", action="store_true", help="closed loop: one roll step and one gust (CI)")
     parser.add_argument("--json", metavar="OUT", help="write the figures as JSON to OUT")
     parser.add_argument("--report", metavar="DIR", help="write PNG plots to DIR")
-    parser.add_argument("--rate", type=_positive, default=None, metavar="HZ",
+    parser.add_argument("--rate", type=positive, default=None, metavar="HZ",
                         help="the daemon's ATTITUDE rate (replay default 50, closed loop 100)")
-    parser.add_argument("--duration", type=_positive, default=None, metavar="S",
+    parser.add_argument("--duration", type=positive, default=None, metavar="S",
                         help="replay (or, closed loop, fly) only the first S seconds of the recording")
-    parser.add_argument("--warmup", type=nonnegative, default=2.0, metavar="S",
+    parser.add_argument("--warmup", type=nonnegative_s, default=2.0, metavar="S",
                         help="seconds of recording time left out of the attitude error (estimator start-up)")
     faults = parser.add_argument_group("fault injection (through the real chain)")
     faults.add_argument("--inject-mounting", metavar="SPEC",
@@ -78,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the emulated MTi's port disappears at AT_S for FOR_S seconds")
     faults.add_argument("--inject-drop", type=probability, metavar="P", help="drop each frame with probability P")
     faults.add_argument("--inject-corrupt", type=probability, metavar="P", help="corrupt each frame with probability P")
-    faults.add_argument("--stop-daemon-at", type=nonnegative, metavar="S",
+    faults.add_argument("--stop-daemon-at", type=nonnegative_s, metavar="S",
                         help="stop the daemon at S seconds (recording or simulated time)")
 
 
