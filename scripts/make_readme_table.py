@@ -202,7 +202,7 @@ ROWS: dict[str, RowSpec] = {
         "`updateBatch`, `np.savez`)", "≥ the VQF script", "`.venv/bin/python benchmarks/bench_replay.py`",
         bench("bench_replay.py", {"ours": r"acf-bridge replay --estimator \S+: best ([\d.]+) s",
                                   "ours_rate": r"acf-bridge replay .*= ([\d,]+) samples/s wall",
-                                  "vqf": r"VQF script .*best ([\d.]+) s",
+                                  "vqf": r"VQF script \(.*?\):\s+best ([\d.]+) s",  # its wall best, not the CPU best after it
                                   "vqf_rate": r"VQF script .*= ([\d,]+) samples/s wall",
                                   "ratio": r"ratio replay / VQF \(rate, best of each\): ([\d.]+)",
                                   "load": r"load average ([\d.]+)"}),
