@@ -517,30 +517,23 @@ class MtiSession:
                 self._on_frame(frame, out, now)
             block = None  # (their samples come first: in the list)
         layout = self._layout
-        if block is not None and layout is not None and chunk and not self._stalled and self._fast_applies(layout):
-            # the common case compiled (fastread): the frames it takes are the block's samples; from the first
-            # it does not take on, the path below, unchanged, in Python
-            self._last_rx_s = now
-            parser = self.parser
-            parser.bytes_fed += len(chunk)
-            parser._buf += chunk
-            known, frames = [], []
-            if len(parser._buf) >= parser._need:
-                self._fast.read(block, now)
-                if block.n:
-                    self.fast_samples += block.n
-                    self._last_sample_s = now
-                if parser._buf:
-                    known, frames = parser.feed_known(b"", layout)
-            build = self.builder.build_values
-            for values in known:
-                sample = build(*values, now)
-                if sample is not None:
-                    self._on_sample(sample, out, now)
-        elif layout is not None and chunk:
+        if layout is not None and chunk:
             # the stream's own frames by one struct each; whatever else the chunk holds by the general path
             self._last_rx_s = now
-            known, frames = self.parser.feed_known(chunk, layout)
+            parser = self.parser
+            if block is not None and not self._stalled and self._fast_applies(layout):
+                # the common case compiled (fastread): the frames it takes are the block's samples; from the
+                # first it does not take on, the path below, unchanged, in Python
+                parser.bytes_fed += len(chunk)
+                parser._buf += chunk
+                if len(parser._buf) >= parser._need:
+                    self._fast.read(block, now)
+                    if block.n:
+                        self.fast_samples += block.n
+                        self._last_sample_s = now
+                known, frames = parser.feed_known(b"", layout) if parser._buf else ([], [])
+            else:
+                known, frames = parser.feed_known(chunk, layout)
             build = self.builder.build_values
             for values in known:
                 sample = build(*values, now)
