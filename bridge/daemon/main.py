@@ -343,21 +343,20 @@ class Daemon:
         if self.next_device_poll_s < self.next_timer_s:
             self.next_timer_s = self.next_device_poll_s
         self._wake_samples = n_block + len(items)
+        # the read's newest sample fixes the clock mapping for all of them (observed before the first is used,
+        # after the events before it: "connected" restarts the clock)
+        newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None) if items else None
         observed = False
         if n_block:  # the block's samples come first (fastread), then the items
             observed = True
-            newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None) if items else None
             self.clock.observe(float(block.t_s[n_block - 1]) if newest is None else newest.t_s, now_s - self.t0)
             self._on_block(block, now_s)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
-                if not observed:  # the burst's newest sample fixes the clock mapping for all of them
+                if not observed:
                     observed = True
-                    for last in reversed(items):  # (after the events before it: "connected" restarts the clock)
-                        if isinstance(last, ImuSample):
-                            break
-                    self.clock.observe(last.t_s, now_s - self.t0)
+                    self.clock.observe(newest.t_s, now_s - self.t0)
                 run.append(item)
             else:
                 if run:
@@ -537,8 +536,11 @@ class Daemon:
         self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}", n,
                         now_s)
         if self.estimator_errors == n:
-            log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n, counters[0],
-                          counters[-1])
+            if n == 1:
+                log.exception("estimator %s failed on sample %s", self.cfg.estimator, counters[0])
+            else:
+                log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n,
+                              counters[0], counters[-1])
 
     def _on_block(self, block, now_s: float) -> None:
         """``_on_samples`` for a block of samples (``fastread.SampleBlock``, all finite and plausible): the
@@ -590,11 +592,7 @@ class Daemon:
         try:
             return self.estimator.update(s.gyr_rad_s, s.acc_m_s2, s.mag, dt)
         except Exception as exc:  # an estimator bug must not take the bridge down: skip the sample, say so
-            self.estimator_errors += 1
-            self._aggregate("estimator", self.dialect.MAV_SEVERITY_ERROR, f"estimator failed on a sample: {exc!r}",
-                            1, now_s)
-            if self.estimator_errors == 1:
-                log.exception("estimator %s failed on sample %s", self.cfg.estimator, s.packet_counter)
+            self._estimator_failed(exc, 1, now_s, (s.packet_counter,))
             return None
 
     def _report_bad(self, s, now_s: float) -> None:
