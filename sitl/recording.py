@@ -79,7 +79,13 @@ class Recording:
 
     @property
     def has_mag(self) -> bool:
-        return bool(np.isfinite(self.mag).all(axis=1).any())
+        """A sample with a whole (finite) field anywhere."""
+        return _any_finite_row(self.mag)
+
+    @property
+    def has_gyro(self) -> bool:
+        """A sample with a whole (finite) rate anywhere: what an estimator needs at the least."""
+        return _any_finite_row(self.gyr_rad_s)
 
     def dt_s(self) -> np.ndarray:
         """Sample intervals (N,): the first one is the nominal interval 1/rate_hz."""
@@ -142,6 +148,13 @@ class Recording:
             raw_bytes=raw,
             meta=meta,
         )
+
+
+def _any_finite_row(a: np.ndarray, head_rows: int = 4096) -> bool:
+    """Whether a row of ``a`` is finite throughout, asked of the first rows first: a recording that has the
+    stream answers at once instead of scanning it whole (about 40 ms per million rows here)."""
+    return bool(np.isfinite(a[:head_rows]).all(axis=1).any()) or (
+        len(a) > head_rows and bool(np.isfinite(a[head_rows:]).all(axis=1).any()))
 
 
 def _as_rows(value: Any, name: str, width: int, n: int, source: str) -> np.ndarray:

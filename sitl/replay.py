@@ -120,7 +120,7 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
 
     ``built``: the estimator ``estimator`` already made with ``params`` (not made twice); ``body``: the samples
     already in the body frame (``run_estimator.body_samples(recording, mounting)``)."""
-    has_mag = has_field(recording)
+    has_mag = recording.has_mag
     log.debug("replay %s: estimator %s with %s, mounting %s, magnetometer %s", recording.name, estimator,
               dict(params or {}) or "defaults", "the recording's" if mounting is None else np.round(mounting, 6).tolist(),
               "yes" if has_mag else "none (heading unobservable)")
@@ -141,13 +141,6 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
                                          errors_rad=result.errors_rad)
     log.info("replayed %s with %s: %d samples in %.3f s", recording.name, estimator, len(recording), run.seconds)
     return result
-
-
-def has_field(recording: Recording, head_rows: int = 4096) -> bool:
-    """``recording.has_mag`` (a sample with a whole field anywhere), asked of the first rows first: a recording with a
-    magnetometer answers at once instead of scanning its whole field (40 ms per million samples)."""
-    head = recording.mag[:head_rows]
-    return bool(np.isfinite(head).all(axis=1).any()) or (len(recording.mag) > head_rows and recording.has_mag)
 
 
 def write_npz(result: ReplayResult, path: Path) -> None:
@@ -286,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
         est = checked_estimator(args.estimator, params)
         kernel = est.load_kernels(ahead_of_time=True)  # built by warm-up: no numba at all; else numba's
         recording, body = loading.result()
-    if not np.isfinite(recording.gyr_rad_s).all(axis=1).any():
+    if not recording.has_gyro:
         raise InputError(recording.meta.get("source", args.input), "no gyroscope sample is a number (all NaN or "
                          "infinite)", "the estimators integrate the gyro: give a recording that has one")
     result = replay(recording, args.estimator, params, mounting, built=est, score=args.score, body=body)
