@@ -18,23 +18,9 @@ import threading
 import numpy as np
 
 from bridge.errors import InputError
-from sitl.argtypes import nonnegative_s, probability
+from sitl.argtypes import nonnegative_s, probability, time_window
 
 log = logging.getLogger(__name__)
-
-
-def time_window(text: str) -> tuple[float, float]:
-    """argparse type: ``AT:SECONDS`` (``AT`` alone: one second), a start ≥ 0 s and a length > 0 s (the stall and
-    vanish faults of ``emulate`` and ``sitl``)."""
-    at_text, _, length_text = text.partition(":")
-    try:
-        at, length = float(at_text), float(length_text or 1.0)
-    except ValueError:
-        at = length = math.nan
-    if not (math.isfinite(at) and at >= 0 and math.isfinite(length) and length > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: give AT:SECONDS, a start of 0 s or later and a length above "
-                                         "0 s, e.g. 2.5:1.0")
-    return at, length
 
 
 def baud_rate(text: str) -> int:

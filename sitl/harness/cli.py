@@ -18,8 +18,7 @@ import logging
 import sys
 
 from bridge.errors import InputError, check_writable
-from sitl.argtypes import nonnegative_s, positive, probability
-from sitl.emulator.cli import time_window
+from sitl.argtypes import nonnegative_s, positive, probability, time_window
 
 log = logging.getLogger(__name__)
 
