@@ -140,9 +140,9 @@ def _status(pid: int) -> dict[str, int]:
     return out
 
 
-def _start_receiver(n: int, timeout_s: float) -> tuple[subprocess.Popen, int]:
+def _start_receiver(n: int, timeout_s: float, sched: tuple[str, int] | None = None) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen([sys.executable, "-c", _RECEIVER, str(n), str(timeout_s)], stdout=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=_prepared(0, sched))
     return proc, int(proc.stdout.readline())
 
 
@@ -186,28 +186,52 @@ def warm_up(estimator: str) -> float:
     return time.monotonic() - t0
 
 
-def _niced(nice: int):
-    return (lambda: os.nice(nice)) if nice else None
+SCHED_POLICIES = {"fifo": os.SCHED_FIFO, "rr": os.SCHED_RR}
+
+
+def _prepared(nice: int, sched: tuple[str, int] | None = None):
+    """A child's set-up before exec: the niceness, and the real-time policy a unit's ``CPUSchedulingPolicy=`` /
+    ``CPUSchedulingPriority=`` gives the service (``sched``: (policy, priority); needs root or CAP_SYS_NICE)."""
+    if not nice and sched is None:
+        return None
+
+    def prepare() -> None:
+        if nice:
+            os.nice(nice)
+        if sched is not None:
+            os.sched_setscheduler(0, SCHED_POLICIES[sched[0]], os.sched_param(sched[1]))
+    return prepare
+
+
+# --trace: the daemon as ``acf-bridge run`` with every output's "slow output" line (its threshold below any delay):
+# its wake, read and send times on CLOCK_MONOTONIC, joined here with the frame's write and the datagram's receipt
+_TRACED_DAEMON = ("import sys, bridge.daemon.main as m; m.SLOW_OUTPUT_S = -1.0; from bridge.cli import main; "
+                  "sys.exit(main(sys.argv[1:]))")
+_TRACE_LINE = re.compile(r"slow output: .*?device time ([\d.]+) s\); its wake came ([-\d.]+) ms after its deadline "
+                         r"\((a parked wake|waiting per frame)\).*?\[monotonic: wake ([\d.]+), read ([\d.]+), "
+                         r"sent ([\d.]+) s\]")
 
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
-               profile: Path | None = None, keep_log: Path | None = None) -> dict:
+               profile: Path | None = None, keep_log: Path | None = None, sched: tuple[str, int] | None = None,
+               trace: bool = False) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
     link = tmp / f"ttyMTi{rate_hz:g}"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, device=_device(rate_hz)).start()
-    receiver, port = _start_receiver(n_out, timeout_s=3.0)
+    receiver, port = _start_receiver(n_out, timeout_s=3.0, sched=sched)
     log_path = tmp / f"daemon{rate_hz:g}.log"
     with open(log_path, "wb") as log:
         prof = ["-m", "cProfile", "-o", str(profile)] if profile else []
         daemon = subprocess.Popen(
-            [sys.executable, *prof, "-m", "bridge.cli", *(["--log-level", "DEBUG"] if keep_log else []), "run",
+            [sys.executable, *prof, *(["-c", _TRACED_DAEMON] if trace else ["-m", "bridge.cli"]),
+             *(["--log-level", "DEBUG"] if keep_log or trace else []), "run",
              "--estimator", estimator, "--device", str(link),
              "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", f"{out_hz:g}",
              "--mavlink", f"udpout:127.0.0.1:{port}", "--state-file", str(tmp / "params.json"),
              "--status-rate", "1"],
-            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=_daemon_env(), preexec_fn=_niced(nice))
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=_daemon_env(), preexec_fn=_prepared(nice, sched))
     try:
         if not emu.wait_measuring(120):
             raise RuntimeError("the daemon never configured the emulated MTi:\n" + log_path.read_text())
@@ -233,8 +257,10 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
     received = int(got[-1]) if got else None
     wakes = re.findall(r"(\d+) wake-ups in ([\d.]+) s \((\d+) to read a backlog, (\d+) of them before", text)
     span = wall1 - wall0
+    latency = _latencies(wl.t_write_s, stamps, every)
     return {"written": int(len(wl.t_write_s)), "received": received, "datagrams": len(stamps),
-            "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / span,
+            "latency": latency, "cpu_share": (cpu1 - cpu0) / span,
+            "trace": _decompose(text, wl.t_write_s, stamps, every, latency[1]) if trace else None,
             "memory_kb": memory,
             "switches_per_s": {k: (memory[k] - status0[k]) / span
                                for k in ("voluntary_ctxt_switches", "nonvoluntary_ctxt_switches")},
@@ -242,16 +268,55 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
             if wakes else None}
 
 
-def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0) -> dict:
+def _decompose(log_text: str, write_t: np.ndarray, stamps: list[float], every: int, first: int) -> dict:
+    """Each output's latency in parts (ms), from the traced daemon's log: the wait (the frame's write → the wake
+    that read it; a wake before the write, a parked wake that found the frame there already, reads as 0 wait),
+    the work (wake → send returned) and the delivery (send → the receiver's recvfrom); and what made the
+    outputs over 2 ms (the p99 target) slow."""
+    rows = [(float(m[4]), float(m[5]), float(m[6]), float(m[2]), m[3] == "a parked wake")
+            for m in _TRACE_LINE.finditer(log_text)]
+    sent_t = write_t[first::every]
+    n = min(len(rows), len(sent_t), len(stamps))
+    wake, read, done, deadline_miss_ms, parked = (np.array(c[:n]) for c in zip(*rows)) if n else [np.zeros(0)] * 5
+    arrive, got = sent_t[:n], np.asarray(stamps[:n])
+    wait = np.maximum(wake - arrive, 0.0) * 1e3
+    work = (done - np.maximum(wake, arrive)) * 1e3
+    delivery = (got - done) * 1e3
+    total = (got - arrive) * 1e3
+    slow = total > 2.0
+    causes = {
+        # the timer's wake came > 1 ms after its deadline: the process was not scheduled
+        "late timer wake (> 1 ms after its deadline)": slow & parked & (deadline_miss_ms > 1.0),
+        # a wake on the port's readiness > 1 ms after the frame's write
+        "late readiness wake (> 1 ms after the write)": slow & ~parked & (wait > 1.0),
+        "a parked wake's wait (> 1 ms after the write)": slow & parked & (deadline_miss_ms <= 1.0) & (wait > 1.0),
+        "work (wake → send) > 1 ms": slow & (work > 1.0) & (wait <= 1.0),
+        "delivery (send → receipt) > 1 ms": slow & (delivery > 1.0) & (work <= 1.0) & (wait <= 1.0),
+    }
+    named = np.zeros(n, dtype=bool)
+    counts = {}
+    for k, v in causes.items():
+        v = v & ~named
+        counts[k] = int(v.sum())
+        named |= v
+    counts["several parts, none > 1 ms"] = int((slow & ~named).sum())
+
+    def pct(x):
+        return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99))} if len(x) else None
+    return {"outputs": int(n), "wait_ms": pct(wait), "work_ms": pct(work), "delivery_ms": pct(delivery),
+            "parked_share": float(parked.mean()) if n else None, "over_2ms": int(slow.sum()), "causes": counts}
+
+
+def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple[str, int] | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
     link = tmp / f"ttyRelay{rate_hz:g}"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, wakeup_window_s=0.0, check_baud=False,
                    device=_device(rate_hz))
     emu.start()
-    receiver, port = _start_receiver(n, timeout_s=3.0)
+    receiver, port = _start_receiver(n, timeout_s=3.0, sched=sched)
     relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
-                             text=True, preexec_fn=_niced(nice))
+                             text=True, preexec_fn=_prepared(nice, sched))
     try:
         relay.stdout.readline()
         cpu0, wall0 = _cpu_s(relay.pid), time.monotonic()
@@ -518,6 +583,64 @@ def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 400
             "top_calls": [(where, n / (3 * part)) for n, where in top]}
 
 
+def _print_run(label: str, rate_in: float, d: dict, p: dict, load: tuple[float, float]) -> dict:
+    """One daemon run and its relay run (same conditions): the headline figures, printed; their report entry."""
+    lost = d["written"] - d["received"] if d["received"] is not None else None
+    lat, first = d["latency"]
+    p50, p99 = np.percentile(lat, [50, 99])
+    r50, r99 = np.percentile(p["latency"][0], [50, 99])
+    cpu_target = 0.03 if rate_in <= 400 else 0.12
+    mem = d["memory_kb"]
+    per_sample_us = d["cpu_share"] / rate_in * 1e6
+    relay_us = p["cpu_share"] / rate_in * 1e6
+    switches = d["switches_per_s"]
+    stop = d["stop_line"]
+    print(f"  [{label}] (load average {load[0]:.1f} at the start of the daemon's run, {load[1]:.1f} at the end of "
+          f"the relay's)")
+    print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core = {per_sample_us:.0f} µs per sample "
+          f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} % = {relay_us:.0f} µs "
+          f"per sample; daemon / relay {d['cpu_share'] / max(p['cpu_share'], 1e-9):.1f}")
+    print(f"  wake-ups: {switches['voluntary_ctxt_switches']:.0f} voluntary context switches per s "
+          f"({switches['voluntary_ctxt_switches'] / rate_in:.2f} per sample; the relay wakes once per frame), "
+          f"{switches['nonvoluntary_ctxt_switches']:.0f} involuntary per s" +
+          (f"; the daemon's own count: {stop['wakeups'] / stop['seconds']:.0f} per s over its life, "
+           f"{stop['backlog_reads']:.0f} backlog reads, {stop['early']:.0f} of them before the sample to send"
+           if stop else "; no stop line"))
+    print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
+          f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
+    print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
+          f"relay lost {p['written'] - p['received']}")
+    print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
+          f" MB, file-backed {mem.get('RssFile', 0) / 1024:.0f} MB (shared libraries); peak {mem.get('VmHWM', 0) / 1024:.0f} MB")
+    tr = d.get("trace")
+    if tr and tr["outputs"]:
+        print(f"  traced (every output logged at DEBUG after its send: the CPU figure above includes the logging): "
+              f"{tr['outputs']} outputs, {100 * tr['parked_share']:.0f} % read by a parked wake; wait (write → wake) "
+              f"p50 {tr['wait_ms']['p50']:.3f} p99 {tr['wait_ms']['p99']:.3f} ms, work (wake → sent) p50 "
+              f"{tr['work_ms']['p50']:.3f} p99 {tr['work_ms']['p99']:.3f} ms, delivery (sent → received) p50 "
+              f"{tr['delivery_ms']['p50']:.3f} p99 {tr['delivery_ms']['p99']:.3f} ms")
+        print(f"    {tr['over_2ms']} outputs over 2 ms: " + ", ".join(f"{k} {v}" for k, v in tr["causes"].items()))
+    met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
+           "p99": bool(p99 <= 2.0), "memory": mem.get("VmRSS", 1e9) <= 150 * 1024}
+    return {"scheduling": label, "samples_written": d["written"],
+            "load_average": list(load), "cpu_share": d["cpu_share"], "cpu_target": cpu_target,
+            "cpu_us_per_sample": per_sample_us, "relay_cpu_share": p["cpu_share"],
+            "voluntary_switches_per_s": switches["voluntary_ctxt_switches"],
+            "nonvoluntary_switches_per_s": switches["nonvoluntary_ctxt_switches"], "stop_line": stop,
+            "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
+            "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
+            "lost_samples": lost, "relay_lost": p["written"] - p["received"],
+            "memory_kb": mem, "trace": tr, "targets_met": met}
+
+
+def _sched_arg(text: str) -> tuple[str, int]:
+    policy, _, prio = text.partition(":")
+    if policy not in SCHED_POLICIES or not prio.isdigit() or not 1 <= int(prio) <= 99:
+        raise argparse.ArgumentTypeError(f"{text!r}: give POLICY:PRIORITY, POLICY fifo or rr, PRIORITY 1..99 "
+                                         "(e.g. fifo:50)")
+    return policy, int(prio)
+
+
 def main() -> int:
     from bridge.daemon.config import Config
 
@@ -531,15 +654,26 @@ def main() -> int:
                     help="run the daemon under cProfile and write DIR/daemon-RATE.prof per case (its CPU and "
                          "latency figures are then the profiler's, not the daemon's)")
     ap.add_argument("--nice", type=int, default=0,
-                    help="run everything (emulator, daemon, relay, receiver) at this niceness (the unit uses "
-                         "Nice=-10; needs root)")
+                    help="run everything (emulator, daemon, relay, receiver) at this niceness (needs root)")
+    ap.add_argument("--sched", type=_sched_arg, metavar="POLICY:PRIO",
+                    help="also run each case with the daemon (and the relay, and the receiver that stands for the "
+                         "autopilot's UART) under this real-time policy, as a unit's CPUSchedulingPolicy= / "
+                         "CPUSchedulingPriority= runs the service (e.g. fifo:50; needs root); the default "
+                         "scheduling's run is printed beside it")
     ap.add_argument("--slow-log", type=Path, metavar="DIR",
                     help="run the daemon at --log-level DEBUG and keep its log as DIR/daemon-RATE.log: each output "
                          "sent > 1.5 ms after its sample's stamp is a 'slow output' line with its wake's story")
+    ap.add_argument("--trace", action="store_true",
+                    help="log every output (DEBUG, after its send) and split each latency into wait (write → wake), "
+                         "work (wake → sent) and delivery, with the causes of the outputs over 2 ms")
+    ap.add_argument("--no-stages", dest="stages", action="store_false",
+                    help="skip the in-process per-stage costs (the processes' figures only)")
     args = ap.parse_args()
     cases = [tuple(float(x) for x in c.split(":")) for c in args.cases.split(",")]
     if args.profile:
         args.profile.mkdir(parents=True, exist_ok=True)
+    if args.slow_log:
+        args.slow_log.mkdir(parents=True, exist_ok=True)
     if args.nice:
         os.nice(args.nice)  # this process too (the emulator's writer, inherited by the receiver): one priority
     warm_s = warm_up(args.estimator)
@@ -548,85 +682,64 @@ def main() -> int:
     print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
           f"{os.cpu_count()} cores, load average {load_at_start:.1f} at start; warm-up {warm_s:.1f} s")
     report = {"estimator": args.estimator, "seconds": args.seconds, "nice": args.nice, "cores": os.cpu_count(),
-              "load_average_at_start": load_at_start, "warm_up_s": warm_s, "cases": []}
+              "load_average_at_start": load_at_start, "warm_up_s": warm_s, "cases": [], "cases_scheduled": []}
+    schedules = [("default scheduling", None)]
+    if args.sched:
+        schedules.append((f"with the unit's scheduling: SCHED_{args.sched[0].upper()} priority {args.sched[1]}",
+                          args.sched))
     # every daemon runs before this process loads an estimator kernel (the per-stage costs below): a second
     # process mapping LLVM would keep the daemon's LLVM pages resident (the kernel reclaims only unshared
     # pages, bridge/daemon/lean.py), which no deployment has
     runs = []
     for rate_in, rate_out in cases:
-        load_start = os.getloadavg()[0]
-        with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
-            prof = args.profile / f"daemon-{rate_in:g}.prof" if args.profile else None
-            if args.slow_log:
-                args.slow_log.mkdir(parents=True, exist_ok=True)
-            d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), profile=prof,
-                           keep_log=args.slow_log / f"daemon-{rate_in:g}.log" if args.slow_log else None)
-            p = run_relay(args.seconds, rate_in, Path(tmp))
-        runs.append((rate_in, rate_out, d, p, load_start, os.getloadavg()[0]))
-    for rate_in, rate_out, d, p, load_start, load_end in runs:
-        stages = stage_costs_us(rate_in, rate_out, args.estimator)
-        compiled = compiled_stage_costs_us(rate_in, rate_out, args.estimator)
-        path = daemon_path_cost(rate_in, rate_out, args.estimator)
-        lost = d["written"] - d["received"] if d["received"] is not None else None
-        lat, first = d["latency"]
-        p50, p99 = np.percentile(lat, [50, 99])
-        r50, r99 = np.percentile(p["latency"][0], [50, 99])
-        cpu_target = 0.03 if rate_in <= 400 else 0.12
-        mem = d["memory_kb"]
-        per_sample_us = d["cpu_share"] / rate_in * 1e6
-        relay_us = p["cpu_share"] / rate_in * 1e6
-        switches = d["switches_per_s"]
-        stop = d["stop_line"]
-        print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out, {d['written']} samples (load average "
-              f"{load_start:.1f} at the start of the daemon's run, {load_end:.1f} at the end of the relay's):")
-        print(f"  daemon CPU {100 * d['cpu_share']:.1f} % of a core = {per_sample_us:.0f} µs per sample "
-              f"(target ≤ {100 * cpu_target:g} %); bare relay {100 * p['cpu_share']:.1f} % = {relay_us:.0f} µs "
-              f"per sample; daemon / relay {d['cpu_share'] / max(p['cpu_share'], 1e-9):.1f}")
-        print(f"  wake-ups: {switches['voluntary_ctxt_switches']:.0f} voluntary context switches per s "
-              f"({switches['voluntary_ctxt_switches'] / rate_in:.2f} per sample; the relay wakes once per frame), "
-              f"{switches['nonvoluntary_ctxt_switches']:.0f} involuntary per s" +
-              (f"; the daemon's own count: {stop['wakeups'] / stop['seconds']:.0f} per s over its life, "
-               f"{stop['backlog_reads']:.0f} backlog reads, {stop['early']:.0f} of them before the sample to send"
-               if stop else "; no stop line"))
-        print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
-              f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
-        print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
-              f"relay lost {p['written'] - p['received']}")
-        print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
-              f" MB, file-backed {mem.get('RssFile', 0) / 1024:.0f} MB (shared libraries); peak {mem.get('VmHWM', 0) / 1024:.0f} MB")
-        total = sum(stages.values())
-        print("  per-stage, µs per sample (median, in-process), the Python path (a read per frame; the daemon's "
-              "reference and fallback): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
-              + f"; sum {total:.1f}")
-        print(f"  the compiled path, an output interval's {int(round(rate_in / rate_out))} frames a read, µs per "
-              "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items()) + "; then per output "
-              f"pack {stages['pack'] * rate_in / rate_out:.1f} and send {stages['send'] * rate_in / rate_out:.1f} µs "
-              f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, the clock, timers, the Python "
-              "between stages)")
-        print(f"  the daemon's per-sample path in-process (Daemon._poll_device as the loop reads, an output interval "
-              f"a read): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
-              f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
-        print("    most called, per sample: " + ", ".join(f"{where} {n:.2f}" for where, n in path["top_calls"]))
-        met = {"cpu": bool(d["cpu_share"] <= cpu_target), "lost": lost == 0, "p50": bool(p50 <= 0.5),
-               "p99": bool(p99 <= 2.0), "memory": mem.get("VmRSS", 1e9) <= 150 * 1024}
-        ok &= all(met.values())
-        report["cases"].append({
-            "rate_in_hz": rate_in, "rate_out_hz": rate_out, "samples_written": d["written"],
-            "load_average": [load_start, load_end], "cpu_share": d["cpu_share"], "cpu_target": cpu_target,
-            "cpu_us_per_sample": per_sample_us, "relay_cpu_share": p["cpu_share"],
-            "voluntary_switches_per_s": switches["voluntary_ctxt_switches"],
-            "nonvoluntary_switches_per_s": switches["nonvoluntary_ctxt_switches"], "stop_line": stop,
-            "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
-            "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
-            "lost_samples": lost, "relay_lost": p["written"] - p["received"],
-            "memory_kb": mem, "stages_us_per_sample": stages, "compiled_stages_us_per_sample": compiled, "path": path,
-            "targets_met": met})
+        for label, sched in schedules:
+            tag = f"{rate_in:g}" + (f"-{sched[0]}" if sched else "")
+            load_start = os.getloadavg()[0]
+            with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
+                d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), nice=args.nice,
+                               profile=args.profile / f"daemon-{tag}.prof" if args.profile else None,
+                               keep_log=args.slow_log / f"daemon-{tag}.log" if args.slow_log else None,
+                               sched=sched, trace=args.trace)
+                p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched)
+            runs.append((rate_in, rate_out, label, sched, d, p, (load_start, os.getloadavg()[0])))
+    for rate_in, rate_out in cases:
+        print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out:")
+        for r_in, r_out, label, sched, d, p, load in runs:
+            if (r_in, r_out) != (rate_in, rate_out):
+                continue
+            entry = {"rate_in_hz": rate_in, "rate_out_hz": rate_out, **_print_run(label, rate_in, d, p, load)}
+            ok &= all(entry["targets_met"].values())
+            report["cases_scheduled" if sched else "cases"].append(entry)
+        if args.stages:
+            entry = next(c for c in report["cases"] if c["rate_in_hz"] == rate_in)
+            entry.update(_print_stages(rate_in, rate_out, args.estimator, entry["cpu_us_per_sample"]))
     print("\ntargets met" if ok else "\ntargets NOT met")
     report["targets_met"] = ok
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
         print(f"figures written to {args.json}")
     return 0 if ok else 1
+
+
+def _print_stages(rate_in: float, rate_out: float, estimator: str, per_sample_us: float) -> dict:
+    """The in-process per-stage costs of one case, printed; their report entries."""
+    stages = stage_costs_us(rate_in, rate_out, estimator)
+    compiled = compiled_stage_costs_us(rate_in, rate_out, estimator)
+    path = daemon_path_cost(rate_in, rate_out, estimator)
+    total = sum(stages.values())
+    print("  per-stage, µs per sample (median, in-process), the Python path (a read per frame; the daemon's "
+          "reference and fallback): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
+          + f"; sum {total:.1f}")
+    print(f"  the compiled path, an output interval's {int(round(rate_in / rate_out))} frames a read, µs per "
+          "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items()) + "; then per output "
+          f"pack {stages['pack'] * rate_in / rate_out:.1f} and send {stages['send'] * rate_in / rate_out:.1f} µs "
+          f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, the clock, timers, the Python "
+          "between stages)")
+    print(f"  the daemon's per-sample path in-process (Daemon._poll_device as the loop reads, an output interval "
+          f"a read): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "
+          f"allocated blocks per sample; {path['warm_us']:.1f} µs CPU warm (best of 3 medians)")
+    print("    most called, per sample: " + ", ".join(f"{where} {n:.2f}" for where, n in path["top_calls"]))
+    return {"stages_us_per_sample": stages, "compiled_stages_us_per_sample": compiled, "path": path}
 
 
 if __name__ == "__main__":

@@ -639,12 +639,14 @@ class Daemon:
         session = self.session
         log.debug("slow output: sent %.2f ms after its sample's stamp (device time %.4f s); its wake came %.2f ms "
                   "after its deadline (%s), the read %.2f ms after the wake: %d bytes, %d samples (%s of them "
-                  "processed before this one), the send %.2f ms after the read",
+                  "processed before this one), the send %.2f ms after the read [monotonic: wake %.6f, read %.6f, "
+                  "sent %.6f s]",
                   1e3 * late_s, t_device_s,
                   1e3 * (self._wake_s - self._wake_deadline_s),
                   "a parked wake" if self._woke_parked else "waiting per frame",
                   1e3 * (session.read_s - self._wake_s), session.read_bytes, self._wake_samples,
-                  "?" if processed is None else processed - 1, 1e3 * (done_s - session.read_s))
+                  "?" if processed is None else processed - 1, 1e3 * (done_s - session.read_s),
+                  self._wake_s, session.read_s, done_s)
 
     # --- MAVLink input: routed by type to the microservices ---
     def _on_link_readable(self, ep) -> None:
