@@ -140,9 +140,9 @@ def _status(pid: int) -> dict[str, int]:
     return out
 
 
-def _start_receiver(n: int, timeout_s: float, sched: tuple[str, int] | None = None) -> tuple[subprocess.Popen, int]:
+def _start_receiver(n: int, timeout_s: float, sched: tuple | None = None) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen([sys.executable, "-c", _RECEIVER, str(n), str(timeout_s)], stdout=subprocess.PIPE,
-                            text=True, preexec_fn=_prepared(0, sched))
+                            text=True, preexec_fn=_prepared(0, sched and (*sched[:2], None)))  # (not pinned)
     return proc, int(proc.stdout.readline())
 
 
@@ -189,16 +189,19 @@ def warm_up(estimator: str) -> float:
 SCHED_POLICIES = {"fifo": os.SCHED_FIFO, "rr": os.SCHED_RR}
 
 
-def _prepared(nice: int, sched: tuple[str, int] | None = None):
-    """A child's set-up before exec: the niceness, and the real-time policy a unit's ``CPUSchedulingPolicy=`` /
-    ``CPUSchedulingPriority=`` gives the service (``sched``: (policy, priority); needs root or CAP_SYS_NICE)."""
+def _prepared(nice: int, sched: tuple | None = None):
+    """A child's set-up before exec: the niceness, and what a unit's ``CPUSchedulingPolicy=`` /
+    ``CPUSchedulingPriority=`` / ``CPUAffinity=`` give the service (``sched``: (policy or None, priority, CPUs or
+    None); a policy needs root or CAP_SYS_NICE)."""
     if not nice and sched is None:
         return None
 
     def prepare() -> None:
         if nice:
             os.nice(nice)
-        if sched is not None:
+        if sched is not None and sched[2]:
+            os.sched_setaffinity(0, sched[2])
+        if sched is not None and sched[0]:
             os.sched_setscheduler(0, SCHED_POLICIES[sched[0]], os.sched_param(sched[1]))
     return prepare
 
@@ -213,7 +216,7 @@ _TRACE_LINE = re.compile(r"slow output: .*?device time ([\d.]+) s\); its wake ca
 
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
-               profile: Path | None = None, keep_log: Path | None = None, sched: tuple[str, int] | None = None,
+               profile: Path | None = None, keep_log: Path | None = None, sched: tuple | None = None,
                trace: bool = False) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
@@ -307,7 +310,54 @@ def _decompose(log_text: str, write_t: np.ndarray, stamps: list[float], every: i
             "parked_share": float(parked.mean()) if n else None, "over_2ms": int(slow.sum()), "causes": counts}
 
 
-def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple[str, int] | None = None) -> dict:
+# --pi-class: a competitor that takes all but 1/K of one CPU in 1 ms periods (busy, then asleep until the next
+# period), above any policy the daemon has (SCHED_FIFO 90), so that whatever runs on that CPU advances at 1/K of its
+# speed over any millisecond: a core K times slower, as the daemon's latency sees it. Prints its achieved share.
+_COMPETITOR = textwrap.dedent("""
+    import ctypes, os, sys, time
+    k, cpu = float(sys.argv[1]), int(sys.argv[2])
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(90))
+    ctypes.CDLL(None).prctl(29, 1000, 0, 0, 0)  # timer slack 1 us
+    period, busy = 1e-3, 1e-3 * (1.0 - 1.0 / k)
+    print("ready", flush=True)
+    clock, t0 = time.monotonic, time.monotonic()
+    cpu0, start = time.process_time(), t0
+    nxt = t0
+    try:
+        while True:
+            end = nxt + busy
+            while clock() < end:
+                pass
+            nxt += period
+            pause = nxt - clock()
+            if pause > 0:
+                time.sleep(pause)
+            else:
+                nxt = clock()
+    except KeyboardInterrupt:
+        print((time.process_time() - cpu0) / (clock() - start), flush=True)
+""")
+
+
+def start_competitor(k: float, cpu: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", _COMPETITOR, str(k), str(cpu)], stdout=subprocess.PIPE, text=True)
+    proc.stdout.readline()
+    return proc
+
+
+def stop_competitor(proc: subprocess.Popen) -> float | None:
+    """Its share of its CPU over its life."""
+    proc.send_signal(2)
+    try:
+        out, _ = proc.communicate(timeout=10)
+        return float(out.split()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        proc.kill()
+        return None
+
+
+def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
     link = tmp / f"ttyRelay{rate_hz:g}"
@@ -660,6 +710,14 @@ def main() -> int:
                          "autopilot's UART) under this real-time policy, as a unit's CPUSchedulingPolicy= / "
                          "CPUSchedulingPriority= runs the service (e.g. fifo:50; needs root); the default "
                          "scheduling's run is printed beside it")
+    ap.add_argument("--cpus", metavar="LIST", type=lambda t: {int(c) for c in t.split(",")},
+                    help="in that run, also pin the daemon and the relay to these CPUs (a unit's CPUAffinity=), "
+                         "e.g. 1")
+    ap.add_argument("--pi-class", type=float, metavar="K",
+                    help="also run each case with the daemon (and the relay) pinned to the last CPU, of which a "
+                         "real-time competitor takes all but 1/K in 1 ms periods (a core K times slower, as the "
+                         "latency sees it; the emulator and the receiver on the other CPUs): the Pi-class estimate. "
+                         "Its CPU figure is this machine's; times K it is a slower core's share (K: an assumption)")
     ap.add_argument("--slow-log", type=Path, metavar="DIR",
                     help="run the daemon at --log-level DEBUG and keep its log as DIR/daemon-RATE.log: each output "
                          "sent > 1.5 ms after its sample's stamp is a 'slow output' line with its wake's story")
@@ -684,16 +742,28 @@ def main() -> int:
     report = {"estimator": args.estimator, "seconds": args.seconds, "nice": args.nice, "cores": os.cpu_count(),
               "load_average_at_start": load_at_start, "warm_up_s": warm_s, "cases": [], "cases_scheduled": []}
     schedules = [("default scheduling", None)]
-    if args.sched:
-        schedules.append((f"with the unit's scheduling: SCHED_{args.sched[0].upper()} priority {args.sched[1]}",
-                          args.sched))
+    if args.sched or args.cpus:
+        policy, prio = args.sched or (None, 0)
+        schedules.append(("with the unit's scheduling: " + ", ".join(
+            ([f"SCHED_{policy.upper()} priority {prio}"] if policy else []) +
+            ([f"pinned to CPU {','.join(map(str, sorted(args.cpus)))}"] if args.cpus else [])),
+            (policy, prio, args.cpus)))
     # every daemon runs before this process loads an estimator kernel (the per-stage costs below): a second
     # process mapping LLVM would keep the daemon's LLVM pages resident (the kernel reclaims only unshared
     # pages, bridge/daemon/lean.py), which no deployment has
+    if args.pi_class:
+        cpu = max(os.sched_getaffinity(0))
+        schedules.append((f"Pi-class: pinned to CPU {cpu}, a competitor taking {100 * (1 - 1 / args.pi_class):.0f} % "
+                          f"of it in 1 ms periods (a core {args.pi_class:g} x slower)", (None, 0, {cpu})))
     runs = []
     for rate_in, rate_out in cases:
         for label, sched in schedules:
-            tag = f"{rate_in:g}" + (f"-{sched[0]}" if sched else "")
+            competitor = None
+            if label.startswith("Pi-class"):
+                everything = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, everything - sched[2])  # the emulator's thread and the receiver elsewhere
+                competitor = start_competitor(args.pi_class, max(sched[2]))
+            tag = f"{rate_in:g}" + ("-scheduled" if sched else "")
             load_start = os.getloadavg()[0]
             with tempfile.TemporaryDirectory(prefix="acf-bench-") as tmp:
                 d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), nice=args.nice,
@@ -701,6 +771,9 @@ def main() -> int:
                                keep_log=args.slow_log / f"daemon-{tag}.log" if args.slow_log else None,
                                sched=sched, trace=args.trace)
                 p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched)
+            if competitor is not None:
+                d["competitor_share"] = stop_competitor(competitor)
+                os.sched_setaffinity(0, everything)
             runs.append((rate_in, rate_out, label, sched, d, p, (load_start, os.getloadavg()[0])))
     for rate_in, rate_out in cases:
         print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out:")
@@ -709,6 +782,15 @@ def main() -> int:
                 continue
             entry = {"rate_in_hz": rate_in, "rate_out_hz": rate_out, **_print_run(label, rate_in, d, p, load)}
             ok &= all(entry["targets_met"].values())
+            if "competitor_share" in d:
+                share = d["competitor_share"]
+                entry["competitor_share"] = share
+                entry["pi_class_k"] = args.pi_class
+                print(f"  the competitor took {100 * share:.0f} % of the CPU (asked {100 * (1 - 1 / args.pi_class):.0f} %)"
+                      if share is not None else "  the competitor's share: unknown")
+                print(f"  on a core {args.pi_class:g} x slower the daemon's CPU would be about "
+                      f"{100 * args.pi_class * d['cpu_share']:.0f} % of it (this machine's share times K: K assumed, "
+                      f"not measured)")
             report["cases_scheduled" if sched else "cases"].append(entry)
         if args.stages:
             entry = next(c for c in report["cases"] if c["rate_in_hz"] == rate_in)
