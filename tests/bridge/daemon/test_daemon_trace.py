@@ -1,0 +1,46 @@
+"""The daemon's slow-output line (DEBUG) as the latency benchmark reads it: ``bench_daemon_latency.py --trace`` joins
+each output's wake, read and send times from that line with the frame's write and the datagram's receipt, so a
+change of the line's wording must not leave the benchmark splitting nothing (issue 12 item 6's tail analysis)."""
+from __future__ import annotations
+
+import importlib.util
+import logging
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bridge.daemon import main as daemon_main
+
+BENCH = Path(__file__).resolve().parents[3] / "benchmarks" / "bench_daemon_latency.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_daemon_latency", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("parked", [True, False])
+def test_the_benchmark_reads_the_wake_read_and_send_times_of_a_slow_output(parked, caplog, monkeypatch):
+    bench = _bench()
+    t0 = 1000.0
+    wake_s, read_s = t0 + 5.0031, t0 + 5.0032
+    daemon = SimpleNamespace(t0=t0, _wake_s=wake_s, _wake_deadline_s=wake_s - 0.0012, _woke_parked=parked,
+                             _wake_samples=8, session=SimpleNamespace(read_s=read_s, read_bytes=552))
+    monkeypatch.setattr(daemon_main.time, "monotonic", lambda: t0 + 5.0036)
+    with caplog.at_level(logging.DEBUG, logger="bridge.daemon"):
+        # stamped 3 ms before the send: slower than SLOW_OUTPUT_S, so logged
+        daemon_main.Daemon._trace_output(daemon, 5.0006, 1005.0, 8)
+    (match,) = list(bench._TRACE_LINE.finditer(caplog.text))
+    t_device, late_ms, kind, wake, read, sent = match.groups()
+    assert (float(t_device), kind == "a parked wake") == (1005.0, parked)
+    assert float(late_ms) == pytest.approx(1.2, abs=0.01)
+    assert np.allclose([float(wake), float(read), float(sent)], [wake_s, read_s, t0 + 5.0036], atol=1e-6)
+    # the benchmark's split of that output: written 0.5 ms before the wake, received 0.1 ms after the send
+    parts = bench._decompose(caplog.text, np.array([wake_s - 5e-4]), [t0 + 5.0037], 1, 0)
+    assert parts["wait_ms"]["p50"] == pytest.approx(0.5, abs=1e-3)
+    assert parts["work_ms"]["p50"] == pytest.approx(0.5, abs=1e-3)
+    assert parts["delivery_ms"]["p50"] == pytest.approx(0.1, abs=1e-3)
