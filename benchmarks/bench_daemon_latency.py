@@ -140,6 +140,14 @@ def _status(pid: int) -> dict[str, int]:
     return out
 
 
+def _writer_above(emu, writer_prio: int | None) -> None:
+    """The emulated MTi's writer thread under SCHED_FIFO ``writer_prio`` (None: as it is). A device is not preempted
+    by the host: a writer that is, between its ``os.write`` and its stamp (by a real-time daemon woken by that write,
+    on the same CPU), stamps the frame late and the latency reads low."""
+    if writer_prio is not None:
+        os.sched_setscheduler(emu._thread.native_id, os.SCHED_FIFO, os.sched_param(writer_prio))
+
+
 def _start_receiver(n: int, timeout_s: float, sched: tuple | None = None) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen([sys.executable, "-c", _RECEIVER, str(n), str(timeout_s)], stdout=subprocess.PIPE,
                             text=True, preexec_fn=_prepared(0, sched and (*sched[:2], None)))  # (not pinned)
@@ -217,12 +225,13 @@ _TRACE_LINE = re.compile(r"slow output: .*?device time ([\d.]+) s\); its wake ca
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
                profile: Path | None = None, keep_log: Path | None = None, sched: tuple | None = None,
-               trace: bool = False) -> dict:
+               trace: bool = False, writer_prio: int | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     every = int(round(rate_hz / out_hz))
     n_out = len(rec.t_s) // every + 1
     link = tmp / f"ttyMTi{rate_hz:g}"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, device=_device(rate_hz)).start()
+    _writer_above(emu, writer_prio)
     receiver, port = _start_receiver(n_out, timeout_s=3.0, sched=sched)
     log_path = tmp / f"daemon{rate_hz:g}.log"
     with open(log_path, "wb") as log:
@@ -357,13 +366,15 @@ def stop_competitor(proc: subprocess.Popen) -> float | None:
         return None
 
 
-def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple | None = None) -> dict:
+def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple | None = None,
+              writer_prio: int | None = None) -> dict:
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
     link = tmp / f"ttyRelay{rate_hz:g}"
     emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, wakeup_window_s=0.0, check_baud=False,
                    device=_device(rate_hz))
     emu.start()
+    _writer_above(emu, writer_prio)
     receiver, port = _start_receiver(n, timeout_s=3.0, sched=sched)
     relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
                              text=True, preexec_fn=_prepared(nice, sched))
@@ -755,6 +766,13 @@ def main() -> int:
         cpu = max(os.sched_getaffinity(0))
         schedules.append((f"Pi-class: pinned to CPU {cpu}, a competitor taking {100 * (1 - 1 / args.pi_class):.0f} % "
                           f"of it in 1 ms periods (a core {args.pi_class:g} x slower)", (None, 0, {cpu})))
+    # with a real-time daemon, the emulated MTi's writer runs above it in every run of this invocation (the
+    # default scheduling's too: one instrument for the pair), so that its write stamps stay right after its writes
+    writer_prio = min(99, args.sched[1] + 1) if args.sched else None
+    if writer_prio is not None:
+        print(f"the emulated MTi's writer thread runs under SCHED_FIFO priority {writer_prio} in every run below (a "
+              "device is not preempted by the host: its write stamps stay right after its writes)")
+    report["emulator_writer_fifo_priority"] = writer_prio
     runs = []
     for rate_in, rate_out in cases:
         for label, sched in schedules:
@@ -769,8 +787,8 @@ def main() -> int:
                 d = run_daemon(args.seconds, rate_in, rate_out, args.estimator, Path(tmp), nice=args.nice,
                                profile=args.profile / f"daemon-{tag}.prof" if args.profile else None,
                                keep_log=args.slow_log / f"daemon-{tag}.log" if args.slow_log else None,
-                               sched=sched, trace=args.trace)
-                p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched)
+                               sched=sched, trace=args.trace, writer_prio=writer_prio)
+                p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched, writer_prio=writer_prio)
             if competitor is not None:
                 d["competitor_share"] = stop_competitor(competitor)
                 os.sched_setaffinity(0, everything)

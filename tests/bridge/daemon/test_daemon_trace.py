@@ -3,8 +3,9 @@ each output's wake, read and send times from that line with the frame's write an
 change of the line's wording must not leave the benchmark splitting nothing (issue 12 item 6's tail analysis)."""
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import logging
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -13,14 +14,13 @@ import pytest
 
 from bridge.daemon import main as daemon_main
 
-BENCH = Path(__file__).resolve().parents[3] / "benchmarks" / "bench_daemon_latency.py"
+BENCHMARKS = Path(__file__).resolve().parents[3] / "benchmarks"
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_daemon_latency", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    return importlib.import_module("bench_daemon_latency")
 
 
 @pytest.mark.parametrize("parked", [True, False])
