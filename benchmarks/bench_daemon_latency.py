@@ -29,13 +29,29 @@ out (an MTi 600-series at its top rate).
   interval. Then the daemon's own path in this process (``_poll_device`` as its loop calls it: an output
   interval's frames in one read; a backlog longer than ``PARK_ONE_READ_MAX`` in one and the sample to send in
   another): Python calls, allocations, CPU per sample and the functions called most.
-- ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not).
+- ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not):
+  ``cases`` the default scheduling's runs, ``cases_scheduled`` those of ``--sched``/``--cpus``/``--pi-class``.
+- ``--sched fifo:50``: each case runs a second time with the daemon, the relay and the receiver (the autopilot's
+  side) under that real-time policy, as a unit's ``CPUSchedulingPolicy=``/``CPUSchedulingPriority=`` runs the
+  service; both runs are printed. The emulated MTi's writer then runs above it (SCHED_FIFO, one priority higher) in
+  both runs: a real-time daemon woken by a write preempted the writer before its stamp, and latencies read low.
+- ``--trace``: every output's latency split into the wait (the frame's write → the wake that read it), the work
+  (wake → send returned) and the delivery, with the cause of each output over 2 ms (a timer wake > 1 ms late: the
+  process not scheduled; a readiness wake > 1 ms after the write; work > 1 ms: preempted mid-work; delivery).
+  Every output is then logged after its send: that run's CPU includes the logging.
+- ``--pi-class K``: each case runs once more with the daemon and the relay pinned to one CPU of which a SCHED_FIFO
+  competitor takes all but 1/K in 1 ms periods (the emulator and the receiver on the other CPU): whatever runs there
+  gets 1/K of a core in every millisecond, as a core K times slower would give it. What it shows: whether the
+  daemon keeps up (lost samples), and the latency when each wake's work takes K times longer, with waits for the
+  competitor's slots on top (up to (1 − 1/K) ms, which a slower core does not add). What it does not: the CPU
+  share on such a core (the figure printed times K is an estimate with K assumed, not a measurement), the board's
+  own costs (no Firecracker wake-up penalty, another cache, its UART/USB path), numba on aarch64.
 
 Targets (issue 12): 400 Hz ≤ 3 % of a core, 2 kHz ≤ 12 % with 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms,
 VmRSS ≤ 150 MB.
 
     .venv/bin/python benchmarks/bench_daemon_latency.py [--seconds 20] [--cases 400:50,2000:50] [--estimator acf-plus]
-        [--json FILE]
+        [--json FILE] [--sched fifo:50] [--cpus 1] [--pi-class 4] [--trace] [--slow-log DIR] [--no-stages]
 """
 from __future__ import annotations
 
