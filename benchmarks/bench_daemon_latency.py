@@ -739,7 +739,7 @@ def main() -> int:
                          "scheduling's run is printed beside it")
     ap.add_argument("--cpus", metavar="LIST", type=lambda t: {int(c) for c in t.split(",")},
                     help="in that run, also pin the daemon and the relay to these CPUs (a unit's CPUAffinity=), "
-                         "e.g. 1")
+                         "e.g. 1, and the emulator and the receiver to the others")
     ap.add_argument("--pi-class", type=float, metavar="K",
                     help="also run each case with the daemon (and the relay) pinned to the last CPU, of which a "
                          "real-time competitor takes all but 1/K in 1 ms periods (a core K times slower, as the "
@@ -793,9 +793,10 @@ def main() -> int:
     for rate_in, rate_out in cases:
         for label, sched in schedules:
             competitor = None
+            everything = os.sched_getaffinity(0)
+            if sched is not None and sched[2]:  # a pinned daemon: the emulator's thread and the receiver elsewhere
+                os.sched_setaffinity(0, everything - sched[2])
             if label.startswith("Pi-class"):
-                everything = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, everything - sched[2])  # the emulator's thread and the receiver elsewhere
                 competitor = start_competitor(args.pi_class, max(sched[2]))
             tag = f"{rate_in:g}" + ("-scheduled" if sched else "")
             load_start = os.getloadavg()[0]
@@ -807,7 +808,7 @@ def main() -> int:
                 p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched, writer_prio=writer_prio)
             if competitor is not None:
                 d["competitor_share"] = stop_competitor(competitor)
-                os.sched_setaffinity(0, everything)
+            os.sched_setaffinity(0, everything)
             runs.append((rate_in, rate_out, label, sched, d, p, (load_start, os.getloadavg()[0])))
     for rate_in, rate_out in cases:
         print(f"\n{rate_in:g} Hz in / {rate_out:g} Hz out:")
