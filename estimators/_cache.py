@@ -1,12 +1,26 @@
-"""Where numba keeps the compiled estimator kernels: one directory per version of the estimator sources.
+"""Where numba keeps the compiled kernels: one directory per version of the sources they are built from.
 
 numba stamps a cached kernel with its own source file only. A kernel that inlines a helper from another
-module (every estimator inlines ``_kernels``) would keep running the old helper after that module changed.
-So the cache directory is named by a digest of every ``.py`` file of this package, recursively (the
-``reference/`` implementations and any split of ``_kernels`` included): a changed source gives a new, empty
-directory, a stale kernel cannot be loaded, and nothing is ever deleted — a daemon and a test importing at
-once never race on a clean-up. Old directories are left for the user (``acf-bridge warm-up`` logs
-the current one; the others can go once no older version runs).
+module (every estimator inlines ``_kernels``), or that freezes a constant imported from one at compile time,
+would keep running the old helper or constant after that module changed. So the cache directory is named by
+a digest of every source a cached kernel depends on (``KERNEL_SOURCES``, relative to the directory that holds
+the packages, an installed site-packages or a checkout):
+
+- ``estimators/``, every ``.py`` file recursively: the estimators' kernels and what they inline (``_kernels``
+  and its split, ``_layout``, ``reference/`` included so that no file has to be argued out);
+- ``bridge/xsens/``, every ``.py`` file: ``fastread``'s per-read kernel and the protocol facts it freezes
+  (``codec.PREAMBLE``, ``samples.CLIPPING_MASK``, ``stream.COUNTER_MODULUS``/``STF_MODULUS``/``TICKS_PER_S``,
+  and whatever those modules take from ``messages``, ``mtdata2``, ``legacy``, ``layout``);
+- ``bridge/daemon/fastpath.py``: the daemon's plan kernel (its constants restate ``Daemon._sample_dt``'s and
+  ``Decimator.due``'s; it takes the output row's layout from ``estimators._layout``, covered above).
+
+A module that comes to feed a cached kernel (a kernel importing a constant from the daemon's modules, a new
+``cache=True`` kernel) must be added here: tests/estimators/test_kernel_cache.py follows every cached
+kernel's imports and fails, naming the file, when one lies outside the digest.
+
+A changed source gives a new, empty directory, a stale kernel cannot be loaded, and nothing is ever deleted —
+a daemon and a test importing at once never race on a clean-up. Old directories are left for the user
+(``acf-bridge warm-up`` logs the current one; the others can go once no older version runs).
 
 The base directory, the first that is writable (tried by creating the directory and a file in it):
 
@@ -34,17 +48,35 @@ from typing import Callable, Sequence
 log = logging.getLogger(__name__)
 
 PACKAGE_DIR = Path(__file__).resolve().parent
+ROOT_DIR = PACKAGE_DIR.parent  # where ``estimators`` and ``bridge`` are installed side by side
 SUBDIR = "acf-bridge-kernels"  # <base>/acf-bridge-kernels/<digest>
 DIGEST_CHARS = 20
+# every source a cached kernel depends on, relative to ROOT_DIR (a directory: its .py files, recursively); why
+# each one, in the module's docstring
+KERNEL_SOURCES = ("estimators", "bridge/xsens", "bridge/daemon/fastpath.py")
 
 
-def source_digest(package_dir: Path = PACKAGE_DIR) -> str:
-    """SHA-256 over the relative path and bytes of every ``.py`` file under ``package_dir``, in sorted order."""
+def kernel_source_files(root: Path = ROOT_DIR, sources: Sequence[str] = KERNEL_SOURCES) -> list[Path]:
+    """The files ``source_digest`` reads, in its order (a source absent from ``root`` contributes none)."""
+    files: set[Path] = set()
+    for name in sources:
+        src = root / name
+        if src.is_dir():
+            files.update(f for f in src.rglob("*.py") if "__pycache__" not in f.relative_to(root).parts)
+        elif src.is_file():
+            files.add(src)
+    return sorted(files, key=lambda f: f.relative_to(root).as_posix())
+
+
+def source_digest(root: Path = ROOT_DIR, sources: Sequence[str] = KERNEL_SOURCES) -> str:
+    """SHA-256 over the relative path and bytes of every file of ``sources`` under ``root``, in sorted order; the
+    names of the sources absent from ``root`` are hashed too (an install without ``bridge`` is another tree)."""
     h = hashlib.sha256()
-    for src in sorted(package_dir.rglob("*.py")):
-        if "__pycache__" in src.parts:
-            continue
-        h.update(src.relative_to(package_dir).as_posix().encode())
+    for name in sources:
+        if not (root / name).exists():
+            h.update(b"absent:" + name.encode() + b"\0")
+    for src in kernel_source_files(root, sources):
+        h.update(src.relative_to(root).as_posix().encode())
         h.update(b"\0")
         h.update(src.read_bytes())
         h.update(b"\0")
@@ -139,7 +171,7 @@ _digest: str | None = None
 
 
 def digest() -> str:
-    """``source_digest()`` of this package, computed once per process."""
+    """``source_digest()`` of the installed sources, computed once per process."""
     global _digest
     if _digest is None:
         _digest = source_digest()
@@ -153,7 +185,7 @@ def configure() -> tuple[Path | None, str]:
         try:
             _chosen = choose(digest())
         except OSError as exc:  # sources unreadable: numba's own defaults, never a crash at import
-            log.warning("kernel cache: cannot hash the estimator sources (%s); numba's default cache applies", exc)
+            log.warning("kernel cache: cannot hash the kernels' sources (%s); numba's default cache applies", exc)
             _chosen = (None, "none")
         path = _chosen[0]
         if path is not None:
