@@ -98,9 +98,11 @@ def generate(out_dir: Path) -> Path:
                 raise RuntimeError(
                     f"pymavlink ships no {name} in {source}: reinstall pymavlink (pip install --force-reinstall pymavlink)"
                 )
-            shutil.copy(source / name, build)
+            # contents only: the copies are edited (TIMESYNC below), and a read-only install's files would
+            # keep their read-only mode under shutil.copy
+            shutil.copyfile(source / name, Path(build) / name)
         _add_timesync_targets(Path(build) / "common.xml")
-        shutil.copy(XML_PATH, build)
+        shutil.copyfile(XML_PATH, Path(build) / XML_PATH.name)
         tmp_out = Path(build) / f"{DIALECT_NAME}.py"
         cmd = [
             sys.executable, "-m", "pymavlink.tools.mavgen", "--lang=Python3", "--wire-protocol=2.0",

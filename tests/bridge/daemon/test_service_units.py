@@ -135,6 +135,29 @@ def test_dialect_generated_with_acf_status_clear_of_common():
     assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
 
 
+def test_dialect_generates_from_a_read_only_pymavlink(tmp_path, monkeypatch):
+    """A read-only install (chmod -R a-w) run by a user: the shipped XML files are read-only, and the copy the
+    build edits (TIMESYNC's targets) must be writable, or the daemon's first start fails as that user. The
+    mode is checked, not the write: root (as the suite may run) writes through mode bits."""
+    shipped = tmp_path / "v20"
+    shipped.mkdir()
+    for name in ("common.xml", "standard.xml", "minimal.xml"):
+        (shipped / name).write_bytes((mavlink_defs._pymavlink_v20_dir() / name).read_bytes())
+        (shipped / name).chmod(0o444)
+    monkeypatch.setattr(mavlink_defs, "_pymavlink_v20_dir", lambda: shipped)
+    modes = []
+    edit = mavlink_defs._add_timesync_targets
+
+    def noting_the_mode(common):
+        modes.append(common.stat().st_mode)
+        edit(common)
+
+    monkeypatch.setattr(mavlink_defs, "_add_timesync_targets", noting_the_mode)
+    made = mavlink_defs.generate(tmp_path / "out")
+    assert "MAVLINK_MSG_ID_ACF_STATUS" in made.read_text()
+    assert modes and modes[0] & 0o200, f"the build's copy of common.xml is mode {oct(modes[0] & 0o777)}"
+
+
 def test_param_ids_are_readable_under_one_prefix_within_16_chars():
     import estimators
     from bridge.daemon.parameters import param_ids
