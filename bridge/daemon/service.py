@@ -119,8 +119,10 @@ def place(paths: tuple[str, ...], python: str, check_permissions: bool = True) -
             blocked = _unreadable_by_others(p)
             if blocked:
                 raise ServiceError(f"{p}: {blocked} is not readable by other users, and the service runs as its own "
-                                   f"dynamic user ({SERVICE_USER}): install acf-bridge under /opt (python3 -m venv "
-                                   f"/opt/acf-bridge), or chmod o+rX the path")
+                                   f"dynamic user ({SERVICE_USER}): install acf-bridge into a venv under /opt made "
+                                   f"from a Python every user can run (/usr/bin/python3 -m venv /opt/acf-bridge; a "
+                                   f"venv keeps using the pyenv or conda Python it was made from), or chmod o+rX "
+                                   f"the path")
     homes = sorted({root for p in paths if (root := _under(p, HOME_PATHS))})
     if homes:
         return Placement(python, paths, "read-only",
@@ -201,10 +203,6 @@ def _warm_up(python: str, config: str, protect_home: str) -> None:
 
 
 def run(args) -> int:
-    if not args.stdout:  # a typo in the output path: said first, as one line and exit 2 (bridge.errors)
-        from bridge.errors import check_writable
-
-        check_writable(args.output, "--output")
     python = args.python or sys.executable
     if not args.stdout:
         from bridge.errors import check_writable

@@ -1,6 +1,7 @@
 """The pieces of the daemon that need no sensor: the unit, sd_notify, signing keys, the dialect."""
 from __future__ import annotations
 
+import io
 import shutil
 import socket
 import subprocess
@@ -71,15 +72,26 @@ def test_exec_start_under_tmp_or_unreadable_is_refused_with_the_fix(tmp_path):
         shutil.rmtree(base)
 
 
-def test_install_service_shows_the_unit_and_refuses_to_write_without_yes(tmp_path):
+def _install_service_args(tmp_path, *flags):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    service.add_arguments(parser)
+    return parser.parse_args(["--output", str(tmp_path / "acf-bridge.service"), "--no-warm-up", *flags])
+
+
+def test_install_service_shows_the_unit_and_refuses_to_write_without_yes(tmp_path, monkeypatch, capsys, caplog):
+    # placed as a /opt venv would be (this suite's own interpreter may live where the unit cannot see it)
+    monkeypatch.setattr(service, "_installation_paths", lambda python: ("/opt/acf-bridge/bin/python",))
+    monkeypatch.setattr(service, "place", lambda paths, python: service.Placement(python, paths, "yes", "placed"))
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))  # not a terminal: nobody to ask
     unit = tmp_path / "acf-bridge.service"
-    rc = subprocess.run([sys.executable, "-m", "bridge.cli", "install-service", "--output", str(unit)],
-                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
-    assert rc.returncode == 1 and not unit.exists()
-    if "not readable by other users" in rc.stderr or "PrivateTmp" in rc.stderr:
-        return  # this interpreter is itself hidden from the unit (checked above); the refusal is the answer
-    assert f"--- {unit} ---" in rc.stdout and "ExecStart=" in rc.stdout
-    assert "pass --yes" in rc.stderr
+    assert service.run(_install_service_args(tmp_path)) == 1 and not unit.exists()
+    shown = capsys.readouterr().out
+    assert f"--- {unit} ---" in shown and "ExecStart=" in shown and "ProtectHome=yes" in shown
+    assert "pass --yes" in caplog.text
+    assert service.run(_install_service_args(tmp_path, "--yes")) == 0
+    assert unit.read_text() in capsys.readouterr().out  # what was written is what was shown
 
 
 def test_sd_notify_datagrams_reach_the_socket(tmp_path):
