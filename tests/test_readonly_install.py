@@ -49,6 +49,19 @@ def _snapshot(tree: Path) -> dict[str, float]:
     return out
 
 
+def _resident_kb(pid: int, library: str) -> int:
+    """kB of ``library``'s mappings resident in process ``pid`` (/proc/PID/smaps)."""
+    total, mine = 0, False
+    with open(f"/proc/{pid}/smaps") as f:
+        for line in f:
+            fields = line.split()
+            if fields and not fields[0].endswith(":"):
+                mine = len(fields) > 5 and library in fields[5]
+            elif mine and fields[0] == "Rss:":
+                total += int(fields[1])
+    return total
+
+
 def _as_nobody(argv: list[str], **kw) -> list[str]:
     return ["setpriv", f"--reuid={NOBODY_UID}", f"--regid={NOBODY_GID}", "--clear-groups", "env", "-i",
             "PATH=/usr/bin:/bin", *argv]
@@ -127,6 +140,7 @@ def test_run_as_nobody_from_a_read_only_install_streams_attitude(readonly_instal
                 continue
             # MAVLink 2 frame carrying ATTITUDE_QUATERNION (31)
             got_attitude = len(data) > 10 and data[0] == 0xFD and data[7] | data[8] << 8 | data[9] << 16 == 31
+        llvm_kb = _resident_kb(daemon.pid, "libllvmlite") if got_attitude else None
     finally:
         daemon.terminate()
         try:
@@ -139,3 +153,6 @@ def test_run_as_nobody_from_a_read_only_install_streams_attitude(readonly_instal
     assert got_attitude, log[-3000:]
     assert daemon.returncode == 0, log[-3000:]
     assert _snapshot(venv) == before, "something was written inside the install tree"
+    # LLVM's pages given back although this user neither owns nor may write the library (MADV_PAGEOUT alone
+    # does nothing then: about 70 MB of it stayed resident, bridge/daemon/lean.py)
+    assert llvm_kb is not None and llvm_kb < 16 * 1024, f"libllvmlite: {llvm_kb} kB resident while streaming"
