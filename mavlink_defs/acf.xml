@@ -32,13 +32,17 @@
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since the bridge started).</field>
       <field type="uint8_t" name="observer_state" enum="ACF_OBSERVER_STATE">State of the accelerometer-norm observer.</field>
       <field type="uint8_t" name="external_acceleration_flag">1 while the observer flags external acceleration, else 0.</field>
-      <field type="float" name="external_acceleration">Observer residual: the accelerometer norm's deviation from gravity, as the estimator reports it (in g).</field>
+      <field type="float" name="external_acceleration" units="m/s/s">Observer residual: the specific force the attitude does not explain (the accelerometer's deviation from gravity; acf-plus: the free acceleration's norm), as the estimator reports it.</field>
       <field type="int8_t" name="gimbal_branch">Branch of the roll computation: 0 ordinary (2.11), +1 / -1 the near +/-90 deg pitch formula (2.16); 0 for estimators without the switch.</field>
       <field type="float[3]" name="gyro_bias" units="rad/s">Gyroscope bias estimate, FRD body axes x, y, z.</field>
       <field type="uint32_t" name="samples_received">Sensor samples received since the bridge started.</field>
       <field type="uint32_t" name="samples_missing">Sensor samples missing (per the device's packet counter) since the bridge started.</field>
       <field type="uint16_t" name="gap_events">Number of gaps in the sample stream since the bridge started.</field>
       <field type="uint32_t" name="rejected_unsigned">Incoming PARAM_SET / COMMAND_LONG ignored because signing is on and they were not signed with the key.</field>
+      <extensions/>
+      <field type="uint8_t" name="at_rest">1 while the estimator detects rest (acf-plus: the gyro bias is learnt fast), else 0; 0 for estimators without rest detection.</field>
+      <field type="uint8_t" name="mag_disturbed">1 while the magnetic field is rejected as disturbed (the heading runs on the gyro), else 0; 0 for estimators without the test.</field>
+      <field type="float" name="gyro_bias_sd" units="rad/s">Uncertainty (1 sigma) of the gyroscope bias estimate; NaN for estimators that give none.</field>
     </message>
   </messages>
 </mavlink>

@@ -17,8 +17,10 @@ HEARTBEAT in: ``AutopilotWatch`` notes an autopilot on the bridge's own system i
 silence.
 
 STATUSTEXT longer than 50 characters is split into chunks sharing an ``id`` (MAVLink 2 extension fields).
-ACF_STATUS (acf.xml) carries the estimator's diagnostics and the daemon's counters; every field is clamped
-into its wire type (``wire.f32`` / ``wire.clamp_int``) because its values come from sensor data.
+ACF_STATUS (acf.xml) carries the estimator's diagnostics (observer state, external acceleration, the gyro bias
+and, as MAVLink 2 extensions, the rest and magnetic-disturbance flags and the bias's 1σ) and the daemon's
+counters; every field is clamped into its wire type (``wire.f32`` / ``wire.clamp_int``) because its values
+come from sensor data.
 """
 from __future__ import annotations
 
@@ -82,9 +84,15 @@ def acf_status(dialect, time_boot_ms: int, diagnostics: dict, samples_received: 
     bias = list(diagnostics.get("gyro_bias_rad_s", (0.0, 0.0, 0.0)) or ())[:3]
     bias = [f32(_finite_or_zero(b)) for b in bias] + [0.0] * (3 - len(bias))
     branch = clamp_int(_finite_or_zero(diagnostics.get("gimbal_branch", 0) or 0), -128, 127)
+    try:
+        bias_sd = f32(float(diagnostics.get("gyro_bias_sd_rad_s", math.nan)))
+    except (TypeError, ValueError):
+        bias_sd = math.nan
     return d.MAVLink_acf_status_message(
         time_boot_ms & U32, state, 1 if disturbed else 0, ext, branch, bias, clamp_int(samples_received, 0, U32),
         clamp_int(samples_missing, 0, U32), clamp_int(gap_events, 0, 0xFFFF), clamp_int(rejected_unsigned, 0, U32),
+        at_rest=1 if diagnostics.get("at_rest", False) else 0,
+        mag_disturbed=1 if diagnostics.get("mag_disturbed", False) else 0, gyro_bias_sd=bias_sd,
     )
 
 

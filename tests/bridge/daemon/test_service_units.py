@@ -147,6 +147,31 @@ def test_dialect_generated_with_acf_status_clear_of_common():
     assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
 
 
+def test_acf_status_carries_the_rest_and_disturbance_flags_and_the_bias_with_its_uncertainty():
+    """Issue 10: what acf-plus knows of its own state reaches the ground station (MAVLink 2 extension fields)."""
+    import numpy as np
+
+    import estimators
+    from bridge.daemon import status as S
+
+    d = mavlink_defs.load()
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=200)
+    n = 800  # 8 s at rest, a small gyro bias
+    gyr = np.tile([0.004, -0.002, 0.001], (n, 1))
+    acc, mag = np.tile([0.0, 0.0, -9.81], (n, 1)), np.tile([0.45, 0.0, 0.85], (n, 1))
+    est = estimators.make("acf-plus")
+    est.batch(gyr, acc, mag, 0.01)
+    back = mav.decode(bytearray(S.acf_status(d, 8000, est.diagnostics(), n, 0, 0, 0).pack(mav)))
+    assert back.at_rest == 1 and back.mag_disturbed == 0
+    assert back.gyro_bias == pytest.approx([0.004, -0.002, 0.001], abs=2e-4)
+    assert 0.0 < back.gyro_bias_sd < est.params.bias_sd_init_rad_s
+    est.batch(gyr[:300], acc[:300], 3.0 * mag[:300], 0.01)  # a field three times as strong: a magnet nearby
+    back = mav.decode(bytearray(S.acf_status(d, 11000, est.diagnostics(), n, 0, 0, 0).pack(mav)))
+    assert back.mag_disturbed == 1
+    plain = mav.decode(bytearray(S.acf_status(d, 0, estimators.make("acf").diagnostics(), 0, 0, 0, 0).pack(mav)))
+    assert plain.at_rest == 0 and plain.mag_disturbed == 0 and plain.gyro_bias_sd != plain.gyro_bias_sd  # NaN
+
+
 def test_dialect_generates_from_a_read_only_pymavlink(tmp_path, monkeypatch):
     """A read-only install (chmod -R a-w) run by a user: the shipped XML files are read-only, and the copy the
     build edits (TIMESYNC's targets) must be writable, or the daemon's first start fails as that user. The
