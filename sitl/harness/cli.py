@@ -88,6 +88,9 @@ def _run(args: argparse.Namespace) -> int:
         check_writable(args.json, "--json")
     if args.report:
         check_writable(args.report, "--report", folder=True)
+        from sitl.extras import require
+
+        require("matplotlib")  # the plots come after the whole run: a missing extra is said before it
 
     if args.closed_loop:
         from sitl.harness.closed_loop import ClosedLoopConfig, TrajectoryError, reference_trajectory
