@@ -20,6 +20,7 @@ import importlib.util
 import logging
 import os
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -62,7 +63,25 @@ def cache_dir() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     if os.access(os.path.dirname(base.rstrip("/")) or "/", os.W_OK) or os.access(base, os.W_OK):
         return Path(base) / "acf-bridge" / "mavlink"
-    return Path(tempfile.gettempdir()) / f"acf-bridge-{os.getuid()}" / "mavlink"
+    return _private_temp_dir() / "mavlink"
+
+
+def _private_temp_dir() -> Path:
+    """``<tmp>/acf-bridge-<uid>`` when it is this user's own and private, else a new private directory: the
+    generated module is code this process imports, and another user could have made that predictable name
+    first, with a module of theirs in it (as ``estimators._cache`` guards the kernels)."""
+    uid = os.getuid()
+    parent = Path(tempfile.gettempdir()) / f"acf-bridge-{uid}"
+    try:
+        parent.mkdir(mode=0o700, exist_ok=True)
+        st = parent.lstat()
+        if stat.S_ISDIR(st.st_mode) and st.st_uid == uid and not st.st_mode & 0o077:
+            return parent
+    except OSError:
+        pass
+    log.warning("%s is not a private directory of this user: the MAVLink dialect is generated into a new "
+                "temporary directory instead (set ACF_BRIDGE_CACHE to a directory of your own to keep it)", parent)
+    return Path(tempfile.mkdtemp(prefix=f"acf-bridge-{uid}-"))
 
 
 def _pymavlink_v20_dir() -> Path:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import io
+import os
 import shutil
 import socket
 import subprocess
@@ -170,6 +171,19 @@ def test_acf_status_carries_the_rest_and_disturbance_flags_and_the_bias_with_its
     assert back.mag_disturbed == 1
     plain = mav.decode(bytearray(S.acf_status(d, 0, estimators.make("acf").diagnostics(), 0, 0, 0, 0).pack(mav)))
     assert plain.at_rest == 0 and plain.mag_disturbed == 0 and plain.gyro_bias_sd != plain.gyro_bias_sd  # NaN
+
+
+def test_dialect_temporary_directory_is_never_one_another_user_made(tmp_path, monkeypatch):
+    """No home: the generated module goes to the temporary directory under a predictable name; one made first
+    by someone else (here: open to everyone) must not be imported from."""
+    monkeypatch.setattr(mavlink_defs.tempfile, "tempdir", str(tmp_path))
+    planted = tmp_path / f"acf-bridge-{os.getuid()}"
+    planted.mkdir(mode=0o777)
+    planted.chmod(0o777)
+    chosen = mavlink_defs._private_temp_dir()
+    assert chosen != planted and chosen.parent == tmp_path and (chosen.stat().st_mode & 0o077) == 0
+    planted.chmod(0o700)  # this user's own and private: used
+    assert mavlink_defs._private_temp_dir() == planted
 
 
 def test_dialect_generates_from_a_read_only_pymavlink(tmp_path, monkeypatch):
