@@ -151,16 +151,14 @@ def test_the_daemon_command_imports_without_matplotlib():
     assert "--device" in done.stdout
 
 
-def test_a_command_that_plots_names_the_extra_before_it_runs(tmp_path):
+def test_a_command_that_plots_names_the_extra_before_it_runs(tmp_path, monkeypatch, capsys):
     """The plain install has no matplotlib: ``sitl --report`` said so only after the whole run (48 s here), and
     exited 2 instead of the missing extra's 3."""
-    code = ("import sys; sys.modules['matplotlib'] = None\n"
-            "from bridge.cli import main\n"
-            f"sys.exit(main(['sitl', 'default', '--report', {str(tmp_path / 'rep')!r}]))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert done.returncode == 3, done.stderr[-2000:]
-    assert "pip install 'acf-bridge[sitl]'" in done.stderr
-    assert "roll/pitch" not in done.stdout  # said before the chain ran (its table), not after
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib: ModuleNotFoundError
+    assert cli.main(["sitl", "default", "--report", str(tmp_path / "rep")]) == 3
+    said = capsys.readouterr()
+    assert "pip install 'acf-bridge[sitl]'" in said.err
+    assert "roll/pitch" not in said.out  # said before the chain ran (its table), not after
 
 
 @pytest.mark.parametrize("argv", [["replay", "--estimator"], ["evaluate"], ["nonsense-command"]])
