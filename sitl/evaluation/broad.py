@@ -63,7 +63,9 @@ def parse_estimators(text: str) -> list[str]:
     for name in names:
         make_estimator(name)  # fails early, with the list of names, on a typo
         if name in peers.PEER_NAMES and not peers.available(name):
-            raise RuntimeError(f"peer {name!r} is not installed: pip install 'acf-bridge[bench]'")
+            from sitl.extras import MissingExtra
+
+            raise MissingExtra(peers.MODULES[name], "bench", f"the peer estimator {name!r} and the other peers")
     return names
 
 

@@ -30,6 +30,8 @@ from estimators import rotations
 from estimators.base import AttitudeSeries
 
 PEER_NAMES = ("vqf", "vqf-offline", "imufusion", "madgwick", "mahony")
+# the package behind each peer (the ``bench`` extra brings them)
+MODULES = {"vqf": "vqf", "vqf-offline": "vqf", "imufusion": "imufusion", "madgwick": "ahrs", "mahony": "ahrs"}
 
 _INSTALL = "pip install 'acf-bridge[bench]'"
 
@@ -334,6 +336,4 @@ def make_peer(name: str, **params: Any) -> Peer:
 
 def available(name: str) -> bool:
     """Whether the package behind a peer is installed."""
-    module = {"vqf": "vqf", "vqf-offline": "vqf", "imufusion": "imufusion",
-              "madgwick": "ahrs", "mahony": "ahrs"}[name]
-    return importlib.util.find_spec(module) is not None
+    return importlib.util.find_spec(MODULES[name]) is not None

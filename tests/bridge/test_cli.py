@@ -161,6 +161,15 @@ def test_a_command_that_plots_names_the_extra_before_it_runs(tmp_path, monkeypat
     assert "roll/pitch" not in said.out  # said before the chain ran (its table), not after
 
 
+def test_a_missing_peer_names_the_bench_extra_and_exits_as_a_missing_extra(monkeypatch, capsys):
+    """README: a command that needs a missing extra stops with the pip install to run, exit status 3."""
+    from sitl.evaluation import peers
+
+    monkeypatch.setattr(peers, "available", lambda name: False)
+    assert cli.main(["evaluate", "broad", "--data", str(FIXTURES / "broad"), "--estimators", "acf,vqf"]) == 3
+    assert "pip install 'acf-bridge[bench]'" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv", [["replay", "--estimator"], ["evaluate"], ["nonsense-command"]])
 def test_argument_errors_are_one_line(argv, capsys):
     with pytest.raises(SystemExit) as exc:
