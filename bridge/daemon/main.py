@@ -249,7 +249,7 @@ class Daemon:
         thread ends with the compile: none is left behind), and systemd's start timeout is extended."""
         import threading
 
-        from .warmup import compile_estimator
+        from .warmup import compile_estimator, compile_in_child, is_warm, mark_warm
 
         done = threading.Event()
         last_beat = [time.monotonic()]
@@ -262,8 +262,15 @@ class Daemon:
 
         beat = threading.Thread(target=booting, name="boot-heartbeat", daemon=True)
         beat.start()
+        # a cold start (no warm-up for these sources, e.g. just after an upgrade) compiles in a child, so that
+        # LLVM's compile heap is not this process's to keep (warmup.py); a daemon inside a test compiles in-process
+        cold = self.release_compiler_memory and not is_warm(self.cfg.estimator)
+        what = ("compiling the estimator kernels in a child process (first start after an install or upgrade)"
+                if cold else "loading the estimator kernels")
         try:
-            with self.notifier.extending("compiling the estimator kernels (first start after an install or upgrade)"):
+            with self.notifier.extending(what):
+                if cold:
+                    compile_in_child(self.cfg.estimator, self.cfg.estimator_params)  # else: compiled below
                 took_s = compile_estimator(self.estimator, batch=True)  # (a backlog goes through the batch kernel)
                 if self._block is not None:
                     from .fastpath import load_kernels
@@ -273,6 +280,7 @@ class Daemon:
             done.set()
             beat.join()
         if self.release_compiler_memory:
+            mark_warm(self.cfg.estimator)
             from .lean import release_compiler_pages
 
             release_compiler_pages()  # memory (issue 12, lean.py): LLVM is not needed once the kernels are loaded

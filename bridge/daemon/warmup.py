@@ -9,13 +9,23 @@ costs the daemon about 60 MB of memory). ``install-service`` runs it as the serv
 boot starts warm. It also builds the estimator's batch kernel ahead of time into the kernel cache
 (``estimators._aot``), so that ``acf-bridge replay`` starts without numba: that needs a C compiler, and without
 one warm-up says so in a warning and replay loads numba's kernel as before. ``--replay`` is kept for scripts.
+
+A daemon that finds no warm-up for its estimator in the kernel cache (a ``warm/<name>.done`` marker beside the
+kernels, written by warm-up and by every start that compiled; the directory is per source version, so an
+upgrade starts cold) compiles in a child process (``compile_in_child``) and then loads the cached kernels
+itself: LLVM's compile heap (about 330 MB here, never given back to the system within the process) goes with
+the child, and the daemon streams at its warm resident size from its first start (issue 12 item 5).
 """
 from __future__ import annotations
 
 import importlib.util
+import json
 import logging
 import py_compile
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 from . import config as config_mod
 
@@ -75,6 +85,7 @@ def run(args) -> int:
     load_kernels()  # the daemon's per-read path (bridge/daemon/fastpath.py, bridge/xsens/fastread.py)
     aot = build_ahead_of_time(estimator)
     module = dialect_bytecode()
+    mark_warm(cfg.estimator)
     cache_dir, origin = _cache.configure()
     log.info("warm: estimator %s (%s) ready in %.1f s, kernel cache %s (from %s); MAVLink dialect %s",
              cfg.estimator, "step and batch kernels" + (", batch ahead of time" if aot else ""),
@@ -99,3 +110,66 @@ def build_ahead_of_time(estimator) -> bool:
         log.warning("%s", exc)
         return False
     return True
+
+
+def warm_marker(estimator_name: str) -> Path | None:
+    """Where the marker of a finished warm-up of ``estimator_name`` lives (None: numba's default cache)."""
+    from estimators import _cache
+
+    directory = _cache.directory()
+    return None if directory is None else directory / "warm" / f"{estimator_name}.done"
+
+
+def is_warm(estimator_name: str) -> bool:
+    marker = warm_marker(estimator_name)
+    return marker is not None and marker.is_file()
+
+
+def mark_warm(estimator_name: str) -> None:
+    """Record that the kernels of ``estimator_name`` (and the daemon's per-read path) are in the cache."""
+    marker = warm_marker(estimator_name)
+    if marker is None:
+        return
+    try:
+        marker.parent.mkdir(exist_ok=True)
+        marker.touch()
+    except OSError as exc:  # a cache we can read but not write: the next start compiles in a child again
+        log.debug("cannot write the warm-up marker %s: %s", marker, exc)
+
+
+def compile_in_child(estimator_name: str, params: dict) -> bool:
+    """Compile the daemon's kernels into the cache in a child process (its output goes to our stderr: the
+    journal); True when it succeeded. The child inherits the cache directory (``NUMBA_CACHE_DIR``)."""
+    from estimators import _cache
+
+    _cache.configure()
+    command = [sys.executable, "-c", "from bridge.daemon.warmup import child_main; raise SystemExit(child_main())",
+               estimator_name, json.dumps(params)]
+    t0 = time.monotonic()
+    try:
+        done = subprocess.run(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+    except OSError as exc:
+        log.warning("cannot start a child to compile the kernels (%s): compiling in the daemon (more memory "
+                    "until its next restart; `acf-bridge warm-up` avoids it)", exc)
+        return False
+    if done.returncode != 0:
+        log.warning("compiling the kernels in a child failed (exit status %d, its error above): compiling in the "
+                    "daemon (more memory until its next restart)", done.returncode)
+        return False
+    log.info("kernels of %s compiled in a child process in %.1f s", estimator_name, time.monotonic() - t0)
+    return True
+
+
+def child_main(argv: list[str] | None = None) -> int:
+    """``compile_in_child``'s process: build the estimator, run its step and batch kernels and the per-read
+    path's once (compiled into the cache), mark the cache warm."""
+    import estimators
+
+    name, params_json = sys.argv[1:] if argv is None else argv
+    logging.basicConfig(level=logging.WARNING, format="acf-bridge warm-up child: %(message)s")
+    compile_estimator(estimators.make(name, **json.loads(params_json)), batch=True)
+    from .fastpath import load_kernels
+
+    load_kernels()
+    mark_warm(name)
+    return 0

@@ -342,3 +342,20 @@ def test_sd_notify_never_blocks_when_the_manager_does_not_read(tmp_path):
         n.close()
     finally:
         server.close()
+
+
+def test_a_cold_start_compiles_in_a_child_that_marks_the_cache_warm(caplog):
+    """Issue 12 item 5: LLVM's compile heap (~330 MB, kept by the process that compiled) goes with a child, and
+    the daemon loads what the child cached; a child that fails says the daemon compiles itself instead."""
+    from bridge.daemon import warmup
+
+    marker = warmup.warm_marker("acf-plus")
+    if marker is None:
+        pytest.skip("numba's default cache (no digest directory): no marker to write")
+    marker.unlink(missing_ok=True)  # as after an upgrade: the next daemon would compile in a child
+    assert not warmup.is_warm("acf-plus")
+    assert warmup.compile_in_child("acf-plus", {"tau_mag_s": 13.0})  # kernels cached already: a short child
+    assert warmup.is_warm("acf-plus")
+    with caplog.at_level("WARNING", logger="bridge.daemon.warmup"):
+        assert not warmup.compile_in_child("acf-plus", {"tau_mag_s": -1.0})  # the child's make() refuses it
+    assert "compiling in the daemon" in caplog.text
