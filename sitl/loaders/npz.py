@@ -14,7 +14,7 @@ Only the members asked for are read: a replay that does not score never reads th
 from __future__ import annotations
 
 import io
-import itertools
+import os
 import struct
 import time
 import zipfile
@@ -110,20 +110,108 @@ def write_arrays(path: Path, arrays: dict) -> None:
     ``np.savez`` copies every array through ``tobytes`` on its way into the zip (for ``acf-bridge replay`` of a
     million samples, 88 MB of fresh memory, whose first touch is dear on this virtual machine); here a contiguous
     array goes to the file as it is, and a strided one (a column block of the estimator's output) a block of
-    rows at a time through one buffer. Each member's CRC-32 is computed on the way, with fastcrc (zipfile's
-    zlib CRC was half of this write's CPU time, 0.07 s of 88 MB), so that ``np.load`` checks what it reads."""
-    entries = []
-    with open(path, "wb") as f:
-        for name, value in arrays.items():
-            a = np.asanyarray(value)
-            if a.dtype.hasobject:
-                raise TypeError(f"write_arrays: {name!r} holds Python objects; give numbers or text")
+    rows at a time through one buffer (``NpzWriter``)."""
+    arrays = {name: np.asanyarray(value) for name, value in arrays.items()}
+    with NpzWriter(path, {name: (a.shape, a.dtype) for name, a in arrays.items()}) as out:
+        for name, a in arrays.items():
+            out.write(name, a)
+
+
+class NpzWriter:
+    """An ``np.savez`` file (``write_arrays``'s layout) whose members are declared first, by shape and dtype, and
+    then filled row block by row block, in order, as they are computed: ``acf-bridge replay`` writes the output of
+    each chunk of samples while the estimator runs the next (sitl/replay.py).
+
+    Every member's place in the file follows from the shapes, so each block goes straight to its offset
+    (``os.pwrite``: no seek, and the GIL released for the copy into the page cache). Each member's CRC-32 is
+    computed on the way, with fastcrc (zipfile's zlib CRC was half of this write's CPU time, 0.07 s of 88 MB), in
+    row order, so that ``np.load`` checks what it reads; ``close`` writes the CRCs into the local headers and the
+    central directory after the last member. A member left incomplete at ``close`` is an error, not a short file.
+
+        with NpzWriter(path, {"t_s": ((n,), np.float64), "quat_wxyz": ((n, 4), np.float64)}) as out:
+            out.write("t_s", t_s)
+            for block in blocks: out.write("quat_wxyz", block)
+    """
+
+    def __init__(self, path: Path, members: dict) -> None:
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        self._when = _dos_time()
+        self._members: dict[str, _Member] = {}
+        offset = 0
+        for name, (shape, dtype) in members.items():
+            dtype = np.dtype(dtype)
+            if dtype.hasobject:
+                os.close(self._fd)
+                raise TypeError(f"NpzWriter: {name!r} holds Python objects; give numbers or text")
             header = io.BytesIO()
-            np.lib.format.write_array_header_1_0(header, np.lib.format.header_data_from_array_1_0(a))
-            # chained lazily: a block's buffer is the next block's, so each is written before the next is made
-            chunks = itertools.chain([header.getvalue()], _blocks(a))
-            entries.append(_write_member(f, f"{name}.npy".encode("ascii"), chunks))
-        _write_directory(f, entries)
+            np.lib.format.write_array_header_1_0(header, {"descr": np.lib.format.dtype_to_descr(dtype),
+                                                          "fortran_order": False, "shape": tuple(shape)})
+            m = _Member(f"{name}.npy".encode("ascii"), tuple(shape), dtype, offset, header.getvalue())
+            os.pwrite(self._fd, _local_header(m.zip_name, 0, m.size, self._when), offset)
+            m.crc = _crc32(m.npy_header, 0)
+            os.pwrite(self._fd, m.npy_header, m.data_offset - len(m.npy_header))
+            self._members[name] = m
+            offset = m.data_offset + m.data_bytes
+        self._end = offset
+
+    def write(self, name: str, block: np.ndarray) -> None:
+        """The next rows of member ``name`` (its first axis; a 0-d member in one write), in order."""
+        m = self._members[name]
+        a = np.asanyarray(block)
+        if a.dtype != m.dtype or a.shape[1:] != m.shape[1:] or a.ndim != len(m.shape):
+            raise ValueError(f"NpzWriter: {name!r} takes blocks of {m.dtype} (rows, {m.shape[1:]}), got {a.dtype} "
+                             f"{a.shape}")
+        for part in _blocks(a):
+            if m.written + part.nbytes > m.data_bytes:
+                raise ValueError(f"NpzWriter: more rows for {name!r} than its declared shape {m.shape}")
+            m.crc = _crc32(part, m.crc)
+            os.pwrite(self._fd, part, m.data_offset + m.written)
+            m.written += part.nbytes
+
+    def close(self) -> None:
+        """The CRCs into the local headers, the central directory after the members; the file closed."""
+        if self._fd < 0:
+            return
+        try:
+            short = [n for n, m in self._members.items() if m.written != m.data_bytes]
+            if short:
+                raise ValueError(f"NpzWriter: member(s) {short} not filled to their declared shape: the file would "
+                                 "be cut short")
+            for m in self._members.values():
+                os.pwrite(self._fd, _local_header(m.zip_name, m.crc, m.size, self._when), m.offset)
+            with os.fdopen(os.dup(self._fd), "wb") as f:
+                f.seek(self._end)
+                _write_directory(f, [(m.zip_name, m.crc, m.size, m.offset, self._when)
+                                     for m in self._members.values()])
+        finally:
+            os.close(self._fd)
+            self._fd = -1
+
+    def __enter__(self) -> "NpzWriter":
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is None:
+            self.close()
+        else:  # an error while filling: the file is closed as it is (incomplete), the error goes on
+            os.close(self._fd)
+            self._fd = -1
+
+
+class _Member:
+    """One declared member of an ``NpzWriter``: where it sits and how far it is written."""
+
+    __slots__ = ("zip_name", "shape", "dtype", "offset", "npy_header", "data_offset", "data_bytes", "size",
+                 "written", "crc")
+
+    def __init__(self, zip_name: bytes, shape: tuple, dtype: np.dtype, offset: int, npy_header: bytes) -> None:
+        self.zip_name, self.shape, self.dtype, self.offset, self.npy_header = zip_name, shape, dtype, offset, npy_header
+        local = _LOCAL_HEADER.size + len(zip_name) + _ZIP64_EXTRA_SIZE
+        self.data_offset = offset + local + len(npy_header)
+        self.data_bytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        self.size = len(npy_header) + self.data_bytes  # the member's bytes: the .npy header and the data
+        self.written = 0
+        self.crc = 0
 
 
 def _blocks(a: np.ndarray):
@@ -145,27 +233,14 @@ def _dos_time() -> tuple[int, int]:
     return t.tm_hour << 11 | t.tm_min << 5 | t.tm_sec // 2, (t.tm_year - 1980) << 9 | t.tm_mon << 5 | t.tm_mday
 
 
+_ZIP64_EXTRA_SIZE = 20  # the local header's zip64 extra field: tag, size, and the two 8-byte sizes
+
+
 def _local_header(name: bytes, crc: int, size: int, when: tuple[int, int]) -> bytes:
     """A stored member's local header with the zip64 extra field (sizes in it, 0xFFFFFFFF in the fixed fields)."""
     extra = struct.pack("<HHQQ", 1, 16, size, size)
     return _LOCAL_HEADER.pack(_LOCAL_MAGIC, _ZIP64_VERSION, 0, zipfile.ZIP_STORED, when[0], when[1], crc,
                               0xFFFFFFFF, 0xFFFFFFFF, len(name), len(extra)) + name + extra
-
-
-def _write_member(f, name: bytes, chunks) -> tuple:
-    """One stored member: its local header, its bytes, the header again with the CRC and size now known."""
-    offset, when = f.tell(), _dos_time()
-    f.write(_local_header(name, 0, 0, when))
-    crc, size = 0, 0
-    for chunk in chunks:
-        crc = _crc32(chunk, crc)
-        size += len(chunk) if isinstance(chunk, bytes) else chunk.nbytes
-        f.write(chunk)
-    end = f.tell()
-    f.seek(offset)
-    f.write(_local_header(name, crc, size, when))
-    f.seek(end)
-    return name, crc, size, offset, when
 
 
 def _write_directory(f, entries: list[tuple]) -> None:
