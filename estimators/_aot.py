@@ -52,8 +52,21 @@ log = logging.getLogger(__name__)
 
 __all__ = ["AheadOfTimeError", "build", "load", "module_path", "platform_tag"]
 
-#: ``batch(state, coeffs, gyr, acc, mag, dt, out)`` of every estimator (estimators/base.py).
+#: ``batch(state, coeffs, gyr, acc, mag, dt, out)`` of every estimator (estimators/base.py); an estimator with an
+#: ``attitude_kernel`` also gets ``batch_attitude`` (the same signature) and ``euler_rows(out)``.
 BATCH_SIGNATURE = "void(f8[::1], f8[::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[:, ::1])"
+EULER_ROWS_SIGNATURE = "void(f8[:, ::1])"
+
+
+def exports(estimator_cls) -> dict:
+    """The module's functions for ``estimator_cls``: name → (kernel, signature)."""
+    from . import _kernels as K
+
+    out = {"batch": (estimator_cls.batch_kernel, BATCH_SIGNATURE)}
+    if estimator_cls.attitude_kernel is not None:
+        out["batch_attitude"] = (estimator_cls.attitude_kernel, BATCH_SIGNATURE)
+        out["euler_rows"] = (K.euler_rows, EULER_ROWS_SIGNATURE)
+    return out
 SUBDIR = "aot"
 _build_lock = threading.Lock()
 
@@ -105,14 +118,15 @@ def platform_tag() -> str:
     return f"{platform.machine()}-{sys.implementation.cache_tag}-numpy{_numpy_version()}-cpu{cpu}"
 
 
-def _stamp(estimator_name: str) -> dict:
-    return {"estimator": estimator_name, "sources": _cache.digest(), "platform": platform_tag(),
-            "signature": BATCH_SIGNATURE}
+def _stamp(estimator_cls) -> dict:
+    return {"estimator": estimator_cls.name, "sources": _cache.digest(), "platform": platform_tag(),
+            "signature": BATCH_SIGNATURE, "exports": sorted(exports(estimator_cls))}
 
 
 def load(estimator_cls, why_level: int = logging.INFO):
-    """The ahead-of-time ``batch`` of ``estimator_cls`` built from the current sources for this platform, or None
-    (one log line at ``why_level`` saying why: the caller runs the JIT kernel instead)."""
+    """The ahead-of-time module of ``estimator_cls`` built from the current sources for this platform (its
+    ``batch``, and the other ``exports``), or None (one log line at ``why_level`` saying why: the caller runs the
+    JIT kernels instead)."""
     name = estimator_cls.name
 
     def say(*args) -> None:
@@ -133,7 +147,7 @@ def load(estimator_cls, why_level: int = logging.INFO):
         say("ahead-of-time kernel of %s: stamp %s unreadable (%s); numba loads the kernel instead", name,
             stamp_file, exc)
         return None
-    want = _stamp(name)
+    want = _stamp(estimator_cls)
     if stamp.get("platform") != want["platform"]:
         say("ahead-of-time kernel of %s was built for another platform (%s, here %s); numba loads the kernel "
             "instead — 'acf-bridge warm-up --estimator %s' builds it here", name, stamp.get("platform"),
@@ -148,12 +162,13 @@ def load(estimator_cls, why_level: int = logging.INFO):
         spec = importlib.util.spec_from_file_location(module_name(name), path, loader=loader)
         module = importlib.util.module_from_spec(spec)
         loader.exec_module(module)
-        batch = module.batch
+        for export in exports(estimator_cls):
+            getattr(module, export)
     except (ImportError, OSError, AttributeError) as exc:
         say("ahead-of-time kernel of %s: cannot load %s (%s); numba loads the kernel instead", name, path, exc)
         return None
     log.debug("ahead-of-time kernel of %s loaded from %s", name, path)
-    return batch
+    return module
 
 
 def build(estimator_cls, base: Path | None = None) -> Path:
@@ -164,9 +179,14 @@ def build(estimator_cls, base: Path | None = None) -> Path:
     if path is None:
         raise AheadOfTimeError(f"ahead-of-time kernel of {name}: no writable kernel cache directory — set "
                                "NUMBA_CACHE_DIR to a writable directory")
-    dispatcher = _jit.dispatcher(estimator_cls.batch_kernel)  # numba imported: pycc needs its registries
-    py_func = dispatcher.py_func
-    counted = bool(dispatcher.targetoptions.get("_nrt", True))  # an ``uncounted_kernel`` is built so too
+    functions = {export: (_jit.dispatcher(k), signature)  # numba imported: pycc needs its registries
+                 for export, (k, signature) in exports(estimator_cls).items()}
+    # an ``uncounted_kernel`` is built so too (every export of a module alike: pycc takes one set of flags)
+    counted = {bool(d.targetoptions.get("_nrt", True)) for d, _ in functions.values()}
+    if len(counted) != 1:
+        raise AheadOfTimeError(f"ahead-of-time kernel of {name}: its exports mix counted and uncounted kernels; "
+                               "declare them alike (estimators._jit)")
+    counted = counted.pop()
     try:
         from numba.core import cpu
         from numba.core.errors import NumbaPendingDeprecationWarning
@@ -196,7 +216,8 @@ def build(estimator_cls, base: Path | None = None) -> Path:
             cc = CC(module_name(name), source_module=estimator_cls.__module__)
             cc.output_dir = str(build_dir)
             cc.target_cpu = "host"
-            cc.export("batch", BATCH_SIGNATURE)(py_func)
+            for export, (d, signature) in functions.items():
+                cc.export(export, signature)(d.py_func)
             pycc_compiler.compile_extra = compile_with_our_options
             try:
                 cc.compile()
@@ -208,7 +229,7 @@ def build(estimator_cls, base: Path | None = None) -> Path:
         os.replace(built, path)  # whole: a replay never loads a half-written module
         fd, partial = tempfile.mkstemp(dir=path.parent, suffix=".partial")
         with os.fdopen(fd, "w") as f:
-            json.dump(_stamp(name), f)
+            json.dump(_stamp(estimator_cls), f)
         os.replace(partial, _stamp_path(path))
     except AheadOfTimeError:
         raise

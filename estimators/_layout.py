@@ -32,12 +32,12 @@ import math
 import numpy as np
 
 from ._attitude import accmag_quat
-from ._jit import kernel
+from ._jit import kernel, uncounted_kernel
 from ._vecquat import quat_to_euler
 
 __all__ = ["Slot", "Layout", "HEADER", "OUT", "S_Q", "S_INIT", "S_BIAS", "S_RATES", "S_HEADER", "O_Q", "O_EUL",
            "O_RATES", "O_SIZE", "GYRO_MAX_RAD_S", "state_quat", "set_state_quat", "write_output", "write_output_row",
-           "gyro_ok", "corrected_rates", "align"]
+           "write_attitude_row", "euler_rows", "gyro_ok", "corrected_rates", "align"]
 
 _DIAG_KINDS = (None, "bool", "float", "int", "floats")
 _KINDS = ("state", "scratch", "coefficients", "output")
@@ -231,6 +231,27 @@ def write_output_row(state, e, out, i):
     out[i, O_EUL + 2] = e[2]
     for j in range(3):
         out[i, O_RATES + j] = state[S_RATES + j]
+
+
+@kernel
+def write_attitude_row(state, out, i):
+    """``write_output_row`` without the Euler angles: the attitude and the rates into row ``i``; the Euler columns
+    are left as they are (``euler_rows`` fills them from the quaternion columns, in another thread)."""
+    for j in range(4):
+        out[i, O_Q + j] = state[S_Q + j]
+    for j in range(3):
+        out[i, O_RATES + j] = state[S_RATES + j]
+
+
+@uncounted_kernel
+def euler_rows(out):
+    """The Euler columns of an (N, O_SIZE) output from its quaternion columns: what ``write_output_row`` writes
+    (``quat_to_euler`` of the same quaternion), for rows ``write_attitude_row`` wrote."""
+    for i in range(out.shape[0]):
+        e = quat_to_euler((out[i, O_Q], out[i, O_Q + 1], out[i, O_Q + 2], out[i, O_Q + 3]))
+        out[i, O_EUL] = e[0]
+        out[i, O_EUL + 1] = e[1]
+        out[i, O_EUL + 2] = e[2]
 
 
 GYRO_MAX_RAD_S = 1e3  # no gyro reads more (≈ 57 000 °/s): anything beyond is a corrupt sample

@@ -774,6 +774,17 @@ def _batch(state, c, gyr, acc, mag, dt, out):
 
 
 @uncounted_kernel
+def _batch_attitude(state, c, gyr, acc, mag, dt, out):
+    """``_batch`` without the Euler angles (``K.euler_rows`` fills them): the ZYX angles are a fifth of the
+    step's time here (three atan2), and need nothing of the filter's sequence, so ``acf-bridge replay`` computes
+    them in its writing thread while this loop runs the next chunk."""
+    for i in range(gyr.shape[0]):
+        _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
+                 (mag[i, 0], mag[i, 1], mag[i, 2]), dt[i])
+        K.write_attitude_row(state, out, i)
+
+
+@uncounted_kernel
 def _batch_free(state, c, gyr, acc, mag, dt, out, free):
     for i in range(gyr.shape[0]):
         _advance(state, c, (gyr[i, 0], gyr[i, 1], gyr[i, 2]), (acc[i, 0], acc[i, 1], acc[i, 2]),
@@ -793,6 +804,7 @@ class ACFPlus(Estimator):
     SCRATCH = LAST
     step_kernel = staticmethod(_step)
     batch_kernel = staticmethod(_batch)
+    attitude_kernel = staticmethod(_batch_attitude)
 
     def _coefficients(self, params: ACFPlusParams) -> np.ndarray:
         return coefficients(params)

@@ -187,8 +187,13 @@ class Estimator:
     STATE: ClassVar[Layout | None] = None
     SCRATCH: ClassVar[Layout | None] = None
     STATE_SIZE: ClassVar[int] = K.S_HEADER
+    #: Columns of a batch's output row (quaternion, Euler angles, rates): ``batch_into``'s ``out`` is (N, this).
+    OUTPUT_COLUMNS: ClassVar[int] = K.O_SIZE
     step_kernel: ClassVar[Any]
     batch_kernel: ClassVar[Any]
+    #: Optionally, the batch kernel without the Euler columns (``K.write_attitude_row``: the same step, the same
+    #: loop, the ZYX angles left to ``fill_euler``); None: ``batch_into(euler=False)`` runs ``batch_kernel``.
+    attitude_kernel: ClassVar[Any] = None
 
     def __init__(self, params: Any = None, **overrides: Any) -> None:
         if params is None:
@@ -217,6 +222,13 @@ class Estimator:
         if name == "_batch":
             self._batch = _jit.dispatcher(type(self).batch_kernel)
             return self._batch
+        if name == "_batch_attitude":
+            kernel = type(self).attitude_kernel
+            self._batch_attitude = None if kernel is None else _jit.dispatcher(kernel)
+            return self._batch_attitude
+        if name == "_euler_rows":
+            self._euler_rows = _jit.dispatcher(K.euler_rows)
+            return self._euler_rows
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def _typed_step(self):
@@ -302,26 +314,66 @@ class Estimator:
     def batch(self, gyr_rad_s, acc_m_s2, mag, dt_s) -> AttitudeSeries:
         """N samples at once ((N, 3) arrays; ``mag`` None for 6D; ``dt_s`` a float or (N,)), continuing
         from the current state, exactly as N calls of ``update`` would."""
+        gyr, acc, mag, dt = self._batch_inputs("batch", gyr_rad_s, acc_m_s2, mag, dt_s)
+        return self._run_batch(gyr, acc, mag, dt, np.empty((gyr.shape[0], K.O_SIZE)))
+
+    def batch_into(self, gyr_rad_s, acc_m_s2, mag, dt_s, out: np.ndarray, euler: bool = True) -> AttitudeSeries:
+        """``batch`` with its output rows written into ``out``, an (N, ``OUTPUT_COLUMNS``) C-contiguous float64 array the
+        caller owns (the series returned are views of it). For a long recording run chunk by chunk through a few
+        reused buffers (``acf-bridge replay``): no fresh (N, ``OUTPUT_COLUMNS``) block, whose first touch cost about 0.1 s
+        per million samples on this virtual machine. Chunks in order continue the state exactly as one ``batch``
+        over their concatenation (the same kernel, the same state).
+
+        ``euler=False``: the Euler columns may be left unwritten (with an ``attitude_kernel``; they are then filled
+        by ``fill_euler(out)``, which may run in another thread while the next chunk runs); the quaternion and
+        rates are the same either way."""
+        gyr, acc, mag, dt = self._batch_inputs("batch_into", gyr_rad_s, acc_m_s2, mag, dt_s)
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
+                and out.shape == (gyr.shape[0], K.O_SIZE)):
+            raise ValueError(f"{type(self).__name__}.batch_into: out must be a C-contiguous float64 array of shape "
+                             f"({gyr.shape[0]}, {K.O_SIZE}), got {getattr(out, 'shape', type(out).__name__)} "
+                             f"{getattr(out, 'dtype', '')}; make it with np.empty((N, {K.O_SIZE}))")
+        if not euler and gyr.shape[0] and self._batch_attitude is not None:
+            self._batch_attitude(self._state, self._coeffs, gyr, acc, mag, dt, out)
+            return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
+        return self._run_batch(gyr, acc, mag, dt, out)
+
+    def fill_euler(self, out: np.ndarray) -> np.ndarray:
+        """The Euler columns of a ``batch_into(euler=False)`` output, from its quaternion columns: what ``batch``
+        writes there (the same ``quat_to_euler``). Touches no estimator state: safe beside the next chunk."""
+        if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.flags.c_contiguous
+                and out.ndim == 2 and out.shape[1] == K.O_SIZE):
+            raise ValueError(f"{type(self).__name__}.fill_euler: out must be a batch_into output, a C-contiguous "
+                             f"float64 (N, {K.O_SIZE}) array, got {getattr(out, 'shape', type(out).__name__)}")
+        if out.shape[0]:
+            self._euler_rows(out)
+        return out
+
+    def _batch_inputs(self, what: str, gyr_rad_s, acc_m_s2, mag, dt_s) -> tuple[np.ndarray, ...]:
+        """The batch's inputs as the kernel takes them (C-contiguous float64; NaN field for 6D; dt per sample),
+        their shapes checked."""
         gyr = np.ascontiguousarray(gyr_rad_s, dtype=np.float64)
         acc = np.ascontiguousarray(acc_m_s2, dtype=np.float64)
         if gyr.ndim != 2 or gyr.shape[1] != 3 or acc.shape != gyr.shape:
-            raise ValueError(f"{type(self).__name__}.batch: gyr and acc must both be (N, 3) arrays, "
+            raise ValueError(f"{type(self).__name__}.{what}: gyr and acc must both be (N, 3) arrays, "
                              f"got {gyr.shape} and {acc.shape}")
         n = gyr.shape[0]
         if mag is None:
             mag = np.full((n, 3), np.nan)
         mag = np.ascontiguousarray(mag, dtype=np.float64)
         if mag.shape != gyr.shape:
-            raise ValueError(f"{type(self).__name__}.batch: mag must be (N, 3) like gyr (or None for 6D), "
+            raise ValueError(f"{type(self).__name__}.{what}: mag must be (N, 3) like gyr (or None for 6D), "
                              f"got {mag.shape}")
         dt = np.asarray(dt_s, dtype=np.float64)
         if dt.ndim == 0:
             dt = np.full(n, float(dt))
         dt = np.ascontiguousarray(dt)
         if dt.shape != (n,):
-            raise ValueError(f"{type(self).__name__}.batch: dt_s must be a float or an (N,) array, got {dt.shape}")
-        out = np.empty((n, K.O_SIZE))
-        if n:
+            raise ValueError(f"{type(self).__name__}.{what}: dt_s must be a float or an (N,) array, got {dt.shape}")
+        return gyr, acc, mag, dt
+
+    def _run_batch(self, gyr, acc, mag, dt, out) -> AttitudeSeries:
+        if gyr.shape[0]:
             self._batch(self._state, self._coeffs, gyr, acc, mag, dt, out)
         return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
 
@@ -337,9 +389,12 @@ class Estimator:
         if ahead_of_time:
             from . import _aot
 
-            batch = _aot.load(type(self))
-            if batch is not None:
-                self._batch = batch
+            module = _aot.load(type(self))
+            if module is not None:
+                self._batch = module.batch
+                if type(self).attitude_kernel is not None:
+                    self._batch_attitude = module.batch_attitude
+                    self._euler_rows = module.euler_rows
                 return "ahead-of-time"
         z = np.zeros((1, 3))
         c = self._coeffs.copy()  # a kernel may keep a Δt cache in its coefficients: the scratch one's stays apart

@@ -21,12 +21,12 @@ def cache_dir(tmp_path, monkeypatch):
     return tmp_path
 
 
-def _plant(estimator_name: str, **stamp_changes) -> None:
+def _plant(estimator_cls, **stamp_changes) -> None:
     """A module file and its stamp as a build leaves them, the stamp changed as given."""
-    path = _aot.module_path(estimator_name)
+    path = _aot.module_path(estimator_cls.name)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(b"not an extension module")
-    stamp = {**_aot._stamp(estimator_name), **stamp_changes}
+    stamp = {**_aot._stamp(estimator_cls), **stamp_changes}
     _aot._stamp_path(path).write_text(json.dumps(stamp))
 
 
@@ -40,7 +40,7 @@ def test_nothing_built_falls_back_to_numba_saying_how_to_build(cache_dir, caplog
 @pytest.mark.parametrize("change, said", [({"platform": "sparc-cpython-27-numpy1.0-cpu0"}, "another platform"),
                                           ({"sources": "0" * 20}, "stale")])
 def test_a_module_for_other_sources_or_another_platform_is_not_loaded(cache_dir, caplog, change, said):
-    _plant("gyro", **change)
+    _plant(Gyro, **change)
     caplog.set_level(logging.INFO, logger="estimators._aot")
     assert _aot.load(Gyro) is None
     lines = [r.getMessage() for r in caplog.records if r.name == "estimators._aot"]
@@ -48,7 +48,7 @@ def test_a_module_for_other_sources_or_another_platform_is_not_loaded(cache_dir,
 
 
 def test_an_unloadable_module_falls_back_instead_of_failing(cache_dir, caplog):
-    _plant("gyro")  # the stamp matches, the file is garbage (a cut copy, a disk error)
+    _plant(Gyro)  # the stamp matches, the file is garbage (a cut copy, a disk error)
     caplog.set_level(logging.INFO, logger="estimators._aot")
     est = Gyro()
     assert est.load_kernels(ahead_of_time=True) == "numba"

@@ -55,6 +55,27 @@ def test_batch_and_streaming_agree(name, stream):
     assert np.allclose(a.state, b.state, atol=1e-12, rtol=0, equal_nan=True)
 
 
+@pytest.mark.parametrize("name", ["acf-plus", "pcf"])  # with an attitude_kernel, and without one
+def test_batch_in_chunks_into_reused_buffers_is_one_batch(name, stream):
+    """``batch_into`` chunk by chunk (replay's pipeline), Euler angles left to ``fill_euler``: the same numbers as
+    one ``batch``, to the bit, and the same state after."""
+    gyr, acc, mag, dt = stream
+    whole_est, chunked = estimators.make(name), estimators.make(name)
+    whole = whole_est.batch(gyr, acc, mag, dt)
+    buf = np.full((128, chunked.OUTPUT_COLUMNS), -7.0)  # the Euler columns hold stale numbers: fill_euler's job
+    for start in range(0, len(gyr), 128):
+        stop = min(start + 128, len(gyr))
+        out = buf[:stop - start]
+        part = chunked.batch_into(gyr[start:stop], acc[start:stop], mag[start:stop], dt[start:stop], out,
+                                  euler=False)
+        chunked.fill_euler(out)
+        for field in ("quat_wxyz", "euler_rpy_rad", "rates_rad_s"):
+            assert np.array_equal(getattr(part, field), getattr(whole, field)[start:stop]), (field, start)
+    assert np.array_equal(whole_est.state, chunked.state, equal_nan=True)
+    with pytest.raises(ValueError, match="C-contiguous float64"):
+        chunked.batch_into(gyr[:4], acc[:4], mag[:4], dt[:4], np.empty((4, chunked.OUTPUT_COLUMNS), np.float32))
+
+
 @pytest.mark.parametrize("name", estimators.NAMES)
 def test_outputs_are_consistent_unit_quaternions_and_euler_angles(name, stream):
     gyr, acc, mag, dt = stream
