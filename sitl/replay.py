@@ -36,6 +36,7 @@ import argparse
 import json
 import logging
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -130,8 +131,7 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
         t_s=recording.t_s, quat_wxyz=run.quat_wxyz, euler_rpy_rad=np.asarray(run.series.euler_rpy_rad),
         rates_rad_s=np.asarray(run.series.rates_rad_s), q_body_from_sensor=run.q_body_from_sensor,
         seconds=run.seconds,
-        info={"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
-              "samples": len(recording), "heading_observable": has_mag},
+        info=_info(recording, estimator, params, has_mag),
     )
     if score and recording.ref_quat_wxyz is not None:
         from estimators.metrics import broad_errors_rad, broad_rmse_deg
@@ -143,11 +143,20 @@ def replay(recording: Recording, estimator: str = "acf", params: dict | None = N
     return result
 
 
+def _info(recording: Recording, estimator: str, params: dict | None, has_mag: bool) -> dict:
+    return {"estimator": estimator, "params": dict(params or {}), "recording": recording.name,
+            "samples": len(recording), "heading_observable": has_mag}
+
+
+def _info_array(info: dict, rmse_deg: dict | None) -> np.ndarray:
+    return np.array(json.dumps({**info, "rmse_deg": rmse_deg}))
+
+
 def write_npz(result: ReplayResult, path: Path) -> None:
     arrays = {
         "t_s": result.t_s, "quat_wxyz": result.quat_wxyz, "euler_rpy_rad": result.euler_rpy_rad,
         "rates_rad_s": result.rates_rad_s, "q_body_from_sensor": result.q_body_from_sensor,
-        "info": np.array(json.dumps({**result.info, "rmse_deg": result.rmse_deg})),
+        "info": _info_array(result.info, result.rmse_deg),
     }
     if result.errors_rad is not None:
         total, heading, incl = result.errors_rad
@@ -158,6 +167,72 @@ def write_npz(result: ReplayResult, path: Path) -> None:
     # together (3.8 s of 6.8 s) and saved little; np.load reads both alike. np.savez's file, without its copies
     # (sitl/loaders/npz.py).
     npz.write_arrays(path, arrays)
+
+
+#: Samples per chunk of ``replay_to_npz``: the kernel's output for one chunk (80 B a sample) stays in the cache
+#: for the thread that writes it; a few dozen chunks per million samples keep the hand-overs rare (each wakes a
+#: thread: dear on this virtual machine).
+CHUNK_ROWS = 32768
+#: Output buffers the kernel cycles through: while the writer thread finishes one, the kernel fills the next.
+CHUNK_BUFFERS = 3
+
+
+def replay_to_npz(recording: Recording, estimator: str, params: dict | None, built, body, path: Path,
+                  chunk_rows: int = CHUNK_ROWS) -> float:
+    """``replay`` without ``score``, and ``write_npz`` of its result, as one pipeline; the estimator's seconds.
+
+    The same file: the batch kernel runs over the body-frame samples chunk by chunk (``Estimator.batch_into``,
+    the state carried from chunk to chunk exactly as in one ``batch``), into a few reused output buffers, and a
+    second thread takes each finished chunk — its Euler angles (``fill_euler``: the kernel leaves them out when
+    the estimator has an ``attitude_kernel``), the sensor frame's quaternion, its rows into the file
+    (``npz.NpzWriter``) — while the kernel runs the next chunk. The kernels release the GIL, and so do numpy's
+    loops and the writes. Measured against the whole-recording path (one batch, then
+    the sensor quaternion, then the write) on a million samples: the fresh 80 MB of output (about 0.1 s of
+    page faults on this virtual machine), the sensor quaternion and the write (0.2 s) leave the kernel's thread;
+    benchmarks/bench_replay.py times it."""
+    from estimators.rotations import body_to_sensor_quat
+
+    n, has_mag = len(recording), recording.has_mag
+    info = _info(recording, estimator, params, has_mag)
+    q_bs = body.q_body_from_sensor
+    rows = max(1, min(chunk_rows, n))
+    f8 = np.dtype(np.float64)
+    info_text = _info_array(info, None)
+    members = {"t_s": (recording.t_s.shape, f8), "quat_wxyz": ((n, 4), f8), "euler_rpy_rad": ((n, 3), f8),
+               "rates_rad_s": ((n, 3), f8), "q_body_from_sensor": (q_bs.shape, f8), "info": ((), info_text.dtype)}
+    outputs = [np.empty((rows, built.OUTPUT_COLUMNS)) for _ in range(CHUNK_BUFFERS)]
+    quat, euler, rates = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 3))  # the writer thread's
+
+    def write_rows(chunk_out: np.ndarray, series) -> None:  # the writer thread: one finished chunk
+        built.fill_euler(chunk_out)  # the Euler columns of series, left out by the kernel (batch_into)
+        m = len(series)
+        file.write("quat_wxyz", body_to_sensor_quat(series.quat_wxyz, q_bs, out=quat[:m]))
+        for name, column_block, buf in (("euler_rpy_rad", series.euler_rpy_rad, euler[:m]),
+                                        ("rates_rad_s", series.rates_rad_s, rates[:m])):
+            np.copyto(buf, column_block)  # contiguous in a reused buffer (the writer would take a fresh one)
+            file.write(name, buf)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    kernel_s = 0.0
+    with npz.NpzWriter(path, members) as file, ThreadPoolExecutor(max_workers=1) as writer:
+        pending = deque([writer.submit(file.write, "t_s", recording.t_s)])
+        for k, start in enumerate(range(0, n, rows)):
+            stop = min(start + rows, n)
+            if len(pending) >= CHUNK_BUFFERS:  # the writer is done with the buffer this chunk reuses
+                pending.popleft().result()
+            t0 = time.perf_counter()
+            chunk_out = outputs[k % CHUNK_BUFFERS][:stop - start]
+            series = built.batch_into(body.gyr_rad_s[start:stop], body.acc_m_s2[start:stop], body.mag[start:stop],
+                                      body.dt_s[start:stop], chunk_out, euler=False)
+            kernel_s += time.perf_counter() - t0
+            pending.append(writer.submit(write_rows, chunk_out, series))
+        while pending:
+            pending.popleft().result()
+        file.write("q_body_from_sensor", q_bs)
+        file.write("info", info_text)
+    log.info("replayed %s with %s: %d samples, the estimator %.3f s, in %d chunks written as they finished",
+             recording.name, estimator, n, kernel_s, -(-n // rows))
+    return kernel_s
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -282,20 +357,25 @@ def run(args: argparse.Namespace) -> int:
     if not recording.has_gyro:
         raise InputError(recording.meta.get("source", args.input), "no gyroscope sample is a number (all NaN or "
                          "infinite)", "the estimators integrate the gyro: give a recording that has one")
-    result = replay(recording, args.estimator, params, mounting, built=est, score=args.score, body=body)
-    write_npz(result, args.output)
+    if args.score:  # the errors need the whole attitude in memory
+        result = replay(recording, args.estimator, params, mounting, built=est, score=True, body=body)
+        write_npz(result, args.output)
+        estimator_s, rmse_deg = result.seconds, result.rmse_deg
+    else:  # the same file, written chunk by chunk beside the estimator
+        estimator_s = replay_to_npz(recording, args.estimator, params, est, body, args.output)
+        rmse_deg = None
     # The rate a user sees: samples over the wall time from the process's start (imports, load, estimator,
     # scoring, write), not the kernel's alone (given beside it).
     wall_s = seconds_waited(t_run)
     n = len(recording)
     print(f"{recording.name}: {n} samples, {recording.duration_s:.1f} s, estimator {args.estimator}: "
           f"{wall_s:.2f} s wall from start to written ({n / wall_s:,.0f} samples/s; the estimator alone "
-          f"{result.seconds:.2f} s, {kernel} kernel) -> {args.output}")
-    if result.rmse_deg is not None:
-        r = result.rmse_deg
+          f"{estimator_s:.2f} s, {kernel} kernel) -> {args.output}")
+    if rmse_deg is not None:
+        r = rmse_deg
         where = "movement" if recording.movement is not None else "all samples"
         ref = recording.meta.get("reference") or "reference"
-        if result.info["heading_observable"]:
+        if recording.has_mag:
             print(f"error against {ref} (RMSE over {r['n_samples']} samples, {where}): total "
                   f"{r['total_rmse_deg']:.2f}°, heading {r['heading_rmse_deg']:.2f}°, inclination "
                   f"{r['inclination_rmse_deg']:.2f}°")

@@ -58,6 +58,26 @@ def test_replay_scores_only_when_asked_and_prints_the_wall_time_of_this_replay(t
         assert json.loads(str(d["info"]))["rmse_deg"] is None
 
 
+@pytest.mark.parametrize("estimator", ["acf-plus", "acf"])  # Euler angles filled beside the kernel, or by it
+def test_the_pipelined_replay_writes_the_file_of_the_whole_recording_path(tmp_path, fixtures_dir, estimator):
+    """replay_to_npz (the command without --score: chunks, a writer thread) against replay() then write_npz: the
+    same members in the same order, the same bytes of every array (chunks of 500 rows: three and a short one)."""
+    from estimators import make
+    from sitl.replay import replay_to_npz, write_npz
+    from sitl.run_estimator import body_samples
+
+    path = str(fixtures_dir / BROAD_NPZ)
+    whole = tmp_path / "whole.npz"
+    write_npz(replay(load(path, reference=False), estimator, score=False), whole)
+    rec = load(path, reference=False)
+    streamed = tmp_path / "streamed.npz"
+    replay_to_npz(rec, estimator, {}, make(estimator), body_samples(rec), streamed, chunk_rows=500)
+    with np.load(whole) as a, np.load(streamed) as b:
+        assert a.files == b.files
+        for name in a.files:
+            assert a[name].dtype == b[name].dtype and np.array_equal(a[name], b[name]), name
+
+
 def test_perfect_static_tilt_is_recovered_exactly_through_the_mounting(tmp_path, capsys):
     spec = "scenario:static?imu=ideal&roll_deg=25&pitch_deg=-40&yaw_deg=70&duration_s=2"
     rec = load(spec)
