@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -130,30 +132,57 @@ def startup_parts(estimator: str, recording: Path, kernel: str, rounds: int, out
     return best, got
 
 
-def compile_bytecode() -> str:
+def compile_bytecode(root: Path = ROOT) -> str:
     """The project's modules compiled to bytecode, as ``pip install`` leaves an installed package (and the VQF
     script's ``vqf``): with ``PYTHONDONTWRITEBYTECODE`` set (as here) an editable checkout would otherwise compile
     its sources at every start — 0.06–0.12 s of CPU per replay, measured, that no installed copy pays."""
     import compileall
 
-    ok = all(compileall.compile_dir(ROOT / pkg, quiet=1) for pkg in ("bridge", "estimators", "sitl", "mavlink_defs"))
+    ok = all(compileall.compile_dir(root / pkg, quiet=1) for pkg in ("bridge", "estimators", "sitl", "mavlink_defs"))
     note = " (PYTHONDONTWRITEBYTECODE is set: without this, every start compiled the sources)" \
         if os.environ.get("PYTHONDONTWRITEBYTECODE") else ""
     return ("the project's modules compiled beforehand (compileall), as an install has them" + note if ok
             else "compileall failed for some module: the sources are compiled at every start")
 
 
-def wall(cmd: list[str]) -> tuple[float, float, str]:
-    """Wall seconds of one run of ``cmd`` as a subprocess, its CPU seconds (user + system) and its output."""
-    before = os.times()
+class Run(NamedTuple):
+    """One timed run of a command as a subprocess."""
+
+    wall_s: float
+    cpu_s: float         # user + system, all its threads
+    minor_faults: int    # first touches of memory (and page-cache mappings): dear on this virtual machine
+    involuntary_cs: int  # times the scheduler took its CPU away (the machine is shared)
+    stdout: str
+
+
+def wall(cmd: list[str], env: dict | None = None) -> Run:
+    """One run of ``cmd`` as a subprocess: wall and CPU seconds, faults and preemptions (the children's rusage)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, capture_output=True, text=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env)
     seconds = time.perf_counter() - t0
-    after = os.times()
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
-    cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
-    return seconds, cpu, done.stdout
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return Run(seconds, cpu, after.ru_minflt - before.ru_minflt, after.ru_nivcsw - before.ru_nivcsw, done.stdout)
+
+
+def tree_command(tree: Path, argv: list[str]) -> list[str]:
+    """``acf-bridge ARGV`` run from another source tree (``git archive COMMIT | tar -x -C TREE``), with this
+    interpreter: its modules first on the path, named ``acf-bridge`` as the command is (replay's exit path)."""
+    code = (f"import sys; sys.path.insert(0, {str(tree)!r}); sys.argv[0] = 'acf-bridge'; "
+            "from bridge.cli import main; sys.exit(main())")
+    return [sys.executable, "-c", code, *argv]
+
+
+def summary(label: str, runs: list[Run], n: int) -> str:
+    walls = [r.wall_s for r in runs]
+    best = min(walls)
+    return (f"{label}: best {best:.3f} s of {len(runs)} (median {np.median(walls):.3f} s, spread "
+            f"{best:.3f}–{max(walls):.3f}) = {n / best:,.0f} samples/s wall; CPU best {min(r.cpu_s for r in runs):.3f} s; "
+            f"minor faults median {np.median([r.minor_faults for r in runs]):,.0f}; preempted median "
+            f"{np.median([r.involuntary_cs for r in runs]):.0f}×")
 
 
 def main() -> int:
@@ -162,6 +191,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--estimator", default="acf-plus")  # the daemon's default
     ap.add_argument("--score", action="store_true", help="run replay with --score (its scoring on its side)")
+    ap.add_argument("--compare-tree", type=Path, metavar="DIR",
+                    help="also time the replay of another commit's sources (git archive COMMIT | tar -x -C DIR) in "
+                         "the same rounds: an A/B ratio on the shared machine")
     ap.add_argument("--startup-rounds", type=int, default=3, help="fresh interpreters timing the start-up (0: none)")
     args = ap.parse_args()
     try:
@@ -176,41 +208,56 @@ def main() -> int:
         src = make_recording(rec, args.samples)
         script = tmp / "vqf_replay.py"
         script.write_text(VQF_SCRIPT)
-        ours = [str(exe), "replay", str(rec), "--estimator", args.estimator, "--output", str(tmp / "ours.npz")]
-        ours += ["--score"] if args.score else []
+        argv = ["replay", str(rec), "--estimator", args.estimator] + (["--score"] if args.score else [])
+        ours = [str(exe), *argv, "--output", str(tmp / "ours.npz")]
         theirs = [sys.executable, str(script), str(rec), str(tmp / "vqf.npz")]
         print(f"recording: {args.samples:,} samples ({src}), {rec.stat().st_size / 1e6:.0f} MB")
         print(f"bytecode: {compile_bytecode()}")
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
-        said = wall(ours)[2]  # warm: numba's cache, the page cache
+        said = wall(ours).stdout  # warm: numba's cache, the page cache
         if "ahead-of-time kernel" not in said:  # what a user has after `acf-bridge warm-up` (it needs a C compiler)
             t0 = time.perf_counter()
             subprocess.run([str(exe), "warm-up", "--estimator", args.estimator], capture_output=True, text=True)
             print(f"acf-bridge warm-up --estimator {args.estimator}: {time.perf_counter() - t0:.0f} s "
                   "(no ahead-of-time kernel for these sources yet)")
-            said = wall(ours)[2]
+            said = wall(ours).stdout
         wall(theirs)
         kernel = ("ahead-of-time" if "ahead-of-time kernel" in said
                   else "numba's (warm-up could not build the ahead-of-time one: see its warning)")
         print(f"replay's kernel: {kernel}")
-        t_ours, t_vqf, c_ours, c_vqf = [], [], [], []
-        for _ in range(args.repeats):
-            w, c, _ = wall(ours)
-            t_ours.append(w)
-            c_ours.append(c)
-            w, c, _ = wall(theirs)
-            t_vqf.append(w)
-            c_vqf.append(c)
-        best_o, best_v = min(t_ours), min(t_vqf)
+        sides = {"ours": ours, "vqf": theirs}
+        if args.compare_tree is not None:  # the same replay from another commit's sources, in the same rounds
+            other = tree_command(args.compare_tree, [*argv, "--output", str(tmp / "other.npz")])
+            print(f"{args.compare_tree}: {compile_bytecode(args.compare_tree)}")
+            said = wall(other).stdout
+            if "ahead-of-time kernel" not in said:
+                subprocess.run(tree_command(args.compare_tree, ["warm-up", "--estimator", args.estimator]),
+                               capture_output=True, text=True)
+                said = wall(other).stdout
+            print(f"{args.compare_tree}'s replay kernel: {'ahead-of-time' if 'ahead-of-time kernel' in said else 'numba'}")
+            sides["tree"] = other
+        runs: dict[str, list[Run]] = {side: [] for side in sides}
+        for _ in range(args.repeats):  # interleaved: a load change on the shared machine hits every side
+            for side, cmd in sides.items():
+                runs[side].append(wall(cmd))
         n = args.samples
         flags = " --score" if args.score else ""
-        print(f"acf-bridge replay --estimator {args.estimator}{flags}: best {best_o:.3f} s of {args.repeats} "
-              f"(median {np.median(t_ours):.3f} s) = {n / best_o:,.0f} samples/s wall; CPU best {min(c_ours):.3f} s")
-        print(f"VQF script (load, updateBatch, np.savez):  best {best_v:.3f} s of {args.repeats} "
-              f"(median {np.median(t_vqf):.3f} s) = {n / best_v:,.0f} samples/s wall; CPU best {min(c_vqf):.3f} s")
-        print(f"ratio replay / VQF (rate, best of each): {best_v / best_o:.2f} "
-              f"(median of each: {np.median(t_vqf) / np.median(t_ours):.2f}; CPU, best of each: "
-              f"{min(c_vqf) / min(c_ours):.2f}); target ≥ 1")
+        print(summary(f"acf-bridge replay --estimator {args.estimator}{flags}", runs["ours"], n))
+        print(summary("VQF script (load, updateBatch, np.savez)", runs["vqf"], n))
+        if "tree" in runs:
+            print(summary(f"the same replay from {args.compare_tree}", runs["tree"], n))
+        best = {side: min(r.wall_s for r in rs) for side, rs in runs.items()}
+        median = {side: float(np.median([r.wall_s for r in rs])) for side, rs in runs.items()}
+        per_round = [v.wall_s / o.wall_s for o, v in zip(runs["ours"], runs["vqf"])]
+        print(f"ratio replay / VQF (rate, best of each): {best['vqf'] / best['ours']:.2f} "
+              f"(median of each: {median['vqf'] / median['ours']:.2f}; per round: "
+              f"{', '.join(f'{r:.2f}' for r in per_round)}; CPU, best of each: "
+              f"{min(r.cpu_s for r in runs['vqf']) / min(r.cpu_s for r in runs['ours']):.2f}); target ≥ 1")
+        if "tree" in runs:
+            print(f"ratio replay / {args.compare_tree}'s replay (rate, best of each): "
+                  f"{best['tree'] / best['ours']:.2f} (median of each: {median['tree'] / median['ours']:.2f}); "
+                  f"{args.compare_tree}'s / VQF: {best['vqf'] / best['tree']:.2f} (median "
+                  f"{median['vqf'] / median['tree']:.2f})")
         print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
         if args.startup_rounds > 0:
             print(f"\nper phase, CPU s / wall s, best of {args.startup_rounds} fresh interpreters each "
