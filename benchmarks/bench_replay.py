@@ -105,10 +105,8 @@ rec = load(sys.argv[2], reference=False)
 part("npz load (reference not read)")
 body = body_samples(rec, None, in_place=True)
 part("rotation into the body frame")
-result = R.replay(rec, sys.argv[1], {}, None, built=est, score=False, body=body)
-part("the run (batch kernel, output, sensor-frame quaternion)")
-R.write_npz(result, Path(sys.argv[4]))
-part("the write")
+R.replay_to_npz(rec, sys.argv[1], {}, est, body, Path(sys.argv[4]))
+part("the run and the write, pipelined (replay_to_npz)")
 '''
 
 

@@ -378,7 +378,8 @@ class Estimator:
         return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
 
     def load_kernels(self, ahead_of_time: bool = False) -> str:
-        """Load (or compile) the batch kernel now, on a scratch copy of the state: the estimator is unchanged.
+        """Load (or compile) the batch kernels now (``batch``'s, and ``batch_into(euler=False)``'s where it has its
+        own), on a scratch copy of the state: the estimator is unchanged.
         Returns which kernel ``batch`` runs: ``"ahead-of-time"`` or ``"numba"``.
 
         ``ahead_of_time``: the batch kernel built ahead of time for these sources (``estimators._aot``, by
@@ -398,7 +399,11 @@ class Estimator:
                 return "ahead-of-time"
         z = np.zeros((1, 3))
         c = self._coeffs.copy()  # a kernel may keep a Δt cache in its coefficients: the scratch one's stays apart
-        self._batch(self._state.copy(), c, z, z, z, np.full(1, 0.01), np.empty((1, K.O_SIZE)))
+        out = np.empty((1, K.O_SIZE))
+        self._batch(self._state.copy(), c, z, z, z, np.full(1, 0.01), out)
+        if self._batch_attitude is not None:  # and those of batch_into(euler=False), which replay runs
+            self._batch_attitude(self._state.copy(), c, z, z, z, np.full(1, 0.01), out)
+            self._euler_rows(out)
         return "numba"
 
     def reset(self) -> None:
