@@ -166,6 +166,25 @@ def wall(cmd: list[str], env: dict | None = None) -> Run:
     return Run(seconds, cpu, after.ru_minflt - before.ru_minflt, after.ru_nivcsw - before.ru_nivcsw, done.stdout)
 
 
+def cpu_ticks() -> dict[str, int]:
+    """The machine's CPU time so far by kind (/proc/stat's first line, in clock ticks; empty off Linux)."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+    except OSError:
+        return {}
+    return dict(zip(("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"), map(int, fields)))
+
+
+def machine_share(before: dict[str, int], after: dict[str, int]) -> str:
+    """How busy the machine was between two ``cpu_ticks``: idle, niced (the other agents' jobs) and stolen by
+    the host (another guest on the same cores), in % of all CPU time."""
+    if not before or not after:
+        return "no /proc/stat"
+    d = {k: after[k] - before[k] for k in before}
+    total = sum(d.values()) or 1
+    return ", ".join(f"{k} {100 * d[k] / total:.0f} %" for k in ("idle", "nice", "steal"))
+
+
 def tree_command(tree: Path, argv: list[str]) -> list[str]:
     """``acf-bridge ARGV`` run from another source tree (``git archive COMMIT | tar -x -C TREE``), with this
     interpreter: its modules first on the path, named ``acf-bridge`` as the command is (replay's exit path)."""
@@ -235,6 +254,7 @@ def main() -> int:
             print(f"{args.compare_tree}'s replay kernel: {'ahead-of-time' if 'ahead-of-time kernel' in said else 'numba'}")
             sides["tree"] = other
         runs: dict[str, list[Run]] = {side: [] for side in sides}
+        ticks = cpu_ticks()
         for _ in range(args.repeats):  # interleaved: a load change on the shared machine hits every side
             for side, cmd in sides.items():
                 runs[side].append(wall(cmd))
@@ -256,7 +276,8 @@ def main() -> int:
                   f"{best['tree'] / best['ours']:.2f} (median of each: {median['tree'] / median['ours']:.2f}); "
                   f"{args.compare_tree}'s / VQF: {best['vqf'] / best['tree']:.2f} (median "
                   f"{median['vqf'] / median['tree']:.2f})")
-        print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+        print(f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; during the rounds: "
+              f"{machine_share(ticks, cpu_ticks())}")
         if args.startup_rounds > 0:
             print(f"\nper phase, CPU s / wall s, best of {args.startup_rounds} fresh interpreters each "
                   f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs):")
