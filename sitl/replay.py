@@ -169,10 +169,11 @@ def write_npz(result: ReplayResult, path: Path) -> None:
     npz.write_arrays(path, arrays)
 
 
-#: Samples per chunk of ``replay_to_npz``: the kernel's output for one chunk (80 B a sample) stays in the cache
-#: for the thread that writes it; a few dozen chunks per million samples keep the hand-overs rare (each wakes a
-#: thread: dear on this virtual machine).
-CHUNK_ROWS = 32768
+#: Samples per chunk of ``replay_to_npz``. Each hand-over wakes a thread, dear on this virtual machine: on a
+#: million samples, loaded machine (load average 4.5), CPU seconds of the pipeline (median of 3) were 1.28 at 4096
+#: rows, 1.08 at 16384, 1.02–1.08 at 32768, 0.95–0.99 at 65536, 0.95 at 131072 and 1.07 at 262144 (the buffers' own
+#: fresh memory again, and a longer tail after the last chunk).
+CHUNK_ROWS = 65536
 #: Output buffers the kernel cycles through: while the writer thread finishes one, the kernel fills the next.
 CHUNK_BUFFERS = 3
 
