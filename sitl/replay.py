@@ -187,10 +187,12 @@ def replay_to_npz(recording: Recording, estimator: str, params: dict | None, bui
     second thread takes each finished chunk — its Euler angles (``fill_euler``: the kernel leaves them out when
     the estimator has an ``attitude_kernel``), the sensor frame's quaternion, its rows into the file
     (``npz.NpzWriter``) — while the kernel runs the next chunk. The kernels release the GIL, and so do numpy's
-    loops and the writes. Measured against the whole-recording path (one batch, then
-    the sensor quaternion, then the write) on a million samples: the fresh 80 MB of output (about 0.1 s of
-    page faults on this virtual machine), the sensor quaternion and the write (0.2 s) leave the kernel's thread;
-    benchmarks/bench_replay.py times it."""
+    loops and the writes. Against the whole-recording path (one batch, then the sensor quaternion, then the
+    write), on a million samples: no fresh 80 MB of output (about 0.1 s of first touches on this virtual
+    machine), and the Euler angles (0.1 s), the sensor quaternion and the copies (0.1 s) and the write (0.15 s)
+    leave the kernel's thread — 0.54 against 0.87 s in one process here. That needs the second core: on a machine
+    whose cores are both busy the CPU spent is the same, and so, nearly, is the wall time
+    (benchmarks/bench_replay.py --compare-tree times it against another commit in the same rounds)."""
     from estimators.rotations import body_to_sensor_quat
 
     n, has_mag = len(recording), recording.has_mag
@@ -202,10 +204,16 @@ def replay_to_npz(recording: Recording, estimator: str, params: dict | None, bui
     members = {"t_s": (recording.t_s.shape, f8), "quat_wxyz": ((n, 4), f8), "euler_rpy_rad": ((n, 3), f8),
                "rates_rad_s": ((n, 3), f8), "q_body_from_sensor": (q_bs.shape, f8), "info": ((), info_text.dtype)}
     outputs = [np.empty((rows, built.OUTPUT_COLUMNS)) for _ in range(CHUNK_BUFFERS)]
-    quat, euler, rates = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 3))  # the writer thread's
+    # the writer thread's contiguous rows, carved from one block: at 5 MB it gets huge pages (numpy asks for them
+    # from 4 MiB), where three blocks of 1.5–2 MB took 1,300 first-touch faults more per replay
+    scratch = np.empty(rows * 10)
+    quat, euler, rates = (scratch[a * rows:b * rows].reshape(rows, b - a) for a, b in ((0, 4), (4, 7), (7, 10)))
+
+    euler_left_out = built.attitude_kernel is not None  # else the kernel writes them (and no other kernel loads)
 
     def write_rows(chunk_out: np.ndarray, series) -> None:  # the writer thread: one finished chunk
-        built.fill_euler(chunk_out)  # the Euler columns of series, left out by the kernel (batch_into)
+        if euler_left_out:
+            built.fill_euler(chunk_out)  # the Euler columns of series, left out by batch_into(euler=False)
         m = len(series)
         file.write("quat_wxyz", body_to_sensor_quat(series.quat_wxyz, q_bs, out=quat[:m]))
         for name, column_block, buf in (("euler_rpy_rad", series.euler_rpy_rad, euler[:m]),

@@ -71,7 +71,10 @@ def test_the_pipelined_replay_writes_the_file_of_the_whole_recording_path(tmp_pa
     write_npz(replay(load(path, reference=False), estimator, score=False), whole)
     rec = load(path, reference=False)
     streamed = tmp_path / "streamed.npz"
-    replay_to_npz(rec, estimator, {}, make(estimator), body_samples(rec), streamed, chunk_rows=500)
+    est = make(estimator)
+    if est.attitude_kernel is None:  # its kernel writes the angles: no second kernel (numba) for them
+        est.fill_euler = lambda out: pytest.fail("fill_euler called though the kernel wrote the Euler angles")
+    replay_to_npz(rec, estimator, {}, est, body_samples(rec), streamed, chunk_rows=500)
     with np.load(whole) as a, np.load(streamed) as b:
         assert a.files == b.files
         for name in a.files:
