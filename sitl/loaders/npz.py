@@ -134,7 +134,10 @@ class NpzWriter:
     """
 
     def __init__(self, path: Path, members: dict) -> None:
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        # An existing file is written over in place and cut to the new length at ``close``, not truncated first:
+        # truncating a just-written 88 MB output (a replay run again into the same file) took 0.06–0.07 s here,
+        # and writing into its cached pages is faster than into new ones (0.025–0.047 s against 0.047–0.072 s).
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT, 0o666)
         self._when = _dos_time()
         self._members: dict[str, _Member] = {}
         offset = 0
@@ -175,6 +178,7 @@ class NpzWriter:
         try:
             short = [n for n, m in self._members.items() if m.written != m.data_bytes]
             if short:
+                os.ftruncate(self._fd, 0)  # no file that looks whole: neither the old one nor a cut new one
                 raise ValueError(f"NpzWriter: member(s) {short} not filled to their declared shape: the file would "
                                  "be cut short")
             for m in self._members.values():
@@ -183,6 +187,8 @@ class NpzWriter:
                 f.seek(self._end)
                 _write_directory(f, [(m.zip_name, m.crc, m.size, m.offset, self._when)
                                      for m in self._members.values()])
+                end = f.tell()
+            os.ftruncate(self._fd, end)  # what an older, longer file had beyond this one
         finally:
             os.close(self._fd)
             self._fd = -1
@@ -193,9 +199,12 @@ class NpzWriter:
     def __exit__(self, kind, exc, tb) -> None:
         if kind is None:
             self.close()
-        else:  # an error while filling: the file is closed as it is (incomplete), the error goes on
-            os.close(self._fd)
-            self._fd = -1
+        else:  # an error while filling: the file is emptied (no mix of old and new bytes), the error goes on
+            try:
+                os.ftruncate(self._fd, 0)
+            finally:
+                os.close(self._fd)
+                self._fd = -1
 
 
 class _Member:

@@ -47,6 +47,7 @@ def test_npz_writer_gives_np_savez_file_contents_without_copying_first(tmp_path)
     arrays = {"t_s": np.arange(70000) / 285.7, "euler": block[:, 4:7], "q": np.array([0.0, 1.0, 0.0, 0.0]),
               "info": np.array('{"estimator": "acf-plus"}'), "flags": rng.random(9) > 0.5}
     ours, theirs = tmp_path / "ours.npz", tmp_path / "theirs.npz"
+    ours.write_bytes(b"an older, longer output " * 100000)  # written over in place, then cut to length
     npz.write_arrays(ours, arrays)
     np.savez(theirs, **arrays)
     with np.load(ours) as a, np.load(theirs) as b:
@@ -84,3 +85,12 @@ def test_npz_writer_beyond_zip64_limits_is_read_back_by_zipfile_and_numpy(tmp_pa
     with np.load(path) as d:
         for name, a in arrays.items():
             assert np.array_equal(d[name], a), name
+
+
+def test_npz_writer_refuses_a_member_left_short_and_leaves_no_old_bytes(tmp_path):
+    path = tmp_path / "out.npz"
+    npz.write_arrays(path, {"a": np.arange(10.0)})  # a whole older file at the same path
+    with pytest.raises(ValueError, match="not filled"):
+        with npz.NpzWriter(path, {"a": ((10,), np.float64)}) as out:
+            out.write("a", np.arange(5.0))
+    assert path.stat().st_size == 0  # neither the old file nor a cut new one that looks whole
