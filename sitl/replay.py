@@ -19,6 +19,8 @@ frame once, here, by the mounting (default: the one the loader declares), the es
 
 The rate it prints is the wall rate: samples over the time from the process's start (imports, load, estimator,
 scoring, write) to the written file; ``benchmarks/bench_replay.py`` measures it against VQF behind the same contract.
+Without ``--score`` the file is written while the estimator runs, chunk by chunk (``replay_to_npz``); with it, the
+whole attitude is kept for the errors and written after (``replay``, ``write_npz``): the same members either way.
 """
 from __future__ import annotations
 
