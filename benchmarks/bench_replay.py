@@ -1,6 +1,7 @@
 """`acf-bridge replay` end to end against VQF behind the same contract (issue 10, Speed): prints figures, asserts nothing.
 
-    .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeats K] [--estimator NAME]
+    .venv/bin/python benchmarks/bench_replay.py [--samples N] [--repeats K] [--estimator NAME] [--fresh-output]
+        [--compare-tree DIR]   (DIR: another commit's sources, ``git archive COMMIT | tar -x -C DIR``)
 
 Makes a BROAD-format recording of N samples (default one million: a BROAD trial of ../shared/data/broad, or the
 repository's excerpt without it, tiled; reference and movement mask tiled with it), then times, as subprocesses,
@@ -208,6 +209,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--estimator", default="acf-plus")  # the daemon's default
     ap.add_argument("--score", action="store_true", help="run replay with --score (its scoring on its side)")
+    ap.add_argument("--fresh-output", action="store_true",
+                    help="remove each side's output file before each timed run (untimed): every run writes a new "
+                         "file, instead of over the last round's (which truncating costs, or replay overwrites)")
     ap.add_argument("--compare-tree", type=Path, metavar="DIR",
                     help="also time the replay of another commit's sources (git archive COMMIT | tar -x -C DIR) in "
                          "the same rounds: an A/B ratio on the shared machine")
@@ -257,6 +261,8 @@ def main() -> int:
         ticks = cpu_ticks()
         for _ in range(args.repeats):  # interleaved: a load change on the shared machine hits every side
             for side, cmd in sides.items():
+                if args.fresh_output:  # the last round's file removed, untimed: each run writes a new file
+                    Path(cmd[-1]).unlink(missing_ok=True)
                 runs[side].append(wall(cmd))
         n = args.samples
         flags = " --score" if args.score else ""
