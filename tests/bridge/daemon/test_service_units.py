@@ -1,6 +1,8 @@
 """The pieces of the daemon that need no sensor: the unit, sd_notify, signing keys, the dialect."""
 from __future__ import annotations
 
+import io
+import os
 import shutil
 import socket
 import subprocess
@@ -71,15 +73,26 @@ def test_exec_start_under_tmp_or_unreadable_is_refused_with_the_fix(tmp_path):
         shutil.rmtree(base)
 
 
-def test_install_service_shows_the_unit_and_refuses_to_write_without_yes(tmp_path):
+def _install_service_args(tmp_path, *flags):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    service.add_arguments(parser)
+    return parser.parse_args(["--output", str(tmp_path / "acf-bridge.service"), "--no-warm-up", *flags])
+
+
+def test_install_service_shows_the_unit_and_refuses_to_write_without_yes(tmp_path, monkeypatch, capsys, caplog):
+    # placed as a /opt venv would be (this suite's own interpreter may live where the unit cannot see it)
+    monkeypatch.setattr(service, "_installation_paths", lambda python: ("/opt/acf-bridge/bin/python",))
+    monkeypatch.setattr(service, "place", lambda paths, python: service.Placement(python, paths, "yes", "placed"))
+    monkeypatch.setattr(sys, "stdin", io.StringIO(""))  # not a terminal: nobody to ask
     unit = tmp_path / "acf-bridge.service"
-    rc = subprocess.run([sys.executable, "-m", "bridge.cli", "install-service", "--output", str(unit)],
-                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
-    assert rc.returncode == 1 and not unit.exists()
-    if "not readable by other users" in rc.stderr or "PrivateTmp" in rc.stderr:
-        return  # this interpreter is itself hidden from the unit (checked above); the refusal is the answer
-    assert f"--- {unit} ---" in rc.stdout and "ExecStart=" in rc.stdout
-    assert "pass --yes" in rc.stderr
+    assert service.run(_install_service_args(tmp_path)) == 1 and not unit.exists()
+    shown = capsys.readouterr().out
+    assert f"--- {unit} ---" in shown and "ExecStart=" in shown and "ProtectHome=yes" in shown
+    assert "pass --yes" in caplog.text
+    assert service.run(_install_service_args(tmp_path, "--yes")) == 0
+    assert unit.read_text() in capsys.readouterr().out  # what was written is what was shown
 
 
 def test_sd_notify_datagrams_reach_the_socket(tmp_path):
@@ -133,6 +146,67 @@ def test_dialect_generated_with_acf_status_clear_of_common():
     assert back.gyro_bias == pytest.approx([0.01, -0.02, 0.03], abs=1e-7)
     # never written into the package: generated into a cache directory
     assert "acf.py" not in {p.name for p in mavlink_defs.XML_PATH.parent.iterdir()}
+
+
+def test_acf_status_carries_the_rest_and_disturbance_flags_and_the_bias_with_its_uncertainty():
+    """Issue 10: what acf-plus knows of its own state reaches the ground station (MAVLink 2 extension fields)."""
+    import numpy as np
+
+    import estimators
+    from bridge.daemon import status as S
+
+    d = mavlink_defs.load()
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=200)
+    n = 800  # 8 s at rest, a small gyro bias
+    gyr = np.tile([0.004, -0.002, 0.001], (n, 1))
+    acc, mag = np.tile([0.0, 0.0, -9.81], (n, 1)), np.tile([0.45, 0.0, 0.85], (n, 1))
+    est = estimators.make("acf-plus")
+    est.batch(gyr, acc, mag, 0.01)
+    back = mav.decode(bytearray(S.acf_status(d, 8000, est.diagnostics(), n, 0, 0, 0).pack(mav)))
+    assert back.at_rest == 1 and back.mag_disturbed == 0
+    assert back.gyro_bias == pytest.approx([0.004, -0.002, 0.001], abs=2e-4)
+    assert 0.0 < back.gyro_bias_sd < est.params.bias_sd_init_rad_s
+    est.batch(gyr[:300], acc[:300], 3.0 * mag[:300], 0.01)  # a field three times as strong: a magnet nearby
+    back = mav.decode(bytearray(S.acf_status(d, 11000, est.diagnostics(), n, 0, 0, 0).pack(mav)))
+    assert back.mag_disturbed == 1
+    plain = mav.decode(bytearray(S.acf_status(d, 0, estimators.make("acf").diagnostics(), 0, 0, 0, 0).pack(mav)))
+    assert plain.at_rest == 0 and plain.mag_disturbed == 0 and plain.gyro_bias_sd != plain.gyro_bias_sd  # NaN
+
+
+def test_dialect_temporary_directory_is_never_one_another_user_made(tmp_path, monkeypatch):
+    """No home: the generated module goes to the temporary directory under a predictable name; one made first
+    by someone else (here: open to everyone) must not be imported from."""
+    monkeypatch.setattr(mavlink_defs.tempfile, "tempdir", str(tmp_path))
+    planted = tmp_path / f"acf-bridge-{os.getuid()}"
+    planted.mkdir(mode=0o777)
+    planted.chmod(0o777)
+    chosen = mavlink_defs._private_temp_dir()
+    assert chosen != planted and chosen.parent == tmp_path and (chosen.stat().st_mode & 0o077) == 0
+    planted.chmod(0o700)  # this user's own and private: used
+    assert mavlink_defs._private_temp_dir() == planted
+
+
+def test_dialect_generates_from_a_read_only_pymavlink(tmp_path, monkeypatch):
+    """A read-only install (chmod -R a-w) run by a user: the shipped XML files are read-only, and the copy the
+    build edits (TIMESYNC's targets) must be writable, or the daemon's first start fails as that user. The
+    mode is checked, not the write: root (as the suite may run) writes through mode bits."""
+    shipped = tmp_path / "v20"
+    shipped.mkdir()
+    for name in ("common.xml", "standard.xml", "minimal.xml"):
+        (shipped / name).write_bytes((mavlink_defs._pymavlink_v20_dir() / name).read_bytes())
+        (shipped / name).chmod(0o444)
+    monkeypatch.setattr(mavlink_defs, "_pymavlink_v20_dir", lambda: shipped)
+    modes = []
+    edit = mavlink_defs._add_timesync_targets
+
+    def noting_the_mode(common):
+        modes.append(common.stat().st_mode)
+        edit(common)
+
+    monkeypatch.setattr(mavlink_defs, "_add_timesync_targets", noting_the_mode)
+    made = mavlink_defs.generate(tmp_path / "out")
+    assert "MAVLINK_MSG_ID_ACF_STATUS" in made.read_text()
+    assert modes and modes[0] & 0o200, f"the build's copy of common.xml is mode {oct(modes[0] & 0o777)}"
 
 
 def test_param_ids_are_readable_under_one_prefix_within_16_chars():
