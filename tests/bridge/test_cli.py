@@ -151,6 +151,25 @@ def test_the_daemon_command_imports_without_matplotlib():
     assert "--device" in done.stdout
 
 
+def test_a_command_that_plots_names_the_extra_before_it_runs(tmp_path, monkeypatch, capsys):
+    """The plain install has no matplotlib: ``sitl --report`` said so only after the whole run (48 s here), and
+    exited 2 instead of the missing extra's 3."""
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib: ModuleNotFoundError
+    assert cli.main(["sitl", "default", "--report", str(tmp_path / "rep")]) == 3
+    said = capsys.readouterr()
+    assert "pip install 'acf-bridge[sitl]'" in said.err
+    assert "roll/pitch" not in said.out  # said before the chain ran (its table), not after
+
+
+def test_a_missing_peer_names_the_bench_extra_and_exits_as_a_missing_extra(monkeypatch, capsys):
+    """README: a command that needs a missing extra stops with the pip install to run, exit status 3."""
+    from sitl.evaluation import peers
+
+    monkeypatch.setattr(peers, "available", lambda name: False)
+    assert cli.main(["evaluate", "broad", "--data", str(FIXTURES / "broad"), "--estimators", "acf,vqf"]) == 3
+    assert "pip install 'acf-bridge[bench]'" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv", [["replay", "--estimator"], ["evaluate"], ["nonsense-command"]])
 def test_argument_errors_are_one_line(argv, capsys):
     with pytest.raises(SystemExit) as exc:
