@@ -35,7 +35,7 @@ REALTIME = ("tests/bridge/daemon/", "tests/sitl/harness/", "tests/sitl/emulator/
 COMPUTING = ("tests/bridge/daemon/test_config.py", "tests/bridge/daemon/test_clocks_and_signing.py",
              "tests/bridge/daemon/test_messages.py", "tests/bridge/daemon/test_service_units.py",
              "tests/bridge/daemon/test_lean.py", "tests/bridge/daemon/test_daemon_fastpath.py",
-             "tests/test_readonly_install.py",
+             "tests/bridge/daemon/test_daemon_trace.py", "tests/test_readonly_install.py",
              "tests/sitl/harness/test_harness_compare.py", "tests/sitl/harness/test_vehicle.py",
              "tests/sitl/harness/test_controller.py", "tests/sitl/harness/test_report.py")
 
