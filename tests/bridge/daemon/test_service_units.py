@@ -27,7 +27,7 @@ def test_systemd_analyze_verify_and_security_accept_the_unit(tmp_path):
     text = unit.read_text()
     for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "DynamicUser=yes", "ProtectHome=yes",
                  "SupplementaryGroups=dialout", "ProtectSystem=strict", "NoNewPrivileges=yes",
-                 "CacheDirectory=acf-bridge", f"ExecStart={SYSTEM_PYTHON} -m bridge.cli run --config /etc/acf-bridge/config.toml"):
+                 "CacheDirectory=acf-bridge", "CPUSchedulingPolicy=fifo", "CPUSchedulingResetOnFork=yes", f"ExecStart={SYSTEM_PYTHON} -m bridge.cli run --config /etc/acf-bridge/config.toml"):
         assert line in text
     for tty in ("ttyUSB", "ttyACM", "ttyAMA", "ttyS", "ttyTHS"):
         assert f"DeviceAllow=char-{tty} rw" in text
