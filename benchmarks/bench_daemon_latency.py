@@ -30,7 +30,10 @@ out (an MTi 600-series at its top rate).
   interval's frames in one read; a backlog longer than ``PARK_ONE_READ_MAX`` in one and the sample to send in
   another): Python calls, allocations, CPU per sample and the functions called most.
 - ``--json FILE``: every figure above, for scripts/make_readme_table.py (written whether targets are met or not):
-  ``cases`` the default scheduling's runs, ``cases_scheduled`` those of ``--sched``/``--cpus``/``--pi-class``.
+  ``cases`` the default scheduling's runs, ``cases_scheduled`` those of ``--sched``/``--cpus``/``--pi-class``,
+  ``cold_start`` that of ``--cold``.
+- ``--cold``: a first start without warm-up (an empty kernel cache, 400 Hz): the seconds until the daemon configured
+  the MTi, VmRSS while it streams and VmHWM; the daemon compiles in a child process (bridge/daemon/warmup.py).
 - ``--sched fifo:50``: each case runs a second time with the daemon, the relay and the receiver (the autopilot's
   side) under that real-time policy, as a unit's ``CPUSchedulingPolicy=``/``CPUSchedulingPriority=`` runs the
   service; both runs are printed. The emulated MTi's writer then runs above it (SCHED_FIFO, one priority higher) in
@@ -237,6 +240,42 @@ _TRACED_DAEMON = ("import sys, bridge.daemon.main as m; m.SLOW_OUTPUT_S = -1.0; 
 _TRACE_LINE = re.compile(r"slow output: .*?device time ([\d.]+) s\); its wake came ([-\d.]+) ms after its deadline "
                          r"\((a parked wake|waiting per frame)\).*?\[monotonic: wake ([\d.]+), read ([\d.]+), "
                          r"sent ([\d.]+) s\]")
+
+
+def run_cold_start(estimator: str, tmp: Path, rate_hz: float = 400.0, stream_s: float = 6.0) -> dict:
+    """A first start without warm-up (after an install or an upgrade): the daemon at ``rate_hz`` with an empty
+    kernel cache (``NUMBA_CACHE_DIR`` a fresh directory), the seconds until it configured the MTi, then VmRSS while
+    it streams and VmHWM (the peak: the kernels' load). The daemon compiles in a child process
+    (bridge/daemon/warmup.py), so LLVM's compile heap is not the daemon's to keep."""
+    rec = _recording(stream_s + 600.0, rate_hz)
+    link = tmp / "ttyMTi-cold"
+    emu = Emulator(rec, link_path=link, rate_hz=rate_hz, baudrate=BAUD, device=_device(rate_hz)).start()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # takes the datagrams (no "unreachable" retries)
+    sink.bind(("127.0.0.1", 0))
+    env = {**_daemon_env(), "NUMBA_CACHE_DIR": str(tmp / "empty-kernel-cache")}
+    t0 = time.monotonic()
+    with open(tmp / "daemon-cold.log", "wb") as log:
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "bridge.cli", "run", "--estimator", estimator, "--device", str(link),
+             "--baud", str(BAUD), "--sensor-rate", f"{rate_hz:g}", "--rate", "50",
+             "--mavlink", f"udpout:127.0.0.1:{sink.getsockname()[1]}", "--state-file", str(tmp / "params-cold.json")],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        if not emu.wait_measuring(900):
+            raise RuntimeError("the cold daemon never configured the emulated MTi:\n" + (tmp / "daemon-cold.log").read_text())
+        ready_s = time.monotonic() - t0
+        time.sleep(stream_s)
+        memory = _status(daemon.pid)
+    finally:
+        daemon.terminate()
+        try:
+            daemon.wait(10)
+        except subprocess.TimeoutExpired:
+            daemon.kill()
+        emu.stop()
+        sink.close()
+    child = "compiled in a child process" in (tmp / "daemon-cold.log").read_text(errors="replace")
+    return {"rate_in_hz": rate_hz, "ready_s": ready_s, "memory_kb": memory, "compiled_in_child": child}
 
 
 def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tmp: Path, nice: int = 0,
@@ -751,6 +790,9 @@ def main() -> int:
     ap.add_argument("--trace", action="store_true",
                     help="log every output (DEBUG, after its send) and split each latency into wait (write → wake), "
                          "work (wake → sent) and delivery, with the causes of the outputs over 2 ms")
+    ap.add_argument("--cold", action="store_true",
+                    help="also measure a first start without warm-up: the daemon at 400 Hz with an empty kernel cache "
+                         "(it compiles, in a child process), its time to the MTi and VmRSS/VmHWM while streaming")
     ap.add_argument("--no-stages", dest="stages", action="store_false",
                     help="skip the in-process per-stage costs (the processes' figures only)")
     args = ap.parse_args()
@@ -830,6 +872,16 @@ def main() -> int:
         if args.stages:
             entry = next(c for c in report["cases"] if c["rate_in_hz"] == rate_in)
             entry.update(_print_stages(rate_in, rate_out, args.estimator, entry["cpu_us_per_sample"]))
+    if args.cold:
+        with tempfile.TemporaryDirectory(prefix="acf-bench-cold-") as tmp:
+            cold = run_cold_start(args.estimator, Path(tmp))
+        mem = cold["memory_kb"]
+        print(f"\ncold first start (empty kernel cache, 400 Hz; kernels compiled "
+              f"{'in a child process' if cold['compiled_in_child'] else 'in the daemon'}): the MTi configured after "
+              f"{cold['ready_s']:.1f} s; then VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150), peak VmHWM "
+              f"{mem.get('VmHWM', 0) / 1024:.0f} MB")
+        ok &= mem.get("VmRSS", 1e9) <= 150 * 1024
+        report["cold_start"] = cold
     print("\ntargets met" if ok else "\ntargets NOT met")
     report["targets_met"] = ok
     if args.json:

@@ -153,13 +153,20 @@ def daemon_figures() -> dict:
     missed: the figures are published either way, the target column says what was wanted); the two rows share
     the run."""
     out = Path(tempfile.gettempdir()) / f"make_readme_table-daemon-{os.getpid()}.json"
-    _code, text, _s = _run([_python(), "benchmarks/bench_daemon_latency.py", "--json", str(out)])
+    _code, text, _s = _run([_python(), "benchmarks/bench_daemon_latency.py", "--json", str(out), *DAEMON_SCHED])
     if not out.is_file():
         raise FigureMissing(f"bench_daemon_latency.py wrote no figures: {text[-500:]}")
     return json.loads(out.read_text())
 
-def daemon_text(f: dict, rate_in_hz: float) -> str:
-    c = next(c for c in f["cases"] if c["rate_in_hz"] == rate_in_hz)
+#: The unit's scheduling (bridge/acf-bridge.service: CPUSchedulingPolicy=fifo, priority 50) for the rows "as the
+#: service runs": the daemon pinned to CPU 1 and the emulated MTi's writer one priority above it on CPU 0, so that
+#: a real-time daemon cannot delay the writer's stamps (latencies would read low). The default scheduling's rows
+#: come from the same run (the writer real-time there too).
+DAEMON_SCHED = ("--sched", "fifo:50", "--cpus", "1")
+
+
+def daemon_text(f: dict, rate_in_hz: float, scheduled: bool = False) -> str:
+    c = next(c for c in f["cases_scheduled" if scheduled else "cases"] if c["rate_in_hz"] == rate_in_hz)
     lat, met = c["latency_ms"], c["targets_met"]
     missed = [k for k, ok in met.items() if not ok]
     return (f"{100 * c['cpu_share']:.1f} % of a core ({c['cpu_us_per_sample']:.0f} µs per sample; bare pty→UDP "
@@ -213,13 +220,23 @@ ROWS: dict[str, RowSpec] = {
         bench("bench_xbus.py", {"line": r"^(.*4 KiB.*\d.*)$"}),
         lambda f: " ".join(f["line"].split())),
     "latency": RowSpec(
-        "daemon, 400 Hz in / 50 Hz out (`acf-plus`, after `warm-up`): CPU, sample's last byte on the pty → its "
-        "ATTITUDE_QUATERNION datagram, lost samples, VmRSS",
+        "daemon, 400 Hz in / 50 Hz out (`acf-plus`, after `warm-up`), default scheduling: CPU, sample's last byte "
+        "on the pty → its ATTITUDE_QUATERNION datagram, lost samples, VmRSS",
         "≤ 3 % of a core, p50 ≤ 0.5 ms, p99 ≤ 2 ms, 0 lost, ≤ 150 MB",
-        "`.venv/bin/python benchmarks/bench_daemon_latency.py`", daemon_figures, lambda f: daemon_text(f, 400)),
+        "`.venv/bin/python benchmarks/bench_daemon_latency.py --sched fifo:50 --cpus 1`", daemon_figures,
+        lambda f: daemon_text(f, 400)),
     "latency-2k": RowSpec(
         "the same at 2 kHz in / 50 Hz out (an emulated MTi 600-series), same run",
         "≤ 12 % of a core, 0 lost", "same", daemon_figures, lambda f: daemon_text(f, 2000)),
+    "latency-rt": RowSpec(
+        "the same 400 Hz case as the unit runs the service: SCHED_FIFO 50 (daemon pinned to CPU 1, the emulated "
+        "MTi's writer at FIFO 51 on CPU 0), same run",
+        "≤ 3 % of a core, p50 ≤ 0.5 ms, p99 ≤ 2 ms, 0 lost, ≤ 150 MB", "same", daemon_figures,
+        lambda f: daemon_text(f, 400, scheduled=True)),
+    "latency-2k-rt": RowSpec(
+        "the same 2 kHz case under the unit's SCHED_FIFO 50, same run",
+        "≤ 12 % of a core, 0 lost, p50 ≤ 0.5 ms, p99 ≤ 2 ms", "same", daemon_figures,
+        lambda f: daemon_text(f, 2000, scheduled=True)),
     "demo": RowSpec(
         "SITL demo (bundled BROAD excerpt, ×2)", "the printed thresholds", "`python3 dev.py demo`",
         demo(), demo_text),
