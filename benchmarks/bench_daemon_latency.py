@@ -242,6 +242,15 @@ _TRACE_LINE = re.compile(r"slow output: .*?device time ([\d.]+) s\); its wake ca
                          r"sent ([\d.]+) s\]")
 
 
+def _stop(daemon: subprocess.Popen) -> None:
+    """SIGTERM, then SIGKILL after 10 s."""
+    daemon.terminate()
+    try:
+        daemon.wait(10)
+    except subprocess.TimeoutExpired:
+        daemon.kill()
+
+
 def run_cold_start(estimator: str, tmp: Path, rate_hz: float = 400.0, stream_s: float = 6.0) -> dict:
     """A first start without warm-up (after an install or an upgrade): the daemon at ``rate_hz`` with an empty
     kernel cache (``NUMBA_CACHE_DIR`` a fresh directory), the seconds until it configured the MTi, then VmRSS while
@@ -267,11 +276,7 @@ def run_cold_start(estimator: str, tmp: Path, rate_hz: float = 400.0, stream_s: 
         time.sleep(stream_s)
         memory = _status(daemon.pid)
     finally:
-        daemon.terminate()
-        try:
-            daemon.wait(10)
-        except subprocess.TimeoutExpired:
-            daemon.kill()
+        _stop(daemon)
         emu.stop()
         sink.close()
     child = "compiled in a child process" in (tmp / "daemon-cold.log").read_text(errors="replace")
@@ -309,11 +314,7 @@ def run_daemon(seconds: float, rate_hz: float, out_hz: float, estimator: str, tm
         out, _ = receiver.communicate(timeout=60)
         stamps = json.loads(out.strip().splitlines()[-1])
     finally:
-        daemon.terminate()
-        try:
-            daemon.wait(10)
-        except subprocess.TimeoutExpired:
-            daemon.kill()
+        _stop(daemon)
         receiver.kill()
         emu.stop()
     wl = emu.write_log()
