@@ -144,7 +144,8 @@ def suite_text(f: dict) -> str:
     c = f["counts"]
     parts = [f"{c.get('passed', 0)} passed"] + [f"{c[k]} {k}" for k in ("failed", "skipped", "xfailed", "xpassed",
                                                                        "error", "errors") if c.get(k)]
-    return f"{', '.join(parts)} in {f['seconds'] / 60:.0f} min"
+    m, sec = divmod(int(round(f["seconds"])), 60)
+    return f"{', '.join(parts)} in {f['seconds']:.0f} s ({m} min {sec:02d} s)"  # not rounded to the minute: 620 s read "10 min"
 
 
 @functools.cache
