@@ -67,6 +67,8 @@ def exports(estimator_cls) -> dict:
         out["batch_attitude"] = (estimator_cls.attitude_kernel, BATCH_SIGNATURE)
         out["euler_rows"] = (K.euler_rows, EULER_ROWS_SIGNATURE)
     return out
+
+
 SUBDIR = "aot"
 _build_lock = threading.Lock()
 

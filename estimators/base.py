@@ -315,7 +315,7 @@ class Estimator:
         """N samples at once ((N, 3) arrays; ``mag`` None for 6D; ``dt_s`` a float or (N,)), continuing
         from the current state, exactly as N calls of ``update`` would."""
         gyr, acc, mag, dt = self._batch_inputs("batch", gyr_rad_s, acc_m_s2, mag, dt_s)
-        return self._run_batch(gyr, acc, mag, dt, np.empty((gyr.shape[0], K.O_SIZE)))
+        return self._run_batch(gyr, acc, mag, dt, np.empty((gyr.shape[0], K.O_SIZE)), self._batch)
 
     def batch_into(self, gyr_rad_s, acc_m_s2, mag, dt_s, out: np.ndarray, euler: bool = True) -> AttitudeSeries:
         """``batch`` with its output rows written into ``out``, an (N, ``OUTPUT_COLUMNS``) C-contiguous float64 array the
@@ -333,10 +333,8 @@ class Estimator:
             raise ValueError(f"{type(self).__name__}.batch_into: out must be a C-contiguous float64 array of shape "
                              f"({gyr.shape[0]}, {K.O_SIZE}), got {getattr(out, 'shape', type(out).__name__)} "
                              f"{getattr(out, 'dtype', '')}; make it with np.empty((N, {K.O_SIZE}))")
-        if not euler and gyr.shape[0] and self._batch_attitude is not None:
-            self._batch_attitude(self._state, self._coeffs, gyr, acc, mag, dt, out)
-            return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
-        return self._run_batch(gyr, acc, mag, dt, out)
+        kernel = None if euler else self._batch_attitude
+        return self._run_batch(gyr, acc, mag, dt, out, self._batch if kernel is None else kernel)
 
     def fill_euler(self, out: np.ndarray) -> np.ndarray:
         """The Euler columns of a ``batch_into(euler=False)`` output, from its quaternion columns: what ``batch``
@@ -372,9 +370,9 @@ class Estimator:
             raise ValueError(f"{type(self).__name__}.{what}: dt_s must be a float or an (N,) array, got {dt.shape}")
         return gyr, acc, mag, dt
 
-    def _run_batch(self, gyr, acc, mag, dt, out) -> AttitudeSeries:
+    def _run_batch(self, gyr, acc, mag, dt, out, kernel) -> AttitudeSeries:
         if gyr.shape[0]:
-            self._batch(self._state, self._coeffs, gyr, acc, mag, dt, out)
+            kernel(self._state, self._coeffs, gyr, acc, mag, dt, out)
         return AttitudeSeries(out[:, _Q_SLICE], out[:, _E_SLICE], out[:, _R_SLICE])
 
     def load_kernels(self, ahead_of_time: bool = False) -> str:

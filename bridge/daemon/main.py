@@ -249,7 +249,7 @@ class Daemon:
         thread ends with the compile: none is left behind), and systemd's start timeout is extended."""
         import threading
 
-        from .warmup import compile_estimator, compile_in_child, is_warm, mark_warm
+        from .warmup import compile_daemon_kernels, compile_in_child, is_warm, mark_warm
 
         done = threading.Event()
         last_beat = [time.monotonic()]
@@ -271,16 +271,13 @@ class Daemon:
             with self.notifier.extending(what):
                 if cold:
                     compile_in_child(self.cfg.estimator, self.cfg.estimator_params)  # else: compiled below
-                took_s = compile_estimator(self.estimator, batch=True)  # (a backlog goes through the batch kernel)
-                if self._block is not None:
-                    from .fastpath import load_kernels
-
-                    load_kernels()  # the per-read path's
+                took_s = compile_daemon_kernels(self.estimator, per_read=self._block is not None)
         finally:
             done.set()
             beat.join()
+        if cold:
+            mark_warm(self.cfg.estimator)  # (the child did, unless it failed and the daemon compiled them itself)
         if self.release_compiler_memory:
-            mark_warm(self.cfg.estimator)
             from .lean import release_compiler_pages
 
             release_compiler_pages()  # memory (issue 12, lean.py): LLVM is not needed once the kernels are loaded

@@ -51,6 +51,19 @@ def compile_estimator(estimator, batch: bool = False) -> float:
     return time.monotonic() - t0
 
 
+def compile_daemon_kernels(estimator, per_read: bool = True) -> float:
+    """What the daemon runs, compiled (or loaded from the cache) now: the estimator's step and batch kernels (a
+    read's backlog goes through the batch one; replay runs it too) and, with ``per_read``, the per-read path's
+    (bridge/daemon/fastpath.py, bridge/xsens/fastread.py); the seconds taken."""
+    t0 = time.monotonic()
+    compile_estimator(estimator, batch=True)
+    if per_read:
+        from .fastpath import load_kernels
+
+        load_kernels()
+    return time.monotonic() - t0
+
+
 def dialect_bytecode():
     """The generated MAVLink dialect, loaded (generated if needed), with its ``.pyc`` written beside it if missing."""
     import os
@@ -79,10 +92,7 @@ def run(args) -> int:
     except (config_mod.ConfigError, ValueError, TypeError) as exc:
         log.error("configuration error: %s", exc)
         return 2
-    compile_estimator(estimator, batch=True)  # the daemon's backlogs and replay: both kernels
-    from .fastpath import load_kernels
-
-    load_kernels()  # the daemon's per-read path (bridge/daemon/fastpath.py, bridge/xsens/fastread.py)
+    compile_daemon_kernels(estimator)
     aot = build_ahead_of_time(estimator)
     module = dialect_bytecode()
     mark_warm(cfg.estimator)
@@ -167,9 +177,6 @@ def child_main(argv: list[str] | None = None) -> int:
 
     name, params_json = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.WARNING, format="acf-bridge warm-up child: %(message)s")
-    compile_estimator(estimators.make(name, **json.loads(params_json)), batch=True)
-    from .fastpath import load_kernels
-
-    load_kernels()
+    compile_daemon_kernels(estimators.make(name, **json.loads(params_json)))
     mark_warm(name)
     return 0
