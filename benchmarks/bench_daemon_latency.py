@@ -18,6 +18,11 @@ out (an MTi 600-series at its top rate).
 - Memory: VmRSS (and its anonymous and file-backed parts, /proc/PID/status) while streaming.
 - Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
   no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
+  And the floor of the daemon's own design, a parked relay: one wake-up per output (it sleeps until the frame
+  to send is due by the daemon's rule, reads everything, sends one datagram), nothing else. A wake-up after a
+  sleep is expensive on this machine (a nested VM: 20 struct.pack calls take 64 µs after a 20 ms sleep, 17 µs
+  warm; a sendto 63 µs, 9 µs warm), so its latency and CPU are what any one-wake-per-output bridge pays here,
+  and the daemon's figures minus these are its own work after the wake.
 - Per-stage costs, µs per sample, measured in this process on the same stream with the daemon's own
   functions: read (poll + os.read of one frame from a pty: a cost per read, the daemon reads about twice per
   output), parse (XBus framing and the MTData2 packets read by the stream's one struct,
@@ -141,6 +146,52 @@ _RELAY = textwrap.dedent("""
             break
         for _ in range(chunk.count(b"\\xfa\\xff\\x36")):  # one datagram per frame, as the daemon sends
             out.send(hdr)
+""")
+
+# The floor of the daemon's own design: one wake-up per output. It reads per frame for its first quarter second
+# (as the daemon's clock needs), then sleeps until the next frame to send is due (the least delay seen, plus a
+# lag that moves later by 30 µs after a wake that did not find it and earlier by 10 µs after one that did: the
+# daemon's rule, main.py's PARK_LAG_*), reads everything, and sends one datagram for that frame; a wake that found
+# it not yet there waits for it per frame. No parsing, no estimator, no packing: what is left of the daemon's
+# latency above this is its own work after the wake.
+_PARKED_RELAY = textwrap.dedent("""
+    import math, os, select, socket, sys, time, tty
+    fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    tty.setraw(fd)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.connect(("127.0.0.1", int(sys.argv[2])))
+    period, every = 1.0 / float(sys.argv[3]), int(sys.argv[4])
+    hdr = bytes([0xFD, 0, 0, 0, 0, 1, 1, 31, 0, 0, 0])
+    magic = b"\\xfa\\xff\\x36"
+    count, least, lag, t_start = 0, math.inf, 0.0, None
+    print("ready", flush=True)
+    while True:
+        target = least + (every * math.ceil(count / every)) * period + lag
+        parked = t_start is not None and time.monotonic() - t_start > 0.25 and count % every != 0
+        if parked:
+            pause = target - time.monotonic()
+            if pause > 0:
+                select.select((), (), (), pause)
+        else:
+            select.select((fd,), (), (), 1.0)
+        try:
+            chunk = os.read(fd, 65536)
+        except BlockingIOError:
+            chunk = b""
+        except OSError:
+            break
+        frames = chunk.count(magic)
+        if not frames:
+            continue
+        now = time.monotonic()
+        t_start = now if t_start is None else t_start
+        first, count = count, count + frames
+        to_send = sum(1 for i in range(first, count) if i % every == 0)
+        for _ in range(to_send):
+            out.send(hdr)
+        if parked:
+            lag = max(-5e-4, lag - 1e-5) if to_send else min(5e-4, lag + 3e-5)
+        least = min(least, now - (count - 1) * period)
 """)
 
 
@@ -423,7 +474,9 @@ def stop_competitor(proc: subprocess.Popen) -> float | None:
 
 
 def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: tuple | None = None,
-              writer_prio: int | None = None) -> dict:
+              writer_prio: int | None = None, parked_every: int = 0) -> dict:
+    """The bare relay (a datagram per frame), or with ``parked_every`` the parked one (a datagram per that many
+    frames, one wake-up each: ``_PARKED_RELAY``)."""
     rec = _recording(seconds, rate_hz)
     n = len(rec.t_s)
     link = tmp / f"ttyRelay{rate_hz:g}"
@@ -431,9 +484,12 @@ def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: t
                    device=_device(rate_hz))
     emu.start()
     _writer_above(emu, writer_prio)
-    receiver, port = _start_receiver(n, timeout_s=3.0, sched=sched)
-    relay = subprocess.Popen([sys.executable, "-c", _RELAY, str(link), str(port)], stdout=subprocess.PIPE,
-                             text=True, preexec_fn=_prepared(nice, sched))
+    every = parked_every or 1
+    receiver, port = _start_receiver(len(range(0, n, every)), timeout_s=3.0, sched=sched)
+    code = [_PARKED_RELAY, str(link), str(port), f"{rate_hz:g}", str(every)] if parked_every else [
+        _RELAY, str(link), str(port)]
+    relay = subprocess.Popen([sys.executable, "-c", *code], stdout=subprocess.PIPE, text=True,
+                             preexec_fn=_prepared(nice, sched))
     try:
         relay.stdout.readline()
         cpu0, wall0 = _cpu_s(relay.pid), time.monotonic()
@@ -446,8 +502,8 @@ def run_relay(seconds: float, rate_hz: float, tmp: Path, nice: int = 0, sched: t
         receiver.kill()
         emu.stop()
     wl = emu.write_log()
-    return {"written": int(len(wl.t_write_s)), "received": len(stamps),
-            "latency": _latencies(wl.t_write_s, stamps, 1), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
+    return {"written": int(len(wl.t_write_s)), "received": len(stamps), "expected": len(range(0, n, every)),
+            "latency": _latencies(wl.t_write_s, stamps, every), "cpu_share": (cpu1 - cpu0) / (wall1 - wall0)}
 
 
 # --- per-stage costs, in this process ------------------------------------------------------------------------
@@ -706,6 +762,8 @@ def _print_run(label: str, rate_in: float, d: dict, p: dict, load: tuple[float, 
     lat, first = d["latency"]
     p50, p99 = np.percentile(lat, [50, 99])
     r50, r99 = np.percentile(p["latency"][0], [50, 99])
+    q = p["parked"]
+    q50, q99 = np.percentile(q["latency"][0], [50, 99])
     cpu_target = 0.03 if rate_in <= 400 else 0.12
     mem = d["memory_kb"]
     per_sample_us = d["cpu_share"] / rate_in * 1e6
@@ -725,6 +783,10 @@ def _print_run(label: str, rate_in: float, d: dict, p: dict, load: tuple[float, 
            if stop else "; no stop line"))
     print(f"  latency p50 {p50:.3f} ms (≤ 0.5)  p99 {p99:.3f} ms (≤ 2)  max {lat.max():.3f} ms  "
           f"[{len(lat)} outputs, the first carrying frame {first}]; bare relay p50 {r50:.3f}  p99 {r99:.3f} ms")
+    print(f"  the design's floor, a parked relay (one wake-up per output as the daemon parks, no work: read, send): "
+          f"p50 {q50:.3f}  p99 {q99:.3f} ms, CPU {100 * q['cpu_share']:.1f} % of a core, lost "
+          f"{q['expected'] - q['received']}; the daemon's work above it: p50 +{p50 - q50:.3f} ms, CPU "
+          f"+{100 * (d['cpu_share'] - q['cpu_share']):.1f} %")
     print(f"  lost samples {lost if lost is not None else 'unknown (no stop line)'} (target 0); "
           f"relay lost {p['written'] - p['received']}")
     print(f"  memory VmRSS {mem.get('VmRSS', 0) / 1024:.0f} MB (≤ 150): anonymous {mem.get('RssAnon', 0) / 1024:.0f}"
@@ -746,6 +808,8 @@ def _print_run(label: str, rate_in: float, d: dict, p: dict, load: tuple[float, 
             "nonvoluntary_switches_per_s": switches["nonvoluntary_ctxt_switches"], "stop_line": stop,
             "latency_ms": {"p50": float(p50), "p99": float(p99), "max": float(lat.max()), "outputs": len(lat)},
             "relay_latency_ms": {"p50": float(r50), "p99": float(r99)},
+            "parked_relay_latency_ms": {"p50": float(q50), "p99": float(q99)},
+            "parked_relay_cpu_share": q["cpu_share"], "parked_relay_lost": q["expected"] - q["received"],
             "lost_samples": lost, "relay_lost": p["written"] - p["received"],
             "memory_kb": mem, "trace": tr, "targets_met": met}
 
@@ -849,6 +913,8 @@ def main() -> int:
                                keep_log=args.slow_log / f"daemon-{tag}.log" if args.slow_log else None,
                                sched=sched, trace=args.trace, writer_prio=writer_prio)
                 p = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched, writer_prio=writer_prio)
+                p["parked"] = run_relay(args.seconds, rate_in, Path(tmp), nice=args.nice, sched=sched,
+                                        writer_prio=writer_prio, parked_every=max(1, round(rate_in / rate_out)))
             if competitor is not None:
                 d["competitor_share"] = stop_competitor(competitor)
             os.sched_setaffinity(0, everything)

@@ -172,7 +172,11 @@ def daemon_text(f: dict, rate_in_hz: float, scheduled: bool = False) -> str:
     missed = [k for k, ok in met.items() if not ok]
     return (f"{100 * c['cpu_share']:.1f} % of a core ({c['cpu_us_per_sample']:.0f} µs per sample; bare pty→UDP "
             f"relay {100 * c['relay_cpu_share']:.1f} %), {c['voluntary_switches_per_s']:.0f} wake-ups/s; latency p50 "
-            f"{lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms; {c['lost_samples']} of {c['samples_written']} lost; "
+            f"{lat['p50']:.2f} ms, p99 {lat['p99']:.2f} ms"
+            + (f" (the design's floor, a parked relay that only reads and sends once per output: p50 "
+               f"{c['parked_relay_latency_ms']['p50']:.2f} ms, p99 {c['parked_relay_latency_ms']['p99']:.2f} ms, "
+               f"{100 * c['parked_relay_cpu_share']:.1f} %)" if "parked_relay_latency_ms" in c else "")
+            + f"; {c['lost_samples']} of {c['samples_written']} lost; "
             f"VmRSS {c['memory_kb'].get('VmRSS', 0) / 1024:.0f} MB (load average {c['load_average'][0]:.1f}): "
             + ("all targets met" if not missed else "**not met: " + ", ".join(missed) + "**"))
 

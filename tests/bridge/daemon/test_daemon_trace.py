@@ -44,3 +44,14 @@ def test_the_benchmark_reads_the_wake_read_and_send_times_of_a_slow_output(parke
     assert parts["wait_ms"]["p50"] == pytest.approx(0.5, abs=1e-3)
     assert parts["work_ms"]["p50"] == pytest.approx(0.5, abs=1e-3)
     assert parts["delivery_ms"]["p50"] == pytest.approx(0.1, abs=1e-3)
+
+
+def test_the_parked_relay_floor_sends_once_per_output_for_the_frame_the_daemon_sends(tmp_path):
+    """The design's floor (a relay woken once per output): one datagram per 8 frames at 400 Hz / 50 Hz, each
+    after its frame's write (causal latencies), for frames 0, 8, 16, ... as the daemon's decimation picks them."""
+    bench = _bench()
+    parked = bench.run_relay(2.0, 400.0, tmp_path, parked_every=8)
+    assert parked["received"] == parked["expected"] == len(range(0, parked["written"], 8))
+    lat, first = parked["latency"]
+    assert first == 0
+    assert np.count_nonzero(lat < -0.2) <= 0.01 * len(lat)
