@@ -19,10 +19,12 @@ out (an MTi 600-series at its top rate).
 - Floor: a bare relay process that waits on the same kind of pty and forwards each frame as a datagram, with
   no parsing and no estimator: what the pty, the scheduler and the UDP stack cost any Python bridge here.
   And the floor of the daemon's own design, a parked relay: one wake-up per output (it sleeps until the frame
-  to send is due by the daemon's rule, reads everything, sends one datagram), nothing else. A wake-up after a
-  sleep is expensive on this machine (a nested VM: 20 struct.pack calls take 64 µs after a 20 ms sleep, 17 µs
-  warm; a sendto 63 µs, 9 µs warm), so its latency and CPU are what any one-wake-per-output bridge pays here,
-  and the daemon's figures minus these are its own work after the wake.
+  to send is due by the daemon's rule, reads everything, sends one datagram), nothing else: what any
+  one-wake-per-output bridge pays here; the daemon's figures minus these are its own work after the wake.
+- A wake-up's cost, printed first: a small piece of Python work (20 struct.pack calls, one datagram) warm, after
+  a sleep of one output interval, and after that sleep and 1 ms of busy-waiting (on this nested VM: 7 / 4 µs
+  warm, 65 / 56 µs after 20 ms asleep, as much after the busy-wait: the memory a wake touches was evicted while
+  the process slept, so the daemon pays for every line of Python and kernel it touches once per output).
 - Per-stage costs, µs per sample, measured in this process on the same stream with the daemon's own
   functions: read (poll + os.read of one frame from a pty: a cost per read, the daemon reads about twice per
   output), parse (XBus framing and the MTData2 packets read by the stream's one struct,
@@ -193,6 +195,58 @@ _PARKED_RELAY = textwrap.dedent("""
             lag = max(-5e-4, lag - 1e-5) if to_send else min(5e-4, lag + 3e-5)
         least = min(least, now - (count - 1) * period)
 """)
+
+
+# What a wake-up costs the Python that runs after it, in a subprocess: the same small piece of work (20
+# struct.pack calls, then a datagram to itself) warm, after a sleep of the daemon's output interval, and after that
+# sleep and 1 ms of busy-waiting on the clock (a loop that touches almost no memory). Were the last cheaper than
+# the second, the cost would be the time since the wake; as high, it is the memory the work touches, evicted
+# while the process slept. Prints a JSON line.
+_WAKE_COST = textwrap.dedent("""
+    import json, socket, struct, sys, time
+    sleep_s = float(sys.argv[1])
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.connect(rx.getsockname())
+    fmt = struct.Struct("<Iffffff")
+    def busy(s):  # the CPU kept busy for s seconds by a loop that touches almost nothing
+        end = time.perf_counter() + s
+        while time.perf_counter() < end:
+            pass
+    def work():
+        t0 = time.perf_counter()
+        b = b""
+        for i in range(20):
+            b += fmt.pack(i, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+        t1 = time.perf_counter()
+        tx.send(b[:64])
+        t2 = time.perf_counter()
+        rx.recv(4096)
+        return t1 - t0, t2 - t1
+    out = {}
+    for name, pause, pre in (("warm", 0.0, 0), ("after_sleep", sleep_s, 0), ("after_sleep_and_1ms", sleep_s, 1e-3)):
+        pack, send = [], []
+        for _ in range(100):
+            if pause:
+                time.sleep(pause)
+            if pre:
+                busy(pre)
+            a, b = work()
+            pack.append(a)
+            send.append(b)
+        pack.sort()
+        send.sort()
+        out[name] = {"pack_us": 1e6 * pack[50], "send_us": 1e6 * send[50]}
+    print(json.dumps(out))
+""")
+
+
+def wake_cost(sleep_s: float) -> dict:
+    """``_WAKE_COST`` in a subprocess: medians, µs."""
+    out = subprocess.run([sys.executable, "-c", _WAKE_COST, str(sleep_s)], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
 
 
 def _cpu_s(pid: int) -> float:
@@ -873,8 +927,19 @@ def main() -> int:
     load_at_start = os.getloadavg()[0]
     print(f"daemon benchmark: estimator {args.estimator}, nice {args.nice}, {args.seconds:g} s per case, "
           f"{os.cpu_count()} cores, load average {load_at_start:.1f} at start; warm-up {warm_s:.1f} s")
+    interval_s = 1.0 / min(out for _, out in cases)
+    wc = wake_cost(interval_s)
+    w, a, b = wc["warm"], wc["after_sleep"], wc["after_sleep_and_1ms"]
+    print(f"a wake-up's cost here (median µs of 20 struct.pack calls / of sending one datagram): warm "
+          f"{w['pack_us']:.0f} / {w['send_us']:.0f}; after a {1e3 * interval_s:g} ms sleep (an output interval) "
+          f"{a['pack_us']:.0f} / {a['send_us']:.0f}; after that sleep and 1 ms of busy-waiting first "
+          f"{b['pack_us']:.0f} / {b['send_us']:.0f} (" + (
+              "no cheaper: the cost is the memory the work touches, evicted while the process slept, not the time "
+              "since the wake)" if b["pack_us"] >= 0.8 * a["pack_us"] else "cheaper: part of it is the time since "
+              "the wake)"))
     report = {"estimator": args.estimator, "seconds": args.seconds, "nice": args.nice, "cores": os.cpu_count(),
-              "load_average_at_start": load_at_start, "warm_up_s": warm_s, "cases": [], "cases_scheduled": []}
+              "load_average_at_start": load_at_start, "warm_up_s": warm_s, "wake_cost_us": wc, "cases": [],
+              "cases_scheduled": []}
     schedules = [("default scheduling", None)]
     if args.sched or args.cpus:
         policy, prio = args.sched or (None, 0)
