@@ -46,12 +46,15 @@ def test_the_benchmark_reads_the_wake_read_and_send_times_of_a_slow_output(parke
     assert parts["delivery_ms"]["p50"] == pytest.approx(0.1, abs=1e-3)
 
 
+@pytest.mark.realtime  # (a real pty paced by the emulator's clock: with the real-time tests, not beside a worker)
 def test_the_parked_relay_floor_sends_once_per_output_for_the_frame_the_daemon_sends(tmp_path):
-    """The design's floor (a relay woken once per output): one datagram per 8 frames at 400 Hz / 50 Hz, each
-    after its frame's write (causal latencies), for frames 0, 8, 16, ... as the daemon's decimation picks them."""
+    """The design's floor (a relay woken once per output): one datagram per 8 frames at 400 Hz / 50 Hz, for
+    frames 0, 8, 16, ... as the daemon's decimation picks them: joined to those frames' writes, the datagrams
+    come within a sample period (2.5 ms) of them (with the relay made to send for frames 7, 15, ... or 1, 9, ...
+    instead, the median came out 19.8 ms: checked by hand)."""
     bench = _bench()
     parked = bench.run_relay(2.0, 400.0, tmp_path, parked_every=8)
     assert parked["received"] == parked["expected"] == len(range(0, parked["written"], 8))
     lat, first = parked["latency"]
     assert first == 0
-    assert np.count_nonzero(lat < -0.2) <= 0.01 * len(lat)
+    assert np.median(lat) < 2.5
