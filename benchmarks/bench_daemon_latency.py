@@ -165,11 +165,12 @@ _PARKED_RELAY = textwrap.dedent("""
     period, every = 1.0 / float(sys.argv[3]), int(sys.argv[4])
     hdr = bytes([0xFD, 0, 0, 0, 0, 1, 1, 31, 0, 0, 0])
     magic = b"\\xfa\\xff\\x36"
-    count, least, lag, t_start = 0, math.inf, 0.0, None
+    count, least, lag, t_start, missed = 0, math.inf, 0.0, None, False
     print("ready", flush=True)
     while True:
         target = least + (every * math.ceil(count / every)) * period + lag
-        parked = t_start is not None and time.monotonic() - t_start > 0.25 and count % every != 0
+        parked = (t_start is not None and time.monotonic() - t_start > 0.25 and count % every != 0
+                  and not missed)
         if parked:
             pause = target - time.monotonic()
             if pause > 0:
@@ -183,8 +184,11 @@ _PARKED_RELAY = textwrap.dedent("""
         except OSError:
             break
         frames = chunk.count(magic)
-        if not frames:
+        if not frames:  # nothing yet (or the stream stopped): wait for it per frame, not by reading in a loop
+            if parked:
+                missed, lag = True, min(5e-4, lag + 3e-5)
             continue
+        missed = False
         now = time.monotonic()
         t_start = now if t_start is None else t_start
         first, count = count, count + frames
