@@ -128,15 +128,20 @@ _RECEIVER = textwrap.dedent("""
     print(json.dumps(stamps), flush=True)
 """)
 
-# The peer: wait on the pty, forward every read as one datagram, nothing else.
-_RELAY = textwrap.dedent("""
-    import os, select, socket, sys, tty
+# Both relays' start: the pty (argv 1) raw and non-blocking, a UDP socket to the receiver (argv 2), and the
+# datagram they send: a MAVLink 2 header of ATTITUDE_QUATERNION (id 31), which the receiver stamps.
+_RELAY_OPEN = textwrap.dedent("""
+    import math, os, select, socket, sys, time, tty
     fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     tty.setraw(fd)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     out.connect(("127.0.0.1", int(sys.argv[2])))
-    p = select.poll(); p.register(fd, select.POLLIN)
     hdr = bytes([0xFD, 0, 0, 0, 0, 1, 1, 31, 0, 0, 0])
+""")
+
+# The peer: wait on the pty, forward every read as one datagram, nothing else.
+_RELAY = _RELAY_OPEN + textwrap.dedent("""
+    p = select.poll(); p.register(fd, select.POLLIN)
     print("ready", flush=True)
     while True:
         p.poll(1000)
@@ -156,14 +161,8 @@ _RELAY = textwrap.dedent("""
 # daemon's rule, main.py's PARK_LAG_*), reads everything, and sends one datagram for that frame; a wake that found
 # it not yet there waits for it per frame. No parsing, no estimator, no packing: what is left of the daemon's
 # latency above this is its own work after the wake.
-_PARKED_RELAY = textwrap.dedent("""
-    import math, os, select, socket, sys, time, tty
-    fd = os.open(sys.argv[1], os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-    tty.setraw(fd)
-    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    out.connect(("127.0.0.1", int(sys.argv[2])))
+_PARKED_RELAY = _RELAY_OPEN + textwrap.dedent("""
     period, every = 1.0 / float(sys.argv[3]), int(sys.argv[4])
-    hdr = bytes([0xFD, 0, 0, 0, 0, 1, 1, 31, 0, 0, 0])
     magic = b"\\xfa\\xff\\x36"
     count, least, lag, t_start, missed = 0, math.inf, 0.0, None, False
     print("ready", flush=True)
