@@ -224,13 +224,10 @@ def write_output(state, out):
 def write_output_row(state, e, out, i):
     """``write_output`` with the Euler angles ``e`` of the header's attitude already computed, into row ``i`` of an
     (N, O_SIZE) output (no row view: no reference counting)."""
-    for j in range(4):
-        out[i, O_Q + j] = state[S_Q + j]
+    write_attitude_row(state, out, i)
     out[i, O_EUL] = e[0]
     out[i, O_EUL + 1] = e[1]
     out[i, O_EUL + 2] = e[2]
-    for j in range(3):
-        out[i, O_RATES + j] = state[S_RATES + j]
 
 
 @kernel
