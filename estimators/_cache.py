@@ -12,7 +12,8 @@ the packages, an installed site-packages or a checkout):
   (``codec.PREAMBLE``, ``samples.CLIPPING_MASK``, ``stream.COUNTER_MODULUS``/``STF_MODULUS``/``TICKS_PER_S``,
   and whatever those modules take from ``messages``, ``mtdata2``, ``legacy``, ``layout``);
 - ``bridge/daemon/fastpath.py``: the daemon's plan kernel (its constants restate ``Daemon._sample_dt``'s and
-  ``Decimator.due``'s; it takes the output row's layout from ``estimators._layout``, covered above).
+  ``Decimator.due``'s; it takes the output row's layout from ``estimators._layout``, covered above);
+- ``bridge/daemon/clock.py``: the sample clock's kernels (their constants and state layout are in that file).
 
 A module that comes to feed a cached kernel (a kernel importing a constant from the daemon's modules, a new
 ``cache=True`` kernel) must be added here: tests/estimators/test_kernel_cache.py follows every cached
@@ -53,7 +54,7 @@ SUBDIR = "acf-bridge-kernels"  # <base>/acf-bridge-kernels/<digest>
 DIGEST_CHARS = 20
 # every source a cached kernel depends on, relative to ROOT_DIR (a directory: its .py files, recursively); why
 # each one, in the module's docstring
-KERNEL_SOURCES = ("estimators", "bridge/xsens", "bridge/daemon/fastpath.py")
+KERNEL_SOURCES = ("estimators", "bridge/xsens", "bridge/daemon/fastpath.py", "bridge/daemon/clock.py")
 
 
 def kernel_source_files(root: Path = ROOT_DIR, sources: Sequence[str] = KERNEL_SOURCES) -> list[Path]:

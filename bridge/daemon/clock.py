@@ -69,8 +69,24 @@ Predicting an arrival (``arrival_s``)
 
 Without a device time (``t_s`` NaN: a legacy MTi configured without SampleTimeFine) the read time is
 the stamp (the samples of one burst ``MIN_STEP_S`` apart).
+Compiled (issue 12 item 6)
+    The daemon observes and stamps at every output wake-up, in the first microseconds after a sleep, when
+    every line of Python it runs is cold: this clock in Python cost 60–80 µs of an output's latency there.
+    So the rules above are written once more over arrays, compiled by numba (``load_kernels``; the daemon
+    and ``warm-up`` load them with its other kernels): the state in one float64 vector (``None`` is NaN),
+    the hull's vertices in a preallocated array of ``HULL_CAPACITY`` rows (at the capacity the oldest vertex
+    drops out first, a shorter window than ``WINDOW_S``: 4096 vertices are more than a 30 s window of the
+    prompt reads ever keeps). No fastmath: the same operations in the same order as the rules in Python,
+    which tests/bridge/daemon/clock_reference.py keeps as the reference and
+    tests/bridge/daemon/test_clocks_and_signing.py holds this clock to, stamp for stamp.
 """
+
 from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
 
 WINDOW_S = 30.0  # s of read time: hull vertices older than this drop out
 MIN_BASELINE_S = 0.01  # s of read time the hull must span before its slope replaces the prior rate
@@ -78,72 +94,233 @@ MAX_RISE = 0.01  # the emitted line rises by at most this many s per s of read t
 SETTLED_S = 1.0  # ... once the hull spans this much read time (before: at once, by the correction needed)
 ARRIVAL_BASELINE_S = 0.25  # s of read time the hull must span before arrival_s predicts (see there)
 JUMP_AHEAD_S = 0.5  # a point this far below the fitted line is another clock (no read is that early)
-RATE_BOUNDS = (0.01, 100.0)  # host s per device s: a fit outside is noise (a stall between two reads)
+RATE_MIN, RATE_MAX = 0.01, 100.0  # host s per device s: a fit outside is noise (a stall between two reads)
 NEAR_ONE = 0.2  # a fitted rate this close to 1 is a quartz's ...
 QUARTZ_TOLERANCE = 2e-4  # ... and held within this of 1 (two ±50 ppm quartz apart, twice)
 MIN_STEP_S = 1e-6  # stamps strictly increase by at least this
+HULL_CAPACITY = 4096  # hull vertices kept at most (the oldest drop out first)
+
+# the state vector (NaN: none yet)
+RATE = 0  # host s per device s of the fitted line
+OFFSET = 1  # the fitted line's offset: read_s at t_device_s = 0, minus the least delay
+EMIT_OFFSET = 2  # the emitted line's offset ...
+EMIT_SLOPE = 3  # ... and slope (the fitted one's as of the last read)
+LAST_DEVICE = 4  # the newest point's device time ...
+LAST_READ = 5  # ... and read time
+LAST_STAMP = 6
+RESTARTS = 7  # device clock restarts seen (reconnects and clocks going back), for diagnostics
+HULL_START = 8  # the hull's vertices are rows HULL_START .. HULL_START + HULL_N - 1 of the hull array, oldest first
+HULL_N = 9
+STATE_SIZE = 10
+
+
+def _restart(s):
+    s[OFFSET] = math.nan
+    s[EMIT_OFFSET] = math.nan
+    s[LAST_DEVICE] = math.nan
+    s[LAST_READ] = math.nan
+    s[HULL_START] = 0.0
+    s[HULL_N] = 0.0
+
+
+def _add_vertex(s, hull, x, y):
+    a, n = int(s[HULL_START]), int(s[HULL_N])
+    # Andrew's monotone chain, lower half: drop vertices that the new point makes non-convex
+    while n >= 2:
+        x0, y0 = hull[a + n - 2, 0], hull[a + n - 2, 1]
+        x1, y1 = hull[a + n - 1, 0], hull[a + n - 1, 1]
+        if (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) > 0:
+            break
+        n -= 1
+    if a + n == hull.shape[0]:  # the array's end: the vertices back to its start (the oldest out if full)
+        if n == hull.shape[0]:
+            a, n = a + 1, n - 1
+        for i in range(n):
+            hull[i, 0], hull[i, 1] = hull[a + i, 0], hull[a + i, 1]
+        a = 0
+    hull[a + n, 0], hull[a + n, 1] = x, y
+    n += 1
+    # old vertices drop out (the newest two stay: a slope needs them)
+    while n > 2 and y - hull[a, 1] > WINDOW_S:
+        a, n = a + 1, n - 1
+    s[HULL_START], s[HULL_N] = a, n
+
+
+def _fit(s, hull, x_now):
+    a, n = int(s[HULL_START]), int(s[HULL_N])
+    rate = s[RATE]
+    if n >= 2 and hull[a + n - 1, 1] - hull[a, 1] >= MIN_BASELINE_S:
+        mid = 0.5 * (hull[a, 0] + x_now)
+        k = 1
+        while k < n - 1 and hull[a + k, 0] < mid:
+            k += 1
+        x0, y0 = hull[a + k - 1, 0], hull[a + k - 1, 1]
+        x1, y1 = hull[a + k, 0], hull[a + k, 1]
+        slope = (y1 - y0) / (x1 - x0)
+        if abs(slope - 1.0) <= NEAR_ONE:
+            # a quartz, seen through the reads' jitter or a source that lags the wall clock for a while
+            # (a busy simulation): the rate within the quartz's tolerance, under every vertex
+            rate = min(max(slope, 1.0 - QUARTZ_TOLERANCE), 1.0 + QUARTZ_TOLERANCE)
+        elif RATE_MIN <= slope <= RATE_MAX:
+            s[RATE] = slope
+            s[OFFSET] = y0 - slope * x0
+            return
+    # the line of that rate below every vertex
+    s[RATE] = rate
+    offset = math.inf
+    for i in range(a, a + n):
+        v = hull[i, 1] - rate * hull[i, 0]
+        if v < offset:
+            offset = v
+    s[OFFSET] = offset
+
+
+def _emit(s, hull, x_now, y_now):
+    rate = s[RATE]
+    fitted = rate * x_now + s[OFFSET]
+    if s[EMIT_OFFSET] != s[EMIT_OFFSET]:
+        emitted = fitted
+    else:
+        # the emitted line at the new point, as it was (slope changes turn it about this point)
+        was = s[EMIT_SLOPE] * x_now + s[EMIT_OFFSET]
+        a, n = int(s[HULL_START]), int(s[HULL_N])
+        if hull[a + n - 1, 1] - hull[a, 1] >= SETTLED_S:
+            rise = MAX_RISE * max(0.0, y_now - s[LAST_READ])
+        else:
+            rise = fitted - was
+        emitted = min(fitted, was + rise)  # down at once, up at a bounded rate once settled
+    emitted = min(emitted, y_now)  # never in the future
+    s[EMIT_SLOPE] = rate
+    s[EMIT_OFFSET] = emitted - rate * x_now
+
+
+def _observe(s, hull, t_device_s, read_s):
+    if t_device_s != t_device_s:
+        return
+    last = s[LAST_DEVICE]
+    if last == last and t_device_s <= last:
+        if t_device_s == last:
+            return  # the same newest sample again: nothing new
+        s[RESTARTS] += 1.0
+        _restart(s)  # the device clock went back
+    elif s[OFFSET] == s[OFFSET] and read_s - (s[RATE] * t_device_s + s[OFFSET]) < -JUMP_AHEAD_S:
+        s[RESTARTS] += 1.0
+        _restart(s)  # the device clock jumped ahead: another clock
+    _add_vertex(s, hull, t_device_s, read_s)
+    _fit(s, hull, t_device_s)
+    _emit(s, hull, t_device_s, read_s)
+    s[LAST_DEVICE] = t_device_s
+    s[LAST_READ] = read_s
+
+
+def _stamp(s, hull, t_device_s, read_s):
+    if t_device_s != t_device_s:  # NaN: no device clock
+        stamp = read_s
+    else:
+        last = s[LAST_DEVICE]
+        if s[EMIT_OFFSET] != s[EMIT_OFFSET] or last != last or t_device_s > last:
+            _observe(s, hull, t_device_s, read_s)
+        stamp = min(s[RATE] * t_device_s + s[EMIT_OFFSET], read_s)
+    last_stamp = s[LAST_STAMP]
+    if stamp <= last_stamp:
+        # strictly increasing, and never in the future: within what is left up to the read time (a
+        # device without a clock stamps a burst at one read time: it goes MIN_STEP_S past it)
+        stamp = last_stamp + MIN_STEP_S
+        if stamp > read_s and last_stamp < 0.5 * (last_stamp + read_s) < read_s:
+            stamp = 0.5 * (last_stamp + read_s)
+    s[LAST_STAMP] = stamp
+    return stamp
+
+
+def _arrival(s, hull, t_device_s):
+    a, n = int(s[HULL_START]), int(s[HULL_N])
+    if s[OFFSET] != s[OFFSET] or n < 2 or hull[a + n - 1, 1] - hull[a, 1] < ARRIVAL_BASELINE_S:
+        return math.nan
+    return s[RATE] * t_device_s + s[OFFSET]
+
+
+_lock = threading.Lock()
+_kernels = None  # (observe, stamp, arrival, restart): compiled entries, once loaded
+
+
+def load_kernels():
+    """The clock's kernels, compiled (or loaded from the kernel cache) now: (observe, stamp, arrival, restart)."""
+    global _kernels
+    with _lock:
+        if _kernels is None:
+            from estimators import _jit
+
+            _jit._compile_all()  # numba imported the estimators' way (their cache directory, no BLAS probe)
+            import numba
+
+            opts = {"cache": True, "nogil": True, "error_model": "numpy"}  # no fastmath: the rules' arithmetic
+            g = globals()
+            for name in ("_restart", "_add_vertex", "_fit", "_emit", "_observe", "_stamp", "_arrival"):
+                g[name] = numba.njit(**opts)(g[name])  # (the later ones call the earlier ones' dispatchers)
+            s, hull = _new_state()
+            entries = []
+            # the first call compiles (or loads from the cache) for the types the clock passes: now; then its
+            # compiled entry for them, called without numba's dispatch
+            for name, args in (("_observe", (s, hull, 1.0, 1.0)), ("_stamp", (s, hull, 1.0, 1.0)),
+                               ("_arrival", (s, hull, 1.0)), ("_restart", (s,))):
+                func = g[name]
+                func(*args)
+                entries.append(func.compile(tuple(func.typeof_pyval(a) for a in args)))
+            _kernels = tuple(entries)
+        return _kernels
+
+
+def _new_state() -> tuple[np.ndarray, np.ndarray]:
+    s = np.full(STATE_SIZE, math.nan)
+    s[RATE] = 1.0
+    s[EMIT_SLOPE] = 1.0
+    s[LAST_STAMP] = -1.0
+    s[RESTARTS] = 0.0
+    s[HULL_START] = 0.0
+    s[HULL_N] = 0.0
+    return s, np.zeros((HULL_CAPACITY, 2))
 
 
 class SampleClock:
-    """Device time → boot-clock stamp (seconds since the daemon started), see the module docstring."""
+    """Device time → boot-clock stamp (seconds since the daemon started), see the module docstring. The state is
+    ``state`` and ``hull`` (arrays a compiled caller may pass to the kernels of ``load_kernels`` itself)."""
 
     def __init__(self) -> None:
-        self.rate = 1.0  # host s per device s of the fitted line
-        self.offset_s: float | None = None  # the fitted line's offset: read_s at t_device_s = 0, minus delay
-        self._emit_offset_s: float | None = None  # the emitted line's offset ...
-        self._emitted_slope = 1.0  # ... and slope (the fitted one's as of the last read)
-        self._hull: list[tuple[float, float]] = []  # lower hull vertices (t_device_s, read_s), oldest first
-        self._last_device_s: float | None = None
-        self._last_read_s: float | None = None
-        self._last_stamp_s = -1.0
-        self.restarts = 0  # device clock restarts seen (reconnects and clocks going back), for diagnostics
+        self.state, self.hull = _new_state()
+        self._kernels = _kernels  # (None: loaded at the first use; the daemon loads them at its start)
+
+    def _load(self) -> tuple:
+        self._kernels = load_kernels()
+        return self._kernels
+
+    @property
+    def rate(self) -> float:
+        """Host s per device s of the fitted line."""
+        return float(self.state[RATE])
+
+    @property
+    def offset_s(self) -> float | None:
+        """The fitted line's offset: read_s at t_device_s = 0, minus the least delay (None before a point)."""
+        v = float(self.state[OFFSET])
+        return None if v != v else v
+
+    @property
+    def restarts(self) -> int:
+        """Device clock restarts seen (reconnects and clocks going back), for diagnostics."""
+        return int(self.state[RESTARTS])
 
     def restart(self) -> None:
         """The device (re)connected: its clock may have restarted. The rate and the last stamp are kept."""
-        self._hull.clear()
-        self.offset_s = None
-        self._emit_offset_s = None
-        self._last_device_s = None
-        self._last_read_s = None
+        (self._kernels or self._load())[3](self.state)
 
     def observe(self, t_device_s: float, read_s: float) -> None:
         """A read at ``read_s`` whose newest sample has device time ``t_device_s``: the envelope's new point."""
-        if t_device_s != t_device_s:
-            return
-        last = self._last_device_s
-        if last is not None and t_device_s <= last:
-            if t_device_s == last:
-                return  # the same newest sample again: nothing new
-            self.restarts += 1
-            self.restart()  # the device clock went back
-        elif self.offset_s is not None and read_s - (self.rate * t_device_s + self.offset_s) < -JUMP_AHEAD_S:
-            self.restarts += 1
-            self.restart()  # the device clock jumped ahead: another clock
-        self._add_vertex(t_device_s, read_s)
-        self._fit(t_device_s, read_s)
-        self._emit(t_device_s, read_s)
-        self._last_device_s = t_device_s
-        self._last_read_s = read_s
+        (self._kernels or self._load())[0](self.state, self.hull, t_device_s, read_s)
 
     def stamp(self, t_device_s: float, read_s: float) -> float:
         """The stamp of a sample with device time ``t_device_s`` read at boot-clock time ``read_s`` (after
         ``observe`` for its burst; without it, the sample is its own burst)."""
-        if t_device_s != t_device_s:  # NaN: no device clock
-            stamp = read_s
-        else:
-            last = self._last_device_s
-            if self._emit_offset_s is None or last is None or t_device_s > last:
-                self.observe(t_device_s, read_s)
-            stamp = min(self.rate * t_device_s + self._emit_offset_s, read_s)
-        last_stamp = self._last_stamp_s
-        if stamp <= last_stamp:
-            # strictly increasing, and never in the future: within what is left up to the read time (a
-            # device without a clock stamps a burst at one read time: it goes MIN_STEP_S past it)
-            stamp = last_stamp + MIN_STEP_S
-            if stamp > read_s and last_stamp < 0.5 * (last_stamp + read_s) < read_s:
-                stamp = 0.5 * (last_stamp + read_s)
-        self._last_stamp_s = stamp
-        return stamp
+        return (self._kernels or self._load())[1](self.state, self.hull, t_device_s, read_s)
 
     def arrival_s(self, t_device_s: float) -> float | None:
         """The earliest boot-clock time a sample of device time ``t_device_s`` can be read at: the fitted line,
@@ -153,60 +330,5 @@ class SampleClock:
         baseline is enough: a rate off by the reads' jitter over it (0.1 ms / 0.25 s, 400 ppm) moves it by
         8 µs; a least delay not seen yet makes a wake late, and the daemon's margin grows after a late wake.
         Until then every frame wakes the loop: 2000 wake-ups in the first second at 2 kHz with ``SETTLED_S``."""
-        hull = self._hull
-        if self.offset_s is None or len(hull) < 2 or hull[-1][1] - hull[0][1] < ARRIVAL_BASELINE_S:
-            return None
-        return self.rate * t_device_s + self.offset_s
-
-    # --- the lower envelope ---
-    def _add_vertex(self, x: float, y: float) -> None:
-        hull = self._hull
-        # Andrew's monotone chain, lower half: drop vertices that the new point makes non-convex
-        while len(hull) >= 2:
-            (x0, y0), (x1, y1) = hull[-2], hull[-1]
-            if (x1 - x0) * (y - y0) - (y1 - y0) * (x - x0) > 0:
-                break
-            hull.pop()
-        hull.append((x, y))
-        # old vertices drop out (the newest two stay: a slope needs them)
-        drop = 0
-        while len(hull) - drop > 2 and y - hull[drop][1] > WINDOW_S:
-            drop += 1
-        if drop:
-            del hull[:drop]
-
-    def _fit(self, x_now: float, y_now: float) -> None:
-        hull = self._hull
-        rate = self.rate
-        if len(hull) >= 2 and hull[-1][1] - hull[0][1] >= MIN_BASELINE_S:
-            mid = 0.5 * (hull[0][0] + x_now)
-            k = 1
-            while k < len(hull) - 1 and hull[k][0] < mid:
-                k += 1
-            (x0, y0), (x1, y1) = hull[k - 1], hull[k]
-            slope = (y1 - y0) / (x1 - x0)
-            if abs(slope - 1.0) <= NEAR_ONE:
-                # a quartz, seen through the reads' jitter or a source that lags the wall clock for a while
-                # (a busy simulation): the rate within the quartz's tolerance, under every vertex
-                rate = min(max(slope, 1.0 - QUARTZ_TOLERANCE), 1.0 + QUARTZ_TOLERANCE)
-            elif RATE_BOUNDS[0] <= slope <= RATE_BOUNDS[1]:
-                self.rate = slope
-                self.offset_s = y0 - slope * x0
-                return
-        # the line of that rate below every vertex
-        self.rate = rate
-        self.offset_s = min(y - rate * x for x, y in hull)
-
-    def _emit(self, x_now: float, y_now: float) -> None:
-        fitted = self.rate * x_now + self.offset_s
-        if self._emit_offset_s is None:
-            emitted = fitted
-        else:
-            # the emitted line at the new point, as it was (slope changes turn it about this point)
-            was = self._emitted_slope * x_now + self._emit_offset_s
-            settled = self._hull[-1][1] - self._hull[0][1] >= SETTLED_S
-            rise = MAX_RISE * max(0.0, y_now - self._last_read_s) if settled else fitted - was
-            emitted = min(fitted, was + rise)  # down at once, up at a bounded rate once settled
-        emitted = min(emitted, y_now)  # never in the future
-        self._emitted_slope = self.rate
-        self._emit_offset_s = emitted - self.rate * x_now
+        v = (self._kernels or self._load())[2](self.state, self.hull, t_device_s)
+        return None if v != v else v

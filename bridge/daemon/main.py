@@ -354,8 +354,11 @@ class Daemon:
         observed = False
         if n_block:  # the block's samples come first (fastread), then the items
             observed = True
-            self.clock.observe(float(block.t_s[n_block - 1]) if newest is None else newest.t_s, now_s - self.t0)
-            self._on_block(block, now_s)
+            if newest is None:  # the block's newest: observed by the block's plan (one compiled call)
+                self._on_block(block, now_s, float(block.t_s[n_block - 1]))
+            else:
+                self.clock.observe(newest.t_s, now_s - self.t0)
+                self._on_block(block, now_s, math.nan)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
@@ -547,21 +550,23 @@ class Daemon:
                 log.exception("estimator %s failed on %d samples (counters %s..%s)", self.cfg.estimator, n,
                               counters[0], counters[-1])
 
-    def _on_block(self, block, now_s: float) -> None:
+    def _on_block(self, block, now_s: float, observe_t_s: float) -> None:
         """``_on_samples`` for a block of samples (``fastread.SampleBlock``, all finite and plausible): the
-        intervals and the samples that go out by one compiled call (``fastpath``), the estimator over each
-        stretch that ends at one of them in one ``batch``, then its messages."""
+        intervals, the samples that go out and their stamps by one compiled call (``fastpath``; the clock first
+        observes ``observe_t_s``, the read's newest sample, unless NaN), the estimator over each stretch that
+        ends at one of them in one ``batch``, then its messages."""
         n = block.n
         plan = self._plan
         telemetry = self.telemetry
         att_stream, odom_stream = telemetry.attitude, telemetry.odometry_stream
         m, prev_t_s, self.dt_nominal_s, att_stream.phase, odom_stream.phase = plan.run(
             block.t_s, n, math.nan if self.prev_t_s is None else self.prev_t_s, self.dt_nominal_s, att_stream.phase,
-            att_stream.rate_hz, odom_stream.phase, odom_stream.rate_hz, telemetry.odometry_on)
+            att_stream.rate_hz, odom_stream.phase, odom_stream.rate_hz, telemetry.odometry_on, self.clock,
+            observe_t_s, now_s - self.t0)
         self.prev_t_s = prev_t_s
         t_s, gyr, acc, mag, counter = block.t_s, block.gyr_rad_s, block.acc_m_s2, block.mag, block.counter
         dts = plan.dts
-        sent = plan.sent
+        sent, stamps = plan.sent, plan.stamps
         est = self.estimator
         out = plan.out
         q_at, e_at, r_at = self._row
@@ -583,7 +588,7 @@ class Daemon:
                 kind = int(sent[j, 1])
                 i = end - 1
                 row = out[end - 1 - start].tolist()
-                stamp_s = self.clock.stamp(float(t_s[i]), now_s - self.t0)
+                stamp_s = float(stamps[j])
                 telemetry.send_values(stamp_s, bool(kind & 1), bool(kind & 2), row[q_at], row[e_at], row[r_at],
                                       est.diagnostics, bool(mag[i, 0] == mag[i, 0]))
                 if self._trace:

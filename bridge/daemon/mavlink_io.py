@@ -31,7 +31,7 @@ import struct
 import time
 from typing import Callable, Iterable
 
-from .wire import sanitize
+from .wire import sanitize, split_frames
 
 log = logging.getLogger(__name__)
 
@@ -195,9 +195,10 @@ class Endpoint:
             self._write_failed(exc)
             return 0
         self.sent += 1
-        if self.tap is not None:
-            for frame in (buf,) if frames is None else frames:
-                self.tap(bytes(frame), self.link_id - 1)
+        if self.tap is not None:  # (one entry a frame: a pair packed together is two)
+            for joined in (buf,) if frames is None else frames:
+                for frame in split_frames(joined):
+                    self.tap(frame, self.link_id - 1)
         if self._failing and self.kind == "udpout":
             # a send that did not fail is no proof for UDP (the ICMP error comes later): wait for a clean period
             if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:

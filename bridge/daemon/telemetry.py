@@ -32,7 +32,8 @@ Two streams, each decimated to its own rate by the sample stamps:
   the estimator is aligned, 100 nominal, 50 while the observer flags external acceleration or a disturbed
   field, 1 while no magnetometer data arrive (heading from the gyro alone).
 
-Wire format: ``wire.FramePacker`` packs these three from tuples (byte-identical to pymavlink), every float
+Wire format: ``wire.FramePacker`` packs these three from tuples (byte-identical to pymavlink; the monitoring pair
+by ``wire.PairPacker``, one compiled call for both), every float
 through ``wire.f32``-safe values: a non-finite estimate is not sent at all (counted), finite ones are within
 float32's range by construction (unit quaternion, angles in −π..π) except the rates, which are clamped.
 """
@@ -41,16 +42,12 @@ from __future__ import annotations
 import math
 from typing import Callable
 
-from estimators.angles import wrap_pi as _wrap_pi  # the code base's one angle wrap
-
-from .wire import FramePacker, f32
+from .wire import FramePacker, PairPacker, f32
 
 NAN = math.nan
 POSITION_VAR_UNKNOWN_M2 = 1e12  # σ = 1000 km: a number, but no information
 VAR_UNKNOWN_RAD2 = math.pi ** 2
 _NAN21 = (NAN,) + (0.0,) * 20
-_REPR_OFFSET_UNUSED = (0.0, 0.0, 0.0, 0.0)
-_U32 = 0xFFFFFFFF
 ODOMETRY_MODES = ("auto", "on", "off")
 ODOMETRY_FRAMES = ("frd", "ned")
 QUALITY_FAILED, QUALITY_WORST, QUALITY_DISTURBED, QUALITY_BEST = -1, 1, 50, 100
@@ -138,8 +135,8 @@ class Telemetry:
         self.frame_id = d.MAV_FRAME_LOCAL_NED if odometry_frame == "ned" else d.MAV_FRAME_LOCAL_FRD
         self.child_frame_id = d.MAV_FRAME_BODY_FRD
         self.estimator_type = d.MAV_ESTIMATOR_TYPE_VISION
-        self._att = FramePacker(d, "ATTITUDE", ATTITUDE_ORDER)
-        self._att_q = FramePacker(d, "ATTITUDE_QUATERNION", ATTITUDE_Q_ORDER)
+        self._pair = PairPacker(FramePacker(d, "ATTITUDE_QUATERNION", ATTITUDE_Q_ORDER),
+                                FramePacker(d, "ATTITUDE", ATTITUDE_ORDER))
         self._odom = FramePacker(d, "ODOMETRY", ODOMETRY_ORDER)
         self.autopilot_present = False
         self.daemon_resets = 0
@@ -235,10 +232,7 @@ class Telemetry:
         if monitor:
             r, p, yaw = euler_rpy_rad
             if math.isfinite(r + p + yaw):
-                tb = int(stamp_s * 1000.0) & _U32
-                source = self.monitor_source
-                out.append((self._att_q, (tb, w, x, y, z, wx, wy, wz, *_REPR_OFFSET_UNUSED), source))
-                out.append((self._att, (tb, _wrap_pi(r), _wrap_pi(p), _wrap_pi(yaw), wx, wy, wz), source))
+                out.append((self._pair, (stamp_s, w, x, y, z, r, p, yaw, wx, wy, wz), self.monitor_source))
                 self.sent += 1
             else:
                 self.nonfinite += 1

@@ -24,11 +24,16 @@ import logging
 import math
 import struct
 
+import numpy as np
+
+from estimators.angles import wrap_pi
+
 log = logging.getLogger(__name__)
 
 FLT_MAX = 3.4028234663852886e38
 PROTOCOL_MARKER_V2 = 0xFD
 IFLAG_SIGNED = 0x01
+PROTOCOL_MARKER_V1 = 0xFE
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid lo16, msgid hi8
 _CRC = struct.Struct("<H")
 _SIGN_TS = struct.Struct("<BQ")  # link id, 48-bit timestamp (the low 6 bytes of a u64)
@@ -128,3 +133,58 @@ class FramePacker:
             buf += hashlib.sha256(signing.secret_key + buf).digest()[:6]
             signing.timestamp += 1
         return buf
+
+
+class PairPacker:
+    """The monitoring pair, ATTITUDE_QUATERNION then ATTITUDE, of one estimate in one buffer: by one compiled call
+    (``fastpath._pack_pair``: the same frames as the two ``FramePacker``'s, tested byte for byte against pymavlink)
+    once the daemon's kernels are loaded, unsigned; else (signing on, kernels not loaded, a dialect whose layout
+    differs) by the two ``FramePacker``'s. Issue 12: after a sleep every line of Python is cold here, and packing
+    the pair in Python cost about 70 µs of an output's latency."""
+
+    PAYLOAD_FORMATS = ("<Ifffffff4f", "<Iffffff")  # the layouts the compiled packer writes (checked at start)
+
+    def __init__(self, att_q: FramePacker, att: FramePacker):
+        from . import fastpath
+
+        self._fastpath = fastpath
+        self.att_q, self.att = att_q, att
+        formats = (att_q._payload.format, att._payload.format)
+        self.compiled = formats == self.PAYLOAD_FORMATS  # (else the two FramePacker's, always)
+        self._spec = np.array([att_q.msg_id, att_q.crc_extra, att_q._payload.size, att.msg_id, att.crc_extra,
+                               att._payload.size], dtype=np.int64)
+        self._buf = np.zeros(fastpath.PAIR_BYTES_MAX, dtype=np.uint8)
+        self._payload = np.zeros(max(att_q._payload.size, att._payload.size), dtype=np.uint8)
+        self._u32, self._f32 = self._payload.view(np.uint32), self._payload.view(np.float32)
+
+    def frame(self, mav, values: tuple) -> bytes:
+        """Both frames from ``values`` = (stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz): the boot-clock stamp
+        (s), the quaternion on the wire's hemisphere, the Euler angles (any range: wrapped here) and the rates,
+        float32-safe; advances ``mav``'s sequence by two."""
+        kernel = self._fastpath._pair_kernel if self.compiled else None
+        if kernel is None or mav.signing.sign_outgoing:
+            stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz = values
+            tb = int(stamp_s * 1000.0) & 0xFFFFFFFF
+            return (self.att_q.frame(mav, (tb, w, x, y, z, wx, wy, wz, 0.0, 0.0, 0.0, 0.0)) +
+                    self.att.frame(mav, (tb, wrap_pi(roll), wrap_pi(pitch), wrap_pi(yaw), wx, wy, wz)))
+        n = kernel(self._buf, self._payload, self._u32, self._f32, self._spec, *values, mav.seq, mav.srcSystem,
+                   mav.srcComponent)
+        mav.seq = (mav.seq + 2) & 0xFF
+        return self._buf[:n].tobytes()
+
+
+def split_frames(buf) -> list[bytes]:
+    """The MAVLink frames one after another in ``buf`` (a datagram of several), each as its own bytes; what does
+    not parse as a frame's start ends the list with the rest of ``buf``."""
+    out, at, end = [], 0, len(buf)
+    while at < end:
+        marker = buf[at]
+        if marker == PROTOCOL_MARKER_V2 and at + 3 <= end:
+            size = 12 + buf[at + 1] + (13 if buf[at + 2] & IFLAG_SIGNED else 0)
+        elif marker == PROTOCOL_MARKER_V1 and at + 2 <= end:
+            size = 8 + buf[at + 1]
+        else:
+            size = end - at
+        out.append(bytes(buf[at:at + size]))
+        at += size
+    return out

@@ -8,6 +8,7 @@ import mavlink_defs
 from bridge.daemon.clock import SampleClock
 from bridge.daemon.signing import SigningPolicy, TimestampStore
 from bridge.daemon.timesync import TimeSync
+from bridge.daemon.wire import split_frames
 
 KEY = bytes(range(1, 33))
 
@@ -127,6 +128,73 @@ def test_a_device_without_a_clock_is_stamped_at_read_time():
     assert [clock.stamp(float("nan"), r) for r in (1.0, 1.0, 2.5)] == [1.0, 1.0 + 1e-6, 2.5]
 
 
+def _operations(seed: int):
+    """A clock's life, generated independently of the clock: bursts from ``_reads`` at several rates, a restart
+    the daemon announces and one it does not (the device time goes back), a device clock that jumps ahead, a
+    device without a clock for a while, the same newest sample observed twice, stamps of samples newer than the
+    last observed one (their own burst), and ``arrival_s`` asked between reads. Yields (operation, args)."""
+    rng = np.random.default_rng(seed)
+    t_dev, _t_true, reads, burst = _reads(float(rng.choice([1 + 100e-6, 0.25, 2.0, 4.0])), seed, seconds=6.0,
+                                          restart_at_s=3.0)
+    jump_at = int(burst[-1] * 0.8)
+    for b in range(burst[-1] + 1):
+        (members,) = np.nonzero(burst == b)
+        dev = t_dev[members] + (7.0 if b >= jump_at else 0.0)  # another clock, 7 s ahead, from here on
+        if b == 40:
+            yield "restart", ()
+        if 60 <= b < 70:  # no device clock for ten bursts
+            dev = np.full(dev.size, np.nan)
+        if b % 7 != 3:  # (some bursts are stamped without their observe: the newest sample is its own burst)
+            yield "observe", (dev[-1], reads[members[-1]])
+        if b % 11 == 5:
+            yield "observe", (dev[-1], reads[members[-1]] + 1e-4)  # the same newest sample again
+        for k, d in zip(members, dev):
+            yield "stamp", (d, reads[k])
+        yield "arrival_s", (dev[-1] + 0.02,)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_clock_is_the_reference_stamp_for_stamp(seed):
+    """bridge/daemon/clock.py (compiled) against the rules in plain Python (clock_reference.py), the same
+    operations in the same order: every stamp, prediction, rate and offset equal, bit for bit."""
+    from clock_reference import ReferenceSampleClock
+
+    fast, ref = SampleClock(), ReferenceSampleClock()
+    n = 0
+    for op, args in _operations(seed):
+        got, want = getattr(fast, op)(*args), getattr(ref, op)(*args)
+        if op == "arrival_s" and want is not None and want != want:
+            want = None  # (a sample without a device time: no prediction, which the reference says as NaN)
+        assert got == want or (got is None and want is None), (n, op, args, got, want)
+        assert (fast.rate, fast.offset_s, fast.restarts) == (ref.rate, ref.offset_s, ref.restarts), (n, op, args)
+        n += 1
+    assert fast.restarts >= 2 and n > 500  # the restarts and jumps happened
+
+
+def test_the_compiled_clock_keeps_at_most_its_capacity_of_vertices():
+    """Points that are all vertices of the lower hull (a read delay that grows as a convex curve, faster than
+    30 s of window drops them): at HULL_CAPACITY the oldest drops out, the stamps stay increasing and never in
+    the future, and the reference agrees until the capacity is reached."""
+    from bridge.daemon import clock as clock_mod
+    from clock_reference import ReferenceSampleClock
+
+    fast, ref = SampleClock(), ReferenceSampleClock()
+    cap = clock_mod.HULL_CAPACITY
+    t = np.arange(cap + 500) * 1e-3
+    read = 1.0 + t + 1e-3 * (t / t[-1]) ** 2
+    last = -1.0
+    for k in range(t.size):
+        fast.observe(t[k], read[k])
+        ref.observe(t[k], read[k])
+        stamp = fast.stamp(t[k], read[k])
+        want = ref.stamp(t[k], read[k])
+        if k < cap:
+            assert stamp == want, k
+        assert last < stamp <= read[k]
+        last = stamp
+    assert fast.state[clock_mod.HULL_N] == cap and len(ref._hull) > cap
+
+
 def test_timesync_takes_the_sharpest_round_trip():
     d = mavlink_defs.load()
     now = [0]
@@ -166,9 +234,10 @@ class _Odometry:
 
     def send_frames(self, items):
         for packer, values, _source in items:
-            msg = self.parser.decode(bytearray(packer.frame(self.mav, values)))
-            if msg.get_type() == "ODOMETRY":
-                self.got.append((msg.time_usec, msg.reset_counter))
+            for frame in split_frames(packer.frame(self.mav, values)):  # (the monitoring pair: two frames)
+                msg = self.parser.decode(bytearray(frame))
+                if msg.get_type() == "ODOMETRY":
+                    self.got.append((msg.time_usec, msg.reset_counter))
 
 
 def test_odometry_reset_counter_marks_every_change_of_its_time_base():

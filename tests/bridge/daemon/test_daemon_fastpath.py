@@ -1,5 +1,5 @@
-"""The daemon's compiled per-read path against its Python path: ``fastpath.plan`` against ``Daemon._sample_dt`` and
-``Telemetry.due`` sample by sample, and a daemon reading a stream through the block path against one reading the
+"""The daemon's compiled per-read path against its Python path: ``fastpath.plan`` against ``Daemon._sample_dt``,
+``Telemetry.due`` and the sample clock's rules (clock_reference.py) sample by sample, and a daemon reading a stream through the block path against one reading the
 same bytes sample by sample (the same messages with the same estimates, the same counts)."""
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 
 from bridge.daemon import config, fastpath
+from bridge.daemon.clock import SampleClock
 from bridge.daemon.main import Daemon
 from bridge.daemon.telemetry import Decimator, Telemetry
 from bridge.xsens import mtdata2
+from clock_reference import ReferenceSampleClock
 from daemon_support import ESTIMATOR
 
 
@@ -37,17 +39,28 @@ def test_plan_gives_the_python_rules_intervals_and_outputs(seed):
     ref = SimpleNamespace(prev_t_s=None if seed < 2 else 9.99, dt_nominal_s=0.0025, attitude=Decimator(att_rate),
                           odometry_stream=Decimator(odom_rate), odometry_on=odom_on)
     plan = fastpath.Plan(len(t))
+    # the clock: a history of reads first (the same for both), then this read's point, then the stamps
+    sample_clock, ref_clock = SampleClock(), ReferenceSampleClock()
+    for k in range(50):
+        for c in (sample_clock, ref_clock):
+            c.observe(5.0 + 0.02 * k, 1.0 + 0.02 * k + rng.uniform(2e-4, 2e-3) * (k % 3 == 0))
+    read_s = 1.0 + 0.02 * 50 + 1e-3
+    newest = float(t[np.isfinite(t)][-1]) if seed != 3 else math.nan  # (NaN: observed by the caller)
     m, prev, nominal, att_phase, odom_phase = plan.run(t, len(t), math.nan if ref.prev_t_s is None else ref.prev_t_s,
-                                                        ref.dt_nominal_s, 1.0, att_rate, 1.0, odom_rate, odom_on)
-    want_dts, want_sent = [], []
+                                                        ref.dt_nominal_s, 1.0, att_rate, 1.0, odom_rate, odom_on,
+                                                        sample_clock, newest, read_s)
+    ref_clock.observe(newest, read_s)
+    want_dts, want_sent, want_stamps = [], [], []
     for i, ti in enumerate(t):
         dt = Daemon._sample_dt(ref, float(ti))
         want_dts.append(dt)
         monitor, odom = Telemetry.due(ref, dt if ti == ti else ref.dt_nominal_s)
         if monitor or odom:
             want_sent.append((i, (fastpath.SENT_MONITOR if monitor else 0) | (fastpath.SENT_ODOMETRY if odom else 0)))
+            want_stamps.append(ref_clock.stamp(float(ti), read_s))
     assert plan.dts.tolist() == want_dts  # bit for bit
     assert [tuple(x) for x in plan.sent[:m].tolist()] == want_sent
+    assert plan.stamps[:m].tolist() == want_stamps and sample_clock.rate == ref_clock.rate
     assert (nominal, att_phase, odom_phase) == (ref.dt_nominal_s, ref.attitude.phase, ref.odometry_stream.phase)
     assert prev == ref.prev_t_s or (math.isnan(prev) and math.isnan(ref.prev_t_s))
 

@@ -11,7 +11,8 @@ import mavlink_defs
 from bridge.daemon import status as S
 from bridge.daemon import telemetry as T
 from bridge.daemon.signing import SigningPolicy
-from bridge.daemon.wire import FLT_MAX, FramePacker, sanitize
+from bridge.daemon.wire import FLT_MAX, FramePacker, PairPacker, sanitize, split_frames
+from estimators.angles import wrap_pi
 from estimators.base import Attitude
 
 
@@ -68,6 +69,40 @@ def test_the_fast_packer_makes_pymavlink_s_bytes(signed):
         assert back.get_signed()
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_pair_packer_makes_pymavlink_s_bytes(compiled):
+    """The monitoring pair by one compiled call (and by its Python fallback) against pymavlink packing the two
+    messages itself, over random estimates with what the wire must get right: a stamp past 2³² ms (wraps),
+    Euler angles outside ±π (wrapped), zero rates (the payload truncated), −0.0 (not a zero byte), the
+    sequence wrapping past 255, another source's ids."""
+    from bridge.daemon import fastpath
+
+    assert fastpath.load_pair_kernel() is not None  # (a little-endian machine)
+    d, ours = _mav(system_id=101, component_id=1)
+    _, theirs = _mav(system_id=101, component_id=1)
+    ours.seq = theirs.seq = 250
+    pair = PairPacker(FramePacker(d, "ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER), FramePacker(d, "ATTITUDE",
+                                                                                               T.ATTITUDE_ORDER))
+    pair.compiled = compiled
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        q = rng.normal(size=4)
+        q = q / np.linalg.norm(q) * np.sign(q[0])
+        rpy = rng.uniform(-7.0, 7.0, 3)
+        rates = rng.normal(0.0, 2.0, 3) if k % 4 else (np.zeros(3) if k % 8 else np.array([0.0, -0.0, 0.0]))
+        stamp_s = rng.uniform(0.0, 1e4) if k % 5 else 4_300_000.123 + k
+        values = (stamp_s, *q.tolist(), *rpy.tolist(), *rates.tolist())
+        got = pair.frame(ours, values)
+        tb = int(stamp_s * 1000.0) & 0xFFFFFFFF
+        want = d.MAVLink_attitude_quaternion_message(tb, *q.tolist(), *rates.tolist(), [0.0] * 4).pack(theirs)
+        theirs.seq = (theirs.seq + 1) % 256  # (pymavlink's send advances it; pack does not)
+        want += d.MAVLink_attitude_message(tb, *[wrap_pi(a) for a in rpy], *rates.tolist()).pack(theirs)
+        theirs.seq = (theirs.seq + 1) % 256
+        assert got == want, k
+        assert [_decode(f).get_type() for f in split_frames(got)] == ["ATTITUDE_QUATERNION", "ATTITUDE"]
+    assert ours.seq == (250 + 400) % 256
+
+
 class _Capture:
     """A ``Links`` stand-in that packs what telemetry sends, for pymavlink to decode."""
 
@@ -77,7 +112,8 @@ class _Capture:
 
     def send_frames(self, items):
         for packer, values, source in items:
-            self.got.append((source, _decode(packer.frame(self.mav, values))))
+            for frame in split_frames(packer.frame(self.mav, values)):  # (the pair: two frames)
+                self.got.append((source, _decode(frame)))
 
 
 def _telemetry(**kw):
