@@ -74,9 +74,12 @@ def _plan(t_s, n, prev, nominal, att_phase, att_rate, odom_phase, odom_rate, odo
 # --- the monitoring pair, packed (``wire.PairPacker``) ---
 MAVLINK_V2_MARKER = 0xFD
 HEADER_BYTES, CRC_BYTES = 10, 2
-# ``PairPacker``'s spec vector: for ATTITUDE_QUATERNION then ATTITUDE, (message id, CRC extra, payload bytes)
-SPEC_Q_ID, SPEC_Q_CRC, SPEC_Q_LEN, SPEC_A_ID, SPEC_A_CRC, SPEC_A_LEN = range(6)
-PAIR_BYTES_MAX = 2 * (HEADER_BYTES + CRC_BYTES) + 48 + 28  # both frames untruncated
+# the two messages as the MAVLink common set defines them (``wire.PairPacker`` checks the dialect's against these):
+# message id, CRC extra, payload bytes untruncated
+ATTITUDE_QUATERNION_ID, ATTITUDE_QUATERNION_CRC_EXTRA, ATTITUDE_QUATERNION_BYTES = 31, 246, 48
+ATTITUDE_ID, ATTITUDE_CRC_EXTRA, ATTITUDE_BYTES = 30, 39, 28
+PAIR_BYTES_MAX = 2 * (HEADER_BYTES + CRC_BYTES) + ATTITUDE_QUATERNION_BYTES + ATTITUDE_BYTES  # both untruncated
+PAIR_WORK_BYTES = 128 + ATTITUDE_QUATERNION_BYTES  # ``_pack_pair``'s array: the frames, then a payload's scratch at 128
 
 
 def _frame(buf, at, payload, length, seq, system_id, component_id, msg_id, crc_extra):
@@ -110,23 +113,25 @@ def _frame(buf, at, payload, length, seq, system_id, component_id, msg_id, crc_e
     return end + CRC_BYTES
 
 
-def _pack_pair(buf, payload, payload_u32, payload_f32, spec, stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz, seq,
-               system_id, component_id):
-    """ATTITUDE_QUATERNION then ATTITUDE of one estimate into ``buf`` (``Telemetry.send_values``'s values after
-    its checks: the quaternion on the wire's hemisphere, the rates float32-safe); the bytes written.
-    ``payload``: scratch, with ``payload_u32`` and ``payload_f32`` views of the same memory (little-endian)."""
+def _pack_pair(work, stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz, seq, system_id, component_id):
+    """ATTITUDE_QUATERNION then ATTITUDE of one estimate into ``work[:PAIR_BYTES_MAX]`` (``Telemetry.send_values``'s
+    values after its checks: the quaternion on the wire's hemisphere, the rates float32-safe); the bytes written.
+    One array in (a compiled call's cost after a sleep grows with what it takes), its payload scratch at 128, seen
+    as float32 and uint32 (little-endian: the wire's order)."""
+    payload = work[128:128 + ATTITUDE_QUATERNION_BYTES]
+    payload_u32, payload_f32 = payload.view(np.uint32), payload.view(np.float32)
     tb = int(stamp_s * 1000.0) & 0xFFFFFFFF
     payload_u32[0] = tb
     payload_f32[1], payload_f32[2], payload_f32[3], payload_f32[4] = w, x, y, z
     payload_f32[5], payload_f32[6], payload_f32[7] = wx, wy, wz
     for k in range(8, 12):
         payload_f32[k] = 0.0  # repr_offset_q: unused
-    at = _frame(buf, 0, payload, spec[SPEC_Q_LEN], seq, system_id, component_id, spec[SPEC_Q_ID], spec[SPEC_Q_CRC])
+    at = _frame(work, 0, payload, ATTITUDE_QUATERNION_BYTES, seq, system_id, component_id, ATTITUDE_QUATERNION_ID,
+                ATTITUDE_QUATERNION_CRC_EXTRA)
     payload_u32[0] = tb
     payload_f32[1], payload_f32[2], payload_f32[3] = _wrap_pi(roll), _wrap_pi(pitch), _wrap_pi(yaw)
     payload_f32[4], payload_f32[5], payload_f32[6] = wx, wy, wz
-    return _frame(buf, at, payload, spec[SPEC_A_LEN], seq + 1, system_id, component_id, spec[SPEC_A_ID],
-                  spec[SPEC_A_CRC])
+    return _frame(work, at, payload, ATTITUDE_BYTES, seq + 1, system_id, component_id, ATTITUDE_ID, ATTITUDE_CRC_EXTRA)
 
 
 _lock = threading.Lock()
@@ -181,9 +186,8 @@ def load_pair_kernel():
             g["_wrap_pi"] = numba.njit(inline="always", **opts)(_wrap_pi)
             g["_frame"] = numba.njit(inline="always", **opts)(g["_frame"])
             kernel = numba.njit(**opts)(_pack_pair)
-            buf, payload = np.zeros(PAIR_BYTES_MAX, dtype=np.uint8), np.zeros(48, dtype=np.uint8)
-            args = (buf, payload, payload.view(np.uint32), payload.view(np.float32), np.zeros(6, dtype=np.int64),
-                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 1, 1)
+            args = (np.zeros(PAIR_WORK_BYTES, dtype=np.uint8), 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0,
+                    1, 1)
             kernel(*args)
             _pair_kernel = kernel.compile(tuple(kernel.typeof_pyval(a) for a in args))
         return _pair_kernel

@@ -138,24 +138,24 @@ class FramePacker:
 class PairPacker:
     """The monitoring pair, ATTITUDE_QUATERNION then ATTITUDE, of one estimate in one buffer: by one compiled call
     (``fastpath._pack_pair``: the same frames as the two ``FramePacker``'s, tested byte for byte against pymavlink)
-    once the daemon's kernels are loaded, unsigned; else (signing on, kernels not loaded, a dialect whose layout
-    differs) by the two ``FramePacker``'s. Issue 12: after a sleep every line of Python is cold here, and packing
-    the pair in Python cost about 70 µs of an output's latency."""
+    once the daemon's kernels are loaded, unsigned; else (signing on, kernels not loaded, a dialect whose two
+    messages differ from the common set's) by the two ``FramePacker``'s. Issue 12: after a sleep every line of
+    Python is cold here, and packing the pair in Python cost about 70 µs of an output's latency."""
 
     PAYLOAD_FORMATS = ("<Ifffffff4f", "<Iffffff")  # the layouts the compiled packer writes (checked at start)
 
     def __init__(self, att_q: FramePacker, att: FramePacker):
-        from . import fastpath
+        from . import fastpath as f
 
-        self._fastpath = fastpath
+        self._fastpath = f
         self.att_q, self.att = att_q, att
-        formats = (att_q._payload.format, att._payload.format)
-        self.compiled = formats == self.PAYLOAD_FORMATS  # (else the two FramePacker's, always)
-        self._spec = np.array([att_q.msg_id, att_q.crc_extra, att_q._payload.size, att.msg_id, att.crc_extra,
-                               att._payload.size], dtype=np.int64)
-        self._buf = np.zeros(fastpath.PAIR_BYTES_MAX, dtype=np.uint8)
-        self._payload = np.zeros(max(att_q._payload.size, att._payload.size), dtype=np.uint8)
-        self._u32, self._f32 = self._payload.view(np.uint32), self._payload.view(np.float32)
+        self.compiled = ((att_q._payload.format, att._payload.format) == self.PAYLOAD_FORMATS and
+                         (att_q.msg_id, att_q.crc_extra, att_q._payload.size) == (
+                             f.ATTITUDE_QUATERNION_ID, f.ATTITUDE_QUATERNION_CRC_EXTRA, f.ATTITUDE_QUATERNION_BYTES) and
+                         (att.msg_id, att.crc_extra, att._payload.size) == (
+                             f.ATTITUDE_ID, f.ATTITUDE_CRC_EXTRA, f.ATTITUDE_BYTES))
+        self._work = np.zeros(f.PAIR_WORK_BYTES, dtype=np.uint8)
+        self._frames = memoryview(self._work)
 
     def frame(self, mav, values: tuple) -> bytes:
         """Both frames from ``values`` = (stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz): the boot-clock stamp
@@ -167,10 +167,9 @@ class PairPacker:
             tb = int(stamp_s * 1000.0) & 0xFFFFFFFF
             return (self.att_q.frame(mav, (tb, w, x, y, z, wx, wy, wz, 0.0, 0.0, 0.0, 0.0)) +
                     self.att.frame(mav, (tb, wrap_pi(roll), wrap_pi(pitch), wrap_pi(yaw), wx, wy, wz)))
-        n = kernel(self._buf, self._payload, self._u32, self._f32, self._spec, *values, mav.seq, mav.srcSystem,
-                   mav.srcComponent)
+        n = kernel(self._work, *values, mav.seq, mav.srcSystem, mav.srcComponent)
         mav.seq = (mav.seq + 2) & 0xFF
-        return self._buf[:n].tobytes()
+        return bytes(self._frames[:n])
 
 
 def split_frames(buf) -> list[bytes]:
