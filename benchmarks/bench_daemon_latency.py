@@ -673,10 +673,15 @@ def stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000)
 
 def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
     """Median µs per sample of the daemon's compiled per-read path (its common case), one output interval's frames
-    a read: framing + decode + build (``fastread``, with its Python around the kernel), the intervals and outputs
-    (``fastpath.plan``), the estimator's batch kernel over the read."""
+    a read: framing + decode + build (``fastread``, with its Python around the kernel), the intervals, outputs and
+    their stamps (``fastpath.plan``, the sample clock inside), the estimator's batch kernel over the read; and
+    ``pair_pack_us``, the monitoring pair's packing per output (``wire.PairPacker``, one compiled call)."""
     import estimators
     from bridge.daemon import fastpath
+    from bridge.daemon import telemetry as T
+    from bridge.daemon.clock import SampleClock
+    from bridge.daemon.warmup import dialect_bytecode
+    from bridge.daemon.wire import FramePacker, PairPacker
     from bridge.xsens import codec, fastread
     from bridge.xsens.layout import FrameLayout
     from bridge.xsens.samples import SampleBuilder
@@ -698,7 +703,13 @@ def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: in
     block, plan = fastread.SampleBlock(), fastpath.Plan(fastread.BLOCK_SAMPLES)
     est = estimators.make(estimator)
     est.load_kernels()
+    dialect = dialect_bytecode()
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
+    pair = PairPacker(FramePacker(dialect, "ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER),
+                      FramePacker(dialect, "ATTITUDE", T.ATTITUDE_ORDER))
+    sample_clock = SampleClock()
     cost: dict[str, list[float]] = {"fastread": [], "plan": [], "estimator": []}
+    pack: list[float] = []
     prev = math.nan
     for k in range(2, len(frames) - every, every):
         parser._buf += b"".join(frames[k:k + every])
@@ -706,7 +717,9 @@ def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: in
         reader.read(block, 0.0)
         t1 = clock()
         m = block.n
-        m_out, prev, *_ = plan.run(block.t_s, m, prev, 1.0 / rate_hz, 0.0, out_hz, 0.0, out_hz, False)
+        newest = float(block.t_s[m - 1]) if m else math.nan
+        m_out, prev, *_ = plan.run(block.t_s, m, prev, 1.0 / rate_hz, 0.0, out_hz, 0.0, out_hz, False, sample_clock,
+                                   newest, newest + 1e-3)  # (read a millisecond after the newest was taken)
         t2 = clock()
         est._batch(est._state, est._coeffs, block.gyr_rad_s[:m], block.acc_m_s2[:m], block.mag[:m], plan.dts[:m],
                    plan.out)
@@ -715,7 +728,13 @@ def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: in
             cost["fastread"].append((t1 - t0) / m)
             cost["plan"].append((t2 - t1) / m)
             cost["estimator"].append((t3 - t2) / m)
-    return {k: float(np.median(v)) / 1e3 for k, v in cost.items()}
+            row = plan.out[m - 1]
+            values = (newest, *row[fastpath.OUT_QUAT].tolist(), *row[fastpath.OUT_EULER].tolist(),
+                      *row[fastpath.OUT_RATES].tolist())
+            t4 = clock()
+            pair.frame(mav, values)
+            pack.append(clock() - t4)
+    return {**{k: float(np.median(v)) / 1e3 for k, v in cost.items()}, "pair_pack_us": float(np.median(pack)) / 1e3}
 
 
 def daemon_path_cost(rate_hz: float, out_hz: float, estimator: str, n: int = 4000) -> dict[str, float]:
@@ -1035,9 +1054,10 @@ def _print_stages(rate_in: float, rate_out: float, estimator: str, per_sample_us
           "reference and fallback): " + ", ".join(f"{k} {v:.1f}" for k, v in stages.items())
           + f"; sum {total:.1f}")
     print(f"  the compiled path, an output interval's {int(round(rate_in / rate_out))} frames a read, µs per "
-          "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items()) + "; then per output "
-          f"pack {stages['pack'] * rate_in / rate_out:.1f} and send {stages['send'] * rate_in / rate_out:.1f} µs "
-          f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, the clock, timers, the Python "
+          "sample: " + ", ".join(f"{k} {v:.2f}" for k, v in compiled.items() if k != "pair_pack_us") +
+          f"; then per output pack {compiled['pair_pack_us']:.1f} (the pair in one compiled call; the Python path's "
+          f"{stages['pack'] * rate_in / rate_out:.1f}) and send {stages['send'] * rate_in / rate_out:.1f} µs "
+          f"(the rest of {per_sample_us:.0f} µs a sample: the wake-ups, the loop, timers, the Python "
           "between stages)")
     print(f"  the daemon's per-sample path in-process (Daemon._poll_device as the loop reads, an output interval "
           f"a read): {path['calls']:.1f} Python calls and {path['blocks']:+.2f} "

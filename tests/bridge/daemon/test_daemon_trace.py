@@ -58,3 +58,16 @@ def test_the_parked_relay_floor_sends_once_per_output_for_the_frame_the_daemon_s
     lat, first = parked["latency"]
     assert first == 0
     assert np.median(lat) < 2.5
+
+
+def test_the_benchmark_s_in_process_stages_run_the_daemon_s_kernels_as_it_calls_them():
+    """The per-stage figures the benchmark prints beside its totals call the daemon's kernels directly
+    (``fastread``, ``fastpath.plan`` with the sample clock, the estimator's batch, the pair packer): a change of
+    their signatures must fail here, not in the benchmark's next run. Small runs; every figure positive."""
+    from daemon_support import ESTIMATOR
+
+    bench = _bench()
+    compiled = bench.compiled_stage_costs_us(400.0, 50.0, ESTIMATOR, n=160)
+    assert set(compiled) == {"fastread", "plan", "estimator", "pair_pack_us"} and min(compiled.values()) > 0
+    stages = bench.stage_costs_us(400.0, 50.0, ESTIMATOR, n=160)
+    assert set(stages) == {"read", "parse", "build", "estimator", "pack", "send"} and min(stages.values()) > 0
