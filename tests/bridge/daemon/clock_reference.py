@@ -4,16 +4,11 @@ daemon ran before it was compiled (issue 12 item 6); keep it as it is unless the
 """
 from __future__ import annotations
 
-WINDOW_S = 30.0  # s of read time: hull vertices older than this drop out
-MIN_BASELINE_S = 0.01  # s of read time the hull must span before its slope replaces the prior rate
-MAX_RISE = 0.01  # the emitted line rises by at most this many s per s of read time ...
-SETTLED_S = 1.0  # ... once the hull spans this much read time (before: at once, by the correction needed)
-ARRIVAL_BASELINE_S = 0.25  # s of read time the hull must span before arrival_s predicts (see there)
-JUMP_AHEAD_S = 0.5  # a point this far below the fitted line is another clock (no read is that early)
-RATE_BOUNDS = (0.01, 100.0)  # host s per device s: a fit outside is noise (a stall between two reads)
-NEAR_ONE = 0.2  # a fitted rate this close to 1 is a quartz's ...
-QUARTZ_TOLERANCE = 2e-4  # ... and held within this of 1 (two ±50 ppm quartz apart, twice)
-MIN_STEP_S = 1e-6  # stamps strictly increase by at least this
+# the rules' constants are the compiled clock's (what is compared here is the rules, not their values)
+from bridge.daemon.clock import (ARRIVAL_BASELINE_S, JUMP_AHEAD_S, MAX_RISE, MIN_BASELINE_S, MIN_STEP_S, NEAR_ONE,
+                                 QUARTZ_TOLERANCE, RATE_MAX, RATE_MIN, SETTLED_S, WINDOW_S)
+
+RATE_BOUNDS = (RATE_MIN, RATE_MAX)
 
 
 class ReferenceSampleClock:
@@ -78,13 +73,8 @@ class ReferenceSampleClock:
         return stamp
 
     def arrival_s(self, t_device_s: float) -> float | None:
-        """The earliest boot-clock time a sample of device time ``t_device_s`` can be read at: the fitted line,
-        the least delay seen. Only once the hull spans ``ARRIVAL_BASELINE_S`` of read time (else None: at the
-        start, after a restart, without a device clock), for the daemon to sleep until shortly before a sample
-        it needs. A prediction looks one output interval ahead (20 ms at 50 Hz out), so a quarter second of
-        baseline is enough: a rate off by the reads' jitter over it (0.1 ms / 0.25 s, 400 ppm) moves it by
-        8 µs; a least delay not seen yet makes a wake late, and the daemon's margin grows after a late wake.
-        Until then every frame wakes the loop: 2000 wake-ups in the first second at 2 kHz with ``SETTLED_S``."""
+        """The fitted line's time of ``t_device_s`` once the hull spans ``ARRIVAL_BASELINE_S`` (else None): see
+        ``SampleClock.arrival_s`` in bridge/daemon/clock.py."""
         hull = self._hull
         if self.offset_s is None or len(hull) < 2 or hull[-1][1] - hull[0][1] < ARRIVAL_BASELINE_S:
             return None
