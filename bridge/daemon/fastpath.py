@@ -6,10 +6,12 @@ the nominal period following it) and whether it goes out (``telemetry.Telemetry.
 ODOMETRY's phase accumulators, ``Decimator.due``) and, for those that go out, their stamps (``clock.SampleClock``:
 the read's point observed first, as ``Daemon._poll_device`` does, then each stamp in order). ``plan`` runs these
 rules over the block in one numba call and lists the samples that go out with their stamps; the daemon then runs
-the estimator over the stretches between them (one ``Estimator.batch`` each) and packs only those. One call
-rather than three: after a sleep every call is cold here, about 15 µs each for a compiled one (issue 12). The rules are the Python ones, written again for the compiler:
-tests/bridge/daemon/test_daemon_fastpath.py holds ``plan`` to ``_sample_dt`` + ``Telemetry.due`` sample by
-sample, and the daemon's block path to its per-sample path on the same bytes.
+the estimator over the stretches between them (one ``Estimator.batch`` each) and packs only those, each
+monitoring pair by one more compiled call (``_pack_pair``, for ``wire.PairPacker``). One call for the plan rather
+than three: after a sleep every call is cold here, about 20 µs each even for a compiled one (issue 12). The rules
+are the Python ones, written again for the compiler: tests/bridge/daemon/test_daemon_fastpath.py holds ``plan``
+to ``_sample_dt``, ``Telemetry.due`` and the clock's reference sample by sample, and the daemon's block path to
+its per-sample path on the same bytes; tests/bridge/daemon/test_messages.py holds ``_pack_pair`` to pymavlink.
 """
 from __future__ import annotations
 
@@ -19,9 +21,8 @@ import threading
 
 import numpy as np
 
-from estimators.angles import wrap_pi as _wrap_pi  # the code base's one angle wrap (compiled here without fastmath)
-
 from estimators._layout import O_EUL, O_Q, O_RATES, O_SIZE  # an estimator's output row (the batch kernel's)
+from estimators.angles import wrap_pi as _wrap_pi  # the code base's one angle wrap (compiled here without fastmath)
 
 from . import clock
 
