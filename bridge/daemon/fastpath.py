@@ -73,8 +73,8 @@ def _plan(t_s, n, prev, nominal, att_phase, att_rate, odom_phase, odom_rate, odo
 
 
 # --- the monitoring pair, packed (``wire.PairPacker``) ---
-MAVLINK_V2_MARKER = 0xFD
-HEADER_BYTES, CRC_BYTES = 10, 2
+PROTOCOL_MARKER_V2 = 0xFD  # MAVLink 2's first byte (``wire`` takes it, and the frame's sizes, from here)
+HEADER_BYTES, CRC_BYTES = 10, 2  # a MAVLink 2 frame's header (the marker included) and checksum
 # the two messages as the MAVLink common set defines them (``wire.PairPacker`` checks the dialect's against these):
 # message id, CRC extra, payload bytes untruncated
 ATTITUDE_QUATERNION_ID, ATTITUDE_QUATERNION_CRC_EXTRA, ATTITUDE_QUATERNION_BYTES = 31, 246, 48
@@ -90,7 +90,7 @@ def _frame(buf, at, payload, length, seq, system_id, component_id, msg_id, crc_e
     n = length
     while n > 1 and payload[n - 1] == 0:
         n -= 1
-    buf[at] = MAVLINK_V2_MARKER
+    buf[at] = PROTOCOL_MARKER_V2
     buf[at + 1] = n
     buf[at + 2] = 0  # incompat flags: unsigned
     buf[at + 3] = 0

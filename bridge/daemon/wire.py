@@ -28,11 +28,13 @@ import numpy as np
 
 from estimators.angles import wrap_pi
 
+from . import fastpath
+from .fastpath import CRC_BYTES, HEADER_BYTES, PROTOCOL_MARKER_V2
+from .signing import IFLAG_SIGNED, SIGNATURE_LEN
+
 log = logging.getLogger(__name__)
 
 FLT_MAX = 3.4028234663852886e38
-PROTOCOL_MARKER_V2 = 0xFD
-IFLAG_SIGNED = 0x01
 PROTOCOL_MARKER_V1 = 0xFE
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid lo16, msgid hi8
 _CRC = struct.Struct("<H")
@@ -145,9 +147,7 @@ class PairPacker:
     PAYLOAD_FORMATS = ("<Ifffffff4f", "<Iffffff")  # the layouts the compiled packer writes (checked at start)
 
     def __init__(self, att_q: FramePacker, att: FramePacker):
-        from . import fastpath as f
-
-        self._fastpath = f
+        f = fastpath
         self.att_q, self.att = att_q, att
         self.compiled = ((att_q._payload.format, att._payload.format) == self.PAYLOAD_FORMATS and
                          (att_q.msg_id, att_q.crc_extra, att_q._payload.size) == (
@@ -161,7 +161,7 @@ class PairPacker:
         """Both frames from ``values`` = (stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz): the boot-clock stamp
         (s), the quaternion on the wire's hemisphere, the Euler angles (any range: wrapped here) and the rates,
         float32-safe; advances ``mav``'s sequence by two."""
-        kernel = self._fastpath._pair_kernel if self.compiled else None
+        kernel = fastpath._pair_kernel if self.compiled else None
         if kernel is None or mav.signing.sign_outgoing:
             stamp_s, w, x, y, z, roll, pitch, yaw, wx, wy, wz = values
             tb = int(stamp_s * 1000.0) & 0xFFFFFFFF
@@ -179,7 +179,7 @@ def split_frames(buf) -> list[bytes]:
     while at < end:
         marker = buf[at]
         if marker == PROTOCOL_MARKER_V2 and at + 3 <= end:
-            size = 12 + buf[at + 1] + (13 if buf[at + 2] & IFLAG_SIGNED else 0)
+            size = HEADER_BYTES + buf[at + 1] + CRC_BYTES + (SIGNATURE_LEN if buf[at + 2] & IFLAG_SIGNED else 0)
         elif marker == PROTOCOL_MARKER_V1 and at + 2 <= end:
             size = 8 + buf[at + 1]
         else:
