@@ -588,7 +588,7 @@ class Daemon:
                 kind = int(sent[j, 1])
                 i = end - 1
                 row = out[end - 1 - start].tolist()
-                stamp_s = float(stamps[j])
+                stamp_s = float(stamps[j])  # (taken by the plan: also for a stretch whose estimator failed above)
                 telemetry.send_values(stamp_s, bool(kind & 1), bool(kind & 2), row[q_at], row[e_at], row[r_at],
                                       est.diagnostics, bool(mag[i, 0] == mag[i, 0]))
                 if self._trace:
