@@ -283,7 +283,10 @@ class Daemon:
             release_compiler_pages()  # memory (issue 12, lean.py): LLVM is not needed once the kernels are loaded
         now = time.monotonic()
         self.health.kernels_ready_s = now
-        self.next_heartbeat_s = _next_tick(last_beat[0], HEARTBEAT_INTERVAL_S, now)  # the same 1 Hz grid
+        # the same 1 Hz grid, and due at once if the compile outlasted the boot beat's second: the helper thread
+        # may have missed its last beat (it waits for the GIL that loading a kernel holds, then sees ``done``),
+        # and a next beat a second from now would leave a 2 s gap (seen in CI: 7 beats in 8 s)
+        self.next_heartbeat_s = last_beat[0] + HEARTBEAT_INTERVAL_S
         log.debug("estimator %s ready in %.2f s", self.cfg.estimator, took_s)
 
     # --- time & reports ---

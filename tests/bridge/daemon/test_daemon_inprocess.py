@@ -90,6 +90,35 @@ def test_heartbeat_says_boot_while_the_kernels_compile_however_long(daemon, monk
     assert d.system_status(time.monotonic() + 5.0) == d.dialect.MAV_STATE_BOOT
 
 
+def test_a_boot_beat_missed_at_the_end_of_the_compile_is_sent_at_once(daemon, monkeypatch):
+    """Loading a kernel holds the GIL: the boot thread's wait may time out, then get the GIL only after the
+    compile ended, see it done and send nothing. The loop's first beat is then due at once (a second after
+    the last boot beat), not a second after the compile: no 2 s gap (a CI failure, 7 beats in 8 s)."""
+    import threading
+    import time
+
+    d, rx = daemon
+    real = d.estimator.update
+
+    def slow_compile(*a, **k):
+        time.sleep(1.5)
+        return real(*a, **k)
+
+    class LateWake(threading.Event):  # a timed-out wait resumes only once the event is set (the GIL's delay)
+        def wait(self, timeout=None):
+            return super().wait(timeout) or super().wait()
+
+    monkeypatch.setattr(d.estimator, "update", slow_compile)
+    monkeypatch.setattr(threading, "Event", LateWake)
+    t0 = time.monotonic()
+    d.compile_kernels()
+    monkeypatch.undo()
+    after_s = time.monotonic()
+    beats = [t for t, m in rx.of_type("HEARTBEAT") if t >= t0]
+    assert len(beats) == 1  # the one boot beat; its second ended during the compile
+    assert after_s - t0 > 1.4 and d.next_heartbeat_s <= beats[0] + 1.0 < after_s
+
+
 def test_between_sent_samples_the_loop_does_not_wake_per_frame(tmp_path):
     """400 Hz in, 50 Hz out (issue 12 item 6): once the sample clock has settled (a quarter second), the loop
     reads an output interval's backlog and the sample to send in one read, just after that sample arrives:
