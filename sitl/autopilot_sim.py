@@ -316,7 +316,8 @@ class AutopilotSim:
 
 def main(argv: list[str] | None = None) -> int:
     import argparse
-    import signal
+
+    from .stop_signals import StopSignals
 
     parser = argparse.ArgumentParser(prog="python -m sitl.autopilot_sim", description=__doc__.split("\n")[0])
     parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (0: a free one)")
@@ -332,15 +333,16 @@ def main(argv: list[str] | None = None) -> int:
         if not host or not port.isdigit():
             parser.error(f"--peer {args.peer!r}: expected HOST:PORT, e.g. 127.0.0.1:14550")
         peer = (host, int(port))
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    with AutopilotSim(system_id=args.system_id, port=args.port, peer=peer, attitude_rate_hz=args.attitude_rate,
-                      clock_offset_s=args.clock_offset) as ap:
-        log.info("simulated PX4 autopilot %d/1 on udp 127.0.0.1:%d (bridge: --mavlink %s)", args.system_id,
-                 ap.port, ap.url_for_bridge)
-        while not stop.wait(1.0):
-            log.info("received: %s", dict(ap.counts()))
+    stop = StopSignals()  # (sitl/stop_signals.py: a handler that takes no lock)
+    try:
+        with AutopilotSim(system_id=args.system_id, port=args.port, peer=peer, attitude_rate_hz=args.attitude_rate,
+                          clock_offset_s=args.clock_offset) as ap:
+            log.info("simulated PX4 autopilot %d/1 on udp 127.0.0.1:%d (bridge: --mavlink %s)", args.system_id,
+                     ap.port, ap.url_for_bridge)
+            while stop.wait(1.0) is None:
+                log.info("received: %s", dict(ap.counts()))
+    finally:
+        stop.restore()
     return 0
 
 

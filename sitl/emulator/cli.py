@@ -12,13 +12,12 @@ import json
 import logging
 import math
 import os
-import signal
-import threading
 
 import numpy as np
 
 from bridge.errors import InputError
 from sitl.argtypes import nonnegative_s, probability, time_window
+from sitl.stop_signals import StopSignals
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from sitl.loaders import load
 
-    from .core import DeviceProfile, Emulator, Faults
+    from .core import DeviceProfile, Faults
 
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
         raise InputError(f"--rate {args.rate:g}", "not a rate", "give a positive output rate in Hz, e.g. --rate 400")
@@ -106,25 +105,29 @@ def run(args: argparse.Namespace) -> int:
     if args.vanish:
         faults.vanish_at_s, faults.vanish_s = args.vanish
     device = DeviceProfile.legacy_mti() if args.legacy else DeviceProfile()
+    stop = StopSignals()  # (sitl/stop_signals.py: a handler that takes no lock)
+    try:
+        _emulate(args, recording, faults, device, stop)
+    finally:
+        stop.restore()
+    return 0
+
+
+def _emulate(args, recording, faults, device, stop: StopSignals) -> None:
+    from .core import Emulator
+
     try:
         emulator = Emulator(recording, args.link, rate_hz=args.rate, speed=args.speed, loop=args.loop,
                             faults=faults, baudrate=args.baud, device=device)
     except ValueError as exc:  # the emulator's refusals of a combination of options (e.g. --legacy with --sign)
         raise InputError(str(exc)) from exc
-    done = threading.Event()
-
-    def _on_signal(signum, _frame):
-        done.set()
-
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
     emulator.start()
     log.info("emulating %s (%d samples at %.1f Hz) on %s", recording.name, len(recording.t_s),
              recording.rate_hz, args.link)
     try:
-        while not done.is_set():
+        while stop.wait(0.0) is None:  # (a stop signal now, or none)
             if emulator.finished.wait(0.2):
-                done.wait(args.linger)
+                stop.wait(args.linger)
                 break
     finally:
         emulator.stop()
@@ -136,4 +139,3 @@ def run(args: argparse.Namespace) -> int:
                 for ev in emulator.events():
                     fh.write(json.dumps(ev, default=str) + "\n")
     log.info("emulator done: %d frames written", emulator.frames_written)
-    return 0

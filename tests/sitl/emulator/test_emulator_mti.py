@@ -307,6 +307,29 @@ def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
     assert len(saved["sample_index"]) == 96 and not os.path.exists(link), err
 
 
+def test_emulate_command_stops_on_sigterm_and_still_saves_its_write_log(tmp_path):
+    import signal
+
+    link = str(tmp_path / "ttySIG")
+    wl = tmp_path / "wl.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
+                             "--loop", "--write-log", str(wl)], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 20
+        while not os.path.exists(link) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        c = Client(link)
+        c.read(15, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 20)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0, proc.stderr.read().decode()
+        c.close()
+    finally:
+        proc.kill()
+    # what it wrote up to the signal is in the log, at least the frames read; the port is gone
+    assert len(np.load(wl)["sample_index"]) >= 20 and not os.path.exists(link)
+
+
 def test_looped_raw_replay_keeps_counter_and_time_continuous(link):
     from sitl.loaders import load
 
