@@ -134,7 +134,9 @@ def test_as_its_own_process_it_answers_a_pymavlink_peer_and_stops_on_sigterm(pee
     from sitl.harness.receiver import free_udp_port
 
     port = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.autopilot_sim", "--port", str(port)],
+    # -X faulthandler: if it does not stop, SIGABRT makes it print every thread's stack (once seen in CI:
+    # still running 10 s after SIGTERM, cause unknown)
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "sitl.autopilot_sim", "--port", str(port)],
                             stderr=subprocess.PIPE, text=True)
     try:
         conn = peer(port)
@@ -145,7 +147,12 @@ def test_as_its_own_process_it_answers_a_pymavlink_peer_and_stops_on_sigterm(pee
             beat = _recv(conn, "HEARTBEAT", timeout_s=0.5)
         assert beat is not None and beat.autopilot == 12  # MAV_AUTOPILOT_PX4
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        try:
+            code = proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)
+            pytest.fail("still running 10 s after SIGTERM; its threads:\n" + proc.communicate(timeout=10)[1][-6000:])
+        assert code == 0, proc.stderr.read()
     finally:
         if proc.poll() is None:
             proc.kill()
