@@ -285,16 +285,21 @@ def test_legacy_device_streams_mtdata_in_the_configured_layout(link):
     np.testing.assert_allclose(values[0]["Acceleration"], (0.5, -0.25, 9.81), rtol=1e-6)
 
 
+def _emulate_command(link: str, *options: str) -> subprocess.Popen:
+    """``acf-bridge emulate`` of the bundled recording on ``link``, once its port is there (20 s at most)."""
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
+                             *options], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 20
+    while not os.path.exists(link) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    return proc
+
+
 def test_emulate_command_plays_a_recording_and_saves_its_write_log(tmp_path):
     link = str(tmp_path / "ttyCLI")
     wl = tmp_path / "wl.npz"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
-                             "--speed", "2", "--write-log", str(wl), "--linger", "0.1"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _emulate_command(link, "--speed", "2", "--write-log", str(wl), "--linger", "0.1")
     try:
-        deadline = time.monotonic() + 20
-        while not os.path.exists(link) and time.monotonic() < deadline:
-            time.sleep(0.05)
         c = Client(link)
         c.read(15, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 100)
         c.close()
@@ -312,13 +317,8 @@ def test_emulate_command_stops_on_sigterm_and_still_saves_its_write_log(tmp_path
 
     link = str(tmp_path / "ttySIG")
     wl = tmp_path / "wl.npz"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
-                             "--loop", "--write-log", str(wl)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+    proc = _emulate_command(link, "--loop", "--write-log", str(wl))
     try:
-        deadline = time.monotonic() + 20
-        while not os.path.exists(link) and time.monotonic() < deadline:
-            time.sleep(0.05)
         c = Client(link)
         c.read(15, until=lambda fs: sum(f.mid == xm.MTDATA2 for f in fs) >= 20)
         proc.send_signal(signal.SIGTERM)
@@ -400,13 +400,9 @@ def test_legacy_raw_stream_is_replayed_and_the_emulator_answers_as_that_device(l
 def test_emulate_command_fault_flags(tmp_path):
     link = str(tmp_path / "ttyF")
     events = tmp_path / "events.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "emulate", str(RECORDING_1), "--link", link,
-                             "--speed", "2", "--drop", "0.2", "--seed", "3", "--events", str(events),
-                             "--linger", "0.1"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = _emulate_command(link, "--speed", "2", "--drop", "0.2", "--seed", "3", "--events", str(events),
+                            "--linger", "0.1")
     try:
-        deadline = time.monotonic() + 20
-        while not os.path.exists(link) and time.monotonic() < deadline:
-            time.sleep(0.05)
         c = Client(link)
         c.read(15, until=lambda fs: proc.poll() is not None)
         c.close()
