@@ -173,8 +173,8 @@ class Endpoint:
             self.on_report(self.dialect.MAV_SEVERITY_NOTICE, f"MAVLink {self.url}: reachable again")
 
     # --- I/O -------------------------------------------------------------------------------------------
-    def write(self, buf, frames: tuple | list | None = None) -> int:
-        """``buf`` on the link; ``frames``: the MAVLink frames ``buf`` joins (the tap logs each on its own)."""
+    def write(self, buf) -> int:
+        """``buf`` on the link: one MAVLink frame or several one after another (the tap logs each on its own)."""
         conn = self.conn
         if conn is None:
             return 0
@@ -195,10 +195,9 @@ class Endpoint:
             self._write_failed(exc)
             return 0
         self.sent += 1
-        if self.tap is not None:  # (one entry a frame: a pair packed together is two)
-            for joined in (buf,) if frames is None else frames:
-                for frame in split_frames(joined):
-                    self.tap(frame, self.link_id - 1)
+        if self.tap is not None:  # (one entry a frame: a datagram of a sample's messages is several)
+            for frame in split_frames(buf):
+                self.tap(frame, self.link_id - 1)
         if self._failing and self.kind == "udpout":
             # a send that did not fail is no proof for UDP (the ICMP error comes later): wait for a clean period
             if time.monotonic() - self._last_error_s > 2 * RETRY_INTERVAL_S:
@@ -342,9 +341,8 @@ class Links:
         pymavlink, PX4's and ArduPilot's receivers, QGroundControl), so the sample's messages go together."""
         for ep in self.endpoints:
             if ep.conn is not None:
-                frames = [packer.frame(ep.mav if source is None else ep.source(*source), values)
-                          for packer, values, source in items]
-                ep.write(b"".join(frames), frames)
+                ep.write(b"".join([packer.frame(ep.mav if source is None else ep.source(*source), values)
+                                   for packer, values, source in items]))
 
     def changed(self) -> bool:
         """Whether an endpoint opened or closed since the last ``fds()``."""
