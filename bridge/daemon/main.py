@@ -356,12 +356,8 @@ class Daemon:
         newest = next((x for x in reversed(items) if isinstance(x, ImuSample)), None) if items else None
         observed = False
         if n_block:  # the block's samples come first (fastread), then the items
-            observed = True
-            if newest is None:  # the block's newest: observed by the block's plan (one compiled call)
-                self._on_block(block, now_s, float(block.t_s[n_block - 1]))
-            else:
-                self.clock.observe(newest.t_s, now_s - self.t0)
-                self._on_block(block, now_s, math.nan)
+            observed = True  # (by the block's plan, one compiled call, before its stamps)
+            self._on_block(block, now_s, float(block.t_s[n_block - 1]) if newest is None else newest.t_s)
         run: list = []  # consecutive samples: through the estimator together (_on_samples)
         for item in items:
             if isinstance(item, ImuSample):
