@@ -141,8 +141,8 @@ _pair_kernel = None
 
 
 def load_kernels():
-    """``plan``'s kernel, the session's reader (``fastread``) and the monitoring pair's packer
-    (``load_pair_kernel``), compiled or loaded from the cache now; ``plan``'s."""
+    """``plan``'s kernel, the session's reader (``fastread``), the sample clock's (``clock.load_kernels``) and the
+    monitoring pair's packer (``load_pair_kernel``), compiled or loaded from the cache now; ``plan``'s."""
     global _kernel
     from bridge.xsens import fastread
 

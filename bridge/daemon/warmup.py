@@ -56,17 +56,16 @@ def compile_daemon_kernels(estimator, per_read: bool = True) -> float:
     read's backlog goes through the batch one; replay runs it too), the sample clock's (bridge/daemon/clock.py),
     the monitoring pair's packer (``fastpath.load_pair_kernel``) and, with ``per_read``, the per-read path's
     (bridge/daemon/fastpath.py, bridge/xsens/fastread.py); the seconds taken."""
+    from . import fastpath
     from .clock import load_kernels as load_clock_kernels
-    from .fastpath import load_pair_kernel
 
     t0 = time.monotonic()
     compile_estimator(estimator, batch=True)
-    load_clock_kernels()
-    load_pair_kernel()
     if per_read:
-        from .fastpath import load_kernels
-
-        load_kernels()
+        fastpath.load_kernels()  # (the clock's and the pair's among them)
+    else:
+        load_clock_kernels()
+        fastpath.load_pair_kernel()
     return time.monotonic() - t0
 
 
