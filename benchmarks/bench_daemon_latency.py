@@ -681,7 +681,6 @@ def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: in
     from bridge.daemon import telemetry as T
     from bridge.daemon.clock import SampleClock
     from bridge.daemon.warmup import dialect_bytecode
-    from bridge.daemon.wire import FramePacker, PairPacker
     from bridge.xsens import codec, fastread
     from bridge.xsens.layout import FrameLayout
     from bridge.xsens.samples import SampleBuilder
@@ -705,8 +704,7 @@ def compiled_stage_costs_us(rate_hz: float, out_hz: float, estimator: str, n: in
     est.load_kernels()
     dialect = dialect_bytecode()
     mav = dialect.MAVLink(None, srcSystem=1, srcComponent=200)
-    pair = PairPacker(FramePacker(dialect, "ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER),
-                      FramePacker(dialect, "ATTITUDE", T.ATTITUDE_ORDER))
+    pair = T.monitoring_pair(dialect)
     sample_clock = SampleClock()
     cost: dict[str, list[float]] = {"fastread": [], "plan": [], "estimator": []}
     pack: list[float] = []

@@ -59,6 +59,12 @@ ODOMETRY_ORDER = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed"
                    "estimator_type", "quality")
 
 
+def monitoring_pair(dialect) -> PairPacker:
+    """The packer of the monitoring pair, ATTITUDE_QUATERNION then ATTITUDE, in this module's field orders."""
+    return PairPacker(FramePacker(dialect, "ATTITUDE_QUATERNION", ATTITUDE_Q_ORDER),
+                      FramePacker(dialect, "ATTITUDE", ATTITUDE_ORDER))
+
+
 def pose_covariance(attitude_var_rad2) -> tuple:
     """ODOMETRY ``pose_covariance`` (upper triangle of x, y, z, roll, pitch, yaw, row-major) from the
     estimator's roll/pitch/yaw variances; NaN first element when it gives none."""
@@ -135,8 +141,7 @@ class Telemetry:
         self.frame_id = d.MAV_FRAME_LOCAL_NED if odometry_frame == "ned" else d.MAV_FRAME_LOCAL_FRD
         self.child_frame_id = d.MAV_FRAME_BODY_FRD
         self.estimator_type = d.MAV_ESTIMATOR_TYPE_VISION
-        self._pair = PairPacker(FramePacker(d, "ATTITUDE_QUATERNION", ATTITUDE_Q_ORDER),
-                                FramePacker(d, "ATTITUDE", ATTITUDE_ORDER))
+        self._pair = monitoring_pair(d)
         self._odom = FramePacker(d, "ODOMETRY", ODOMETRY_ORDER)
         self.autopilot_present = False
         self.daemon_resets = 0

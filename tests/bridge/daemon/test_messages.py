@@ -11,7 +11,7 @@ import mavlink_defs
 from bridge.daemon import status as S
 from bridge.daemon import telemetry as T
 from bridge.daemon.signing import SigningPolicy
-from bridge.daemon.wire import FLT_MAX, FramePacker, PairPacker, sanitize, split_frames
+from bridge.daemon.wire import FLT_MAX, FramePacker, sanitize, split_frames
 from estimators.angles import wrap_pi
 from estimators.base import Attitude
 
@@ -81,8 +81,7 @@ def test_the_pair_packer_makes_pymavlink_s_bytes(compiled):
     d, ours = _mav(system_id=101, component_id=1)
     _, theirs = _mav(system_id=101, component_id=1)
     ours.seq = theirs.seq = 250
-    pair = PairPacker(FramePacker(d, "ATTITUDE_QUATERNION", T.ATTITUDE_Q_ORDER), FramePacker(d, "ATTITUDE",
-                                                                                               T.ATTITUDE_ORDER))
+    pair = T.monitoring_pair(d)
     pair.compiled = compiled
     rng = np.random.default_rng(4)
     for k in range(200):
