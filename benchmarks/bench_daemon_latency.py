@@ -47,7 +47,9 @@ out (an MTi 600-series at its top rate).
   both runs: a real-time daemon woken by a write preempted the writer before its stamp, and latencies read low.
 - ``--trace``: every output's latency split into the wait (the frame's write → the wake that read it), the work
   (wake → send returned) and the delivery, with the cause of each output over 2 ms (a timer wake > 1 ms late: the
-  process not scheduled; a readiness wake > 1 ms after the write; work > 1 ms: preempted mid-work; delivery).
+  process not scheduled; a frame held for the next one: the XBus parser's look-ahead on a contested frame, about
+  one frame in 300 here, sent one sensor period late; a readiness wake > 1 ms after the write; work > 1 ms:
+  preempted mid-work; delivery).
   Every output is then logged after its send: that run's CPU includes the logging.
 - ``--pi-class K``: each case runs once more with the daemon and the relay pinned to one CPU of which a SCHED_FIFO
   competitor takes all but 1/K in 1 ms periods (the emulator and the receiver on the other CPU): whatever runs there
@@ -455,14 +457,23 @@ def _decompose(log_text: str, write_t: np.ndarray, stamps: list[float], every: i
     n = min(len(rows), len(sent_t), len(stamps))
     wake, read, done, deadline_miss_ms, parked = (np.array(c[:n]) for c in zip(*rows)) if n else [np.zeros(0)] * 5
     arrive, got = sent_t[:n], np.asarray(stamps[:n])
+    after = np.full(n, np.inf)  # the write of the frame after each output's (none after the last)
+    next_t = write_t[first + 1::every][:n]
+    after[:len(next_t)] = next_t
     wait = np.maximum(wake - arrive, 0.0) * 1e3
     work = (done - np.maximum(wake, arrive)) * 1e3
     delivery = (got - done) * 1e3
     total = (got - arrive) * 1e3
     slow = total > 2.0
+    late_timer = slow & parked & (deadline_miss_ms > 1.0)
     causes = {
         # the timer's wake came > 1 ms after its deadline: the process was not scheduled
-        "late timer wake (> 1 ms after its deadline)": slow & parked & (deadline_miss_ms > 1.0),
+        "late timer wake (> 1 ms after its deadline)": late_timer,
+        # the sample was read by the wake the next frame's write caused (within 1 ms of it): the XBus parser held
+        # its frame for the look-ahead that decides a contested candidate (bridge/xsens/codec.py, rule 3; a frame
+        # ending in 0xFA or holding 0xFA 0xFF), which the next frame's first bytes end: one sensor period late
+        "held for the next frame (the XBus parser's look-ahead)": slow & ~late_timer & (wake >= after)
+                                                                  & (wake - after < 1e-3),
         # a wake on the port's readiness > 1 ms after the frame's write
         "late readiness wake (> 1 ms after the write)": slow & ~parked & (wait > 1.0),
         "a parked wake's wait (> 1 ms after the write)": slow & parked & (deadline_miss_ms <= 1.0) & (wait > 1.0),

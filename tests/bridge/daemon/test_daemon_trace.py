@@ -46,6 +46,32 @@ def test_the_benchmark_reads_the_wake_read_and_send_times_of_a_slow_output(parke
     assert parts["delivery_ms"]["p50"] == pytest.approx(0.1, abs=1e-3)
 
 
+def _slow_line(caplog, monkeypatch, t0: float, wake_s: float, sent_s: float, parked: bool) -> None:
+    """The daemon's slow-output line for an output woken at ``wake_s`` and sent at ``sent_s`` (monotonic)."""
+    daemon = SimpleNamespace(t0=t0, _wake_s=wake_s, _wake_deadline_s=wake_s, _woke_parked=parked, _wake_samples=1,
+                             session=SimpleNamespace(read_s=wake_s + 1e-5, read_bytes=69))
+    monkeypatch.setattr(daemon_main.time, "monotonic", lambda: sent_s)
+    with caplog.at_level(logging.DEBUG, logger="bridge.daemon"):
+        daemon_main.Daemon._trace_output(daemon, wake_s - t0 - 0.01, 1000.0, None)  # (stamped 10 ms before: logged)
+
+
+def test_the_benchmark_names_an_output_held_for_the_next_frame_apart_from_a_late_wake(caplog, monkeypatch):
+    """Frames written every 2.5 ms (400 Hz), every second one sent. The first output's wake came 0.2 ms after the
+    next frame's write (the parser held its frame for the look-ahead that frame's bytes decide); the second's came
+    2.2 ms after its own write but before the next frame's (a late readiness wake). Both take over 2 ms."""
+    bench = _bench()
+    t0, w0 = 1000.0, 1005.0
+    writes = w0 + 2.5e-3 * np.arange(4)
+    _slow_line(caplog, monkeypatch, t0, writes[1] + 2e-4, writes[1] + 5e-4, parked=False)
+    _slow_line(caplog, monkeypatch, t0, writes[2] + 2.2e-3, writes[2] + 2.5e-3, parked=False)
+    parts = bench._decompose(caplog.text, writes, [writes[1] + 6e-4, writes[2] + 2.6e-3], 2, 0)
+    assert parts["over_2ms"] == 2
+    causes = parts["causes"]
+    assert causes["held for the next frame (the XBus parser's look-ahead)"] == 1
+    assert causes["late readiness wake (> 1 ms after the write)"] == 1
+    assert sum(causes.values()) == 2
+
+
 @pytest.mark.realtime  # (a real pty paced by the emulator's clock: with the real-time tests, not beside a worker)
 def test_the_parked_relay_floor_sends_once_per_output_for_the_frame_the_daemon_sends(tmp_path):
     """The design's floor (a relay woken once per output): one datagram per 8 frames at 400 Hz / 50 Hz, for
