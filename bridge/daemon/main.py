@@ -443,7 +443,7 @@ class Daemon:
             self.clock.restart()  # the device clock may have restarted
             self.notifier.status(f"streaming from {self.cfg.device_port}")
         elif ev.kind == "lost":
-            self.notifier.status(f"MTi lost, reconnecting")
+            self.notifier.status("MTi lost, reconnecting")
         self._say(severity, ev.message)
 
     def _aggregate(self, kind: str, severity: int, message: str, amount: int, now_s: float | None = None) -> None:

@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 FLT_MAX = 3.4028234663852886e38
 PROTOCOL_MARKER_V1 = 0xFE
+V1_OVERHEAD_BYTES = 8  # MAVLink 1: a 6-byte header and the 2-byte CRC around the payload
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid lo16, msgid hi8
 _CRC = struct.Struct("<H")
 _SIGN_TS = struct.Struct("<BQ")  # link id, 48-bit timestamp (the low 6 bytes of a u64)
@@ -181,7 +182,7 @@ def split_frames(buf) -> list[bytes]:
         if marker == PROTOCOL_MARKER_V2 and at + 3 <= end:
             size = HEADER_BYTES + buf[at + 1] + CRC_BYTES + (SIGNATURE_LEN if buf[at + 2] & IFLAG_SIGNED else 0)
         elif marker == PROTOCOL_MARKER_V1 and at + 2 <= end:
-            size = 8 + buf[at + 1]
+            size = V1_OVERHEAD_BYTES + buf[at + 1]
         else:
             size = end - at
         out.append(bytes(buf[at:at + size]))
