@@ -317,7 +317,7 @@ class AutopilotSim:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    from .stop_signals import StopSignals
+    from bridge.stop_signals import StopSignals
 
     parser = argparse.ArgumentParser(prog="python -m sitl.autopilot_sim", description=__doc__.split("\n")[0])
     parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (0: a free one)")
@@ -333,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         if not host or not port.isdigit():
             parser.error(f"--peer {args.peer!r}: expected HOST:PORT, e.g. 127.0.0.1:14550")
         peer = (host, int(port))
-    stop = StopSignals()  # (sitl/stop_signals.py: a handler that takes no lock)
+    stop = StopSignals()  # (bridge/stop_signals.py: a handler that takes no lock)
     try:
         with AutopilotSim(system_id=args.system_id, port=args.port, peer=peer, attitude_rate_hz=args.attitude_rate,
                           clock_offset_s=args.clock_offset) as ap:

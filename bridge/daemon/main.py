@@ -35,12 +35,12 @@ import math
 import os
 import select
 import signal
-import socket
 import sys
 import time
 
 import numpy as np
 
+from bridge.stop_signals import StopSignals
 from . import config as config_mod
 from . import status as S
 
@@ -203,7 +203,6 @@ class Daemon:
             self._block = SampleBlock()
             self._plan = Plan(len(self._block.t_s))
             self._row = (OUT_QUAT, OUT_EULER, OUT_RATES)
-        self._stop_signal: int | None = None
         self._text_id = 0
         # stream state
         self.ever_connected = False
@@ -774,15 +773,9 @@ class Daemon:
         return min(due)
 
     # --- the loop ---
-    def _on_signal(self, signum, frame) -> None:
-        self._stop_signal = signum
-
     def run(self) -> int:
-        wake_r, wake_w = socket.socketpair()
-        wake_r.setblocking(False)
-        wake_w.setblocking(False)
-        old_wakeup = signal.set_wakeup_fd(wake_w.fileno(), warn_on_full_buffer=False)
-        old_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        stop = StopSignals()  # SIGTERM/SIGINT noted (bridge/stop_signals.py); its socket wakes the select
+        stopped = stop.signals
         self.links.open_due(time.monotonic())
         self.compile_kernels()
         log.info("acf-bridge running: config %s, MTi %s at %d baud / %g Hz, estimator %s, output %g Hz to %s "
@@ -796,7 +789,7 @@ class Daemon:
         # that boots without its sensor must not be killed by the start timeout
         self.notifier.ready(f"running; MTi on {self.cfg.device_port} " +
                             ("streaming" if self.samples_received else "not streaming yet (waiting for it)"))
-        wake_fd = wake_r.fileno()
+        wake_fd = stop.fileno()
         link_fds: dict[int, object] = {}
         waiting = [wake_fd]  # what the wait always includes: the signal pipe and the MAVLink links
         # Steady state allocates many short-lived objects and no cycles: keep the collector out of the
@@ -805,7 +798,7 @@ class Daemon:
         gc.freeze()
         gc.disable()
         try:
-            while self._stop_signal is None:
+            while not stopped:
                 fd = self.session.fileno()
                 if self.links.changed():
                     link_fds = self.links.fds()
@@ -835,10 +828,7 @@ class Daemon:
                     self._poll_device(now)
                 for r in ready:
                     if r == wake_fd:
-                        try:
-                            wake_r.recv(64)
-                        except BlockingIOError:
-                            pass
+                        stop.drain()
                     elif r != fd:
                         ep = link_fds.get(r)
                         if ep is not None:
@@ -851,7 +841,7 @@ class Daemon:
                     self.next_timer_s = self._next_deadline()
         finally:
             gc.enable()
-            signame = signal.Signals(self._stop_signal).name if self._stop_signal else "exit"
+            signame = signal.Signals(stopped[0]).name if stopped else "exit"
             b = self.session.builder
             log.info("stopping (%s): %d samples received, %d sent, %d ODOMETRY, %d with NaN, %d gaps (%d missing), "
                      "%d unsigned commands ignored; %d wake-ups in %.1f s (%d to read a backlog, %d of them before "
@@ -869,11 +859,7 @@ class Daemon:
             self.links.close()
             if self.recorder is not None:
                 self.recorder.close()
-            signal.set_wakeup_fd(old_wakeup)
-            for sig, handler in old_handlers.items():
-                signal.signal(sig, handler)
-            wake_r.close()
-            wake_w.close()
+            stop.restore()
             self.notifier.close()
         return 0
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from bridge.errors import InputError
 from sitl.argtypes import nonnegative_s, probability, time_window
-from sitl.stop_signals import StopSignals
+from bridge.stop_signals import StopSignals
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.vanish:
         faults.vanish_at_s, faults.vanish_s = args.vanish
     device = DeviceProfile.legacy_mti() if args.legacy else DeviceProfile()
-    stop = StopSignals()  # (sitl/stop_signals.py: a handler that takes no lock)
+    stop = StopSignals()  # (bridge/stop_signals.py: a handler that takes no lock)
     try:
         _emulate(args, recording, faults, device, stop)
     finally:

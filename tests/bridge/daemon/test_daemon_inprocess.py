@@ -158,7 +158,7 @@ def test_between_sent_samples_the_loop_does_not_wake_per_frame(tmp_path):
                 wakeups_late.append(d.wakeups)  # from here on the clock has settled
         time.sleep(0.1)
         wakeups_late.append(d.wakeups)
-        d._stop_signal = signal.SIGTERM
+        os.kill(os.getpid(), signal.SIGTERM)  # as systemd stops the service: the loop notes it and ends
 
     writer = threading.Thread(target=device, daemon=True)
     d.links.open_due(time.monotonic())

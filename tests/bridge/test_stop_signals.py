@@ -1,4 +1,4 @@
-"""sitl.stop_signals: a tool's main thread takes SIGTERM/SIGINT without a handler, also while it holds a lock."""
+"""bridge.stop_signals: a process's main thread takes SIGTERM/SIGINT without a handler, also while it holds a lock."""
 from __future__ import annotations
 
 import signal
@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 CHILD = textwrap.dedent("""
     import sys, threading, time
     import numpy
-    from sitl.stop_signals import StopSignals
+    from bridge.stop_signals import StopSignals
     stop = StopSignals()
     busy = threading.Event()
     worker = threading.Thread(target=lambda: busy.wait(30.0), daemon=True)
@@ -44,7 +44,7 @@ def test_a_stop_signal_ends_a_main_thread_that_keeps_taking_a_lock(sig):
 
 
 def test_restore_puts_the_previous_handlers_back():
-    from sitl.stop_signals import StopSignals
+    from bridge.stop_signals import StopSignals
 
     before = [signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)]
     stop = StopSignals()
